@@ -1,0 +1,1 @@
+"""Shipped scenario presets (YAML data, validated by server.presets)."""
