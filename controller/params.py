@@ -143,7 +143,7 @@ class LawParams:
 class TriggerParams:
     """Periodic event trigger (eq:petc_mechanism)."""
 
-    mode: str = "petc"
+    mode: str
     """One of :data:`TRIGGER_MODES`."""
     h: float = _p(Range(0.0, 1.0, lo_open=True, unit="s", doc="monitoring period h, a whole multiple of dt"))
     """[s] Monitoring period (ignored in ``cetc`` mode, which checks every dt)."""

@@ -1,0 +1,141 @@
+"""Metrics of a run, as the paper's tables report them (SPEC section 4).
+
+Pure functions of the run record's arrays (see ``server.record``):
+
+- transmission % = events / base samples x 100 (the paper's sample instants
+  are the loop's), and events per monitoring instant;
+- inter-event times t_{k+1} - t_k: min, mean (the paper's "average release
+  period"), max;
+- steady-state RMSE (t >= T) per joint of e in deg and of e' in deg/s,
+  computed from what the controller measured (as on the robot);
+- violations of the real limits on q, dq (plant state) and u, barrier
+  breaches (||xi|| >= omega) and saturation, each with first and last time.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+import numpy as np
+
+from .params import PetcParams
+
+__all__ = ["summarize", "event_times", "inter_event_times", "rmse_deg"]
+
+_DEG = 180.0 / math.pi
+
+
+def event_times(t: np.ndarray, mon_idx: np.ndarray, event: np.ndarray) -> np.ndarray:
+    """[s] Times t_k of the events."""
+    return t[mon_idx[event.astype(bool)]]
+
+
+def inter_event_times(t_events: np.ndarray) -> np.ndarray:
+    """[s] t_{k+1} - t_k."""
+    return np.diff(t_events)
+
+
+def rmse_deg(x: np.ndarray, mask: np.ndarray) -> list[float]:
+    """Per-column RMS of x[mask], converted from rad (or rad/s) to deg (or deg/s)."""
+    if not np.any(mask):
+        return [float("nan")] * x.shape[1]
+    return [float(v) for v in np.sqrt(np.mean(x[mask] ** 2, axis=0)) * _DEG]
+
+
+def _times(t: np.ndarray, bad: np.ndarray) -> dict[str, Any]:
+    idx = np.nonzero(bad)[0]
+    return {
+        "count": int(idx.size),
+        "first_s": float(t[idx[0]]) if idx.size else None,
+        "last_s": float(t[idx[-1]]) if idx.size else None,
+    }
+
+
+def summarize(rec: Mapping[str, np.ndarray], params: PetcParams, *, settle_bound_rad: float = math.radians(1.0)) -> dict[str, Any]:
+    """Metrics of one run.
+
+    Args:
+        rec: Arrays ``t, q, dq, q_ref, dq_ref, u, mon_idx, u_c, event, xi`` and,
+            with measurement noise, ``q_true, dq_true`` (shapes as in the run record).
+        params: The parameters of the run (limits, T, omega, dt); for a run
+            whose parameters changed, the last ones.
+        settle_bound_rad: [rad] Bound on ||e|| for ``settle_s``.
+
+    Returns:
+        A JSON-serialisable dict; see the module docstring. Keys used by
+        outside tools: ``transmission_pct``, ``events``, ``samples``,
+        ``monitoring_instants``, ``iet_min_s``, ``iet_mean_s``, ``iet_max_s``,
+        ``rmse_q_deg``, ``rmse_dq_deg_s``, ``violations`` ({q, dq, u}),
+        ``barrier_breaches``.
+    """
+    t = np.asarray(rec["t"])
+    dt = params.dt
+    T = params.law.T
+    lim = params.limits
+    q, dq = np.asarray(rec["q"]), np.asarray(rec["dq"])
+    q_true = np.asarray(rec["q_true"]) if "q_true" in rec else q
+    dq_true = np.asarray(rec["dq_true"]) if "dq_true" in rec else dq
+    e = q - np.asarray(rec["q_ref"])
+    de = dq - np.asarray(rec["dq_ref"])
+    u = np.asarray(rec["u"])
+    mon_idx = np.asarray(rec["mon_idx"])
+    event = np.asarray(rec["event"]).astype(bool)
+    xi = np.asarray(rec["xi"])
+    u_c = np.asarray(rec["u_c"])
+    t_mon = t[mon_idx]
+
+    n_samples = int(t.size)
+    n_mon = int(mon_idx.size)
+    t_ev = t_mon[event]
+    n_ev = int(t_ev.size)
+    iet = np.diff(t_ev)
+    steady = t >= T - 0.5 * dt
+
+    q_bad = np.any((q_true < lim.q_lo) | (q_true > lim.q_hi), axis=1)
+    dq_bad = np.any((dq_true < lim.dq_lo) | (dq_true > lim.dq_hi), axis=1)
+    u_bad = np.any((u < lim.u_lo - 1e-9) | (u > lim.u_hi + 1e-9), axis=1)
+    sat = np.any((u_c <= lim.u_lo + 1e-12) | (u_c >= lim.u_hi - 1e-12), axis=1)
+    xi_norm = np.linalg.norm(xi, axis=1)
+    breach = xi_norm >= params.law.omega
+    e_norm = np.linalg.norm(e, axis=1)
+    above = np.nonzero(e_norm > settle_bound_rad)[0]
+    if above.size == 0:
+        settle = 0.0
+    elif above[-1] + 1 < n_samples:
+        settle = float(t[above[-1] + 1])
+    else:
+        settle = None
+
+    out: dict[str, Any] = {
+        "samples": n_samples,
+        "monitoring_instants": n_mon,
+        "events": n_ev,
+        "transmission_pct": 100.0 * n_ev / n_samples if n_samples else float("nan"),
+        "events_per_monitoring_instant": n_ev / n_mon if n_mon else float("nan"),
+        "events_transient": int(np.count_nonzero(t_ev < T - 0.5 * dt)),
+        "events_steady": int(np.count_nonzero(t_ev >= T - 0.5 * dt)),
+        "iet_min_s": float(iet.min()) if iet.size else None,
+        "iet_mean_s": float(iet.mean()) if iet.size else None,
+        "iet_max_s": float(iet.max()) if iet.size else None,
+        "rmse_q_deg": rmse_deg(e, steady),
+        "rmse_dq_deg_s": rmse_deg(de, steady),
+        "violations": {
+            "q": int(np.count_nonzero(q_bad)),
+            "dq": int(np.count_nonzero(dq_bad)),
+            "u": int(np.count_nonzero(u_bad)),
+        },
+        "violation_times": {"q": _times(t, q_bad), "dq": _times(t, dq_bad), "u": _times(t, u_bad)},
+        "barrier_breaches": int(np.count_nonzero(breach)),
+        "barrier_breach_times": _times(t_mon, breach),
+        "saturated_instants": _times(t_mon, sat),
+        "max_xi_over_omega": float(xi_norm.max() / params.law.omega) if n_mon else float("nan"),
+        "max_abs_u": [float(v) for v in np.max(np.abs(u), axis=0)],
+        "max_abs_e_steady_deg": float(np.max(np.abs(e[steady])) * _DEG) if np.any(steady) else None,
+        "settle_bound_rad": settle_bound_rad,
+        "settle_s": settle,
+    }
+    if "q_true" in rec:
+        out["rmse_q_deg_true"] = rmse_deg(q_true - np.asarray(rec["q_ref"]), steady)
+        out["rmse_dq_deg_s_true"] = rmse_deg(dq_true - np.asarray(rec["dq_ref"]), steady)
+    return out
