@@ -132,7 +132,7 @@ class LawParams:
     def __post_init__(self) -> None:
         object.__setattr__(self, "K", _vec(self.K))
         for f in dataclasses.fields(self):
-            f.metadata["range"].check(f.name, getattr(self, f.name))
+            f.metadata["range"].check(f"controller.{f.name}", getattr(self, f.name))
 
     @property
     def n(self) -> int:
@@ -157,7 +157,7 @@ class TriggerParams:
             raise ParamError(f"trigger.mode = {self.mode!r} is not one of {', '.join(TRIGGER_MODES)}")
         for f in dataclasses.fields(self):
             if "range" in f.metadata:
-                f.metadata["range"].check(f.name, getattr(self, f.name))
+                f.metadata["range"].check(f"trigger.{f.name}", getattr(self, f.name))
 
 
 @dataclass(frozen=True)
