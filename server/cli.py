@@ -1,0 +1,200 @@
+"""The ``petc`` command line.
+
+    petc presets
+    petc simulate --preset NAME_OR_PATH [--set key.path=value ...]
+                  [--duration S] [--out run.npz] [--json] [--engine E]
+
+Bad input (an unknown preset, a value out of range, a malformed file) ends
+with a one-paragraph message on stderr and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from typing import Any, Sequence
+
+__all__ = ["main"]
+
+EXIT_BAD_INPUT = 2
+EXIT_FAILED = 1
+
+
+def _clean(x: Any) -> Any:
+    """JSON-safe copy: NaN and inf become null."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    return x
+
+
+class _Progress:
+    """A one-line progress bar on stderr, shown only on a terminal and only
+    once a run has taken longer than ``after_s``."""
+
+    def __init__(self, label: str, *, after_s: float = 1.0, stream=None) -> None:
+        self.stream = stream or sys.stderr
+        self.label = label
+        self.after_s = after_s
+        self.t0 = time.perf_counter()
+        self.enabled = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.shown = False
+
+    def __call__(self, frac: float) -> None:
+        if not self.enabled or time.perf_counter() - self.t0 < self.after_s:
+            return
+        width = 30
+        fill = int(round(frac * width))
+        self.stream.write(f"\r{self.label} [{'#' * fill}{'.' * (width - fill)}] {100 * frac:5.1f}%")
+        self.stream.flush()
+        self.shown = True
+
+    def close(self) -> None:
+        if self.shown:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _fmt(x: Any, spec: str = ".3g") -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "-"
+    return format(x, spec)
+
+
+def _times(info: dict[str, Any]) -> str:
+    if not info["count"]:
+        return "0"
+    return f"{info['count']} (from {info['first_s']:.4f} s to {info['last_s']:.4f} s)"
+
+
+def format_table(name: str, m: dict[str, Any], paper: dict[str, Any] | None) -> str:
+    """The readable summary of a run, with the paper's figures beside ours."""
+    n = len(m["rmse_q_deg"])
+    lines = [
+        f"{name}: {m['sim_s']:g} s simulated in {m['wall_s']:.2f} s ({m['engine']} loop, setup {m['setup_s']:.2f} s)",
+        "",
+    ]
+    p = paper or {}
+    rows = [
+        ("transmission [%]", _fmt(m["transmission_pct"], ".2f"), _fmt(p.get("transmission_pct"), ".2f")),
+        ("events / samples / monitoring instants", f"{m['events']} / {m['samples']} / {m['monitoring_instants']}", "-"),
+        ("events before T / after T", f"{m['events_transient']} / {m['events_steady']}", "-"),
+        ("inter-event time min [s]", _fmt(m["iet_min_s"], ".4g"), _fmt(p.get("iet_min_s"), ".4g")),
+        ("inter-event time mean [s]", _fmt(m["iet_mean_s"], ".4g"), _fmt(p.get("iet_mean_s"), ".4g")),
+        ("inter-event time max [s]", _fmt(m["iet_max_s"], ".4g"), _fmt(p.get("iet_max_s"), ".4g")),
+    ]
+    w = max(len(r[0]) for r in rows) + 2
+    lines.append(f"{'':{w}}{'ours':>22}  {'paper' if paper else '':>10}")
+    for label, ours, theirs in rows:
+        lines.append(f"{label:{w}}{ours:>22}  {theirs if paper else '':>10}")
+    lines.append("")
+    head = "".join(f"{'j' + str(i + 1):>8}" for i in range(n))
+    lines.append(f"steady-state RMSE (t >= T){'':4}{head}")
+    for key, label in (("rmse_q_deg", "q [deg]"), ("rmse_dq_deg_s", "dq [deg/s]")):
+        lines.append(f"  {label:<12} ours {'':11}" + "".join(f"{v:8.3f}" for v in m[key]))
+        if p.get(key):
+            lines.append(f"  {'':<12} paper{'':11}" + "".join(f"{v:8.3f}" for v in p[key]))
+    lines.append("")
+    lines.append(f"violations of the limits (samples): q {_times(m['violation_times']['q'])}")
+    lines.append(f"{'':36}dq {_times(m['violation_times']['dq'])}")
+    lines.append(f"{'':36}u {_times(m['violation_times']['u'])}")
+    lines.append(f"barrier breaches ||xi|| >= omega:    {_times(m['barrier_breach_times'])}")
+    lines.append(f"max ||xi|| / omega:                  {_fmt(m['max_xi_over_omega'], '.3f')}")
+    lines.append(f"saturated monitoring instants:       {_times(m['saturated_instants'])}")
+    lines.append(f"actuator clips (plant):              {m['actuator_clips']}")
+    settle = m.get("settle_s")
+    lines.append(f"||e|| < {math.degrees(m['settle_bound_rad']):g} deg from:               {_fmt(settle, '.3f')} s")
+    if m.get("mujoco_warnings"):
+        lines.append(f"MuJoCo warnings: {m['mujoco_warnings']}")
+    return "\n".join(lines)
+
+
+def _cmd_presets(args: argparse.Namespace) -> int:
+    from .presets import list_presets
+
+    items = list_presets()
+    w = max(len(n) for n, _ in items)
+    for name, desc in items:
+        print(f"{name:<{w}}  {desc}")
+    return 0
+
+
+def _positive_duration(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--duration {text!r} is not a number; allowed: (0, 3600] s") from None
+    if not (0 < v <= 3600):
+        raise argparse.ArgumentTypeError(f"--duration {text} is outside the allowed range (0, 3600] s")
+    return v
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from .presets import PresetError, load_preset
+
+    try:
+        preset = load_preset(args.preset, args.set or ())
+    except PresetError as e:
+        print(f"petc simulate: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    from .simulate import Simulation, SimulationError
+
+    try:
+        sim = Simulation(preset, duration=args.duration, engine=args.engine)
+        bar = _Progress(preset.name)
+        try:
+            result = sim.run(progress=bar)
+        finally:
+            bar.close()
+    except SimulationError as e:
+        print(f"petc simulate: {e}", file=sys.stderr)
+        return EXIT_FAILED
+    m = result.metrics
+    if args.out:
+        try:
+            path = result.record.save_npz(args.out)
+        except OSError as e:
+            print(f"petc simulate: cannot write --out {args.out}: {e.strerror}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        m["out"] = str(path)
+    paper = preset.paper.model_dump() if preset.paper is not None else None
+    if args.json:
+        print(json.dumps(_clean({"preset": preset.name, **m, "paper": paper})))
+    else:
+        print(format_table(preset.name, m, paper))
+        if args.out:
+            print(f"\nrun record: {m['out']}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .simulate import ENGINES
+
+    ap = argparse.ArgumentParser(prog="petc", description="PETC prescribed-time control of 7-DoF arms: simulation and tuning")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sp = sub.add_parser("presets", help="list the shipped presets")
+    sp.set_defaults(func=_cmd_presets)
+    ss = sub.add_parser("simulate", help="run a preset headless and print its metrics")
+    ss.add_argument("--preset", required=True, metavar="NAME_OR_PATH", help="a shipped preset name (see `petc presets`) or a YAML file")
+    ss.add_argument("--set", action="append", metavar="KEY.PATH=VALUE", help="override a preset value, e.g. trigger.alpha=0.01 (repeatable)")
+    ss.add_argument("--duration", type=_positive_duration, metavar="S", help="simulated time [s], overrides simulation.duration")
+    ss.add_argument("--out", metavar="RUN.npz", help="write the run record (.npz)")
+    ss.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    ss.add_argument("--engine", choices=ENGINES, default="auto", help="closed-loop engine (default: compiled if numba is present)")
+    ss.set_defaults(func=_cmd_simulate)
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,85 @@
+"""The run record: the arrays of one run, saved as ``.npz`` for offline analysis.
+
+Names and shapes (outside tools read them; keep them exactly):
+
+- ``t`` (N,): [s] base sample times k dt.
+- ``q``, ``dq``, ``q_ref``, ``dq_ref``, ``u`` (N, n): the state sampled at t
+  (what the law saw: with measurement noise on, the noisy values), the
+  reference, and the command applied on [t, t + dt). ``u`` is the
+  controller's command, without the FR3's own gravity torque.
+- ``q_true``, ``dq_true`` (N, n): the plant's state; only with noise on.
+- ``mon_idx`` (M,) int: indices into ``t`` of the monitoring instants.
+- ``u_c`` (M, n): the law's output there; ``chi`` (M, 2n): the chi used
+  there; ``event`` (M,) bool; ``xi``, ``psi_lo``, ``psi_hi`` (M, n).
+- ``params``: the fully resolved preset as JSON text (a 0-d string array).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["RunRecord", "load_npz"]
+
+SAMPLE_ARRAYS = ("t", "q", "dq", "q_ref", "dq_ref", "u")
+NOISE_ARRAYS = ("q_true", "dq_true")
+MONITOR_ARRAYS = ("mon_idx", "u_c", "chi", "event", "xi", "psi_lo", "psi_hi")
+
+
+@dataclass
+class RunRecord:
+    """Preallocated arrays of one run, filled by the loop in place.
+
+    Attributes:
+        arrays: Name -> array, as listed in the module docstring.
+        params: The fully resolved preset (JSON-serialisable dict).
+        n_samples: Samples filled so far (the loop's progress).
+        n_monitor: Monitoring instants filled so far.
+    """
+
+    arrays: dict[str, np.ndarray]
+    params: dict[str, Any]
+    n_samples: int = 0
+    n_monitor: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def allocate(cls, n_samples: int, n_monitor: int, n: int, *, noise: bool, params: dict[str, Any]) -> "RunRecord":
+        """Arrays for ``n_samples`` base samples and ``n_monitor`` monitoring instants of an n-joint arm."""
+        a: dict[str, np.ndarray] = {"t": np.zeros(n_samples)}
+        for k in SAMPLE_ARRAYS[1:] + (NOISE_ARRAYS if noise else ()):
+            a[k] = np.zeros((n_samples, n))
+        a["mon_idx"] = np.zeros(n_monitor, dtype=np.int64)
+        a["u_c"] = np.zeros((n_monitor, n))
+        a["chi"] = np.zeros((n_monitor, 2 * n))
+        a["event"] = np.zeros(n_monitor, dtype=np.bool_)
+        for k in ("xi", "psi_lo", "psi_hi"):
+            a[k] = np.zeros((n_monitor, n))
+        return cls(arrays=a, params=params)
+
+    def view(self) -> dict[str, np.ndarray]:
+        """The filled part of every array (no copy)."""
+        out = {}
+        for k, v in self.arrays.items():
+            out[k] = v[: self.n_monitor] if k in MONITOR_ARRAYS else v[: self.n_samples]
+        return out
+
+    def save_npz(self, path: str | Path) -> Path:
+        """Write the filled part and ``params`` (JSON, 0-d string array) to ``path``."""
+        path = Path(path)
+        if path.parent and not path.parent.exists():
+            path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(path, params=np.array(json.dumps(self.params)), **self.view())
+        return path
+
+
+def load_npz(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Read a record written by :meth:`RunRecord.save_npz`: (arrays, params)."""
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files if k != "params"}
+        params = json.loads(str(z["params"]))
+    return arrays, params

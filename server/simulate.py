@@ -1,0 +1,272 @@
+"""One closed-loop run: preset -> plant, reference, controller -> record and metrics.
+
+:class:`Simulation` owns a run: it builds the plant (``server.plant``), samples
+the reference at the base rate before the run (``server.references``), and
+advances the loop in segments with one of two engines that produce the same
+record:
+
+- ``"compiled"``: ``server._kernel.run_segment``, law + trigger + recording +
+  ``mj_step`` in one numba kernel (fast; the default when numba is present);
+- ``"python"``: the reference, ``controller.core.step`` at every monitoring
+  instant and ``MujocoPlant.step`` at every base sample.
+
+Parameters may be replaced between segments (at a monitoring instant), which
+is what the dashboard does when a slider moves.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import mujoco
+import numpy as np
+
+from controller import Observation, PetcParams, PetcState, initial_state, step
+from controller.metrics import summarize
+
+from . import _kernel
+from .plant import MujocoPlant, PlantConfig
+from .presets import Preset
+from .record import RunRecord
+from .references import sample_reference
+
+__all__ = ["SimulationError", "Simulation", "RunResult", "simulate", "ENGINES"]
+
+ENGINES = ("auto", "compiled", "python")
+
+
+class SimulationError(RuntimeError):
+    """The physics diverged or a run could not be set up."""
+
+
+@dataclass
+class RunResult:
+    """A finished run.
+
+    Attributes:
+        record: The run record (``record.view()`` for the arrays).
+        metrics: :func:`controller.metrics.summarize` plus ``actuator_clips``,
+            ``wall_s`` (wall time of the loop), ``sim_s`` (simulated time),
+            ``setup_s`` (plant and reference), ``engine``.
+        preset: The preset that was run.
+    """
+
+    record: RunRecord
+    metrics: dict[str, Any]
+    preset: Preset
+
+
+def plant_config(preset: Preset) -> PlantConfig:
+    """The plant a preset describes."""
+    p = preset.plant
+    return PlantConfig(
+        model=p.model,
+        dt=preset.simulation.dt,
+        damping=p.damping,
+        armature=p.armature,
+        payload_kg=p.payload_kg,
+        gravity_compensation=p.gravity_compensation,
+        integrator=p.integrator,
+        disturbance=list(preset.disturbance.d),
+    )
+
+
+class Simulation:
+    """A run being simulated; the loop is the only writer of its state.
+
+    Args:
+        preset: A validated preset.
+        duration: [s] Overrides ``simulation.duration``.
+        engine: One of :data:`ENGINES`.
+    """
+
+    def __init__(self, preset: Preset, *, duration: float | None = None, engine: str = "auto") -> None:
+        if engine not in ENGINES:
+            raise ValueError(f"engine = {engine!r} is not one of {', '.join(ENGINES)}")
+        if engine == "auto":
+            engine = "compiled" if _kernel.HAVE_NUMBA else "python"
+        if engine == "compiled" and not _kernel.HAVE_NUMBA:
+            raise SimulationError("engine 'compiled' needs numba, which is not installed; use engine 'python'")
+        t0 = time.perf_counter()
+        self.engine = engine
+        self.preset = preset
+        self.params: PetcParams = preset.to_params()
+        sim = preset.simulation
+        self.dt = sim.dt
+        self.duration = sim.duration if duration is None else float(duration)
+        self.n_samples = int(round(self.duration / self.dt))
+        if self.n_samples < 1:
+            raise SimulationError(f"duration = {self.duration:g} s is shorter than one base period dt = {self.dt:g} s")
+        self.plant = MujocoPlant(plant_config(preset))
+        n = self.plant.n
+        if n != self.params.n:
+            raise SimulationError(f"the preset has {self.params.n} joints but plant.model {preset.plant.model!r} has {n}")
+        self.n = n
+        self.t = np.arange(self.n_samples) * self.dt
+        self.q_ref, self.dq_ref = sample_reference(preset.reference.model_dump(), self.t, xml=self.plant.xml)
+        self.q_ref = np.ascontiguousarray(self.q_ref, dtype=float)
+        self.dq_ref = np.ascontiguousarray(self.dq_ref, dtype=float)
+        q0 = self.q_ref[0] + np.broadcast_to(np.asarray(preset.initial.offset, dtype=float), (n,))
+        dq0 = np.zeros(n) if preset.initial.dq is None else np.broadcast_to(np.asarray(preset.initial.dq, dtype=float), (n,)).copy()
+        self.plant.reset(q0, dq0)
+
+        noise = sim.noise
+        self.use_noise = noise.q_std > 0 or noise.dq_std > 0
+        rng = np.random.default_rng(sim.seed)
+        if self.use_noise:
+            self.noise_q = rng.normal(0.0, noise.q_std, (self.n_samples, n)) if noise.q_std > 0 else np.zeros((self.n_samples, n))
+            self.noise_dq = rng.normal(0.0, noise.dq_std, (self.n_samples, n)) if noise.dq_std > 0 else np.zeros((self.n_samples, n))
+        else:
+            self.noise_q = self.noise_dq = np.zeros((0, n))
+
+        # Monitoring instants: at most one per base sample (cetc); allocate for the
+        # smallest period a later retune could choose, trimmed by view().
+        self.record = RunRecord.allocate(
+            self.n_samples, self.n_samples, n, noise=self.use_noise, params=preset.resolved()
+        )
+        self.record.arrays["t"][:] = self.t
+        self.record.arrays["q_ref"][:] = self.q_ref
+        self.record.arrays["dq_ref"][:] = self.dq_ref
+        # Controller state, shared layout for both engines.
+        self._e0 = np.zeros(n)
+        self._de0 = np.zeros(n)
+        self._chi = np.zeros(2 * n)
+        self._xi = np.zeros(n)
+        self._u = np.zeros(n)
+        self._scal = np.zeros(1)
+        self._counters = np.zeros(2, dtype=np.int64)
+        self._state: PetcState | None = None
+        self.k = 0
+        self.setup_s = time.perf_counter() - t0
+        self.wall_s = 0.0
+
+    # -- the loop ---------------------------------------------------------
+
+    @property
+    def done(self) -> bool:
+        return self.k >= self.n_samples
+
+    def set_params(self, params: PetcParams) -> None:
+        """Use ``params`` from the next monitoring instant on (dt and n must not change)."""
+        if params.n != self.n or params.dt != self.dt:
+            raise ValueError("n and dt apply on reset only")
+        self.params = params
+
+    def advance(self, n_steps: int) -> None:
+        """Simulate up to ``n_steps`` base samples (stopping at the end of the run)."""
+        k0 = self.k
+        k1 = min(self.n_samples, k0 + int(n_steps))
+        if k1 <= k0:
+            return
+        t0 = time.perf_counter()
+        if self.engine == "compiled":
+            self._advance_compiled(k0, k1)
+        else:
+            self._advance_python(k0, k1)
+        self.wall_s += time.perf_counter() - t0
+        self.k = k1
+        self.record.n_samples = k1
+        self.record.n_monitor = int(self._counters[0])
+        self._check_physics()
+
+    def _advance_compiled(self, k0: int, k1: int) -> None:
+        p = self.params
+        lp, tp, lim = p.law, p.trigger, p.limits
+        m, d = self.plant.model, self.plant.data
+        a = self.record.arrays
+        _kernel.run_segment(
+            _kernel.mj_step_function(), m._address, d._address, d.qpos, d.qvel, d.ctrl, d.qfrc_gravcomp,
+            k0, k1, self.dt, p.steps_per_monitor, _kernel.MODE_CODES[tp.mode],
+            np.ascontiguousarray(lp.K), lp.rho, lp.omega, lp.gamma1, lp.gamma2, lp.T, tp.alpha, tp.beta0,
+            lim.q_lo, lim.q_hi, lim.dq_lo, lim.dq_hi, lim.u_lo, lim.u_hi, float(lim.eta),
+            self.plant.torque_lo, self.plant.torque_hi, bool(self.plant.gravity_compensation),
+            self.q_ref, self.dq_ref, self.noise_q, self.noise_dq, self.use_noise,
+            self._e0, self._de0, self._chi, self._xi, self._u, self._scal,
+            a["q"], a["dq"], a.get("q_true", self.noise_q), a.get("dq_true", self.noise_dq), a["u"],
+            a["mon_idx"], a["u_c"], a["chi"], a["event"], a["xi"], a["psi_lo"], a["psi_hi"],
+            self._counters,
+        )
+        self.plant.clips = int(self._counters[1])
+
+    def _advance_python(self, k0: int, k1: int) -> None:
+        p = self.params
+        spm = p.steps_per_monitor
+        a = self.record.arrays
+        plant = self.plant
+        for k in range(k0, k1):
+            q, dq = plant.q, plant.dq
+            if self.use_noise:
+                a["q_true"][k] = q
+                a["dq_true"][k] = dq
+                q = q + self.noise_q[k]
+                dq = dq + self.noise_dq[k]
+            a["q"][k] = q
+            a["dq"][k] = dq
+            if k % spm == 0:
+                obs = Observation(k * self.dt, q, dq, self.q_ref[k], self.dq_ref[k])
+                if k == 0:
+                    self._state = initial_state(p, obs)
+                self._state, out = step(p, self._state, obs)
+                row = int(self._counters[0])
+                a["mon_idx"][row] = k
+                a["u_c"][row] = out.u_c
+                a["chi"][row] = out.chi
+                a["event"][row] = out.event
+                a["xi"][row] = out.xi
+                a["psi_lo"][row] = out.psi_lo
+                a["psi_hi"][row] = out.psi_hi
+                self._counters[0] = row + 1
+                self._u[:] = out.u
+            a["u"][k] = self._u
+            plant.step(self._u)
+        self._counters[1] = plant.clips
+
+    def _check_physics(self) -> None:
+        d = self.plant.data
+        bad = int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+        if bad or not np.all(np.isfinite(d.qpos)):
+            raise SimulationError(
+                f"the physics diverged at t = {d.time:.4f} s (MuJoCo reset the state {bad} times); "
+                "try a smaller simulation.dt, or gains that keep the loop stable"
+            )
+
+    def run(self, *, progress: Callable[[float], None] | None = None, chunk_s: float = 0.25) -> "RunResult":
+        """Simulate to the end; ``progress(fraction)`` is called after each chunk."""
+        chunk = max(1, int(round(chunk_s / self.dt)))
+        while not self.done:
+            self.advance(chunk)
+            if progress is not None:
+                progress(self.k / self.n_samples)
+        return self.result()
+
+    def metrics(self) -> dict[str, Any]:
+        """Metrics of what has been simulated so far."""
+        m = summarize(self.record.view(), self.params)
+        m["actuator_clips"] = int(self.plant.clips)
+        m["wall_s"] = self.wall_s
+        m["sim_s"] = self.k * self.dt
+        m["setup_s"] = self.setup_s
+        m["engine"] = self.engine
+        m["mujoco_warnings"] = {
+            w.name: int(self.plant.data.warning[w].number)
+            for w in mujoco.mjtWarning
+            if w.name != "mjNWARNING" and int(w) < len(self.plant.data.warning) and self.plant.data.warning[w].number
+        }
+        return m
+
+    def result(self) -> RunResult:
+        return RunResult(record=self.record, metrics=self.metrics(), preset=self.preset)
+
+
+def simulate(
+    preset: Preset,
+    *,
+    duration: float | None = None,
+    engine: str = "auto",
+    progress: Callable[[float], None] | None = None,
+) -> RunResult:
+    """Run ``preset`` to the end; see :class:`Simulation`."""
+    return Simulation(preset, duration=duration, engine=engine).run(progress=progress)
+
