@@ -1,0 +1,71 @@
+# SPEC 6B: the paper's Franka Research 3 experiment, here in simulation
+# (Results, Experimental Studies; Tables tab:petc_monitoring_period and
+# tab:petc_trackingError, row h = 1 ms, 1 kg payload).
+# Controller, trigger, limits, the 1 kHz loop and the initial state are the
+# paper's, exactly. Values marked "not in the paper: our choice" are ours.
+name: fr3_paper_h1_payload
+description: "Paper case B: FR3, minimum-jerk reference, PETC h = 1 ms, 1 kg payload"
+
+plant:
+  model: fr3
+  damping: null                # the model's own joint damping
+  armature: null               # the model's own rotor inertia
+  payload_kg: 1.0              # [kg] at the flange, unknown to the controller
+  gravity_compensation: true   # the real FR3 adds G(q) of the arm (without payload) to the command
+  integrator: implicitfast
+
+controller:
+  K: [340, 324, 128, 224, 196, 64, 64]   # [1/s]
+  rho: 4.5         # [N m]
+  omega: 5.0       # [rad/s]
+  gamma1: 1.0      # [1/s]
+  gamma2: 0.4
+  T: 4.0           # [s]
+
+trigger:
+  mode: petc
+  h: 0.001         # [s]
+  alpha: 0.03
+  beta0: 0.0241    # [N m/s]
+
+limits:
+  q_lo: [-2.094, -1.5708, -2.094, -2.86, -2.094, 0.5236, -2.094]   # [rad]
+  q_hi: [2.094, 1.5708, 2.094, 0.0, 2.094, 3.14, 2.094]            # [rad]
+  dq_lo: [-0.6, -0.6, -0.6, -0.6, -0.6, -0.6, -0.6]                # [rad/s]
+  dq_hi: [0.6, 0.6, 0.6, 0.6, 0.6, 0.6, 0.6]                       # [rad/s]
+  u_lo: [-6, -6, -6, -6, -6, -6, -6]                               # [N m] on top of the gravity compensation
+  u_hi: [6, 6, 6, 6, 6, 6, 6]
+  eta: null        # not in the paper: 1.1 x its lower bound max_i (dq_hi-dq_lo)/(q_hi-q_lo)
+
+disturbance:
+  d: [0, 0, 0, 0, 0, 0, 0]   # the experiment has none beyond the real robot's own
+
+reference:
+  # A minimum-jerk joint trajectory (the paper's); its waypoints and
+  # durations are not in the paper: our choice.
+  # TODO(reference): placeholders, to be checked against the limits with margin.
+  kind: minjerk
+  waypoints:
+    - [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8]
+    - [0.4, 0.0, -0.3, -1.7, 0.3, 2.1, 0.4]
+    - [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8]
+  durations: [6.0, 6.0]      # [s]
+
+initial:
+  offset: 0.5235987755982988   # [rad] 30 deg on every joint, the paper's
+  dq: null                     # q'(0) = 0, the paper's
+
+simulation:
+  dt: 0.001        # [s] the robot's 1 kHz loop
+  duration: 12.0   # [s] not in the paper: our choice
+  seed: 0
+  noise: {q_std: 0.0, dq_std: 0.0}   # the real robot's sensor noise is not modelled here
+
+paper:
+  source: "Tables tab:petc_monitoring_period and tab:petc_trackingError (h = 1 ms, 1 kg payload)"
+  transmission_pct: 75.88
+  iet_mean_s: 0.0013
+  iet_min_s: 0.001
+  iet_max_s: 0.064
+  rmse_q_deg: [0.088, 0.114, 0.106, 0.112, 0.130, 0.087, 0.099]
+  rmse_dq_deg_s: [4.468, 2.220, 2.546, 3.129, 4.052, 1.661, 1.269]

@@ -1,0 +1,71 @@
+# SPEC 6A: the paper's KUKA LBR iiwa 14 R820 simulation (Results, Tables
+# tab:petc_iiwa14_comparison_steady_State_metrics and Tab:petc_comparison_petc_metrics).
+# Controller, trigger, limits, disturbance and the 0.1 ms step are the paper's,
+# exactly. Values marked "not in the paper: our choice" are ours.
+name: iiwa14_paper
+description: "Paper case A: iiwa 14 (authors' inertial set) tracking a tricuspid, PETC h = 0.2 ms"
+
+plant:
+  model: iiwa14_authors        # the authors' inertial set (robot_facts.yaml `iiwa14_authors`)
+  damping: null                # the model's own joint damping
+  armature: null               # the model's own rotor inertia
+  payload_kg: 0.0
+  gravity_compensation: null   # null = false for the iiwa: the law sees full gravity
+  integrator: implicitfast
+
+controller:
+  K: [1600, 8000, 2200, 4000, 800, 1200, 128]   # [1/s]
+  rho: 12.5        # [N m]
+  omega: 25.0      # [rad/s]
+  gamma1: 1.0      # [1/s]
+  gamma2: 0.4
+  T: 4.0           # [s]
+
+trigger:
+  mode: petc
+  h: 0.0002        # [s] = 2 dt
+  alpha: 0.0029
+  beta0: 0.0241    # [N m/s]
+
+limits:
+  # q in +-2 pi/3 rad, q' in +-pi/3 rad/s, u in +-100 N m on every joint
+  q_lo: [-2.0943951023931953, -2.0943951023931953, -2.0943951023931953, -2.0943951023931953, -2.0943951023931953, -2.0943951023931953, -2.0943951023931953]
+  q_hi: [2.0943951023931953, 2.0943951023931953, 2.0943951023931953, 2.0943951023931953, 2.0943951023931953, 2.0943951023931953, 2.0943951023931953]
+  dq_lo: [-1.0471975511965976, -1.0471975511965976, -1.0471975511965976, -1.0471975511965976, -1.0471975511965976, -1.0471975511965976, -1.0471975511965976]
+  dq_hi: [1.0471975511965976, 1.0471975511965976, 1.0471975511965976, 1.0471975511965976, 1.0471975511965976, 1.0471975511965976, 1.0471975511965976]
+  u_lo: [-100, -100, -100, -100, -100, -100, -100]
+  u_hi: [100, 100, 100, 100, 100, 100, 100]
+  eta: null        # not in the paper: 1.1 x its lower bound max_i (dq_hi-dq_lo)/(q_hi-q_lo)
+
+disturbance:
+  d: [0.02, 0.1, 0.1, 0.1, 0.02, 0.02, 0.002]   # [N m] constant
+
+reference:
+  # The paper gives no size, centre, period or plane of the tricuspid.
+  # TODO(reference): placeholders, to be tuned after checking the IK keeps
+  # q_r and q_r' well inside the limits.
+  kind: tricuspid
+  center: [0.55, 0.0, 0.6]     # [m] not in the paper: our choice
+  radius: 0.05                 # [m] not in the paper: our choice (cusps at 0.15 m)
+  period: 10.0                 # [s] not in the paper: our choice
+  plane: yz                    # not in the paper: our choice
+  posture: [0.0, 0.6, 0.0, -1.3, 0.0, 0.9, 0.0]   # [rad] not in the paper: our choice
+
+initial:
+  offset: 0.05     # [rad] on every joint; not in the paper: our choice
+  dq: null         # zeros
+
+simulation:
+  dt: 0.0001       # [s] the paper's simulation step
+  duration: 10.0   # [s] not in the paper: our choice
+  seed: 0
+  noise: {q_std: 0.0, dq_std: 0.0}
+
+paper:
+  source: "Tables tab:petc_iiwa14_comparison_steady_State_metrics and Tab:petc_comparison_petc_metrics (Proposed)"
+  transmission_pct: 6.20
+  iet_mean_s: 0.0016
+  iet_min_s: 0.0002
+  iet_max_s: 0.0098
+  rmse_q_deg: [0.004, 0.026, 0.007, 0.029, 0.002, 0.002, 0.000]
+  rmse_dq_deg_s: [0.4, 0.4, 0.2, 0.4, 0.1, 0.8, 0.1]
