@@ -42,13 +42,14 @@ disturbance:
 
 reference:
   # A minimum-jerk joint trajectory (the paper's); its waypoints and
-  # durations are not in the paper: our choice.
-  # TODO(reference): placeholders, to be checked against the limits with margin.
+  # durations are not in the paper: our choice. Out from Franka's "ready"
+  # pose and back; q_r keeps >= 0.50 rad from the limits, |dq_r| <= 0.22
+  # rad/s, and q(0) = q_r(0) + 30 deg keeps >= 0.78 rad (tests/test_reference.py).
   kind: minjerk
   waypoints:
-    - [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8]
-    - [0.4, 0.0, -0.3, -1.7, 0.3, 2.1, 0.4]
-    - [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8]
+    - [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]
+    - [0.6, -0.385, -0.4, -1.756, 0.5, 1.171, 1.385]
+    - [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]
   durations: [6.0, 6.0]      # [s]
 
 initial:

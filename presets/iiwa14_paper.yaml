@@ -41,15 +41,17 @@ disturbance:
   d: [0.02, 0.1, 0.1, 0.1, 0.02, 0.02, 0.002]   # [N m] constant
 
 reference:
-  # The paper gives no size, centre, period or plane of the tricuspid.
-  # TODO(reference): placeholders, to be tuned after checking the IK keeps
-  # q_r and q_r' well inside the limits.
+  # The paper gives no size, centre, period or plane of the tricuspid. Ours
+  # (checked by tests/test_reference.py): a vertical plane in front of the
+  # arm, one lap in the 10 s run; q_r keeps >= 0.61 rad from +-2pi/3 (joint 4)
+  # and |dq_r| <= 0.17 rad/s (16 % of pi/3); joint 7 stays at 0 (the flange
+  # lies on its axis).
   kind: tricuspid
-  center: [0.55, 0.0, 0.6]     # [m] not in the paper: our choice
+  center: [0.55, 0.0, 0.5]     # [m] not in the paper: our choice
   radius: 0.05                 # [m] not in the paper: our choice (cusps at 0.15 m)
   period: 10.0                 # [s] not in the paper: our choice
   plane: yz                    # not in the paper: our choice
-  posture: [0.0, 0.6, 0.0, -1.3, 0.0, 0.9, 0.0]   # [rad] not in the paper: our choice
+  posture: [0.0, 0.7, 0.0, -1.2, 0.0, 1.2, 0.0]   # [rad] not in the paper: our choice
 
 initial:
   offset: 0.05     # [rad] on every joint; not in the paper: our choice
