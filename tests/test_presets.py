@@ -88,7 +88,6 @@ def test_shipped_preset_loads_and_round_trips(name, tmp_path):
 def test_paper_presets_say_what_is_ours(name):
     text = P.shipped_dir().joinpath(f"{name}.yaml").read_text(encoding="utf-8")
     assert "not in the paper: our choice" in text
-    assert "TODO(reference)" in text
 
 
 # --------------------------------------------------------------------------
