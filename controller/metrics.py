@@ -21,19 +21,9 @@ import numpy as np
 
 from .params import PetcParams
 
-__all__ = ["summarize", "event_times", "inter_event_times", "rmse_deg"]
+__all__ = ["summarize", "rmse_deg"]
 
 _DEG = 180.0 / math.pi
-
-
-def event_times(t: np.ndarray, mon_idx: np.ndarray, event: np.ndarray) -> np.ndarray:
-    """[s] Times t_k of the events."""
-    return t[mon_idx[event.astype(bool)]]
-
-
-def inter_event_times(t_events: np.ndarray) -> np.ndarray:
-    """[s] t_{k+1} - t_k."""
-    return np.diff(t_events)
 
 
 def rmse_deg(x: np.ndarray, mask: np.ndarray) -> list[float]:
@@ -89,7 +79,7 @@ def summarize(rec: Mapping[str, np.ndarray], params: PetcParams, *, settle_bound
     n_mon = int(mon_idx.size)
     t_ev = t_mon[event]
     n_ev = int(t_ev.size)
-    iet = np.diff(t_ev)
+    iet = np.diff(mon_idx[event]) * dt  # from sample indices: no round-off of t
     steady = t >= T - 0.5 * dt
 
     q_bad = np.any((q_true < lim.q_lo) | (q_true > lim.q_hi), axis=1)

@@ -249,10 +249,11 @@ class Simulation:
         m["sim_s"] = self.k * self.dt
         m["setup_s"] = self.setup_s
         m["engine"] = self.engine
+        warn = self.plant.data.warning
         m["mujoco_warnings"] = {
-            w.name: int(self.plant.data.warning[w].number)
-            for w in mujoco.mjtWarning
-            if w.name != "mjNWARNING" and int(w) < len(self.plant.data.warning) and self.plant.data.warning[w].number
+            name: int(warn[int(w)].number)
+            for name, w in mujoco.mjtWarning.__members__.items()
+            if int(w) < len(warn) and warn[int(w)].number
         }
         return m
 

@@ -1,0 +1,83 @@
+"""The ``petc`` command line: listing, simulating, and bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from server.cli import main
+from server.presets import list_presets
+
+
+def run_cli(*args):
+    """Run the CLI in a subprocess, as a user would (so a traceback would show)."""
+    return subprocess.run([sys.executable, "-m", "server.cli", *args], capture_output=True, text=True, timeout=300)
+
+
+def test_presets_lists_one_line_each(capsys):
+    assert main(["presets"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    names = [n for n, _ in list_presets()]
+    assert len(lines) == len(names)
+    for line, name in zip(lines, names):
+        assert line.startswith(name)
+    assert {"iiwa14_paper", "fr3_paper_h1", "fr3_paper_h2", "fr3_paper_h1_payload", "fr3_paper_h2_payload"} <= set(names)
+
+
+def test_simulate_json_has_the_documented_keys(capsys, tmp_path):
+    out = tmp_path / "run.npz"
+    assert main(["simulate", "--preset", "fr3_paper_h2", "--duration", "0.3", "--json", "--out", str(out),
+                 "--set", "trigger.alpha=0.05"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    for k in ("transmission_pct", "events", "samples", "monitoring_instants", "iet_min_s", "iet_mean_s", "iet_max_s",
+              "rmse_q_deg", "rmse_dq_deg_s", "violations", "barrier_breaches", "actuator_clips", "wall_s", "sim_s"):
+        assert k in d, k
+    assert set(d["violations"]) >= {"q", "dq", "u"}
+    assert len(d["rmse_q_deg"]) == len(d["rmse_dq_deg_s"]) == 7
+    assert d["samples"] == 300 and d["monitoring_instants"] == 150
+    assert d["transmission_pct"] == pytest.approx(100 * d["events"] / 300)
+    with np.load(out) as z:
+        assert json.loads(str(z["params"]))["trigger"]["alpha"] == 0.05
+        assert z["u"].shape == (300, 7)
+
+
+def test_simulate_table_shows_the_papers_figures(capsys):
+    assert main(["simulate", "--preset", "fr3_paper_h1", "--duration", "0.2"]) == 0
+    text = capsys.readouterr().out
+    assert "paper" in text and "80.83" in text and "transmission" in text
+
+
+@pytest.mark.parametrize("args, needles", [
+    (["--preset", "no_such_preset"], ["no_such_preset", "iiwa14_paper", "fr3_paper_h1"]),
+    (["--preset", "iiwa14_paper", "--set", "trigger.alpha=1.5"], ["trigger.alpha", "1.5", "(0, 1)"]),
+    (["--preset", "iiwa14_paper", "--set", "trigger.beta0=0"], ["trigger.beta0", "(0, 1)"]),
+    (["--preset", "iiwa14_paper", "--set", "trigger.h=0.00015"], ["trigger.h", "multiple", "0.0001"]),
+    (["--preset", "iiwa14_paper", "--set", "controller.rho=-3"], ["controller.rho", "-3"]),
+    (["--preset", "iiwa14_paper", "--set", "controller.rhoo=3"], ["controller.rhoo", "rho"]),
+    (["--preset", "iiwa14_paper", "--set", "nonsense"], ["nonsense"]),
+    (["--preset", "iiwa14_paper", "--duration", "-1"], ["--duration", "(0, 3600]"]),
+])
+def test_bad_input_gets_a_message_and_exit_2(args, needles):
+    r = run_cli("simulate", *args)
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr
+    for s in needles:
+        assert s in r.stderr, (s, r.stderr)
+
+
+def test_malformed_and_unknown_key_files(tmp_path):
+    bad = tmp_path / "broken.yaml"
+    bad.write_text("name: broken\ncontroller: {K: [1, 2\n")
+    r = run_cli("simulate", "--preset", str(bad))
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "broken.yaml" in r.stderr and "line" in r.stderr
+    from server.presets import load_preset
+
+    text = load_preset("iiwa14_hold").to_yaml().replace("trigger:\n", "trigger:\n  gain: 3\n", 1)
+    extra = tmp_path / "extra.yaml"
+    extra.write_text(text)
+    r = run_cli("simulate", "--preset", str(extra))
+    assert r.returncode == 2 and "trigger.gain" in r.stderr and "Traceback" not in r.stderr

@@ -1,0 +1,141 @@
+"""Closed-loop runs: the compiled loop against the reference, the record against the paper's law."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+import controller as c
+from controller import law, trigger
+from server.presets import list_presets, load_preset
+from server.record import MONITOR_ARRAYS, SAMPLE_ARRAYS, load_npz
+from server.simulate import Simulation, simulate
+
+
+def _run(name, duration, engine="compiled", overrides=()):
+    return simulate(load_preset(name, overrides), duration=duration, engine=engine)
+
+
+@pytest.mark.parametrize("name, duration, overrides", [
+    ("iiwa14_paper", 0.05, ()),
+    ("fr3_paper_h2_payload", 0.4, ("simulation.noise.dq_std=0.02", "simulation.noise.q_std=0.001")),
+    ("iiwa14_hold", 0.05, ("trigger.mode=cetc",)),
+    ("iiwa14_sine", 0.05, ("trigger.mode=time",)),
+])
+def test_compiled_loop_matches_the_reference_loop(name, duration, overrides):
+    fast = _run(name, duration, "compiled", overrides)
+    ref = _run(name, duration, "python", overrides)
+    a, b = fast.record.view(), ref.record.view()
+    assert a.keys() == b.keys()
+    np.testing.assert_array_equal(a["mon_idx"], b["mon_idx"])
+    np.testing.assert_array_equal(a["event"], b["event"])
+    for k in a:
+        np.testing.assert_allclose(a[k], b[k], rtol=1e-9, atol=1e-9, err_msg=k)
+    assert fast.metrics["actuator_clips"] == ref.metrics["actuator_clips"]
+
+
+def replay_check(rec: dict, params: c.PetcParams) -> int:
+    """Check every monitoring instant of a record against eq:petc_control_policy and
+    eq:petc_mechanism, recomputed from the recorded measurements; returns the event count."""
+    t, q, dq, qr, dqr, u = (rec[k] for k in ("t", "q", "dq", "q_ref", "dq_ref", "u"))
+    mon, u_c, chi, ev, xi = (rec[k] for k in ("mon_idx", "u_c", "chi", "event", "xi"))
+    lp, tp, lim = params.law, params.trigger, params.limits
+    e0, de0 = q[0] - qr[0], dq[0] - dqr[0]
+    held = None
+    for l, k in enumerate(mon):
+        tk = t[k]
+        if l == 0:
+            np.testing.assert_array_equal(chi[0], 0.0)
+        else:
+            np.testing.assert_allclose(chi[l], law.chi_update(chi[l - 1], xi[l - 1], tk - t[mon[l - 1]], lp), rtol=1e-10, atol=1e-12)
+        err = law.filtered_error(lp, tk, q[k], dq[k], qr[k], dqr[k], e0, de0)
+        np.testing.assert_allclose(xi[l], err.xi, rtol=1e-10, atol=1e-10)
+        tau, _ = law.barrier_torque(lp, err, chi[l])
+        np.testing.assert_allclose(u_c[l], law.saturate(tau, lim), rtol=1e-9, atol=1e-9)
+        if l == 0 or tp.mode == "time":
+            assert ev[l]
+        else:
+            gap = np.linalg.norm(u_c[l] - held)
+            thr = tp.alpha * np.linalg.norm(held) + trigger.beta(tk, tp.beta0, lp.T)
+            if abs(gap - thr) > 1e-9 * max(1.0, thr):  # not a numerical tie
+                assert ev[l] == (gap >= thr), (l, gap, thr)
+        if ev[l]:
+            held = u_c[l].copy()
+        k_next = mon[l + 1] if l + 1 < mon.size else t.size
+        # zero-order hold: the applied input is the last transmitted u_c until the next instant
+        np.testing.assert_array_equal(u[k:k_next], np.broadcast_to(held, (k_next - k, held.size)))
+    return int(ev.sum())
+
+
+@pytest.mark.parametrize("name, duration", [("iiwa14_paper", 0.6), ("fr3_paper_h2", 1.0), ("fr3_paper_h1_payload", 0.5)])
+def test_record_satisfies_the_law_and_the_trigger_at_every_instant(name, duration):
+    res = _run(name, duration)
+    rec = res.record.view()
+    params = res.preset.to_params()
+    events = replay_check(rec, params)
+    assert events == res.metrics["events"] > 1
+    h = params.h_eff
+    assert np.all(np.diff(rec["mon_idx"]) == params.steps_per_monitor)
+    t_ev = rec["t"][rec["mon_idx"][rec["event"]]]
+    assert np.min(np.diff(t_ev)) >= h - 1e-12  # MIET >= h by construction
+    assert res.metrics["iet_min_s"] >= h - 1e-12
+
+
+@pytest.mark.parametrize("name", [n for n, _ in list_presets()])
+def test_every_preset_runs_a_short_simulation_without_nan(name):
+    res = _run(name, 0.1)
+    for k, v in res.record.view().items():
+        assert np.all(np.isfinite(v)), k
+    m = res.metrics
+    assert m["samples"] == round(0.1 / res.preset.simulation.dt)
+    assert m["events"] >= 1 and 0 < m["transmission_pct"] <= 100
+
+
+def test_measurement_noise_is_seeded_and_recorded():
+    ov = ("simulation.noise.dq_std=0.02", "simulation.noise.q_std=0.0005", "simulation.seed=7")
+    a = _run("fr3_paper_h1", 0.3, overrides=ov).record.view()
+    b = _run("fr3_paper_h1", 0.3, overrides=ov).record.view()
+    np.testing.assert_array_equal(a["dq"], b["dq"])
+    noise = a["dq"] - a["dq_true"]
+    assert abs(noise.std() - 0.02) < 0.002
+    assert abs((a["q"] - a["q_true"]).std() - 0.0005) < 0.0001
+    other = _run("fr3_paper_h1", 0.3, overrides=ov[:2] + ("simulation.seed=8",)).record.view()
+    assert not np.array_equal(a["dq"], other["dq"])
+    clean = _run("fr3_paper_h1", 0.3).record.view()
+    assert "q_true" not in clean
+
+
+def test_run_record_npz_round_trip(tmp_path):
+    res = _run("fr3_paper_h2", 0.2)
+    path = res.record.save_npz(tmp_path / "run.npz")
+    arrays, params = load_npz(path)
+    n, N = 7, 200
+    for k in SAMPLE_ARRAYS:
+        assert arrays[k].shape == ((N,) if k == "t" else (N, n)), k
+    M = arrays["mon_idx"].shape[0]
+    assert M == 100 and arrays["mon_idx"].dtype.kind == "i" and arrays["event"].dtype == bool
+    assert arrays["chi"].shape == (M, 2 * n)
+    for k in set(MONITOR_ARRAYS) - {"mon_idx", "event", "chi"}:
+        assert arrays[k].shape == (M, n), k
+    assert params["controller"]["K"] == [340, 324, 128, 224, 196, 64, 64]
+    assert params["trigger"]["h"] == 0.002
+    with np.load(path) as z:
+        assert z["params"].shape == () and json.loads(str(z["params"]))["name"] == "fr3_paper_h2"
+
+
+def test_retuning_between_segments_applies_at_the_next_instant():
+    preset = load_preset("iiwa14_hold")
+    sim = Simulation(preset, duration=0.02)
+    sim.advance(100)
+    p = sim.params
+    new = c.PetcParams(law=p.law, trigger=c.TriggerParams(mode="time", h=p.trigger.h, alpha=p.trigger.alpha, beta0=p.trigger.beta0),
+                       limits=p.limits, dt=p.dt)
+    sim.set_params(new)
+    sim.advance(100)
+    rec = sim.record.view()
+    after = rec["mon_idx"] >= 100
+    assert np.all(rec["event"][after])
+    assert not np.all(rec["event"][~after])
