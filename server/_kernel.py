@@ -34,7 +34,7 @@ except ImportError:  # pragma: no cover - exercised only without numba
     numba = None
     HAVE_NUMBA = False
 
-__all__ = ["HAVE_NUMBA", "MODE_CODES", "mj_step_function", "run_segment"]
+__all__ = ["HAVE_NUMBA", "MODE_CODES", "mj_step_function", "run_segment", "replay"]
 
 MODE_CODES = {"petc": 0, "cetc": 1, "time": 2}
 
@@ -226,4 +226,21 @@ def _run_segment_py(
             counters[1] += 1
 
 
-run_segment = numba.njit(nogil=True, cache=True)(_run_segment_py) if HAVE_NUMBA else None
+def _replay_py(mj_step, m_ptr, d_ptr, ctrl, u):  # pragma: no cover - compiled
+    """Open-loop replay: ``ctrl = u[k]``, ``mj_step``, for every row of u.
+
+    The physics of a recorded run and nothing else; ``benchmarks/bench_sim.py``
+    times it as the bare-stepping baseline of the closed loop.
+    """
+    n = u.shape[1]
+    for k in range(u.shape[0]):
+        for i in range(n):
+            ctrl[i] = u[k, i]
+        mj_step(m_ptr, d_ptr)
+
+
+if HAVE_NUMBA:
+    run_segment = numba.njit(nogil=True, cache=True)(_run_segment_py)
+    replay = numba.njit(nogil=True, cache=True)(_replay_py)
+else:  # pragma: no cover
+    run_segment = replay = None
