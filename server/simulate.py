@@ -139,6 +139,8 @@ class Simulation:
         self._counters = np.zeros(2, dtype=np.int64)
         self._state: PetcState | None = None
         self.k = 0
+        if engine == "compiled":
+            self._advance_compiled(0, 0)  # compile or load the cached kernel now, not in the timed loop
         self.setup_s = time.perf_counter() - t0
         self.wall_s = 0.0
 
