@@ -81,3 +81,39 @@ def test_malformed_and_unknown_key_files(tmp_path):
     extra.write_text(text)
     r = run_cli("simulate", "--preset", str(extra))
     assert r.returncode == 2 and "trigger.gain" in r.stderr and "Traceback" not in r.stderr
+
+
+class _FakeTTY:
+    def __init__(self):
+        self.text = ""
+
+    def isatty(self):
+        return True
+
+    def write(self, s):
+        self.text += s
+
+    def flush(self):
+        pass
+
+
+def test_progress_bar_only_on_a_terminal_and_only_for_long_runs():
+    from server.cli import _Progress
+
+    tty = _FakeTTY()
+    bar = _Progress("run", after_s=0.0, stream=tty)
+    bar(0.5)
+    bar(1.0)
+    bar.close()
+    assert "50.0%" in tty.text and "100.0%" in tty.text and tty.text.endswith("\n")
+    quick = _FakeTTY()
+    bar = _Progress("run", after_s=60.0, stream=quick)
+    bar(1.0)
+    bar.close()
+    assert quick.text == ""
+    import io
+
+    pipe = io.StringIO()
+    bar = _Progress("run", after_s=0.0, stream=pipe)
+    bar(1.0)
+    assert pipe.getvalue() == ""
