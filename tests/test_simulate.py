@@ -24,11 +24,6 @@ def _run(name, duration, engine="compiled", overrides=()):
     ("fr3_paper_h2_payload", 0.4, ("simulation.noise.dq_std=0.02", "simulation.noise.q_std=0.001")),
     ("iiwa14_hold", 0.05, ("trigger.mode=cetc",)),
     ("iiwa14_sine", 0.05, ("trigger.mode=time",)),
-    # a disturbance beyond joint 6's (iiwa: 40 N m) or joint 5's (FR3: 12 N m) real torque
-    # limit, with a saturation above it, so that the plant clips
-    ("iiwa14_hold", 0.1, ("disturbance.d=[0, 0, 0, 0, 0, 60, 0]",)),
-    ("fr3_paper_h1_payload", 0.1, ("limits.u_lo=[-30, -30, -30, -30, -30, -30, -30]",
-                                   "limits.u_hi=[30, 30, 30, 30, 30, 30, 30]", "disturbance.d=[0, 0, 0, 0, 20, 0, 0]")),
 ])
 def test_compiled_loop_matches_the_reference_loop(name, duration, overrides):
     fast = _run(name, duration, "compiled", overrides)
@@ -40,8 +35,29 @@ def test_compiled_loop_matches_the_reference_loop(name, duration, overrides):
     for k in a:
         np.testing.assert_allclose(a[k], b[k], rtol=1e-9, atol=1e-9, err_msg=k)
     assert fast.metrics["actuator_clips"] == ref.metrics["actuator_clips"]
-    if any("disturbance" in o for o in overrides):
-        assert fast.metrics["actuator_clips"] > 0
+
+
+@pytest.mark.parametrize("engine", ["compiled", "python"])
+@pytest.mark.parametrize("name, overrides", [
+    # a disturbance beyond joint 6's (iiwa: 40 N m) or joint 5's (FR3: 12 N m) real torque
+    # limit, with a saturation above it, so that the plant must clip
+    ("iiwa14_hold", ("disturbance.d=[0, 0, 0, 0, 0, 60, 0]",)),
+    ("fr3_paper_h1_payload", ("limits.u_lo=[-30, -30, -30, -30, -30, -30, -30]",
+                              "limits.u_hi=[30, 30, 30, 30, 30, 30, 30]", "disturbance.d=[0, 0, 0, 0, 20, 0, 0]")),
+])
+def test_actuator_clips_follow_the_documented_rule(name, overrides, engine):
+    """A step is clipped iff some u_i + g_i leaves the real torque range, g = G(q) of the
+    bare arm when the plant compensates gravity (server.plant), else 0."""
+    sim = Simulation(load_preset(name, overrides), duration=0.1, engine=engine)
+    res = sim.run()
+    rec = res.record.view()
+    plant = sim.plant
+    tot = rec["u"].copy()
+    if plant.gravity_compensation:
+        tot += np.array([plant.gravity(q) for q in rec["q"]])
+    expected = int(np.count_nonzero(np.any((tot < plant.torque_lo - 1e-9) | (tot > plant.torque_hi + 1e-9), axis=1)))
+    assert expected > 0
+    assert res.metrics["actuator_clips"] == expected
 
 
 def replay_check(rec: dict, params: c.PetcParams) -> int:
