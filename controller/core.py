@@ -46,7 +46,6 @@ class PetcState:
         xi_prev: [rad/s] xi at ``t_prev`` (held for the exact chi update).
         u: [N m] Input applied now: the last transmitted u_c.
         t_prev: [s] Last monitoring instant, or None before the first.
-        t_event: [s] Last event time, or None.
     """
 
     e0: np.ndarray
@@ -55,7 +54,6 @@ class PetcState:
     xi_prev: np.ndarray
     u: np.ndarray
     t_prev: float | None = None
-    t_event: float | None = None
 
 
 class Output(NamedTuple):
@@ -119,7 +117,6 @@ def step(params: PetcParams, state: PetcState, obs: Observation) -> tuple[PetcSt
         xi_prev=err.xi,
         u=u,
         t_prev=obs.t,
-        t_event=obs.t if event else state.t_event,
     )
     out = Output(
         u=u,

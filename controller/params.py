@@ -33,6 +33,7 @@ __all__ = [
     "TRIGGER_MODES",
     "ParamError",
     "field_range",
+    "format_number",
 ]
 
 TRIGGER_MODES = ("petc", "cetc", "time")
@@ -65,16 +66,26 @@ class Range:
     unit: str = ""
     doc: str = ""
 
-    def contains(self, x: float) -> bool:
+    def violation(self, x: float) -> str | None:
+        """What is wrong with ``x`` (e.g. ``"must be < 1"``), or None if it is in range."""
         if not math.isfinite(x):
-            return False
-        lo_ok = x > self.lo if self.lo_open else x >= self.lo
-        hi_ok = x < self.hi if self.hi_open else x <= self.hi
-        return lo_ok and hi_ok
+            return "must be finite"
+        if self.lo_open and not x > self.lo:
+            return f"must be > {format_number(self.lo)}"
+        if not self.lo_open and not x >= self.lo:
+            return f"must be >= {format_number(self.lo)}"
+        if self.hi_open and not x < self.hi:
+            return f"must be < {format_number(self.hi)}"
+        if not self.hi_open and not x <= self.hi:
+            return f"must be <= {format_number(self.hi)}"
+        return None
+
+    def contains(self, x: float) -> bool:
+        return self.violation(x) is None
 
     def describe(self) -> str:
         """E.g. ``(0, 1)`` or ``(0, 1000] 1/s``."""
-        s = f"{'(' if self.lo_open else '['}{_fmt(self.lo)}, {_fmt(self.hi)}{')' if self.hi_open else ']'}"
+        s = f"{'(' if self.lo_open else '['}{format_number(self.lo)}, {format_number(self.hi)}{')' if self.hi_open else ']'}"
         return f"{s} {self.unit}".strip()
 
     def check(self, name: str, value: Any) -> None:
@@ -83,11 +94,12 @@ class Range:
         for i, x in enumerate(arr):
             if not self.contains(float(x)):
                 where = f"{name}[{i}]" if arr.size > 1 else name
-                raise ParamError(f"{where} = {_fmt(float(x))} is outside the allowed range {self.describe()}")
+                raise ParamError(f"{where} = {format_number(float(x))} is outside the allowed range {self.describe()}")
 
 
-def _fmt(x: float) -> str:
-    if math.isinf(x):
+def format_number(x: float) -> str:
+    """A number as messages print it: ``%g``, and ``inf``/``-inf``."""
+    if isinstance(x, float) and math.isinf(x):
         return "inf" if x > 0 else "-inf"
     return f"{x:g}"
 

@@ -67,6 +67,7 @@ from controller.params import (
     Range,
     TriggerParams,
     field_range,
+    format_number,
     monitor_steps,
 )
 from controller.reference import minjerk_profile
@@ -131,12 +132,6 @@ class PresetError(ValueError):
 # Field builders: constraints, description and JSON-schema metadata from one Range.
 
 
-def _fmt(x: float) -> str:
-    if isinstance(x, float) and math.isinf(x):
-        return "inf" if x > 0 else "-inf"
-    return f"{x:g}"
-
-
 def _constraints(rng: Range) -> dict[str, float]:
     c: dict[str, float] = {}
     if math.isfinite(rng.lo):
@@ -183,20 +178,6 @@ def _meta(rng: Range, default: Any = ..., *, doc: str | None = None, per_joint: 
     return Field(default, description=_description(rng, doc), json_schema_extra=extra, **kw)
 
 
-def _range_problem(rng: Range, x: float) -> str | None:
-    if not math.isfinite(x):
-        return "must be finite"
-    if rng.lo_open and not x > rng.lo:
-        return f"must be > {_fmt(rng.lo)}"
-    if not rng.lo_open and not x >= rng.lo:
-        return f"must be >= {_fmt(rng.lo)}"
-    if rng.hi_open and not x < rng.hi:
-        return f"must be < {_fmt(rng.hi)}"
-    if not rng.hi_open and not x <= rng.hi:
-        return f"must be <= {_fmt(rng.hi)}"
-    return None
-
-
 def _scalar_or_joints(rng: Range, *, nullable: bool) -> Any:
     """Type of a field that takes one number (all joints) or a list of n (or null)."""
 
@@ -207,7 +188,7 @@ def _scalar_or_joints(rng: Range, *, nullable: bool) -> Any:
             f = float(x)
         except ValueError:
             raise PydanticCustomError("joint_value", "{what}", {"what": "must be a number", "index": i, "value": x}) from None
-        bad = _range_problem(rng, f)
+        bad = rng.violation(f)
         if bad:
             raise PydanticCustomError("joint_value", "{what}", {"what": bad, "index": i, "value": x})
         return f
@@ -682,7 +663,7 @@ def _cross_problems(p: Preset) -> list[str]:
     if lim.eta is not None and not lim.eta > eta_min:
         lines.append(
             f"limits.eta = {_show(lim.eta)}: must exceed max_i (dq_hi_i - dq_lo_i)/(q_hi_i - q_lo_i) = {eta_min:g}; "
-            f"allowed: ({eta_min:g}, {_fmt(_R_ETA.hi)}] 1/s, or null for {1.1 * eta_min:g}"
+            f"allowed: ({eta_min:g}, {format_number(_R_ETA.hi)}] 1/s, or null for {1.1 * eta_min:g}"
         )
 
     # 3. the monitoring period against the base period and the run length
@@ -932,7 +913,7 @@ def _problem_lines(err: ValidationError) -> list[str]:
             lines.append(f"{path} = {_show(shown)}: {_length_problem(typ, ctx, w.field)}")
             continue
         elif typ in _WHAT:
-            what = _WHAT[typ].format(**{k: (_fmt(v) if isinstance(v, float) else v) for k, v in ctx.items()})
+            what = _WHAT[typ].format(**{k: (format_number(v) if isinstance(v, float) else v) for k, v in ctx.items()})
         else:
             what = str(e["msg"]).removeprefix("Value error, ")
             what = what[:1].lower() + what[1:]

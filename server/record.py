@@ -17,7 +17,7 @@ Names and shapes (outside tools read them; keep them exactly):
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +45,6 @@ class RunRecord:
     params: dict[str, Any]
     n_samples: int = 0
     n_monitor: int = 0
-    extra: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
     def allocate(cls, n_samples: int, n_monitor: int, n: int, *, noise: bool, params: dict[str, Any]) -> "RunRecord":

@@ -143,16 +143,8 @@ def load_pin_model(xml: str):
     return model, model.getFrameId(site_body), site_pos
 
 
-_AXES = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0), "JointModelRZ": (0.0, 0.0, 1.0)}
-
-
 def ee_positions(model, frame_id: int, offset: np.ndarray, Q: np.ndarray) -> np.ndarray:
-    """End-effector positions for many configurations at once.
-
-    A batched forward kinematics in numpy (serial chains of 1-DoF revolute
-    joints, which both arms are), so that the IK error can be checked on all
-    100 000 samples of a run cheaply. Other chains go through pinocchio one
-    sample at a time.
+    """End-effector positions for many configurations (pinocchio forward kinematics).
 
     Args:
         model: pinocchio model.
@@ -163,51 +155,16 @@ def ee_positions(model, frame_id: int, offset: np.ndarray, Q: np.ndarray) -> np.
     Returns:
         p [m], shape (N, 3), in the base (world) frame.
     """
-    Q = np.asarray(Q, dtype=float)
-    N = Q.shape[0]
-    frame = model.frames[frame_id]
-    jid = frame.parentJoint
-    chain = []
-    j = jid
-    while j > 0:
-        chain.append(j)
-        j = model.parents[j]
-    chain.reverse()
-    axes = []
-    for j in chain:
-        jm = model.joints[j]
-        name = jm.shortname()
-        if name in _AXES:
-            axes.append(np.array(_AXES[name]))
-        elif name == "JointModelRevoluteUnaligned":
-            axes.append(np.asarray(jm.extract().axis, dtype=float))
-        else:
-            axes = None
-            break
-    p_f = frame.placement.act(np.asarray(offset, dtype=float))
-    if axes is None:
-        import pinocchio as pin
+    import pinocchio as pin
 
-        data = model.createData()
-        out = np.empty((N, 3))
-        for k in range(N):
-            pin.framesForwardKinematics(model, data, Q[k])
-            out[k] = data.oMf[frame_id].act(np.asarray(offset, dtype=float))
-        return out
-    R = np.broadcast_to(np.eye(3), (N, 3, 3)).copy()
-    p = np.zeros((N, 3))
-    for j, a in zip(chain, axes):
-        M = model.jointPlacements[j]
-        p = p + R @ M.translation
-        R = R @ M.rotation
-        qi = Q[:, model.idx_qs[j]]
-        c, s = np.cos(qi), np.sin(qi)
-        # Rodrigues: Rot(a, q) = I + s [a]x + (1 - c) [a]x^2
-        ax = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-        ax2 = ax @ ax
-        Rj = np.eye(3) + s[:, None, None] * ax + (1 - c)[:, None, None] * ax2
-        R = R @ Rj
-    return p + R @ p_f
+    Q = np.asarray(Q, dtype=float)
+    offset = np.asarray(offset, dtype=float)
+    data = model.createData()
+    out = np.empty((Q.shape[0], 3))
+    for k in range(Q.shape[0]):
+        pin.framesForwardKinematics(model, data, Q[k])
+        out[k] = data.oMf[frame_id].act(offset)
+    return out
 
 
 # --------------------------------------------------------------------------

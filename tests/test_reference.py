@@ -256,7 +256,7 @@ def _xml(name: str) -> str:
 
 
 @pytest.mark.parametrize("name", ["iiwa14_authors", "iiwa14", "fr3"])
-def test_batched_fk_matches_mujoco(name):
+def test_ee_positions_match_mujoco(name):
     mujoco = pytest.importorskip("mujoco")
     pytest.importorskip("pinocchio")
     from server.references import ee_positions, load_pin_model
