@@ -84,7 +84,7 @@ def mj_step_function():
 
 def _run_segment_py(
     mj_step, m_ptr, d_ptr, qpos, qvel, ctrl, qfrc_gravcomp,
-    k_start, k_end, dt, spm, mode,
+    k_start, k_end, dt, spm, k_phase, mode,
     K, rho, omega, gamma1, gamma2, T, alpha, beta0,
     q_lo, q_hi, dq_lo, dq_hi, u_lo, u_hi, eta,
     torque_lo, torque_hi, gcomp,
@@ -97,7 +97,8 @@ def _run_segment_py(
     """Advance the closed loop over base samples k_start..k_end-1.
 
     Per sample k (t = k dt): read the state (plus noise), record it; at a
-    monitoring instant (k % spm == 0) update chi exactly, evaluate the law
+    monitoring instant ((k - k_phase) % spm == 0: every spm samples from
+    k_phase, the sample where the current period started) update chi exactly, evaluate the law
     (eq:petc_control_policy with eq:petc_saturation_function), test the
     trigger (eq:petc_mechanism) and log; write ``ctrl = u`` (held), call
     ``mj_step``; count a clip if some joint's total torque u_i + g_i left
@@ -127,7 +128,7 @@ def _run_segment_py(
                 dq[i] = qvel[i]
             rec_q[k, i] = q[i]
             rec_dq[k, i] = dq[i]
-        if k % spm == 0:
+        if (k - k_phase) % spm == 0:
             t = k * dt
             first = k == 0
             if first:

@@ -276,6 +276,22 @@ class MujocoPlant:
         self.clips = 0
         mujoco.mj_forward(m, d)
 
+    def set_disturbance(self, d, extra=None) -> None:
+        """Change the constant disturbance d (eq:ptcuel_eom) from the next step on.
+
+        Args:
+            d: [N m] The new constant d, shape (n,), or None for zeros; kept
+                by :meth:`reset`.
+            extra: [N m] A transient torque added to d until the next call
+                (the dashboard's "kick"), shape (n,), or None.
+        """
+        base = np.zeros(self.n) if d is None else self._check("d", d, (self.n,))
+        if not np.all(np.isfinite(base)):
+            raise ValueError(f"d = {base.tolist()} must be finite")
+        self._qfrc_applied = -base
+        total = base if extra is None else base + self._check("extra", extra, (self.n,))
+        self.data.qfrc_applied[:] = -total
+
     def step(self, u) -> None:
         """Advance one base period ``dt`` (one ``mj_step``) with ``ctrl = u``.
 

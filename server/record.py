@@ -11,19 +11,25 @@ Names and shapes (outside tools read them; keep them exactly):
 - ``mon_idx`` (M,) int: indices into ``t`` of the monitoring instants.
 - ``u_c`` (M, n): the law's output there; ``chi`` (M, 2n): the chi used
   there; ``event`` (M,) bool; ``xi``, ``psi_lo``, ``psi_hi`` (M, n).
-- ``params``: the fully resolved preset as JSON text (a 0-d string array).
+- ``params``: the fully resolved preset as JSON text (a 0-d string array),
+  the parameters at the start of the run.
+- ``param_changes``: JSON text (a 0-d string array) of a list of
+  ``{"mon_index": j, "params": {...the full resolved preset...}}``, each in
+  force from monitoring instant j (row j of the ``mon_*`` arrays) on; ``[]``
+  for a run that was never retuned.
 """
 
 from __future__ import annotations
 
+import io
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["RunRecord", "load_npz"]
+__all__ = ["RunRecord", "LoadedRun", "load_npz", "load_run"]
 
 SAMPLE_ARRAYS = ("t", "q", "dq", "q_ref", "dq_ref", "u")
 NOISE_ARRAYS = ("q_true", "dq_true")
@@ -36,7 +42,9 @@ class RunRecord:
 
     Attributes:
         arrays: Name -> array, as listed in the module docstring.
-        params: The fully resolved preset (JSON-serialisable dict).
+        params: The fully resolved preset (JSON-serialisable dict) at the start.
+        param_changes: ``{"mon_index": j, "params": resolved preset}`` per
+            retune, in force from monitoring row j on (appended by the loop).
         n_samples: Samples filled so far (the loop's progress).
         n_monitor: Monitoring instants filled so far.
     """
@@ -45,6 +53,7 @@ class RunRecord:
     params: dict[str, Any]
     n_samples: int = 0
     n_monitor: int = 0
+    param_changes: list[dict[str, Any]] = field(default_factory=list)
 
     @classmethod
     def allocate(cls, n_samples: int, n_monitor: int, n: int, *, noise: bool, params: dict[str, Any]) -> "RunRecord":
@@ -72,13 +81,48 @@ class RunRecord:
         path = Path(path)
         if path.parent and not path.parent.exists():
             path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(path, params=np.array(json.dumps(self.params)), **self.view())
+        with open(path, "wb") as f:
+            self.write_npz(f)
         return path
+
+    def write_npz(self, file: Any) -> None:
+        """Write the record as ``.npz`` to an open binary file (see :meth:`save_npz`)."""
+        np.savez_compressed(
+            file,
+            params=np.array(json.dumps(self.params)),
+            param_changes=np.array(json.dumps(self.param_changes)),
+            **self.view(),
+        )
+
+    def npz_bytes(self) -> bytes:
+        """The ``.npz`` file as bytes (what ``GET /api/run.npz`` sends)."""
+        buf = io.BytesIO()
+        self.write_npz(buf)
+        return buf.getvalue()
+
+
+@dataclass
+class LoadedRun:
+    """A record read back from ``.npz``: arrays, start parameters, retunes."""
+
+    arrays: dict[str, np.ndarray]
+    params: dict[str, Any]
+    param_changes: list[dict[str, Any]]
+
+
+_JSON_ENTRIES = ("params", "param_changes")
+
+
+def load_run(file: str | Path | Any) -> LoadedRun:
+    """Read a record written by :meth:`RunRecord.save_npz` (a path or a binary file object)."""
+    with np.load(file, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files if k not in _JSON_ENTRIES}
+        params = json.loads(str(z["params"]))
+        changes = json.loads(str(z["param_changes"])) if "param_changes" in z.files else []
+    return LoadedRun(arrays=arrays, params=params, param_changes=changes)
 
 
 def load_npz(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """Read a record written by :meth:`RunRecord.save_npz`: (arrays, params)."""
-    with np.load(path, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files if k != "params"}
-        params = json.loads(str(z["params"]))
-    return arrays, params
+    """Read a record written by :meth:`RunRecord.save_npz`: (arrays, params); see :func:`load_run`."""
+    run = load_run(path)
+    return run.arrays, run.params

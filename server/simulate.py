@@ -139,6 +139,7 @@ class Simulation:
         self._counters = np.zeros(2, dtype=np.int64)
         self._state: PetcState | None = None
         self.k = 0
+        self.k_phase = 0  # the sample where the current monitoring period began
         if engine == "compiled":
             self._advance_compiled(0, 0)  # compile or load the cached kernel now, not in the timed loop
         self.setup_s = time.perf_counter() - t0
@@ -150,11 +151,53 @@ class Simulation:
     def done(self) -> bool:
         return self.k >= self.n_samples
 
+    @property
+    def at_instant(self) -> bool:
+        """Whether the next sample to simulate, k, is a monitoring instant."""
+        return (self.k - self.k_phase) % self.params.steps_per_monitor == 0
+
+    def steps_to_instant(self, n_steps: int) -> int:
+        """The smallest count >= max(n_steps, 1) of samples that ends on a monitoring instant.
+
+        Call it when :attr:`at_instant` holds; parameters can change there.
+        """
+        spm = self.params.steps_per_monitor
+        return max(1, -(-int(n_steps) // spm)) * spm
+
     def set_params(self, params: PetcParams) -> None:
-        """Use ``params`` from the next monitoring instant on (dt and n must not change)."""
+        """Use ``params`` from the next sample on, which must be a monitoring instant.
+
+        The monitoring grid restarts there: with a new h the next instants
+        are k, k + h'/dt, ... (not the multiples of h'/dt). n and dt apply on
+        reset only.
+
+        Raises:
+            ValueError: n or dt differ, or sample k is not a monitoring instant.
+        """
         if params.n != self.n or params.dt != self.dt:
             raise ValueError("n and dt apply on reset only")
+        if not self.at_instant:
+            raise ValueError(
+                f"parameters change only at a monitoring instant; sample {self.k} is not one "
+                f"(advance by steps_to_instant(n) samples)"
+            )
         self.params = params
+        self.k_phase = self.k
+
+    def retune(self, preset: Preset) -> int:
+        """Run on with ``preset``'s controller, trigger, limits and disturbance from the next instant.
+
+        The change is logged in ``record.param_changes`` with the full
+        resolved preset; the caller decides which sections may change live
+        (``server.live``). Returns the monitoring row j the change is in force from.
+        """
+        params = preset.to_params()
+        self.set_params(params)
+        self.preset = preset
+        self.plant.set_disturbance(preset.resolved()["disturbance"]["d"])
+        j = int(self._counters[0])
+        self.record.param_changes.append({"mon_index": j, "params": preset.resolved()})
+        return j
 
     def advance(self, n_steps: int) -> None:
         """Simulate up to ``n_steps`` base samples (stopping at the end of the run)."""
@@ -180,7 +223,7 @@ class Simulation:
         a = self.record.arrays
         _kernel.run_segment(
             _kernel.mj_step_function(), m._address, d._address, d.qpos, d.qvel, d.ctrl, d.qfrc_gravcomp,
-            k0, k1, self.dt, p.steps_per_monitor, _kernel.MODE_CODES[tp.mode],
+            k0, k1, self.dt, p.steps_per_monitor, self.k_phase, _kernel.MODE_CODES[tp.mode],
             np.ascontiguousarray(lp.K), lp.rho, lp.omega, lp.gamma1, lp.gamma2, lp.T, tp.alpha, tp.beta0,
             lim.q_lo, lim.q_hi, lim.dq_lo, lim.dq_hi, lim.u_lo, lim.u_hi, float(lim.eta),
             self.plant.torque_lo, self.plant.torque_hi, bool(self.plant.gravity_compensation),
@@ -206,7 +249,7 @@ class Simulation:
                 dq = dq + self.noise_dq[k]
             a["q"][k] = q
             a["dq"][k] = dq
-            if k % spm == 0:
+            if (k - self.k_phase) % spm == 0:
                 obs = Observation(k * self.dt, q, dq, self.q_ref[k], self.dq_ref[k])
                 if k == 0:
                     self._state = initial_state(p, obs)
