@@ -576,6 +576,7 @@ class LiveSession:
         anchor_wall = time.perf_counter()
         anchor_t = self._sim.k * self._sim.dt
         win_wall, win_t = anchor_wall, anchor_t
+        last_speed = self._speed
         while not self._stop.is_set():
             if self._reset_requested:
                 self._do_reset()
@@ -609,6 +610,8 @@ class LiveSession:
                 win_wall, win_t = anchor_wall, anchor_t
                 continue
             t_sim = sim.k * sim.dt
+            if speed != last_speed:  # pace the new speed from here, not from the start
+                anchor_wall, anchor_t, last_speed = now, t_sim, speed
             if steps:
                 n = 0  # one monitoring period, below
             elif math.isinf(speed):

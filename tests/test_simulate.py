@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import controller as c
-from controller import law, trigger
 from server.presets import list_presets, load_preset
+from server.verify import check_record
 from server.record import MONITOR_ARRAYS, SAMPLE_ARRAYS, load_npz
 from server.simulate import Simulation, simulate
 
@@ -60,46 +60,14 @@ def test_actuator_clips_follow_the_documented_rule(name, overrides, engine):
     assert res.metrics["actuator_clips"] == expected
 
 
-def replay_check(rec: dict, params: c.PetcParams) -> int:
-    """Check every monitoring instant of a record against eq:petc_control_policy and
-    eq:petc_mechanism, recomputed from the recorded measurements; returns the event count."""
-    t, q, dq, qr, dqr, u = (rec[k] for k in ("t", "q", "dq", "q_ref", "dq_ref", "u"))
-    mon, u_c, chi, ev, xi = (rec[k] for k in ("mon_idx", "u_c", "chi", "event", "xi"))
-    lp, tp, lim = params.law, params.trigger, params.limits
-    e0, de0 = q[0] - qr[0], dq[0] - dqr[0]
-    held = None
-    for l, k in enumerate(mon):
-        tk = t[k]
-        if l == 0:
-            np.testing.assert_array_equal(chi[0], 0.0)
-        else:
-            np.testing.assert_allclose(chi[l], law.chi_update(chi[l - 1], xi[l - 1], tk - t[mon[l - 1]], lp), rtol=1e-10, atol=1e-12)
-        err = law.filtered_error(lp, tk, q[k], dq[k], qr[k], dqr[k], e0, de0)
-        np.testing.assert_allclose(xi[l], err.xi, rtol=1e-10, atol=1e-10)
-        tau, _ = law.barrier_torque(lp, err, chi[l])
-        np.testing.assert_allclose(u_c[l], law.saturate(tau, lim), rtol=1e-9, atol=1e-9)
-        if l == 0 or tp.mode == "time":
-            assert ev[l]
-        else:
-            gap = np.linalg.norm(u_c[l] - held)
-            thr = tp.alpha * np.linalg.norm(held) + trigger.beta(tk, tp.beta0, lp.T)
-            if abs(gap - thr) > 1e-9 * max(1.0, thr):  # not a numerical tie
-                assert ev[l] == (gap >= thr), (l, gap, thr)
-        if ev[l]:
-            held = u_c[l].copy()
-        k_next = mon[l + 1] if l + 1 < mon.size else t.size
-        # zero-order hold: the applied input is the last transmitted u_c until the next instant
-        np.testing.assert_array_equal(u[k:k_next], np.broadcast_to(held, (k_next - k, held.size)))
-    return int(ev.sum())
-
-
 @pytest.mark.parametrize("name, duration", [("iiwa14_paper", 0.6), ("fr3_paper_h2", 1.0), ("fr3_paper_h1_payload", 0.5)])
 def test_record_satisfies_the_law_and_the_trigger_at_every_instant(name, duration):
     res = _run(name, duration)
     rec = res.record.view()
     params = res.preset.to_params()
-    events = replay_check(rec, params)
-    assert events == res.metrics["events"] > 1
+    report = check_record(rec, res.record.params, res.record.param_changes)
+    assert report.events == res.metrics["events"] > 1 and report.instants == rec["mon_idx"].size
+    assert report.segments == 1
     h = params.h_eff
     assert np.all(np.diff(rec["mon_idx"]) == params.steps_per_monitor)
     t_ev = rec["t"][rec["mon_idx"][rec["event"]]]

@@ -1,0 +1,261 @@
+"""The live session: retunes at monitoring instants, refusals that lose nothing, run control, pacing."""
+
+from __future__ import annotations
+
+import io
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from server.live import LiveSession, is_live_path
+from server.presets import PresetError, load_preset
+from server.record import load_run
+from server.verify import RecordMismatch, check_record
+
+
+def wait_for(pred, timeout=20.0, what="condition"):
+    t0 = time.monotonic()
+    while not pred():
+        if time.monotonic() - t0 > timeout:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.005)
+
+
+def sim_time_passes(s: LiveSession, dt_s: float = 0.01) -> None:
+    t0 = s.snapshot().t
+    wait_for(lambda: s.snapshot().t > t0 + dt_s, what="the loop to advance")
+
+
+@pytest.fixture
+def paper():
+    s = LiveSession(load_preset("iiwa14_paper"), speed=5.0, loop_runs=False)
+    s.start()
+    yield s
+    s.stop()
+
+
+def test_live_and_reset_only_paths_follow_the_issue():
+    for p in ("controller.K", "controller.rho", "controller.omega", "trigger.alpha", "trigger.h", "trigger.mode", "disturbance.d"):
+        assert is_live_path(p), p
+    for p in ("controller.T", "plant.model", "plant.payload_kg", "reference.radius", "initial.offset", "simulation.dt"):
+        assert not is_live_path(p), p
+
+
+def test_retunes_apply_at_the_next_instant_and_the_record_satisfies_the_law_per_parameter_set(paper):
+    s = paper
+    wait_for(lambda: s.snapshot().t > 0.1)
+    s.patch({"trigger": {"alpha": 0.05}})
+    sim_time_passes(s, 0.05)
+    s.patch({"trigger": {"h": 0.0006, "beta0": 0.1}, "controller": {"rho": 3.0}})
+    sim_time_passes(s, 0.05)
+    s.patch({"trigger": {"mode": "cetc"}})
+    sim_time_passes(s, 0.05)
+    s.patch({"trigger": {"mode": "time", "h": 0.0003}})
+    sim_time_passes(s, 0.05)
+    s.pause()
+    run = load_run(io.BytesIO(s.export_npz()))
+    changes = run.param_changes
+    assert [c["params"]["trigger"]["alpha"] for c in changes] == [0.05] * 4
+    assert [c["params"]["trigger"]["mode"] for c in changes] == ["petc", "petc", "cetc", "time"]
+    assert changes[1]["params"]["controller"]["rho"] == 3.0
+    j = [c["mon_index"] for c in changes]
+    assert j == sorted(j) and len(set(j)) == 4
+    assert run.params["trigger"]["alpha"] == load_preset("iiwa14_paper").trigger.alpha  # the start, not the end
+    report = check_record(run.arrays, run.params, changes)
+    assert report.segments == 5
+    mon = run.arrays["mon_idx"]
+    # The grid restarts at each change with the new period: 6 samples (h = 0.6 ms), then 1 (cetc), then 3.
+    assert np.all(np.diff(mon[j[1] : j[2]]) == 6)
+    assert np.all(np.diff(mon[j[2] : j[3]]) == 1)
+    assert np.all(np.diff(mon[j[3] :]) == 3)
+    assert np.all(run.arrays["event"][j[3] :])  # time-triggered: every instant transmits
+
+
+def test_check_record_catches_a_record_checked_with_the_wrong_parameters(paper):
+    s = paper
+    wait_for(lambda: s.snapshot().t > 0.1)
+    s.patch({"trigger": {"alpha": 0.3, "beta0": 0.5}})
+    sim_time_passes(s, 0.1)
+    s.pause()
+    run = load_run(io.BytesIO(s.export_npz()))
+    check_record(run.arrays, run.params, run.param_changes)
+    with pytest.raises(RecordMismatch, match="event"):
+        check_record(run.arrays, run.params, [])  # as if alpha had never changed
+    bad = dict(run.arrays)
+    bad["u_c"] = run.arrays["u_c"].copy()
+    bad["u_c"][5, 0] += 1e-3
+    with pytest.raises(RecordMismatch, match="row 5"):
+        check_record(bad, run.params, run.param_changes)
+
+
+@pytest.mark.parametrize(
+    "body, fragment",
+    [
+        ({"trigger": {"alpha": 1.5}}, "trigger.alpha"),
+        ({"trigger": {"beta0": 0}}, "trigger.beta0"),
+        ({"trigger": {"h": 0.00025}}, "multiple"),
+        ({"controller": {"omega": 0.5}}, "||xi||"),
+        ({"controller": {"K": [1, 2]}}, "controller.K"),
+        ({"controller": {"rho": "fast"}}, "controller.rho"),
+        ({"trigger": {"alfa": 0.1}}, "alfa"),
+        ({"trigger": {"mode": "sometimes"}}, "trigger.mode"),
+        ([1, 2, 3], "mapping"),
+        ({"a": {"b": {"c": {"d": {"e": {"f": {"g": 1}}}}}}}, "nested"),
+    ],
+)
+def test_a_refused_change_loses_nothing_and_the_loop_runs_on(paper, body, fragment):
+    s = paper
+    wait_for(lambda: s.snapshot().t > 0.05)
+    s.patch({"trigger": {"alpha": 0.03}})  # the user's other settings
+    before = s.snapshot()
+    with pytest.raises(PresetError) as e:
+        s.patch(body)
+    assert fragment in str(e.value)
+    after = s.snapshot()
+    assert after.configured == before.configured
+    assert after.configured.trigger.alpha == 0.03
+    sim_time_passes(s)
+
+
+def test_omega_below_the_current_barrier_level_is_refused_with_the_margin(paper):
+    s = paper
+    wait_for(lambda: s.snapshot().n_monitor > 10 and s.snapshot().xi_norm > 0)
+    xi = s.snapshot().xi_norm
+    with pytest.raises(PresetError, match="must exceed the current"):
+        s.patch({"controller": {"omega": xi * 0.5}})
+    s.patch({"controller": {"omega": max(30.0, 4 * xi)}})  # above it: accepted
+
+
+def test_reset_only_fields_wait_for_a_reset(paper):
+    s = paper
+    wait_for(lambda: s.snapshot().t > 0.05)
+    T0 = s.snapshot().preset.controller.T
+    s.patch({"controller": {"T": 2.5}, "trigger": {"alpha": 0.04}})
+    snap = s.snapshot()
+    assert snap.pending_reset == ("controller.T",)
+    assert snap.configured.controller.T == 2.5
+    wait_for(lambda: s.snapshot().preset.trigger.alpha == 0.04, what="alpha in force")
+    assert s.snapshot().preset.controller.T == T0
+    run_id = snap.run_id
+    s.reset()
+    wait_for(lambda: s.snapshot().run_id == run_id + 1, what="the reset")
+    snap = s.snapshot()
+    assert snap.preset.controller.T == 2.5 and snap.pending_reset == ()
+    assert snap.t < 0.5 and snap.record.param_changes == []
+
+
+def test_pause_step_resume():
+    s = LiveSession(load_preset("iiwa14_paper"), speed=1.0, paused=True)
+    with s:
+        time.sleep(0.15)
+        assert s.snapshot().t == 0.0
+        s.step()
+        wait_for(lambda: s.snapshot().n_monitor == 1)
+        h = s.snapshot().preset.trigger.h
+        assert s.snapshot().t == pytest.approx(h)
+        s.step(3)
+        wait_for(lambda: s.snapshot().n_monitor == 4)
+        time.sleep(0.1)
+        assert s.snapshot().n_monitor == 4 and s.snapshot().paused
+        s.resume()
+        wait_for(lambda: s.snapshot().t > 0.05)
+        assert not s.snapshot().paused
+
+
+def test_pacing_follows_the_wall_clock_and_the_speed_setting():
+    s = LiveSession(load_preset("iiwa14_paper"), speed=1.0)
+    with s:
+        wait_for(lambda: s.snapshot().t > 0)
+        t0, w0 = s.snapshot().t, time.perf_counter()
+        time.sleep(0.8)
+        ratio = (s.snapshot().t - t0) / (time.perf_counter() - w0)
+        assert 0.6 < ratio < 1.4  # paced, not free-running (free running is >20x)
+        s.set_speed(0.25)
+        t1, w1 = s.snapshot().t, time.perf_counter()
+        time.sleep(0.8)
+        slow = (s.snapshot().t - t1) / (time.perf_counter() - w1)
+        assert 0.1 < slow < 0.4
+        assert s.snapshot().rtf == pytest.approx(0.25, rel=0.4)
+
+
+@pytest.mark.parametrize("speed", [0.0, 0.05, 101, -1, math.nan, "fast", True])
+def test_bad_speed_is_refused_with_the_range(speed):
+    s = LiveSession(load_preset("iiwa14_hold"), paused=True)
+    with pytest.raises(ValueError, match=r"0\.1"):
+        s.set_speed(speed)
+    assert s.snapshot().speed == 1.0
+
+
+def test_two_clients_patching_at_once_lose_no_change(paper):
+    s = paper
+    wait_for(lambda: s.snapshot().t > 0.05)
+    errors = []
+
+    def client(field, values):
+        for v in values:
+            try:
+                s.patch({"trigger": {field: v}})
+            except Exception as e:  # pragma: no cover - the test fails below
+                errors.append(e)
+
+    a = threading.Thread(target=client, args=("alpha", [0.01 * i for i in range(1, 31)]))
+    b = threading.Thread(target=client, args=("beta0", [0.02 * i for i in range(1, 31)]))
+    a.start(), b.start()
+    a.join(), b.join()
+    assert not errors
+    c = s.snapshot().configured.trigger
+    assert c.alpha == pytest.approx(0.30) and c.beta0 == pytest.approx(0.60)
+    wait_for(lambda: s.snapshot().preset.trigger.beta0 == pytest.approx(0.60), what="both in force")
+    s.pause()
+    run = load_run(io.BytesIO(s.export_npz()))
+    check_record(run.arrays, run.params, run.param_changes)
+
+
+def test_a_kick_is_a_transient_torque_that_moves_the_arm():
+    runs = []
+    for kick in (False, True):
+        s = LiveSession(load_preset("iiwa14_hold"), paused=True)
+        with s:
+            if kick:
+                s.kick(duration_s=0.02)
+            s.step(100)
+            wait_for(lambda: s.snapshot().n_monitor == 100)
+            d = s.simulation.plant.data.qfrc_applied.copy()
+            runs.append((s.snapshot().q, d))
+    (q0, d0), (q1, d1) = runs
+    assert np.max(np.abs(q1 - q0)) > 1e-4  # the kick moved the arm
+    np.testing.assert_array_equal(d1, d0)  # and is over: back to the preset's d
+
+
+def test_kick_refuses_bad_input():
+    s = LiveSession(load_preset("iiwa14_hold"), paused=True)
+    with pytest.raises(ValueError, match="duration_s"):
+        s.kick(duration_s=5)
+    with pytest.raises(ValueError, match="7 finite"):
+        s.kick(torque=[1, 2])
+    with pytest.raises(ValueError, match="torque limits"):
+        s.kick(torque=[1e6] * 7)
+
+
+def test_a_finished_run_starts_again_when_looping():
+    s = LiveSession(load_preset("iiwa14_hold", ["simulation.duration=0.05"]), speed=math.inf)
+    with s:
+        wait_for(lambda: s.snapshot().run_id >= 2, what="two restarts")
+    s = LiveSession(load_preset("iiwa14_hold", ["simulation.duration=0.05"]), speed=math.inf, loop_runs=False)
+    with s:
+        wait_for(lambda: s.snapshot().done)
+        time.sleep(0.1)
+        assert s.snapshot().run_id == 0 and s.snapshot().paused
+
+
+def test_load_replaces_everything_and_resets(paper):
+    s = paper
+    wait_for(lambda: s.snapshot().t > 0.05)
+    s.load(load_preset("fr3_paper_h2"))
+    wait_for(lambda: s.snapshot().run_id == 1, what="the reset")
+    snap = s.snapshot()
+    assert snap.preset.name == "fr3_paper_h2" and snap.preset.plant.model == "fr3"
+    assert s.plant_model.nu == 7 and "fr3" in s.simulation.plant.config.model
