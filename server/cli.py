@@ -3,6 +3,8 @@
     petc presets
     petc simulate --preset NAME_OR_PATH [--set key.path=value ...]
                   [--duration S] [--out run.npz] [--json] [--engine E]
+    petc serve [--preset NAME] [--host 127.0.0.1] [--port 8080]
+               [--api-port P] [--rerun-port P] [--speed X] [--no-rerun]
 
 Bad input (an unknown preset, a value out of range, a malformed file) ends
 with a one-paragraph message on stderr and exit status 2, never a traceback.
@@ -173,6 +175,65 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _port(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number; allowed: 1-65535") from None
+    if not 1 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"{v} is outside the allowed range 1-65535")
+    return v
+
+
+def _speed(text: str) -> float:
+    if text.strip().lower() in ("max", "inf"):
+        return math.inf
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number; allowed: 0.1-100 or max") from None
+    if not 0.1 <= v <= 100:
+        raise argparse.ArgumentTypeError(f"{text} is outside the allowed range 0.1-100 (or max)")
+    return v
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    import signal
+
+    from .presets import PresetError
+    from .preset_store import UserPresets, load_any
+    from .serve import DashboardServer, PortError, ServeConfig
+
+    cfg = ServeConfig(
+        host=args.host, port=args.port, api_port=args.api_port, rerun_port=args.rerun_port,
+        rerun=not args.no_rerun, speed=args.speed, presets_dir=args.presets_dir,
+    )
+    try:
+        preset = load_any(args.preset, UserPresets(args.presets_dir), args.set or ())
+    except PresetError as e:
+        print(f"petc serve: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    server = DashboardServer(preset, cfg)
+    try:
+        urls = server.start()
+    except PortError as e:
+        print(f"petc serve: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    # Docker stops containers with SIGTERM: stop as cleanly as for Ctrl+C.
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    print(f"petc serve: {preset.name} running", flush=True)
+    print(f"  dashboard     {urls['dashboard']}")
+    print(f"  REST API      {urls['api']}  (docs: {urls['docs']})")
+    if "rerun_viewer" in urls:
+        print(f"  rerun viewer  {urls['rerun_viewer']}")
+    if args.host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"  note: listening on {args.host}: the dashboard is reachable from the network")
+    print("Ctrl+C stops.", flush=True)
+    server.serve_forever()
+    print("petc serve: stopped", flush=True)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .simulate import ENGINES
 
@@ -188,6 +249,17 @@ def build_parser() -> argparse.ArgumentParser:
     ss.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     ss.add_argument("--engine", choices=ENGINES, default="auto", help="closed-loop engine (default: compiled if numba is present)")
     ss.set_defaults(func=_cmd_simulate)
+    sv = sub.add_parser("serve", help="the live dashboard: viser page, REST API and rerun viewer")
+    sv.add_argument("--preset", default="iiwa14_paper", metavar="NAME_OR_PATH", help="shipped or user preset, or a YAML file (default: iiwa14_paper)")
+    sv.add_argument("--set", action="append", metavar="KEY.PATH=VALUE", help="override a preset value (repeatable)")
+    sv.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1; 0.0.0.0 exposes the dashboard to the network)")
+    sv.add_argument("--port", type=_port, default=8080, help="the dashboard page (default 8080)")
+    sv.add_argument("--api-port", type=_port, metavar="P", help="the REST API (default: port + 1)")
+    sv.add_argument("--rerun-port", type=_port, metavar="P", help="rerun gRPC (default: port + 2; its web viewer on P + 1)")
+    sv.add_argument("--speed", type=_speed, default=1.0, metavar="X", help="target real-time factor 0.1-100, or max (default 1)")
+    sv.add_argument("--no-rerun", action="store_true", help="do not stream to rerun")
+    sv.add_argument("--presets-dir", metavar="DIR", help="user presets folder (default $PETC_PRESETS_DIR or ~/.local/share/petc-dashboard/presets)")
+    sv.set_defaults(func=_cmd_serve)
     return ap
 
 
