@@ -16,7 +16,10 @@ is what the dashboard does when a slider moves.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -56,6 +59,29 @@ class RunResult:
     record: RunRecord
     metrics: dict[str, Any]
     preset: Preset
+
+
+_REFERENCE_CACHE: "OrderedDict[tuple[str, float, int, str], tuple[np.ndarray, np.ndarray]]" = OrderedDict()
+_REFERENCE_CACHE_SIZE = 4
+
+
+def _reference(spec: dict[str, Any], dt: float, n_samples: int, xml: str) -> tuple[np.ndarray, np.ndarray]:
+    """q_r, dq_r on the grid k dt, read-only; the last few are kept, since the
+    tricuspid's IK takes about a second and the dashboard restarts runs often."""
+    key = (json.dumps(spec, sort_keys=True), float(dt), int(n_samples), hashlib.sha1(xml.encode()).hexdigest())
+    hit = _REFERENCE_CACHE.get(key)
+    if hit is not None:
+        _REFERENCE_CACHE.move_to_end(key)
+        return hit
+    q_ref, dq_ref = sample_reference(spec, np.arange(n_samples) * dt, xml=xml)
+    q_ref = np.ascontiguousarray(q_ref, dtype=float)
+    dq_ref = np.ascontiguousarray(dq_ref, dtype=float)
+    q_ref.setflags(write=False)
+    dq_ref.setflags(write=False)
+    _REFERENCE_CACHE[key] = (q_ref, dq_ref)
+    while len(_REFERENCE_CACHE) > _REFERENCE_CACHE_SIZE:
+        _REFERENCE_CACHE.popitem(last=False)
+    return q_ref, dq_ref
 
 
 def plant_config(preset: Preset) -> PlantConfig:
@@ -105,9 +131,7 @@ class Simulation:
             raise SimulationError(f"the preset has {self.params.n} joints but plant.model {preset.plant.model!r} has {n}")
         self.n = n
         self.t = np.arange(self.n_samples) * self.dt
-        self.q_ref, self.dq_ref = sample_reference(preset.reference.model_dump(), self.t, xml=self.plant.xml)
-        self.q_ref = np.ascontiguousarray(self.q_ref, dtype=float)
-        self.dq_ref = np.ascontiguousarray(self.dq_ref, dtype=float)
+        self.q_ref, self.dq_ref = _reference(preset.reference.model_dump(mode="json"), self.dt, self.n_samples, self.plant.xml)
         q0 = self.q_ref[0] + np.broadcast_to(np.asarray(preset.initial.offset, dtype=float), (n,))
         dq0 = np.zeros(n) if preset.initial.dq is None else np.broadcast_to(np.asarray(preset.initial.dq, dtype=float), (n,)).copy()
         self.plant.reset(q0, dq0)
