@@ -33,6 +33,7 @@ import importlib.resources
 import math
 import os
 import re
+import stat
 import typing
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -95,7 +96,12 @@ __all__ = [
     "load_preset",
     "preset_from_dict",
     "preset_from_yaml",
+    "preset_from_upload",
+    "preset_from_file",
     "apply_overrides",
+    "MAX_YAML_BYTES",
+    "MAX_DEPTH",
+    "MAX_NODES",
 ]
 
 MODEL_DOF: dict[str, int] = {"iiwa14": 7, "iiwa14_authors": 7, "fr3": 7}
@@ -929,14 +935,155 @@ def _problem_lines(err: ValidationError) -> list[str]:
 # Loading
 
 
+MAX_YAML_BYTES: int = 128 * 1024
+"""Largest preset text accepted [bytes of UTF-8], checked before parsing.
+
+A shipped preset is 2-3.5 KB; 128 KiB leaves room for long minimum-jerk
+waypoint lists and comments while bounding the parser's work (the pure-Python
+YAML parser reads about 150 KB/s of dense lists)."""
+
+MAX_DEPTH: int = 20
+"""Deepest nesting of lists and mappings accepted, the top-level mapping being level 1.
+
+The shipped presets need 4 (``reference.waypoints[j]``). Checked while the
+YAML node tree is composed (before the recursive composer could exhaust the
+Python stack) and, for dict bodies, by :func:`preset_from_dict`."""
+
+MAX_NODES: int = 10_000
+"""Most values (mapping keys, mapping values, list items, the lists and
+mappings themselves) in one preset. A shipped preset has 150-200; the
+limit bounds the parse and validation time and the length of error reports."""
+
+# A number written with more characters than this is refused before int()/float()
+# see it: Python >= 3.11 refuses > 4300 digits with a ValueError anyway, 3.10
+# would spend quadratic time on them (and on sexagesimal 1:0:0:...).
+_MAX_NUMBER_CHARS = 100
+
+_YAML_TAG = "tag:yaml.org,2002:"
+# Explicit tags a preset may carry: the JSON-compatible core schema. Everything
+# else (!!python/..., !!binary, !!set, !!omap, !!timestamp, local !tags) is refused.
+_PLAIN_TAGS = frozenset(_YAML_TAG + t for t in ("str", "int", "float", "bool", "null", "seq", "map"))
+
+
+def _kib(n: int) -> str:
+    return f"{n / 1024:.1f} KiB" if n < 1024 * 1024 else f"{n / (1024 * 1024):.1f} MiB"
+
+
+def _too_big(source: str, size: str) -> PresetError:
+    msg = (
+        f"{source}: too large to be a preset: {size}; the limit is MAX_YAML_BYTES = {MAX_YAML_BYTES} bytes "
+        f"({_kib(MAX_YAML_BYTES)}; a shipped preset is about 3 KB)"
+    )
+    return PresetError(msg, source=source, problems=[msg])
+
+
+class _Refused(yaml.MarkedYAMLError):
+    """Well-formed YAML that a preset may not contain (an alias, a tag, too deep, too many values)."""
+
+    def __init__(self, problem: str, mark: Any) -> None:
+        super().__init__(problem=problem, problem_mark=mark)
+
+
+def _tag_shown(tag: str) -> str:
+    return "!!" + tag[len(_YAML_TAG):] if tag.startswith(_YAML_TAG) else tag
+
+
 class _UniqueKeyLoader(yaml.SafeLoader):
-    """SafeLoader that refuses a key given twice in one mapping (yaml would keep the last silently)."""
+    """SafeLoader for hostile input.
+
+    On top of ``yaml.SafeLoader`` (no Python objects), it refuses: a key given
+    twice in one mapping (yaml would keep the last silently), a key that is a
+    list, a mapping or not a string, anchors and aliases (no preset needs them,
+    and they are how a "billion laughs" document blows up), explicit tags outside
+    the JSON-compatible core schema, nesting deeper than :data:`MAX_DEPTH`, more
+    than :data:`MAX_NODES` values, numbers longer than 100 characters. Every
+    refusal is a ``yaml.MarkedYAMLError`` with the line and column, raised while
+    the node tree is composed, before anything is constructed.
+    """
+
+    def __init__(self, stream: Any) -> None:
+        super().__init__(stream)
+        self._depth = 0
+        self._nodes = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        event = self.peek_event()
+        mark = event.start_mark
+        if isinstance(event, yaml.AliasEvent):
+            raise _Refused(f"alias *{event.anchor} refused: a preset may not use anchors or aliases (&name / *name)", mark)
+        if event.anchor is not None:
+            raise _Refused(f"anchor &{event.anchor} refused: a preset may not use anchors or aliases (&name / *name)", mark)
+        tag = getattr(event, "tag", None)
+        if tag not in (None, "!") and tag not in _PLAIN_TAGS:
+            raise _Refused(
+                f"tag {_tag_shown(tag)} refused: a preset is plain YAML (mappings, lists, numbers, strings, "
+                "true/false, null); allowed explicit tags: " + ", ".join(sorted(_tag_shown(t) for t in _PLAIN_TAGS)),
+                mark,
+            )
+        self._nodes += 1
+        if self._nodes > MAX_NODES:
+            raise _Refused(
+                f"more than MAX_NODES = {MAX_NODES} values (keys, values, list items); a shipped preset has about 200",
+                mark,
+            )
+        collection = isinstance(event, (yaml.SequenceStartEvent, yaml.MappingStartEvent))
+        if collection:
+            self._depth += 1
+            if self._depth > MAX_DEPTH:
+                raise _Refused(
+                    f"nested deeper than MAX_DEPTH = {MAX_DEPTH} levels of lists/mappings; a shipped preset needs 4",
+                    mark,
+                )
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            if collection:
+                self._depth -= 1
+
+    def construct_object(self, node: yaml.Node, deep: bool = False) -> Any:
+        # SafeConstructor lets a few Python errors through (2001-13-45 -> ValueError
+        # from datetime, 5000 digits -> ValueError from int): give them a place.
+        try:
+            return super().construct_object(node, deep=deep)
+        except yaml.YAMLError:
+            raise
+        except (ValueError, TypeError, ArithmeticError) as e:
+            shown = node.value if isinstance(node, yaml.ScalarNode) else node.id
+            raise yaml.constructor.ConstructorError(
+                None, None, f"cannot read the value {_show(shown, 40)}: {str(e).splitlines()[0]}", node.start_mark
+            ) from None
+
+
+def _construct_number(kind: str) -> Any:
+    base = getattr(yaml.SafeLoader, f"construct_yaml_{kind}")
+
+    def construct(loader: _UniqueKeyLoader, node: yaml.ScalarNode) -> Any:
+        if len(node.value) > _MAX_NUMBER_CHARS:
+            raise _Refused(
+                f"a number written with {len(node.value)} characters refused; at most {_MAX_NUMBER_CHARS}", node.start_mark
+            )
+        return base(loader, node)
+
+    return construct
 
 
 def _construct_mapping(loader: _UniqueKeyLoader, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
     seen: dict[Any, Any] = {}
     for key_node, _ in node.value:
+        if not isinstance(key_node, yaml.ScalarNode):
+            raise _Refused("a list or mapping used as a key; keys are names (plant, rho, ...)", key_node.start_mark)
         key = loader.construct_object(key_node, deep=deep)
+        if not isinstance(key, str):
+            written = key_node.value if len(key_node.value) <= 40 else key_node.value[:37] + "..."
+            kind = (
+                "true/false" if isinstance(key, bool) else "null" if key is None
+                else "a number" if isinstance(key, (int, float)) else type(key).__name__
+            )
+            raise _Refused(
+                f"the key {written or '(empty)'} reads as {kind}, not a name; keys are names "
+                f"(quote it if it is one: '{written}')",
+                key_node.start_mark,
+            )
         if key in seen:
             raise yaml.constructor.ConstructorError(
                 "while constructing a mapping", node.start_mark, f"found the key {key!r} twice", key_node.start_mark
@@ -946,6 +1093,8 @@ def _construct_mapping(loader: _UniqueKeyLoader, node: yaml.MappingNode, deep: b
 
 
 _UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+_UniqueKeyLoader.add_constructor(_YAML_TAG + "int", _construct_number("int"))
+_UniqueKeyLoader.add_constructor(_YAML_TAG + "float", _construct_number("float"))
 # PyYAML follows YAML 1.1, where `1e-4` (no dot) is a string; read it as the
 # number everybody means (YAML 1.2).
 _UniqueKeyLoader.add_implicit_resolver(
@@ -955,9 +1104,39 @@ _UniqueKeyLoader.add_implicit_resolver(
 )
 
 
+def _check_text(text: Any, source: str) -> None:
+    """Refuse what is not text, or text over :data:`MAX_YAML_BYTES`, before parsing."""
+    if isinstance(text, (bytes, bytearray, memoryview)):
+        msg = f"{source}: got bytes, expected text (str); decode it first, or use preset_from_upload(data) for uploaded bytes"
+        raise PresetError(msg, source=source, problems=[msg])
+    if not isinstance(text, str):
+        msg = f"{source}: expected YAML text (str), got {type(text).__name__}"
+        raise PresetError(msg, source=source, problems=[msg])
+    if len(text) > MAX_YAML_BYTES:  # at least one byte per character: no need to encode
+        raise _too_big(source, f"{len(text)} characters")
+    size = len(text.encode("utf-8", "surrogatepass"))
+    if size > MAX_YAML_BYTES:
+        raise _too_big(source, f"{size} bytes of UTF-8")
+
+
 def _parse_yaml(text: str, source: str) -> Any:
+    _check_text(text, source)
     try:
         return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 (a SafeLoader subclass)
+    except _Refused as e:
+        m = e.problem_mark
+        msg = f"{source}:{m.line + 1}:{m.column + 1}: {e.problem}"
+        raise PresetError(msg, source=source, problems=[msg]) from None
+    except yaml.reader.ReaderError as e:
+        # Control characters, NUL, unpaired surrogates: not text; often a binary file.
+        ch = e.character if isinstance(e.character, int) else ord(e.character)
+        line = text.count("\n", 0, e.position) + 1
+        col = e.position - (text.rfind("\n", 0, e.position) + 1) + 1
+        msg = (
+            f"{source}:{line}:{col}: not YAML text: the character U+{ch:04X} is not allowed "
+            "(control characters and unpaired surrogates are refused; is it a binary file?)"
+        )
+        raise PresetError(msg, source=source, problems=[msg]) from None
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         problem = getattr(e, "problem", None) or str(e)
@@ -966,7 +1145,70 @@ def _parse_yaml(text: str, source: str) -> Any:
         msg = f"{where}: malformed YAML (line {mark.line + 1}, column {mark.column + 1}): {problem}" if mark else f"{where}: malformed YAML: {problem}"
         if context:
             msg += f" ({context})"
+        msg = " ".join(msg.split("\n"))
         raise PresetError(msg, source=source, problems=[msg]) from None
+    except RecursionError:  # pragma: no cover - MAX_DEPTH stops the composer long before
+        msg = f"{source}: nested too deeply; the limit is MAX_DEPTH = {MAX_DEPTH} levels of lists/mappings"
+        raise PresetError(msg, source=source, problems=[msg]) from None
+
+
+def _check_structure(data: Any, source: str) -> None:
+    """Refuse plain data (a REST body, parsed YAML) beyond :data:`MAX_DEPTH` or :data:`MAX_NODES`.
+
+    Iterative, so a 10 000-deep or self-referencing body cannot exhaust the
+    stack (pydantic, ``copy.deepcopy`` and the error formatter all recurse);
+    counts before it descends, so a list of a million items is refused
+    without walking it. Also refuses non-string keys and strings longer than
+    :data:`MAX_YAML_BYTES`.
+    """
+
+    def fail(what: str) -> typing.NoReturn:
+        msg = f"{source}: {what}"
+        raise PresetError(msg, source=source, problems=[msg])
+
+    def where(path: str) -> str:
+        return path if len(path) <= 120 else "..." + path[-117:]
+
+    nodes = 1
+    stack: list[tuple[Any, int, str]] = [(data, 1, "")]
+    while stack:
+        obj, depth, path = stack.pop()
+        if isinstance(obj, str):
+            if len(obj) > MAX_YAML_BYTES:
+                fail(
+                    f"{where(path) or '<top level>'}: a string of {len(obj)} characters; "
+                    f"the limit is MAX_YAML_BYTES = {MAX_YAML_BYTES}"
+                )
+            continue
+        if isinstance(obj, Mapping):
+            items: Any = obj.items()
+            nodes += 2 * len(obj)
+        elif isinstance(obj, (list, tuple, set, frozenset)):
+            items = enumerate(obj)
+            nodes += len(obj)
+        else:
+            continue
+        if depth > MAX_DEPTH:
+            fail(
+                f"{where(path) or '<top level>'}: nested deeper than MAX_DEPTH = {MAX_DEPTH} levels of "
+                "lists/mappings; a shipped preset needs 4"
+            )
+        if nodes > MAX_NODES:
+            fail(
+                f"{where(path) or '<top level>'}: more than MAX_NODES = {MAX_NODES} values (keys, values, list items); "
+                "a shipped preset has about 200"
+            )
+        is_map = isinstance(obj, Mapping)
+        for k, v in items:
+            if is_map and not isinstance(k, str):
+                fail(f"{where(path) or '<top level>'}: the key {_show(k, 40)} is not a string; keys are names (plant, rho, ...)")
+            if is_map and len(k) > 100:
+                fail(
+                    f"{where(path) or '<top level>'}: a key of {len(k)} characters; "
+                    "keys are names (plant, rho, ...), at most 100"
+                )
+            key = (f"{path}.{k[:40]}" if path else k[:40]) if is_map else f"{path}[{k}]"
+            stack.append((v, depth + 1, key))
 
 
 def shipped_dir() -> Traversable:
@@ -995,9 +1237,15 @@ def list_presets() -> list[tuple[str, str]]:
 def preset_from_dict(data: Mapping[str, Any], *, source: str = "<dict>") -> Preset:
     """Validate plain data (as read from YAML or a REST body) into a :class:`Preset`.
 
+    The data is first checked, without recursion, against :data:`MAX_DEPTH`
+    and :data:`MAX_NODES` (and for string keys), so that a hostile body
+    (10 000 levels deep, a million items, a cycle) is refused in one line
+    before pydantic walks it.
+
     Raises:
         PresetError: one line per problem, naming the key path, the value and what is allowed.
     """
+    _check_structure(data, source)
     if not isinstance(data, Mapping):
         msg = (
             f"{source}: a preset must be a mapping of sections (name, description, plant, controller, ...), "
@@ -1011,7 +1259,19 @@ def preset_from_dict(data: Mapping[str, Any], *, source: str = "<dict>") -> Pres
 
 
 def preset_from_yaml(text: str, *, source: str = "<yaml>", overrides: Sequence[str] = ()) -> Preset:
-    """Parse YAML text, apply ``overrides`` (see :func:`apply_overrides`), validate."""
+    """Parse YAML text, apply ``overrides`` (see :func:`apply_overrides`), validate.
+
+    ``text`` must be a ``str`` of at most :data:`MAX_YAML_BYTES` (UTF-8); bytes
+    are refused (use :func:`preset_from_upload`, which decodes them strictly).
+    Parsing is ``yaml.SafeLoader`` with more refused: anchors and aliases, tags
+    other than the core ``!!str !!int !!float !!bool !!null !!seq !!map``,
+    duplicate or non-string keys, nesting beyond :data:`MAX_DEPTH`, more than
+    :data:`MAX_NODES` values.
+
+    Raises:
+        PresetError: one line for an input refused before validation
+            (``<source>:<line>:<column>: <what>; <the limit>``), else one per problem.
+    """
     data = _parse_yaml(text, source)
     if data is None:
         msg = f"{source}: is empty; a preset is a mapping of sections (name, description, plant, controller, ...)"
@@ -1019,6 +1279,92 @@ def preset_from_yaml(text: str, *, source: str = "<yaml>", overrides: Sequence[s
     if not isinstance(data, Mapping):
         return preset_from_dict(data, source=source)  # raises with the type
     return preset_from_dict(_apply(data, overrides, source), source=source)
+
+
+def _decode(data: bytes, source: str) -> str:
+    # UTF-16/32 put a NUL byte next to every ASCII character: catch them (BOM or not) by name.
+    if data[:2] in (b"\xff\xfe", b"\xfe\xff") or (len(data) >= 2 and b"\x00" in data[:4]):
+        msg = f"{source}: looks like UTF-16/UTF-32 text or binary data (NUL bytes at the start); save the preset as UTF-8"
+        raise PresetError(msg, source=source, problems=[msg])
+    try:
+        return data.decode("utf-8", "strict")
+    except UnicodeDecodeError as e:
+        line = data.count(b"\n", 0, e.start) + 1
+        col = e.start - (data.rfind(b"\n", 0, e.start) + 1) + 1
+        msg = (
+            f"{source}:{line}:{col}: not UTF-8 text: byte 0x{data[e.start]:02x} at offset {e.start} ({e.reason}); "
+            "a preset is a UTF-8 YAML file"
+        )
+        raise PresetError(msg, source=source, problems=[msg]) from None
+
+
+def preset_from_upload(data: bytes, *, source: str = "<upload>", overrides: Sequence[str] = ()) -> Preset:
+    """Validate an uploaded preset file (its raw bytes, as a browser sends them).
+
+    The size is checked before anything else (:data:`MAX_YAML_BYTES`), then
+    the bytes are decoded as UTF-8, strictly (a UTF-8 byte-order mark is
+    fine; UTF-16, Latin-1 or binary data are refused), then parsed as
+    :func:`preset_from_yaml` does.
+
+    Args:
+        data: The file's bytes (``bytes``, ``bytearray`` or ``memoryview``).
+        source: The name shown in messages, e.g. the uploaded file's name.
+        overrides: As for :func:`preset_from_yaml`.
+
+    Raises:
+        PresetError: too large, not UTF-8, malformed or refused YAML, invalid preset.
+    """
+    if isinstance(data, memoryview):
+        data = data.tobytes()
+    if not isinstance(data, (bytes, bytearray)):
+        msg = f"{source}: expected the uploaded file's bytes, got {type(data).__name__}"
+        raise PresetError(msg, source=source, problems=[msg])
+    if len(data) > MAX_YAML_BYTES:
+        raise _too_big(source, f"{len(data)} bytes")
+    return preset_from_yaml(_decode(bytes(data), source), source=source, overrides=overrides)
+
+
+def _read_bounded(path: Path, source: str) -> bytes:
+    """The bytes of a regular file of at most :data:`MAX_YAML_BYTES`, never more read."""
+    try:
+        st = os.stat(path)
+        if not stat.S_ISREG(st.st_mode):
+            msg = f"{source}: not a regular file"
+            raise PresetError(msg, source=source, problems=[msg])
+        if st.st_size > MAX_YAML_BYTES:
+            raise _too_big(source, f"{st.st_size} bytes")
+        # O_NONBLOCK: should the file be swapped for a FIFO after the stat, open must not wait for a writer.
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0))
+        with os.fdopen(fd, "rb") as f:
+            if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
+                msg = f"{source}: not a regular file"
+                raise PresetError(msg, source=source, problems=[msg])
+            data = f.read(MAX_YAML_BYTES + 1)
+    except FileNotFoundError:
+        msg = f"{source}: no such preset file"
+        raise PresetError(msg, source=source, problems=[msg]) from None
+    except OSError as e:
+        msg = f"{source}: cannot read the file: {e.strerror or e}"
+        raise PresetError(msg, source=source, problems=[msg]) from None
+    if len(data) > MAX_YAML_BYTES:  # it grew after the stat
+        raise _too_big(source, f"more than {MAX_YAML_BYTES} bytes")
+    return data
+
+
+def preset_from_file(path: str | os.PathLike[str], *, overrides: Sequence[str] = ()) -> Preset:
+    """Load a preset YAML file: at most :data:`MAX_YAML_BYTES` are read, decoded as strict UTF-8.
+
+    Args:
+        path: The file. Only regular files are read (not FIFOs or devices).
+        overrides: As for :func:`preset_from_yaml`.
+
+    Raises:
+        PresetError: missing, unreadable, too large, not UTF-8, or any problem
+            :func:`preset_from_yaml` reports (``source`` is the path).
+    """
+    source = os.fspath(path)
+    data = _read_bounded(Path(source), source)
+    return preset_from_yaml(_decode(data, source), source=source, overrides=overrides)
 
 
 def _looks_like_path(s: str) -> bool:
@@ -1044,7 +1390,7 @@ def load_preset(name_or_path: str | os.PathLike[str], overrides: Sequence[str] =
     if isinstance(name_or_path, os.PathLike) or _looks_like_path(s) or s not in shipped:
         path = Path(s)
         if path.is_file():
-            return preset_from_yaml(path.read_text(encoding="utf-8"), source=str(path), overrides=overrides)
+            return preset_from_file(path, overrides=overrides)
         if _looks_like_path(s) or isinstance(name_or_path, os.PathLike):
             msg = f"{s}: no such preset file"
             raise PresetError(msg, source=s, problems=[msg])
