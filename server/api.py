@@ -22,7 +22,12 @@ from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, Field
 
 from .live import LIVE_PATHS, SPEED_MAX, SPEED_MIN, LiveSession
-from .presets import Preset, PresetError, list_presets, load_preset
+from .preset_store import PresetExistsError, PresetNotFoundError
+from .presets import Preset, PresetError, list_presets, load_preset, preset_from_upload
+
+
+def shipped_names() -> list[str]:
+    return [n for n, _ in list_presets()]
 
 __all__ = ["ApiConfig", "create_app", "MAX_BODY_BYTES"]
 
@@ -236,16 +241,17 @@ def create_app(session: LiveSession, config: ApiConfig | None = None) -> FastAPI
         }
 
     def _find(name: str) -> Preset:
+        """A shipped or user preset by name (never a path: names come from the URL or a body)."""
         try:
-            if config.store is not None:
-                from .preset_store import load_any
-
-                return load_any(name, config.store)
-            if "/" in name or "\\" in name or name.endswith((".yaml", ".yml")):
-                raise PresetError(f"preset names are plain names, not paths: {name!r}")
-            return load_preset(name)
+            if name in shipped_names():
+                return load_preset(name)
+            if config.store is None:
+                raise PresetNotFoundError(f"unknown preset {name!r}; available: {', '.join(shipped_names())}")
+            return config.store.load(name)  # checks the name: no paths from a URL
+        except PresetNotFoundError as e:
+            raise _problem(e, 404) from None
         except PresetError as e:
-            raise _problem(e, 404 if "unknown preset" in str(e) else 422) from None
+            raise _problem(e) from None
 
     @api.get("/presets/{name}", tags=["presets"], response_class=Response)
     def preset_yaml(name: str) -> Response:
@@ -260,7 +266,7 @@ def create_app(session: LiveSession, config: ApiConfig | None = None) -> FastAPI
         try:
             path = config.store.save(session.snapshot().configured, body.name, overwrite=body.overwrite)
         except PresetError as e:
-            raise _problem(e, 409 if "exists" in str(e) else 422) from None
+            raise _problem(e, 409 if isinstance(e, PresetExistsError) else 422) from None
         return {"name": path.stem, "path": str(path)}
 
     @api.post("/load", tags=["presets"])
@@ -271,12 +277,10 @@ def create_app(session: LiveSession, config: ApiConfig | None = None) -> FastAPI
         if body.name is not None:
             preset = _find(body.name)
         else:
-            from .presets import preset_from_yaml
-
             if len(body.yaml.encode()) > MAX_BODY_BYTES:
                 raise HTTPException(413, detail={"message": f"yaml exceeds {MAX_BODY_BYTES} bytes", "problems": []})
             try:
-                preset = preset_from_yaml(body.yaml, source="upload")
+                preset = preset_from_upload(body.yaml.encode("utf-8"), source="upload")
             except PresetError as e:
                 raise _problem(e) from None
         session.load(preset)
