@@ -1,0 +1,849 @@
+"""Live telemetry of a run to a rerun viewer, and the run as a standalone ``.rrd``.
+
+Every rerun call of the project lives in this module: rerun renames its API
+often (``Scalar`` became ``Scalars``), so the rest of the code talks to
+:class:`RerunStream`, :class:`TelemetryPump` and :func:`rrd_bytes` only.
+Written against rerun-sdk 0.41.
+
+What is sent (timeline ``sim_time``, a duration in seconds; ``jX`` is the
+joint's position in the arm, ``j1`` at the base, and the joint's own name is
+the series label):
+
+========================  =====================================================
+entity                    what
+========================  =====================================================
+``errors/e_norm``         [rad] ||q - q_r||, base samples decimated to <= 1 kHz
+``errors/de_norm``        [rad/s] ||dq - dq_r||, same rows
+``joints/jX/q``           [rad] q_i (what the law saw), same rows
+``joints/jX/q_ref``       [rad] the reference q_r,i, same rows
+``joints/jX/q_lo|q_hi``   [rad] the preset's position limits, a line over the run
+``torques/jX/u``          [N m] the applied (held) command, decimated rows
+``torques/jX/u_c``        [N m] the law's output, every monitoring instant
+``torques/jX/u_lo|u_hi``  [N m] the preset's torque limits, a line over the run
+``trigger/gap``           [N m] ||u_c(lh) - u|| of eq:petc_mechanism, every instant
+``trigger/threshold``     [N m] alpha ||u|| + beta(lh) of eq:petc_mechanism
+``trigger/events``        [N m] one point per event, at its gap
+``trigger/iet``           [s] one point per event: time since the previous event
+========================  =====================================================
+
+The run record (:mod:`server.record`) is the only data source; the
+simulation loop only appends to it, so the rows below ``n_samples`` and
+``n_monitor`` can be read from another thread without a lock.
+
+Telemetry never raises into the simulation: :meth:`RerunStream.push`,
+:meth:`RerunStream.start_run` (for rerun failures) and the
+:class:`TelemetryPump` catch and log (``logging``) what fails.
+
+Typical use::
+
+    stream = RerunStream(grpc_port=9876, web_port=9090)
+    print("open", stream.viewer_url)
+    pump = TelemetryPump(stream, dashboard.snapshot)   # snapshot(): run_id, record, ...
+    pump.start()
+    ...
+    pump.stop()
+    stream.close()
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import uuid
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+from urllib.parse import quote
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from controller.trigger import beta
+
+from .record import RunRecord
+
+__all__ = [
+    "APPLICATION_ID",
+    "TIMELINE",
+    "RRD_MAGIC",
+    "RerunStream",
+    "TelemetryPump",
+    "TelemetrySnapshot",
+    "TriggerCarry",
+    "TriggerRows",
+    "decimation_stride",
+    "decimated_indices",
+    "trigger_rows",
+    "entity_paths",
+    "rrd_bytes",
+    "read_rrd",
+    "RrdContents",
+]
+
+log = logging.getLogger(__name__)
+
+APPLICATION_ID = "petc_dashboard"
+"""The rerun application id of every run's recording: they share one viewer layout."""
+
+SERVER_APPLICATION_ID = "petc_dashboard_server"
+"""The application id of the (empty) recording that hosts the gRPC server.
+
+Not :data:`APPLICATION_ID`: the viewer lists that recording too, and under
+the runs' application id it would get an automatic layout that keeps the
+runs' default blueprint from becoming active.
+"""
+
+TIMELINE = "sim_time"
+"""The timeline: simulated time, a duration [s]."""
+
+RRD_MAGIC = b"RRF2"
+"""The first bytes of an .rrd file written by rerun 0.41."""
+
+CONTINUOUS_RATE_HZ = 1000.0
+"""[Hz] At most this rate is streamed for the base-rate (continuous) signals."""
+
+SERVER_MEMORY_LIMIT = "512MB"
+"""What the gRPC server buffers for late viewers; beyond it the oldest data is dropped."""
+
+_FLUSH_TIMEOUT_S = 2.0
+
+# Colours [RGB]: one per series kind, the same in every joint's view.
+_BLUE = (31, 119, 180)
+_ORANGE = (255, 127, 14)
+_GREEN = (44, 160, 44)
+_RED = (214, 39, 40)
+_GREY = (127, 127, 127)
+_PURPLE = (148, 103, 189)
+
+
+# -- pure helpers: which rows go out, and the trigger test -------------------
+
+
+def decimation_stride(dt: float, rate_hz: float = CONTINUOUS_RATE_HZ) -> int:
+    """Keep every stride-th base sample so continuous signals go out at <= ``rate_hz``.
+
+    Args:
+        dt: [s] Base sample period.
+        rate_hz: [Hz] Highest rate to stream.
+
+    Returns:
+        ``max(1, round(1 / (rate_hz dt)))``; 10 for dt = 0.1 ms at 1 kHz.
+    """
+    if not dt > 0:
+        raise ValueError(f"dt = {dt!r}: must be > 0 [s]")
+    return max(1, int(round(1.0 / (rate_hz * dt))))
+
+
+def decimated_indices(k0: int, k1: int, stride: int) -> np.ndarray:
+    """Absolute base-sample indices k in [k0, k1) with k % stride == 0.
+
+    Aligned on the absolute index, not on k0, so pushing [0, a) then [a, b)
+    keeps exactly the rows that pushing [0, b) keeps, whatever a is.
+
+    Args:
+        k0: First base sample of the range.
+        k1: One past the last.
+        stride: From :func:`decimation_stride`.
+    """
+    if stride < 1:
+        raise ValueError(f"stride = {stride!r}: must be >= 1")
+    if k1 <= k0:
+        return np.zeros(0, dtype=np.int64)
+    first = -(-k0 // stride) * stride  # the first multiple of stride >= k0
+    return np.arange(first, k1, stride, dtype=np.int64)
+
+
+@dataclass
+class TriggerCarry:
+    """What the trigger test carries from one push to the next.
+
+    Attributes:
+        u_held: [N m] (n,) The input applied before the next monitoring
+            instant: the last transmitted u_c (zeros before the first event,
+            as in the loop).
+        t_last_event: [s] Time of the last event so far; None before the first.
+    """
+
+    u_held: np.ndarray
+    t_last_event: float | None = None
+
+    @classmethod
+    def initial(cls, n: int) -> "TriggerCarry":
+        """The state before the first monitoring instant of an n-joint run."""
+        return cls(u_held=np.zeros(n), t_last_event=None)
+
+
+@dataclass(frozen=True)
+class TriggerRows:
+    """The trigger test at a block of monitoring instants (eq:petc_mechanism).
+
+    Attributes:
+        t: [s] (M,) The monitoring instants.
+        gap: [N m] (M,) ||u_c(lh) - u||, u the input held until lh.
+        threshold: [N m] (M,) alpha ||u|| + beta(lh).
+        event_t: [s] (E,) Times of the events among them.
+        event_gap: [N m] (E,) The gap at those events.
+        iet_t: [s] (I,) Times of the events that have a predecessor.
+        iet: [s] (I,) Time since the previous event (across pushes).
+        carry: The state for the next block.
+    """
+
+    t: np.ndarray
+    gap: np.ndarray
+    threshold: np.ndarray
+    event_t: np.ndarray
+    event_gap: np.ndarray
+    iet_t: np.ndarray
+    iet: np.ndarray
+    carry: TriggerCarry
+
+
+def trigger_rows(
+    t: np.ndarray,
+    u_c: np.ndarray,
+    event: np.ndarray,
+    carry: TriggerCarry,
+    *,
+    alpha: float,
+    beta0: float,
+    T: float,
+) -> TriggerRows:
+    """Recompute the trigger test of eq:petc_mechanism from recorded rows.
+
+    At a monitoring instant lh the loop transmits u_c(lh) iff
+    ||u_c(lh) - u|| >= alpha ||u|| + beta(lh), with u the last transmitted
+    input and beta(t) = beta0 (T - t) for t < T, 0 after
+    (:func:`controller.trigger.beta`). The record keeps u_c and the event
+    flags; this rebuilds both sides of the test, carrying u and the last
+    event time across blocks, so that splitting the rows into pushes does not
+    change the result.
+
+    Args:
+        t: [s] (M,) Monitoring instants, increasing.
+        u_c: [N m] (M, n) The law's output there.
+        event: (M,) bool, whether u_c was transmitted.
+        carry: The state after the previous block (:meth:`TriggerCarry.initial` first).
+        alpha: Relative threshold of the trigger, in (0, 1).
+        beta0: [N m/s] Slope of the decaying absolute threshold.
+        T: [s] Prescribed time, where beta vanishes.
+
+    Returns:
+        The gap, threshold, events and inter-event times; ``carry`` for the next block.
+    """
+    t = np.asarray(t, dtype=float)
+    u_c = np.asarray(u_c, dtype=float)
+    event = np.asarray(event, dtype=bool)
+    m = t.shape[0]
+    if u_c.shape[0] != m or event.shape != (m,):
+        raise ValueError(f"t {t.shape}, u_c {u_c.shape} and event {event.shape} must have the same number of rows")
+    ev = np.flatnonzero(event)
+    # The input held at row j is u_c at the last event strictly before j, or the carried one.
+    last = np.searchsorted(ev, np.arange(m), side="left") - 1
+    u_held = np.where((last >= 0)[:, None], u_c[ev[np.maximum(last, 0)]] if ev.size else carry.u_held, carry.u_held)
+    gap = np.linalg.norm(u_c - u_held, axis=1) if m else np.zeros(0)
+    b = np.fromiter((beta(float(x), beta0, T) for x in t), dtype=float, count=m)
+    threshold = alpha * np.linalg.norm(u_held, axis=1) + b if m else np.zeros(0)
+
+    event_t = t[ev]
+    if ev.size:
+        first_prev = np.nan if carry.t_last_event is None else carry.t_last_event
+        prev = np.concatenate(([first_prev], event_t[:-1]))
+        has_prev = ~np.isnan(prev)
+        iet_t, iet = event_t[has_prev], (event_t - prev)[has_prev]
+    else:
+        iet_t, iet = np.zeros(0), np.zeros(0)
+
+    new_carry = TriggerCarry(
+        u_held=u_c[ev[-1]].copy() if ev.size else carry.u_held.copy(),
+        t_last_event=float(event_t[-1]) if ev.size else carry.t_last_event,
+    )
+    return TriggerRows(t, gap, threshold, event_t, gap[ev], iet_t, iet, new_carry)
+
+
+def _joint_keys(n: int) -> list[str]:
+    return [f"j{i + 1}" for i in range(n)]
+
+
+def entity_paths(n: int) -> list[str]:
+    """Every entity path a run of an n-joint arm sends data to (without the leading slash)."""
+    paths = ["errors/e_norm", "errors/de_norm"]
+    for j in _joint_keys(n):
+        paths += [f"joints/{j}/{s}" for s in ("q", "q_ref", "q_lo", "q_hi")]
+    for j in _joint_keys(n):
+        paths += [f"torques/{j}/{s}" for s in ("u", "u_c", "u_lo", "u_hi")]
+    paths += ["trigger/gap", "trigger/threshold", "trigger/events", "trigger/iet"]
+    return paths
+
+
+# -- writing a run to a recording ---------------------------------------------
+
+
+def _blueprint(n: int) -> rrb.Blueprint:
+    """The viewer layout of an n-joint arm: one tab per group of signals.
+
+    It depends on n only (joint names label the series, not the views), so
+    runs of arms with the same n share it and a user's changes to it survive
+    a reset.
+    """
+    keys = _joint_keys(n)
+    return rrb.Blueprint(
+        rrb.Tabs(
+            rrb.TimeSeriesView(origin="/errors", name="errors"),
+            rrb.Grid(
+                *[rrb.TimeSeriesView(origin=f"/joints/{k}", name=f"{k} q [rad]") for k in keys],
+                name="joints",
+            ),
+            rrb.Grid(
+                *[rrb.TimeSeriesView(origin=f"/torques/{k}", name=f"{k} u [N m]") for k in keys],
+                name="torques",
+            ),
+            rrb.Vertical(
+                rrb.TimeSeriesView(
+                    origin="/trigger",
+                    contents=["$origin/gap", "$origin/threshold", "$origin/events"],
+                    name="trigger test [N m] (eq:petc_mechanism)",
+                ),
+                rrb.TimeSeriesView(origin="/trigger/iet", name="inter-event time [s]"),
+                name="trigger",
+            ),
+            active_tab="errors",
+        ),
+        collapse_panels=True,
+    )
+
+
+class _RunWriter:
+    """Sends one run's rows to one recording; keeps what carries across pushes.
+
+    Used by the live stream and by :func:`rrd_bytes`, so both send the same
+    entities with the same rows.
+    """
+
+    def __init__(self, rec: rr.RecordingStream, preset: Any, joint_names: Sequence[str]) -> None:
+        lim = preset.limits
+        n = len(joint_names)
+        for name in ("q_lo", "q_hi", "u_lo", "u_hi"):
+            if len(getattr(lim, name)) != n:
+                raise ValueError(f"limits.{name} has {len(getattr(lim, name))} values but joint_names has {n}")
+        self.rec = rec
+        self.n = n
+        self.joint_names = list(joint_names)
+        self.keys = _joint_keys(n)
+        self.dt = float(preset.simulation.dt)
+        self.stride = decimation_stride(self.dt)
+        self.alpha = float(preset.trigger.alpha)
+        self.beta0 = float(preset.trigger.beta0)
+        self.T = float(preset.controller.T)
+        self.limits = {name: np.asarray(getattr(lim, name), dtype=float) for name in ("q_lo", "q_hi", "u_lo", "u_hi")}
+        self.carry = TriggerCarry.initial(n)
+        self.limits_sent = False
+
+    def send_styles(self) -> None:
+        """Names and colours of the series, static (logged once per recording)."""
+        log_static = self.rec.log
+        log_static("errors/e_norm", rr.SeriesLines(colors=[_BLUE], names=["||e|| [rad]"]), static=True)
+        log_static("errors/de_norm", rr.SeriesLines(colors=[_ORANGE], names=["||de|| [rad/s]"]), static=True)
+        for k, nm in zip(self.keys, self.joint_names):
+            log_static(f"joints/{k}/q", rr.SeriesLines(colors=[_BLUE], names=[f"q {nm}"]), static=True)
+            log_static(f"joints/{k}/q_ref", rr.SeriesLines(colors=[_GREEN], widths=[1.0], names=[f"q_ref {nm}"]), static=True)
+            log_static(f"torques/{k}/u", rr.SeriesLines(colors=[_BLUE], names=[f"u {nm} (held)"], interpolation_mode="StepAfter"), static=True)
+            log_static(f"torques/{k}/u_c", rr.SeriesLines(colors=[_ORANGE], widths=[1.0], names=[f"u_c {nm}"]), static=True)
+            for s in ("q_lo", "q_hi"):
+                log_static(f"joints/{k}/{s}", rr.SeriesLines(colors=[_RED], widths=[1.0], names=[s]), static=True)
+            for s in ("u_lo", "u_hi"):
+                log_static(f"torques/{k}/{s}", rr.SeriesLines(colors=[_RED], widths=[1.0], names=[s]), static=True)
+        log_static("trigger/gap", rr.SeriesLines(colors=[_BLUE], widths=[1.0], names=["||u_c - u||"]), static=True)
+        log_static(
+            "trigger/threshold",
+            rr.SeriesLines(colors=[_RED], widths=[1.0], names=["alpha ||u|| + beta(t)"], interpolation_mode="StepAfter"),
+            static=True,
+        )
+        log_static("trigger/events", rr.SeriesPoints(colors=[_PURPLE], markers=["Circle"], marker_sizes=[3.0], names=["event"]), static=True)
+        log_static("trigger/iet", rr.SeriesPoints(colors=[_GREY], markers=["Circle"], marker_sizes=[2.0], names=["inter-event time [s]"]), static=True)
+
+    def _send(self, path: str, t: np.ndarray, values: np.ndarray) -> None:
+        if t.size == 0:
+            return
+        self.rec.send_columns(
+            path,
+            indexes=[rr.TimeColumn(TIMELINE, duration=t)],
+            columns=rr.Scalars.columns(scalars=np.ascontiguousarray(values, dtype=float)),
+        )
+
+    def write(self, record: RunRecord, k0: int, k1: int, m0: int, m1: int) -> None:
+        """Send base rows [k0, k1) decimated and monitoring rows [m0, m1), one call per entity."""
+        a = record.arrays
+        k0, k1 = max(0, int(k0)), min(int(k1), record.n_samples)
+        m0, m1 = max(0, int(m0)), min(int(m1), record.n_monitor)
+        t_all = a["t"]
+
+        if not self.limits_sent and t_all.shape[0]:
+            # A limit is a line from t = 0 to the end of the allocated run.
+            t_lim = np.array([0.0, (t_all.shape[0] - 1) * self.dt])
+            for name, group in (("q_lo", "joints"), ("q_hi", "joints"), ("u_lo", "torques"), ("u_hi", "torques")):
+                for i, k in enumerate(self.keys):
+                    self._send(f"{group}/{k}/{name}", t_lim, np.full(2, self.limits[name][i]))
+            self.limits_sent = True
+
+        idx = decimated_indices(k0, k1, self.stride)
+        if idx.size:
+            t = t_all[idx]
+            q, dq, u = a["q"][idx], a["dq"][idx], a["u"][idx]
+            q_ref, dq_ref = a["q_ref"][idx], a["dq_ref"][idx]
+            self._send("errors/e_norm", t, np.linalg.norm(q - q_ref, axis=1))
+            self._send("errors/de_norm", t, np.linalg.norm(dq - dq_ref, axis=1))
+            for i, k in enumerate(self.keys):
+                self._send(f"joints/{k}/q", t, q[:, i])
+                self._send(f"joints/{k}/q_ref", t, q_ref[:, i])
+                self._send(f"torques/{k}/u", t, u[:, i])
+
+        if m1 > m0:
+            t_mon = t_all[a["mon_idx"][m0:m1]]
+            u_c = a["u_c"][m0:m1]
+            tr = trigger_rows(t_mon, u_c, a["event"][m0:m1], self.carry, alpha=self.alpha, beta0=self.beta0, T=self.T)
+            for i, k in enumerate(self.keys):
+                self._send(f"torques/{k}/u_c", t_mon, u_c[:, i])
+            self._send("trigger/gap", tr.t, tr.gap)
+            self._send("trigger/threshold", tr.t, tr.threshold)
+            self._send("trigger/events", tr.event_t, tr.event_gap)
+            self._send("trigger/iet", tr.iet_t, tr.iet)
+            self.carry = tr.carry
+
+
+def _new_recording(run_id: str, preset: Any) -> rr.RecordingStream:
+    # An explicit stream, never the global one: several runs and tests must not interfere.
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=run_id, make_default=False, make_thread_default=False)
+    name = getattr(preset, "name", None)
+    rec.send_recording_name(f"{name} ({run_id})" if name else run_id)
+    return rec
+
+
+def rrd_bytes(record: RunRecord, preset: Any, joint_names: Sequence[str], run_id: str) -> bytes:
+    """The whole filled record as a standalone ``.rrd`` file, built in memory.
+
+    Same entities, rows and blueprint as the live stream (a fresh recording
+    with a memory sink; the live stream is not touched). This is what a
+    "download .rrd" button and ``GET /api/run.rrd`` return.
+
+    Args:
+        record: The run record; rows below ``n_samples`` / ``n_monitor`` are written.
+        preset: The validated preset of the run (limits, trigger, T, dt).
+        joint_names: Joint names, base to flange (n of them).
+        run_id: The recording id in the file.
+
+    Returns:
+        The ``.rrd`` bytes (they start with :data:`RRD_MAGIC`).
+
+    Raises:
+        ValueError: joint_names does not match the preset's limits.
+        RuntimeError: rerun failed (unlike :meth:`RerunStream.push`, this is
+            not called by the simulation, so the caller gets the error).
+    """
+    rec = _new_recording(run_id, preset)
+    mem = rec.memory_recording()
+    writer = _RunWriter(rec, preset, joint_names)
+    try:
+        rec.send_blueprint(_blueprint(len(joint_names)), make_active=True, make_default=True)
+        writer.send_styles()
+        writer.write(record, 0, record.n_samples, 0, record.n_monitor)
+        return mem.drain_as_bytes()
+    except ValueError:
+        raise
+    except Exception as exc:
+        raise RuntimeError(f"rerun could not build the .rrd of run {run_id!r}: {exc}") from exc
+    finally:
+        rec.disconnect()
+
+
+@dataclass(frozen=True)
+class RrdContents:
+    """What an .rrd holds, as plain arrays (see :func:`read_rrd`).
+
+    Attributes:
+        application_id: Of the (first) recording in the file.
+        recording_id: Of the (first) recording in the file.
+        n_blueprints: How many blueprint stores the file holds.
+        series: Entity path (no leading slash) -> (t [s], values), the
+            non-static scalar rows on :data:`TIMELINE`, in time order.
+        static_paths: Entity paths with static data only or as well (styles).
+    """
+
+    application_id: str
+    recording_id: str
+    n_blueprints: int
+    series: dict[str, tuple[np.ndarray, np.ndarray]]
+    static_paths: frozenset[str]
+
+
+def read_rrd(data: bytes) -> RrdContents:
+    """Read back an .rrd built by :func:`rrd_bytes` or :meth:`RerunStream.drain_rrd`.
+
+    For tests and checks of a downloaded file; reads the first recording.
+
+    Args:
+        data: The .rrd bytes.
+    """
+    import tempfile
+    from pathlib import Path
+
+    from rerun.chunk import RrdReader
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "run.rrd"
+        path.write_bytes(data)
+        reader = RrdReader(path)
+        recs = reader.recordings()
+        if not recs:
+            raise ValueError("the .rrd holds no recording")
+        times: dict[str, list[np.ndarray]] = {}
+        values: dict[str, list[np.ndarray]] = {}
+        static: set[str] = set()
+        for chunk in reader.stream(store=recs[0]).to_chunks():
+            entity = chunk.entity_path.lstrip("/")
+            if chunk.is_static:
+                static.add(entity)
+                continue
+            rb = chunk.to_record_batch()
+            if TIMELINE not in rb.schema.names or "Scalars:scalars" not in rb.schema.names:
+                continue
+            t_ns = rb.column(TIMELINE).cast("int64").to_numpy()
+            v = np.array([x[0] for x in rb.column("Scalars:scalars").to_pylist()], dtype=float)
+            times.setdefault(entity, []).append(t_ns)
+            values.setdefault(entity, []).append(v)
+        series = {}
+        for entity, ts in times.items():
+            t_ns = np.concatenate(ts)
+            order = np.argsort(t_ns, kind="stable")
+            series[entity] = (t_ns[order] * 1e-9, np.concatenate(values[entity])[order])
+        return RrdContents(
+            application_id=recs[0].application_id,
+            recording_id=recs[0].recording_id,
+            n_blueprints=len(reader.blueprints()),
+            series=series,
+            static_paths=frozenset(static),
+        )
+
+
+# -- the live stream -----------------------------------------------------------
+
+# The web viewer server of rerun 0.41 cannot be stopped: remember which ports
+# this process serves it on, so a new RerunStream on the same port reuses it.
+_WEB_VIEWER_PORTS: set[int] = set()
+_WEB_VIEWER_LOCK = threading.Lock()
+
+
+class RerunStream:
+    """Streams runs to a rerun web viewer: a gRPC server, the web viewer, one recording per run.
+
+    The gRPC server (which buffers up to :data:`SERVER_MEMORY_LIMIT` for
+    viewers that connect late) is hosted by a long-lived recording of its own
+    (application :data:`SERVER_APPLICATION_ID`, no data); each run gets a
+    fresh recording that connects to it as a client, so starting a new run
+    does not restart the server and the viewer lists every run.
+
+    Stopping (rerun 0.41): :meth:`close` shuts the gRPC server down, but it
+    stops listening on ``grpc_port`` only once the connected viewers have
+    disconnected (an open browser tab keeps the port). The web viewer server
+    (``rr.serve_web_viewer``) has no stop at all: it keeps ``web_port`` until
+    the process exits, and it binds 0.0.0.0 whatever ``host`` says (it only
+    serves the viewer's HTML, JS and wasm; the data go through the gRPC
+    server, which binds ``host``). A later RerunStream in the same process
+    with the same ``web_port`` reuses it. :meth:`close` is idempotent.
+
+    Thread safety: the methods may be called from any thread (one lock);
+    :class:`TelemetryPump` calls :meth:`start_run` and :meth:`push` from its own.
+
+    Args:
+        host: IP the gRPC server binds.
+        grpc_port: Port of the gRPC server.
+        web_port: Port of the web viewer (HTTP).
+        serve: False: no servers (ports unused); pushed runs go to a
+            memory sink (:meth:`drain_rrd`), for tests.
+
+    Raises:
+        RuntimeError: a server could not start (e.g. the port is taken).
+    """
+
+    def __init__(self, *, host: str = "127.0.0.1", grpc_port: int, web_port: int, serve: bool = True) -> None:
+        if serve and not (0 < int(grpc_port) < 65536 and 0 < int(web_port) < 65536):
+            raise ValueError(f"grpc_port = {grpc_port!r}, web_port = {web_port!r}: each must be in [1, 65535] when serving")
+        self.host = host
+        self.grpc_port = int(grpc_port)
+        self.web_port = int(web_port)
+        self.serve = bool(serve)
+        self._lock = threading.RLock()
+        self._closed = False
+        self._server_rec: rr.RecordingStream | None = None
+        self._rec: rr.RecordingStream | None = None
+        self._mem: Any = None  # rr.MemoryRecording when serve is False
+        self._writer: _RunWriter | None = None
+        self._run_id: str | None = None
+        self._last_n: int | None = None  # joints of the previous run: a new n needs a new active layout
+        self.grpc_url: str | None = None
+        """``rerun+http://host:grpc_port/proxy`` (None when not serving)."""
+        self.viewer_url: str | None = None
+        """The URL a user opens: the web viewer, with ``?url=`` of the gRPC server."""
+        if self.serve:
+            self._start_servers()
+
+    def _start_servers(self) -> None:
+        self._server_rec = rr.RecordingStream(SERVER_APPLICATION_ID, recording_id=f"petc-grpc-server-{uuid.uuid4().hex[:8]}")
+        try:
+            self._server_rec.send_recording_name("telemetry server (no data; the runs are under petc_dashboard)")
+            sink = rr.GrpcServerSink(self.host, self.grpc_port, server_memory_limit=SERVER_MEMORY_LIMIT)
+            self._server_rec.set_sinks(sink)
+        except Exception as exc:
+            self._server_rec = None
+            raise RuntimeError(f"rerun gRPC server on {self.host}:{self.grpc_port} did not start: {exc}") from exc
+        self.grpc_url = sink.uri
+        with _WEB_VIEWER_LOCK:
+            if self.web_port not in _WEB_VIEWER_PORTS:
+                try:
+                    rr.serve_web_viewer(web_port=self.web_port, open_browser=False, connect_to=self.grpc_url)
+                except Exception as exc:
+                    self._shutdown_server()
+                    raise RuntimeError(f"rerun web viewer on port {self.web_port} did not start: {exc}") from exc
+                _WEB_VIEWER_PORTS.add(self.web_port)
+        # The viewer connects to the data source named in ?url= (its connect_to
+        # argument only matters when rerun opens the browser itself).
+        self.viewer_url = f"http://{self._browser_host()}:{self.web_port}/?url={quote(self.grpc_url, safe=':/')}"
+
+    def _browser_host(self) -> str:
+        return "127.0.0.1" if self.host in ("0.0.0.0", "::", "") else self.host
+
+    @property
+    def run_id(self) -> str | None:
+        """The recording id of the current run (None before :meth:`start_run`)."""
+        return self._run_id
+
+    def start_run(self, run_id: str, preset: Any, joint_names: Sequence[str]) -> bool:
+        """Start a new recording for a run (recording id ``run_id``) and send its layout.
+
+        The previous run's recording is flushed and disconnected; what it sent
+        stays in the gRPC server's buffer (the viewer lists every run).
+
+        The trigger threshold is drawn with the preset's alpha, beta0 and T
+        (eq:petc_mechanism): a retune during the run
+        (:meth:`server.simulate.Simulation.set_params`) is not reflected in
+        ``trigger/threshold`` until the next run; the events and gaps are
+        the loop's own.
+
+        Args:
+            run_id: The rerun recording id; unique per run.
+            preset: The validated preset (limits, trigger, controller.T, simulation.dt).
+            joint_names: Joint names, base to flange.
+
+        Returns:
+            True if the recording started; False (logged) if rerun failed.
+
+        Raises:
+            ValueError: joint_names does not match the preset's limits.
+        """
+        with self._lock:
+            if self._closed:
+                log.warning("telemetry: start_run(%r) after close() ignored", run_id)
+                return False
+            self._end_run()
+            try:
+                rec = _new_recording(run_id, preset)
+                writer = _RunWriter(rec, preset, joint_names)
+            except ValueError:
+                raise
+            except Exception:
+                log.exception("telemetry: could not create the recording of run %r", run_id)
+                return False
+            try:
+                n = len(joint_names)
+                bp = _blueprint(n)
+                if self.serve:
+                    # The default layout becomes active only if the viewer has none
+                    # for the application yet, so a user's changes survive a reset;
+                    # a different number of joints needs the new layout now.
+                    rec.connect_grpc(self.grpc_url, default_blueprint=bp)
+                    if self._last_n is not None and self._last_n != n:
+                        rec.send_blueprint(bp, make_active=True, make_default=True)
+                else:
+                    self._mem = rec.memory_recording()
+                    rec.send_blueprint(bp, make_active=True, make_default=True)
+                writer.send_styles()
+            except Exception:
+                log.exception("telemetry: could not start run %r", run_id)
+                rec.disconnect()
+                self._mem = None
+                return False
+            self._rec, self._writer, self._run_id, self._last_n = rec, writer, run_id, n
+            return True
+
+    def push(self, record: RunRecord, k0: int, k1: int, m0: int, m1: int) -> bool:
+        """Send new rows of the current run: base rows [k0, k1) decimated, monitoring rows [m0, m1).
+
+        Base-rate signals are decimated to <= 1 kHz on the absolute sample
+        index (:func:`decimated_indices`), so successive pushes keep the same
+        rows as one push; every monitoring row is sent (u_c, gap, threshold,
+        events, inter-event times). One ``send_columns`` per entity.
+
+        Args:
+            record: The run record; ranges are clipped to its filled rows.
+            k0, k1: Base-sample rows [k0, k1).
+            m0, m1: Monitoring rows [m0, m1).
+
+        Returns:
+            True if sent; False (logged, never raised) otherwise.
+        """
+        with self._lock:
+            if self._writer is None:
+                log.warning("telemetry: push before start_run ignored")
+                return False
+            try:
+                self._writer.write(record, k0, k1, m0, m1)
+                return True
+            except Exception:
+                log.exception("telemetry: push of rows [%d, %d) / [%d, %d) failed", k0, k1, m0, m1)
+                return False
+
+    def drain_rrd(self) -> bytes:
+        """With ``serve=False``: the current run's data sent since the last drain, as .rrd bytes.
+
+        Returns b"" when serving (the data went to the gRPC server) or before a run.
+        """
+        with self._lock:
+            if self._mem is None:
+                return b""
+            return self._mem.drain_as_bytes()
+
+    def _end_run(self) -> None:
+        rec, self._rec, self._writer, self._run_id = self._rec, None, None, None
+        mem, self._mem = self._mem, None
+        if mem is not None:
+            try:
+                mem.drain_as_bytes()  # nobody drained it: drop it quietly, not with rerun's warning
+            except Exception:
+                log.exception("telemetry: dropping the memory sink failed")
+        if rec is not None:
+            try:
+                rec.flush(timeout_sec=_FLUSH_TIMEOUT_S)
+            except Exception:
+                log.exception("telemetry: flushing the previous run failed")
+            try:
+                rec.disconnect()
+            except Exception:
+                log.exception("telemetry: disconnecting the previous run failed")
+
+    def _shutdown_server(self) -> None:
+        srv, self._server_rec = self._server_rec, None
+        if srv is not None:
+            try:
+                srv.disconnect()  # drops the GrpcServerSink: the server stops and frees its port
+            except Exception:
+                log.exception("telemetry: stopping the gRPC server failed")
+
+    def close(self) -> None:
+        """Flush the current run and shut the gRPC server down. Idempotent.
+
+        ``grpc_port`` is free once no viewer is connected; the web viewer
+        keeps ``web_port`` (rerun 0.41 cannot stop it).
+        """
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._end_run()
+            self._shutdown_server()
+
+    def __enter__(self) -> "RerunStream":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# -- the pump thread -------------------------------------------------------------
+
+
+class TelemetrySnapshot(Protocol):
+    """What ``get_snapshot()`` returns: the current run, read-only.
+
+    Attributes:
+        run_id: Increments at each reset (a new run).
+        record: The run record being filled.
+        n_samples: Base rows filled (rows below never change).
+        n_monitor: Monitoring rows filled.
+        preset: The run's validated preset.
+        joint_names: Joint names, base to flange.
+    """
+
+    run_id: int
+    record: RunRecord
+    n_samples: int
+    n_monitor: int
+    preset: Any
+    joint_names: Sequence[str]
+
+
+class TelemetryPump(threading.Thread):
+    """Daemon thread: every ``period_s`` sends what the simulation appended since last time.
+
+    It only reads (the snapshot and the record's filled rows), so it cannot
+    slow the loop beyond sharing the GIL: rerun's encoding and network I/O
+    run in rerun's own threads. Happens in a thread; nothing raises out of it
+    (failures are logged).
+
+    Args:
+        stream: Where to send.
+        get_snapshot: Returns a :class:`TelemetrySnapshot`, or None when there is no run.
+        period_s: [s] Time between pushes.
+    """
+
+    def __init__(
+        self,
+        stream: RerunStream,
+        get_snapshot: Callable[[], TelemetrySnapshot | None],
+        *,
+        period_s: float = 0.1,
+    ) -> None:
+        super().__init__(name="telemetry-pump", daemon=True)
+        if not period_s > 0:
+            raise ValueError(f"period_s = {period_s!r}: must be > 0 [s]")
+        self.stream = stream
+        self.get_snapshot = get_snapshot
+        self.period_s = float(period_s)
+        self._stop_event = threading.Event()
+        self._run_key: int | None = None
+        self._k = 0
+        self._m = 0
+        self._failures = 0
+
+    def run(self) -> None:
+        while not self._stop_event.is_set():
+            self.tick()
+            self._stop_event.wait(self.period_s)
+        self.tick()  # the rows appended since the last tick
+
+    def tick(self) -> None:
+        """One round: start a recording on a new run_id, else push the new rows. Never raises."""
+        try:
+            snap = self.get_snapshot()
+            if snap is None:
+                return
+            if snap.run_id != self._run_key:
+                rid = f"run-{snap.run_id}-{uuid.uuid4().hex[:8]}"
+                # Mark the run seen even if rerun fails, or we retry every tick.
+                self._run_key, self._k, self._m = snap.run_id, 0, 0
+                if not self.stream.start_run(rid, snap.preset, list(snap.joint_names)):
+                    return
+            k1, m1 = int(snap.n_samples), int(snap.n_monitor)
+            if k1 > self._k or m1 > self._m:
+                # Advance even if the push failed: telemetry drops rows rather than piling them up.
+                self.stream.push(snap.record, self._k, k1, self._m, m1)
+                self._k, self._m = max(self._k, k1), max(self._m, m1)
+        except Exception:
+            self._failures += 1
+            if self._failures == 1 or self._failures % 100 == 0:
+                log.exception("telemetry pump: tick failed (%d failures so far)", self._failures)
+
+    def stop(self, timeout: float | None = 5.0) -> None:
+        """Ask the thread to end after a last push, and join it."""
+        self._stop_event.set()
+        if self.is_alive():
+            self.join(timeout)
