@@ -48,7 +48,13 @@ Typical use::
 from __future__ import annotations
 
 import logging
+import os
+import shutil
+import socket
+import subprocess
+import sys
 import threading
+import time
 import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -85,14 +91,6 @@ log = logging.getLogger(__name__)
 
 APPLICATION_ID = "petc_dashboard"
 """The rerun application id of every run's recording: they share one viewer layout."""
-
-SERVER_APPLICATION_ID = "petc_dashboard_server"
-"""The application id of the (empty) recording that hosts the gRPC server.
-
-Not :data:`APPLICATION_ID`: the viewer lists that recording too, and under
-the runs' application id it would get an automatic layout that keeps the
-runs' default blueprint from becoming active.
-"""
 
 TIMELINE = "sim_time"
 """The timeline: simulated time, a duration [s]."""
@@ -529,27 +527,56 @@ def read_rrd(data: bytes) -> RrdContents:
 
 # The web viewer server of rerun 0.41 cannot be stopped: remember which ports
 # this process serves it on, so a new RerunStream on the same port reuses it.
-_WEB_VIEWER_PORTS: set[int] = set()
-_WEB_VIEWER_LOCK = threading.Lock()
+_SERVER_START_TIMEOUT_S = 30.0
+
+
+def _rerun_cli() -> str:
+    """The ``rerun`` executable shipped in the rerun-sdk wheel (package ``rerun_cli``)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is not None and spec.origin:
+        exe = os.path.join(os.path.dirname(spec.origin), "rerun.exe" if sys.platform.startswith("win") else "rerun")
+        if os.path.exists(exe):
+            return exe
+    found = shutil.which("rerun")
+    if found:
+        return found
+    raise RuntimeError("the rerun viewer (package rerun_cli of rerun-sdk) is not installed")
+
+
+def _private_rerun_env(exe: str) -> dict[str, str]:
+    """Environment for the child viewer: its own rerun config, analytics disabled."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    root = os.path.join(base, "petc-dashboard", "rerun")
+    env = dict(os.environ, XDG_CONFIG_HOME=os.path.join(root, "config"), XDG_DATA_HOME=os.path.join(root, "data"))
+    if not os.path.exists(os.path.join(env["XDG_CONFIG_HOME"], "rerun", "analytics.json")):
+        os.makedirs(env["XDG_CONFIG_HOME"], exist_ok=True)
+        subprocess.run([exe, "analytics", "disable"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=30, check=False)
+    return env
+
+
+def _listening(host: str, port: int) -> bool:
+    try:
+        with socket.create_connection((host, port), timeout=0.2):
+            return True
+    except OSError:
+        return False
 
 
 class RerunStream:
     """Streams runs to a rerun web viewer: a gRPC server, the web viewer, one recording per run.
 
     The gRPC server (which buffers up to :data:`SERVER_MEMORY_LIMIT` for
-    viewers that connect late) is hosted by a long-lived recording of its own
-    (application :data:`SERVER_APPLICATION_ID`, no data); each run gets a
-    fresh recording that connects to it as a client, so starting a new run
-    does not restart the server and the viewer lists every run.
-
-    Stopping (rerun 0.41): :meth:`close` shuts the gRPC server down, but it
-    stops listening on ``grpc_port`` only once the connected viewers have
-    disconnected (an open browser tab keeps the port). The web viewer server
-    (``rr.serve_web_viewer``) has no stop at all: it keeps ``web_port`` until
-    the process exits, and it binds 0.0.0.0 whatever ``host`` says (it only
-    serves the viewer's HTML, JS and wasm; the data go through the gRPC
-    server, which binds ``host``). A later RerunStream in the same process
-    with the same ``web_port`` reuses it. :meth:`close` is idempotent.
+    viewers that connect late) and the web viewer are hosted by rerun's own
+    command-line viewer, shipped in the ``rerun-sdk`` wheel, run as a child
+    process (``rerun --serve-web --bind host``): in rerun 0.41 the in-process
+    ``rr.serve_web_viewer`` always binds 0.0.0.0 and cannot be stopped, and
+    the dashboard listens on ``host`` only. Each run gets a fresh recording
+    that connects to it as a client, so starting a new run does not restart
+    the server and the viewer lists every run. The child runs with a private
+    rerun configuration in which usage analytics are disabled (no network
+    beyond the machine). :meth:`close` ends it and frees both ports.
 
     Thread safety: the methods may be called from any thread (one lock);
     :class:`TelemetryPump` calls :meth:`start_run` and :meth:`push` from its own.
@@ -574,7 +601,7 @@ class RerunStream:
         self.serve = bool(serve)
         self._lock = threading.RLock()
         self._closed = False
-        self._server_rec: rr.RecordingStream | None = None
+        self._proc: subprocess.Popen[bytes] | None = None
         self._rec: rr.RecordingStream | None = None
         self._mem: Any = None  # rr.MemoryRecording when serve is False
         self._writer: _RunWriter | None = None
@@ -588,26 +615,49 @@ class RerunStream:
             self._start_servers()
 
     def _start_servers(self) -> None:
-        self._server_rec = rr.RecordingStream(SERVER_APPLICATION_ID, recording_id=f"petc-grpc-server-{uuid.uuid4().hex[:8]}")
+        exe = _rerun_cli()
+        env = _private_rerun_env(exe)
+        cmd = [
+            exe, "--serve-web", "--bind", self.host, "--port", str(self.grpc_port),
+            "--web-viewer-port", str(self.web_port), "--server-memory-limit", SERVER_MEMORY_LIMIT,
+            "--hide-welcome-screen",
+        ]
         try:
-            self._server_rec.send_recording_name("telemetry server (no data; the runs are under petc_dashboard)")
-            sink = rr.GrpcServerSink(self.host, self.grpc_port, server_memory_limit=SERVER_MEMORY_LIMIT)
-            self._server_rec.set_sinks(sink)
-        except Exception as exc:
-            self._server_rec = None
-            raise RuntimeError(f"rerun gRPC server on {self.host}:{self.grpc_port} did not start: {exc}") from exc
-        self.grpc_url = sink.uri
-        with _WEB_VIEWER_LOCK:
-            if self.web_port not in _WEB_VIEWER_PORTS:
-                try:
-                    rr.serve_web_viewer(web_port=self.web_port, open_browser=False, connect_to=self.grpc_url)
-                except Exception as exc:
-                    self._shutdown_server()
-                    raise RuntimeError(f"rerun web viewer on port {self.web_port} did not start: {exc}") from exc
-                _WEB_VIEWER_PORTS.add(self.web_port)
-        # The viewer connects to the data source named in ?url= (its connect_to
-        # argument only matters when rerun opens the browser itself).
-        self.viewer_url = f"http://{self._browser_host()}:{self.web_port}/?url={quote(self.grpc_url, safe=':/')}"
+            self._proc = subprocess.Popen(
+                cmd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+            )
+        except OSError as exc:
+            raise RuntimeError(f"rerun viewer server did not start ({exe}): {exc}") from exc
+        deadline = time.monotonic() + _SERVER_START_TIMEOUT_S
+        browser_host = self._browser_host()
+        while not (_listening(browser_host, self.grpc_port) and _listening(browser_host, self.web_port)):
+            if self._proc.poll() is not None or time.monotonic() > deadline:
+                err = self._stop_proc()
+                raise RuntimeError(
+                    f"rerun viewer server on {self.host}:{self.grpc_port} (gRPC) and :{self.web_port} (web) "
+                    f"did not start: {err.strip()[-500:] or 'timed out'}"
+                )
+            time.sleep(0.05)
+        self.grpc_url = f"rerun+http://{browser_host}:{self.grpc_port}/proxy"
+        # The viewer connects to the data source named in ?url=.
+        self.viewer_url = f"http://{browser_host}:{self.web_port}/?url={quote(self.grpc_url, safe=':/')}"
+
+    def _stop_proc(self) -> str:
+        """End the child viewer server (if any); returns what it wrote on stderr."""
+        proc, self._proc = self._proc, None
+        if proc is None:
+            return ""
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(5.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5.0)
+        try:
+            return (proc.stderr.read() or b"").decode("utf-8", "replace") if proc.stderr else ""
+        except (OSError, ValueError):
+            return ""
 
     def _browser_host(self) -> str:
         return "127.0.0.1" if self.host in ("0.0.0.0", "::", "") else self.host
@@ -731,19 +781,13 @@ class RerunStream:
                 log.exception("telemetry: disconnecting the previous run failed")
 
     def _shutdown_server(self) -> None:
-        srv, self._server_rec = self._server_rec, None
-        if srv is not None:
-            try:
-                srv.disconnect()  # drops the GrpcServerSink: the server stops and frees its port
-            except Exception:
-                log.exception("telemetry: stopping the gRPC server failed")
+        try:
+            self._stop_proc()
+        except Exception:
+            log.exception("telemetry: stopping the rerun viewer server failed")
 
     def close(self) -> None:
-        """Flush the current run and shut the gRPC server down. Idempotent.
-
-        ``grpc_port`` is free once no viewer is connected; the web viewer
-        keeps ``web_port`` (rerun 0.41 cannot stop it).
-        """
+        """Flush the current run and stop the viewer server, freeing both ports. Idempotent."""
         with self._lock:
             if self._closed:
                 return

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import socket
 import threading
 import time
@@ -247,7 +248,28 @@ def test_pump_starts_a_new_recording_on_a_new_run_id_and_pushes_only_new_rows(ru
 # -- the servers ---------------------------------------------------------------------------
 
 
-def test_serving_answers_http_and_close_frees_the_grpc_port(run):
+def _listen_addresses(port: int) -> set[str]:
+    """IPv4/IPv6 addresses listening on ``port`` (Linux, from /proc/net/tcp*)."""
+    out = set()
+    for path in ("/proc/net/tcp", "/proc/net/tcp6"):
+        if not os.path.exists(path):
+            continue
+        with open(path) as f:
+            next(f)
+            for line in f:
+                local, state = line.split()[1], line.split()[3]
+                addr, p = local.split(":")
+                if state != "0A" or int(p, 16) != port:
+                    continue
+                if len(addr) == 8:
+                    out.add(socket.inet_ntop(socket.AF_INET, bytes.fromhex(addr)[::-1]))
+                else:
+                    raw = b"".join(bytes.fromhex(addr[i : i + 8])[::-1] for i in range(0, 32, 8))
+                    out.add(socket.inet_ntop(socket.AF_INET6, raw))
+    return out
+
+
+def test_serving_answers_http_on_loopback_only_and_close_frees_both_ports(run):
     record, preset, names = run
     grpc_port, web_port = _free_port(), _free_port()
     stream = tm.RerunStream(grpc_port=grpc_port, web_port=web_port)
@@ -257,17 +279,14 @@ def test_serving_answers_http_and_close_frees_the_grpc_port(run):
         with urllib.request.urlopen(stream.viewer_url, timeout=5) as r:
             assert r.status == 200
             assert b"rerun" in r.read(4096).lower()
-        assert not _port_is_free(grpc_port)
+        assert not _port_is_free(grpc_port) and not _port_is_free(web_port)
+        # Bound to 127.0.0.1, not to every interface.
+        if os.path.exists("/proc/net/tcp"):
+            assert _listen_addresses(grpc_port) == {"127.0.0.1"}
+            assert _listen_addresses(web_port) == {"127.0.0.1"}
         assert stream.start_run("run-served", preset, names)
         assert stream.push(record, 0, 500, 0, 250)
     finally:
         stream.close()
     stream.close()  # idempotent
-    assert _wait_for(lambda: _port_is_free(grpc_port), timeout=3.0)
-    # rerun 0.41 cannot stop its web viewer: a new stream on the same web port reuses it.
-    again = tm.RerunStream(grpc_port=_free_port(), web_port=web_port)
-    try:
-        with urllib.request.urlopen(again.viewer_url, timeout=5) as r:
-            assert r.status == 200
-    finally:
-        again.close()
+    assert _wait_for(lambda: _port_is_free(grpc_port) and _port_is_free(web_port), timeout=5.0)
