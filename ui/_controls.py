@@ -1,0 +1,372 @@
+"""GUI controls generated from the preset schema's metadata.
+
+Every numeric control reads its label, unit, hint and allowed range from the
+pydantic schema in :mod:`server.presets` (whose controller and trigger ranges
+are :class:`controller.params.Range` objects of :mod:`controller.params`), so
+a slider, a YAML field and a REST body cannot disagree. Nothing here
+hard-codes a range or a unit.
+
+A numeric setting gets two widgets:
+
+- a **slider** over a *display span* (the rule is :func:`slider_span`), for
+  dragging around the current value;
+- a **number** box with the schema's bounds as its min/max, for typing any
+  value the schema allows (the slider's own box is clamped to the span).
+
+Threading: the widgets are created in the caller's thread; :meth:`NumberControl.show`
+sets values from whichever thread holds the dashboard's commit lock.
+"""
+
+from __future__ import annotations
+
+import math
+import typing
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import viser
+from pydantic import BaseModel
+from pydantic.fields import FieldInfo
+
+from controller.params import Range
+from server.live import is_live_path
+from server.presets import Preset
+
+__all__ = [
+    "FieldMeta",
+    "field_meta",
+    "field_choices",
+    "read_path",
+    "nested_body",
+    "slider_span",
+    "nice_up",
+    "NumberControl",
+    "ChoiceControl",
+]
+
+_SPAN_FACTOR = 10.0
+"""The slider covers this many times the current magnitude."""
+_SPAN_FLOOR = 1e-3
+"""... but at least this fraction of the allowed width (so a value of 0 still gets a usable slider)."""
+_SLIDER_STEPS = 1000
+"""About this many steps across a slider."""
+_NUMBER_PRECISION = 10
+"""Decimals a number box accepts: the schema, not the widget, decides what is allowed."""
+
+
+@dataclass(frozen=True)
+class FieldMeta:
+    """What the schema says about one preset field.
+
+    Attributes:
+        path: Dotted key path, e.g. ``"trigger.alpha"``.
+        name: The last key, e.g. ``"alpha"``.
+        doc: The schema's description, without the trailing unit.
+        unit: Unit ("" for dimensionless).
+        range: Allowed interval (of each element, for per-joint fields);
+            None for non-numeric fields.
+        allowed: The schema's text of what is allowed, e.g. ``"(0, 1)"``.
+        per_joint: Whether the field takes one value per joint.
+        live: Whether a change applies at the next monitoring instant
+            (``server.live.LIVE_PATHS``); else on reset.
+    """
+
+    path: str
+    name: str
+    doc: str
+    unit: str
+    range: Range | None
+    allowed: str
+    per_joint: bool
+    live: bool
+
+    def label(self, name: str | None = None) -> str:
+        """``name [unit]``, e.g. ``"h [s]"``; reset-only fields get a trailing ``⟲``."""
+        text = name or self.name
+        if self.unit:
+            text = f"{text} [{self.unit}]"
+        return text if self.live else f"{text} ⟲"
+
+    def hint(self) -> str:
+        """The schema's description, what is allowed and when a change applies."""
+        when = "Applies at the next monitoring instant." if self.live else "Applies on reset (⟲): press Reset."
+        allowed = f" Allowed: {self.allowed}." if self.allowed else ""
+        if "applies on reset" in self.doc:
+            when = "Press Reset to apply (⟲)."
+        return f"{self.doc[:1].upper()}{self.doc[1:]} ({self.path}).{allowed} {when}"
+
+
+def _sub_model(annotation: Any) -> type[BaseModel] | None:
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    models = [a for a in typing.get_args(annotation) if isinstance(a, type) and issubclass(a, BaseModel)]
+    return models[0] if len(models) == 1 else None
+
+
+def _field_info(path: str) -> FieldInfo:
+    cls: type[BaseModel] | None = Preset
+    fi: FieldInfo | None = None
+    for key in path.split("."):
+        if cls is None or key not in cls.model_fields:
+            raise KeyError(f"{path}: not a field of the preset schema (at {key!r})")
+        fi = cls.model_fields[key]
+        cls = _sub_model(fi.annotation)
+    assert fi is not None
+    return fi
+
+
+def field_meta(path: str) -> FieldMeta:
+    """The schema's metadata of the field at dotted ``path``.
+
+    Raises:
+        KeyError: ``path`` is not a field of :class:`server.presets.Preset`.
+    """
+    fi = _field_info(path)
+    extra = fi.json_schema_extra if isinstance(fi.json_schema_extra, dict) else {}
+    unit = str(extra.get("unit", ""))
+    doc = fi.description or ""
+    if unit and doc.endswith(f" [{unit}]"):
+        doc = doc[: -len(f" [{unit}]")]
+    rng = None
+    if isinstance(extra.get("range"), dict):
+        r = extra["range"]
+        rng = Range(float(r["lo"]), float(r["hi"]), bool(r["lo_open"]), bool(r["hi_open"]), unit=unit, doc=doc)
+    allowed = str(extra.get("allowed", ""))
+    if not allowed and field_choices(path):
+        allowed = ", ".join(field_choices(path))
+    return FieldMeta(
+        path=path,
+        name=path.rsplit(".", 1)[-1],
+        doc=doc,
+        unit=unit,
+        range=rng,
+        allowed=allowed,
+        per_joint=bool(extra.get("per_joint", False)),
+        live=is_live_path(path),
+    )
+
+
+def field_choices(path: str) -> tuple[str, ...]:
+    """The allowed values of a ``Literal`` field (e.g. ``trigger.mode``), else ``()``."""
+    ann = _field_info(path).annotation
+    if typing.get_origin(ann) is Literal:
+        return tuple(str(a) for a in typing.get_args(ann))
+    return ()
+
+
+def read_path(preset: Preset, path: str) -> Any:
+    """The value at dotted ``path`` of ``preset`` (attribute access, no copy)."""
+    x: Any = preset
+    for key in path.split("."):
+        x = getattr(x, key)
+    return x
+
+
+def nested_body(path: str, value: Any) -> dict[str, Any]:
+    """``"trigger.alpha", 0.05`` -> ``{"trigger": {"alpha": 0.05}}`` (a patch body)."""
+    body: Any = value
+    for key in reversed(path.split(".")):
+        body = {key: body}
+    return body
+
+
+def nice_up(x: float) -> float:
+    """The smallest of 1, 2, 5 x 10^k that is >= x (x > 0)."""
+    k = math.floor(math.log10(x))
+    for m in (1.0, 2.0, 5.0, 10.0):
+        v = m * 10.0**k
+        if v >= x * (1 - 1e-12):
+            return v
+    return 10.0 ** (k + 1)  # pragma: no cover
+
+
+def _nice_down(x: float) -> float:
+    k = math.floor(math.log10(x))
+    for m in (5.0, 2.0, 1.0):
+        v = m * 10.0**k
+        if v <= x * (1 + 1e-12):
+            return v
+    return 10.0**k  # pragma: no cover
+
+
+def slider_span(rng: Range, value: float, *, step: float | None = None) -> tuple[float, float, float]:
+    """(min, max, step) of a slider for ``value`` in ``rng``.
+
+    The rule: the slider reaches ten times the current magnitude, rounded up
+    to 1, 2 or 5 x 10^k, but at least 1/1000 of the allowed width and never
+    beyond the allowed range; a range reaching below 0 is spanned
+    symmetrically. Its step is about 1/1000 of the span (1, 2 or 5 x 10^k)
+    unless given (``trigger.h``: the base period dt, so every slider
+    position is a whole multiple of dt). An open bound is kept out of the
+    span by one step, so no slider position is outside the range. The number
+    box beside the slider takes any value of the range; when such a value
+    leaves the span (or is below 1/100 of it) the span is recomputed.
+
+    Examples: alpha = 0.0029 in (0, 1) -> (5e-5, 0.05, 5e-5); K = 1600 in
+    (0, 1e5] -> (20, 20000, 20); d = 0.1 in [-1000, 1000] -> (-20, 20, 0.02).
+    """
+    lo, hi = rng.lo, rng.hi
+    width = hi - lo if math.isfinite(hi - lo) else 1e3 * max(abs(value), 1.0)
+    top = min(hi, nice_up(_SPAN_FACTOR * max(abs(value), _SPAN_FLOOR * width)))
+    bottom = max(lo, -top) if lo < 0 else lo
+    if step is None:
+        step = _nice_down((top - bottom) / _SLIDER_STEPS)
+        bottom = math.ceil(bottom / step - 1e-9) * step if bottom > lo or rng.lo_open else bottom
+    else:
+        bottom = math.ceil(bottom / step - 1e-9) * step
+        top = max(bottom + step, math.floor(top / step + 1e-9) * step)
+    if rng.lo_open and bottom <= lo:
+        bottom = lo + step
+    if rng.hi_open and top >= hi:
+        top = hi - step
+    return float(bottom), float(top), float(step)
+
+
+def _precision(*xs: float) -> int:
+    """Decimals that show every one of ``xs`` (as viser's sliders need for their box)."""
+    digits = 0
+    for x in xs:
+        if x and math.isfinite(x):
+            d = 0
+            while d < _NUMBER_PRECISION and abs(round(x, d) - x) > 1e-12 * max(1.0, abs(x)):
+                d += 1
+            digits = max(digits, d)
+    return digits
+
+
+class NumberControl:
+    """A slider and an exact-entry number box for one numeric setting (or one joint of a per-joint one).
+
+    Args:
+        gui: Where to add the widgets (the current folder).
+        meta: The schema's metadata of the field.
+        value: The current configured value.
+        index: The joint, for a per-joint field.
+        step: Slider step (``trigger.h``: dt); default: from :func:`slider_span`.
+        name: Label text instead of the field's name (e.g. ``"K_3"``).
+
+    Attributes:
+        key: ``path`` or ``path[index]``.
+        slider: The slider (display span).
+        number: The number box (the schema's bounds), once :meth:`add_number` placed it.
+    """
+
+    def __init__(
+        self,
+        gui: viser.GuiApi,
+        meta: FieldMeta,
+        value: float,
+        *,
+        index: int | None = None,
+        step: float | None = None,
+        name: str | None = None,
+    ) -> None:
+        assert meta.range is not None, meta.path
+        self.meta = meta
+        self.index = index
+        self.key = meta.path if index is None else f"{meta.path}[{index}]"
+        self._step = step
+        rng = meta.range
+        label = meta.label(name)
+        lo, hi, st = slider_span(rng, value, step=step)
+        hint = meta.hint()
+        self.slider = gui.add_slider(
+            label, min=lo, max=hi, step=st, initial_value=min(max(float(value), lo), hi), hint=hint
+        )
+        self.slider.precision = _precision(lo, hi, st, value)
+        self._name = name
+        self._shown_value = float(value)
+        self.number: viser.GuiNumberHandle[float] | None = None
+
+    def add_number(self, gui: viser.GuiApi) -> viser.GuiNumberHandle[float]:
+        """Add the exact-entry box (its min/max are the schema's bounds) to ``gui``'s current folder."""
+        rng = self.meta.range
+        assert rng is not None
+        value = self._shown_value
+        self.number = gui.add_number(
+            self.meta.label(self._name),
+            initial_value=value,
+            min=rng.lo if math.isfinite(rng.lo) else None,
+            max=rng.hi if math.isfinite(rng.hi) else None,
+            step=self.slider.step,
+            hint=f"Type any value in {self.meta.allowed}; it is sent when you stop typing. " + self.meta.hint(),
+        )
+        # The schema, not the widget, decides which decimals are allowed.
+        self.number.precision = _NUMBER_PRECISION
+        return self.number
+
+    def read(self, preset: Preset) -> float:
+        """The configured value in ``preset`` (0 for a per-joint field that is null, meaning zeros)."""
+        v = read_path(preset, self.meta.path)
+        if self.index is None:
+            return float(v)
+        if v is None:
+            return 0.0
+        return float(v[self.index]) if isinstance(v, tuple) else float(v)
+
+    def body(self, value: float, preset: Preset) -> dict[str, Any]:
+        """The patch body setting this control to ``value``, other joints as in ``preset``."""
+        if self.index is None:
+            return nested_body(self.meta.path, float(value))
+        n = preset.n
+        v = read_path(preset, self.meta.path)
+        vec = [0.0] * n if v is None else ([float(x) for x in v] if isinstance(v, tuple) else [float(v)] * n)
+        vec[self.index] = float(value)
+        return nested_body(self.meta.path, vec)
+
+    def show(self, value: float, *, respan: bool = True) -> None:
+        """Show ``value`` on both widgets; re-span the slider if it left the span (or is far below it).
+
+        The caller holds the dashboard's guard, so the resulting ``on_update``
+        callbacks do not patch back.
+        """
+        value = float(value)
+        s = self.slider
+        if respan and (value < s.min or value > s.max or (value > 0 and value < s.max / 100)):
+            self._respan(value)
+        else:
+            s.value = min(max(value, s.min), s.max)
+        self._shown_value = value
+        if self.number is not None:
+            self.number.value = value
+
+    def set_step(self, step: float) -> None:
+        """A new fixed slider step (``trigger.h`` after a change of dt); re-spans around the shown value."""
+        self._step = float(step)
+        self._respan(self._shown_value)
+
+    def _respan(self, value: float) -> None:
+        s = self.slider
+        lo, hi, st = slider_span(self.meta.range, value, step=self._step)  # type: ignore[arg-type]
+        # Widen first, then move the value, then narrow: the value never leaves [min, max].
+        s.min, s.max = min(lo, s.min), max(hi, s.max)
+        s.step = st
+        s.precision = _precision(lo, hi, st, value)
+        s.value = min(max(value, lo), hi)
+        s.min, s.max = lo, hi
+        if self.number is not None:
+            self.number.step = st
+
+
+class ChoiceControl:
+    """A dropdown for a ``Literal`` field of the schema (``trigger.mode``, ``plant.model``).
+
+    Attributes:
+        key: The dotted path.
+        dropdown: The widget.
+    """
+
+    def __init__(self, gui: viser.GuiApi, path: str, value: str, *, name: str | None = None) -> None:
+        self.meta = field_meta(path)
+        self.key = path
+        options = field_choices(path)
+        self.dropdown = gui.add_dropdown(self.meta.label(name), options, initial_value=value, hint=self.meta.hint())
+
+    def read(self, preset: Preset) -> str:
+        return str(read_path(preset, self.key))
+
+    def body(self, value: str, preset: Preset) -> dict[str, Any]:
+        return nested_body(self.key, value)
+
+    def show(self, value: str, *, respan: bool = True) -> None:
+        self.dropdown.value = value
