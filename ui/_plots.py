@@ -1,0 +1,283 @@
+"""Live uPlot charts of the run: tracking error, input with its events, the trigger test.
+
+Everything plotted is computed from the run record (``server.record``):
+per base sample ``t, q, dq, q_ref, dq_ref, u``; per monitoring instant
+``mon_idx, u_c, event``. Norms are computed once per row, incrementally
+(only the rows the loop appended since the last frame; rows below the
+record's counts are final), then each chart shows the last
+:attr:`LivePlots.window_s` seconds in at most :attr:`LivePlots.max_points`
+bins. A bin shows the **largest** value in it, so a spike is never lost to
+decimation. The charts:
+
+1. ||e|| [rad] and ||de|| [rad/s] (e = q - q_r), optionally on a log scale.
+2. ||u|| [N m], with a point on every bin in which the trigger fired.
+3. The trigger test of eq:petc_mechanism at the monitoring instants:
+   ||u_c - u|| against the threshold alpha ||u|| + beta(t), where u is the
+   input held before the instant (the record's u one sample earlier) and
+   beta(t) = beta0 (T - t) before T (``controller.trigger.beta``). Per bin
+   both series are taken at the instant with the largest ratio of the two,
+   so a bin with an event shows the test crossing its threshold. alpha and
+   beta0 are those in force at each instant (``record.param_changes``).
+
+Threading: not thread-safe; the dashboard's refresh thread calls it.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import viser
+import viser.uplot as uplot
+
+__all__ = ["LivePlots", "bins", "bin_max"]
+
+_LOG_FLOOR = 1e-9  # values a log axis cannot show (<= 0) are drawn here
+_E_COLOR, _DE_COLOR, _U_COLOR, _EV_COLOR = "#d9480f", "#1c7ed6", "#2b8a3e", "#e03131"
+_LHS_COLOR, _RHS_COLOR = "#7048e8", "#868e96"
+
+
+def bins(i0: int, i1: int, max_points: int) -> np.ndarray:
+    """Bin edges (k + 1,) over the rows [i0, i1), at most ``max_points`` bins, each non-empty."""
+    k = max(1, min(max_points, i1 - i0))
+    return np.unique(np.linspace(i0, i1, k + 1).astype(np.int64))
+
+
+def bin_max(x: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Largest value of ``x`` in each bin [edges[j], edges[j + 1]) (``x`` indexed like the edges)."""
+    return np.maximum.reduceat(x[edges[0] : edges[-1]], edges[:-1] - edges[0])
+
+
+def _beta(t: np.ndarray, beta0: np.ndarray, T: float) -> np.ndarray:
+    """:func:`controller.trigger.beta` for arrays: beta0 (T - t) before T, 0 after."""
+    return np.where(t < T, beta0 * (T - t), 0.0)
+
+
+def _fill_forward(arr: np.ndarray) -> None:
+    """Replace NaNs by the previous finite value in place (leading NaNs by the first one)."""
+    ok = ~np.isnan(arr)
+    if not ok.any() or ok.all():
+        return
+    idx = np.where(ok, np.arange(arr.size), 0)
+    np.maximum.accumulate(idx, out=idx)
+    first = int(np.argmax(ok))
+    idx[:first] = first
+    arr[:] = arr[idx]
+
+
+class _Cache:
+    """Per-row norms of one run, grown as the loop appends rows."""
+
+    def __init__(self, n_samples: int, n_monitor: int) -> None:
+        self.e = np.zeros(n_samples)
+        self.de = np.zeros(n_samples)
+        self.u = np.zeros(n_samples)
+        self.lhs = np.zeros(n_monitor)
+        self.rhs = np.zeros(n_monitor)
+        self.ratio = np.zeros(n_monitor)  # lhs / rhs: >= 1 at an event (petc, cetc)
+        self.ev_cum = np.zeros(n_monitor + 1, dtype=np.int64)  # events in rows [0, j)
+        self.ns = 0
+        self.nm = 0
+
+
+class LivePlots:
+    """Three uPlot charts in the current GUI folder, refreshed from snapshots.
+
+    Args:
+        gui: Where to add the charts.
+        window_s: [s] Time window shown.
+        max_points: Bins (points) per series at most.
+    """
+
+    def __init__(self, gui: viser.GuiApi, *, window_s: float = 5.0, max_points: int = 300) -> None:
+        self.window_s = float(window_s)
+        self.max_points = int(max_points)
+        self._log = False
+        self._cache: _Cache | None = None
+        self._run: Any = None
+        self._changes: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
+        z = np.zeros(2)
+        x_axis = uplot.Axis(label="t [s]")
+        self.errors = gui.add_uplot(
+            (z, z, z),
+            (
+                uplot.Series(label="t [s]"),
+                uplot.Series(label="||e|| [rad]", stroke=_E_COLOR, width=1.5, scale="y"),
+                uplot.Series(label="||de|| [rad/s]", stroke=_DE_COLOR, width=1.5, scale="y2"),
+            ),
+            title="Tracking error",
+            scales=self._scales(("y", "y2")),
+            axes=(x_axis, uplot.Axis(scale="y", label="||e|| [rad]"), uplot.Axis(scale="y2", side=1, label="||de|| [rad/s]", grid={"show": False})),
+            legend=uplot.Legend(show=True),
+            aspect=1.6,
+        )
+        self.input = gui.add_uplot(
+            (z, z, z),
+            (
+                uplot.Series(label="t [s]"),
+                uplot.Series(label="||u|| [N m]", stroke=_U_COLOR, width=1.5, scale="y"),
+                # Points only (line width 0), left out of auto-ranging: the bins without an event are NaN.
+                uplot.Series(
+                    label="event",
+                    stroke=_EV_COLOR,
+                    width=0,
+                    scale="y",
+                    auto=False,
+                    points=uplot.Series_Points(show=True, size=5, fill=_EV_COLOR, stroke=_EV_COLOR),
+                ),
+            ),
+            title="Input ||u|| and trigger events",
+            scales=self._scales(("y",)),
+            axes=(x_axis, uplot.Axis(scale="y", label="[N m]")),
+            legend=uplot.Legend(show=True),
+            aspect=1.6,
+        )
+        self.trigger = gui.add_uplot(
+            (z, z, z),
+            (
+                uplot.Series(label="t [s]"),
+                uplot.Series(label="||u_c - u||", stroke=_LHS_COLOR, width=1.5, scale="y"),
+                uplot.Series(label="alpha ||u|| + beta(t)", stroke=_RHS_COLOR, width=1.5, dash=(6.0, 3.0), scale="y"),
+            ),
+            title="Trigger test (event when the first reaches the second)",
+            scales=self._scales(("y",)),
+            axes=(x_axis, uplot.Axis(scale="y", label="[N m]")),
+            legend=uplot.Legend(show=True),
+            aspect=1.6,
+        )
+
+    # -- options ----------------------------------------------------------------
+
+    @property
+    def log_scale(self) -> bool:
+        return self._log
+
+    @log_scale.setter
+    def log_scale(self, on: bool) -> None:
+        """Log y axes on every chart (re-creates the charts in the browser)."""
+        on = bool(on)
+        if on == self._log:
+            return
+        self._log = on
+        self.errors.scales = self._scales(("y", "y2"))
+        self.input.scales = self._scales(("y",))
+        self.trigger.scales = self._scales(("y",))
+
+    def _scales(self, ys: tuple[str, ...]) -> dict[str, uplot.Scale]:
+        # time=False, or uPlot reads the x axis as dates.
+        out: dict[str, uplot.Scale] = {"x": uplot.Scale(time=False, auto=True)}
+        for y in ys:
+            out[y] = uplot.Scale(auto=True, distr=3, log=10) if self._log else uplot.Scale(auto=True)
+        return out
+
+    # -- per frame --------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Forget the cached norms (a new run)."""
+        self._cache = None
+        self._run = None
+        self._changes = None
+
+    def update(self, snap: Any) -> None:
+        """Recompute the norms of the new rows of ``snap.record`` and send the windowed bins."""
+        rec = snap.record
+        a = rec.arrays
+        ns, nm = int(snap.n_samples), int(snap.n_monitor)
+        if self._cache is None or self._run is not rec:
+            self._cache = _Cache(len(a["t"]), len(a["mon_idx"]))
+            self._run = rec
+            self._changes = None
+        c = self._cache
+        if ns < c.ns or nm < c.nm:  # cannot happen for one record; start over rather than show garbage
+            self.reset()
+            return self.update(snap)
+        self._extend_samples(a, c, ns)
+        self._extend_monitor(rec, a, c, nm)
+        if ns < 2:
+            return
+        t = a["t"]
+        i1 = ns
+        i0 = int(np.searchsorted(t[:i1], t[i1 - 1] - self.window_s))
+        edges = bins(i0, i1, self.max_points)
+        x = t[edges[:-1]]
+        e, de, u = bin_max(c.e, edges), bin_max(c.de, edges), bin_max(c.u, edges)
+        # Monitoring rows of each bin: one contiguous segment per bin (mon_idx is sorted).
+        seg = np.searchsorted(a["mon_idx"][:nm], edges)
+        count = np.diff(seg)
+        has_event = (c.ev_cum[seg[1:]] - c.ev_cum[seg[:-1]]) > 0
+        ev = np.where(has_event, u, np.nan)
+        lhs, rhs = self._trigger_bins(c, seg, count)
+        f = self._floor
+        self.errors.data = (x, f(e), f(de))
+        self.input.data = (x, f(u), ev if not self._log else np.where(has_event, f(u), np.nan))
+        self.trigger.data = (x, f(lhs), f(rhs))
+
+    def _floor(self, y: np.ndarray) -> np.ndarray:
+        return np.maximum(y, _LOG_FLOOR) if self._log else y
+
+    @staticmethod
+    def _extend_samples(a: dict[str, np.ndarray], c: _Cache, ns: int) -> None:
+        k0 = c.ns
+        if ns <= k0:
+            return
+        sl = slice(k0, ns)
+        c.e[sl] = np.linalg.norm(a["q"][sl] - a["q_ref"][sl], axis=1)
+        c.de[sl] = np.linalg.norm(a["dq"][sl] - a["dq_ref"][sl], axis=1)
+        c.u[sl] = np.linalg.norm(a["u"][sl], axis=1)
+        c.ns = ns
+
+    def _params_at(self, rec: Any, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """alpha, beta0 in force at each monitoring row, and the run's T (reset-only)."""
+        changes = rec.param_changes
+        if self._changes is None or self._changes[0] != len(changes):
+            p0 = rec.params
+            starts = np.array([0] + [int(ch["mon_index"]) for ch in changes])
+            al = np.array([p0["trigger"]["alpha"]] + [ch["params"]["trigger"]["alpha"] for ch in changes], dtype=float)
+            b0 = np.array([p0["trigger"]["beta0"]] + [ch["params"]["trigger"]["beta0"] for ch in changes], dtype=float)
+            self._changes = (len(changes), starts, al, b0)
+        _, starts, al, b0 = self._changes
+        idx = np.searchsorted(starts, rows, side="right") - 1
+        return al[idx], b0[idx], float(rec.params["controller"]["T"])
+
+    def _extend_monitor(self, rec: Any, a: dict[str, np.ndarray], c: _Cache, nm: int) -> None:
+        j0 = c.nm
+        if nm <= j0:
+            return
+        rows = np.arange(j0, nm)
+        k = a["mon_idx"][j0:nm]
+        # The input held before the instant: u one sample earlier (0 before the first event).
+        u_prev = np.where((k > 0)[:, None], a["u"][np.maximum(k - 1, 0)], 0.0)
+        c.lhs[j0:nm] = np.linalg.norm(a["u_c"][j0:nm] - u_prev, axis=1)
+        alpha, beta0, T = self._params_at(rec, rows)
+        t_k = a["t"][k]
+        b = _beta(t_k, beta0, T)
+        c.rhs[j0:nm] = alpha * np.linalg.norm(u_prev, axis=1) + b
+        c.ratio[j0:nm] = c.lhs[j0:nm] / np.maximum(c.rhs[j0:nm], 1e-300)
+        c.ev_cum[j0 + 1 : nm + 1] = c.ev_cum[j0] + np.cumsum(a["event"][j0:nm])
+        c.nm = nm
+
+    @staticmethod
+    def _trigger_bins(c: _Cache, seg: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per bin, ||u_c - u|| and its threshold at the instant with the largest ratio of the two."""
+        nb = len(count)
+        lhs = np.full(nb, np.nan)
+        rhs = np.full(nb, np.nan)
+        full = np.flatnonzero(count > 0)
+        if full.size == 0:
+            return lhs, rhs
+        j0, j1 = int(seg[0]), int(seg[-1])
+        ratio = c.ratio[j0:j1]
+        starts = seg[:-1][full] - j0
+        best = np.maximum.reduceat(ratio, starts)
+        # The first row of each segment that reaches its segment's maximum (no sort: O(rows)).
+        hit = np.flatnonzero(ratio == np.repeat(best, count[full]))
+        owner = np.searchsorted(starts, hit, side="right") - 1
+        first = np.r_[True, owner[1:] != owner[:-1]]
+        pick = hit[first] + j0
+        lhs[full] = c.lhs[pick]
+        rhs[full] = c.rhs[pick]
+        # Bins without a monitoring instant (h longer than a bin) hold the previous instant's values.
+        _fill_forward(lhs)
+        _fill_forward(rhs)
+        return lhs, rhs
