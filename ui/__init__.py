@@ -1,5 +1,11 @@
-"""Browser dashboard (viser scene and panels).
+"""Browser dashboard: the viser page over a live PETC run (``server.live``).
 
-Reserved for the dashboard issue; the headless core lives in ``controller``
-(the law) and ``server`` (plant, presets, simulation, CLI).
+:class:`Dashboard` (``ui.dashboard``) builds the 3D scene (``ui._scene``, the
+only module using mjviser), the controls generated from the preset schema
+(``ui._controls``) and the live plots (``ui._plots``) into a viser server that
+``server.serve`` owns.
 """
+
+from .dashboard import Dashboard as Dashboard
+
+__all__ = ["Dashboard"]
