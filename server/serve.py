@@ -27,7 +27,7 @@ from .api import ApiConfig, create_app
 from .live import LiveSession
 from .presets import Preset
 
-__all__ = ["ServeConfig", "DashboardServer", "PortError", "port_problem"]
+__all__ = ["ServeConfig", "DashboardServer", "PortError", "port_problem", "free_port_block"]
 
 log = logging.getLogger(__name__)
 
@@ -87,6 +87,17 @@ def port_problem(host: str, port: int) -> str | None:
                 return f"port {port} on {host} is already in use"
             return f"cannot listen on {host}:{port}: {e.strerror or e}"
     return None
+
+
+def free_port_block(count: int = 4, host: str = "127.0.0.1") -> int:
+    """A port p such that p, p + 1, ..., p + count - 1 are free on ``host`` now (for tests and benchmarks)."""
+    for _ in range(200):
+        with socket.socket() as s:
+            s.bind((host, 0))
+            p = s.getsockname()[1]
+        if p + count <= 65535 and all(port_problem(host, q) is None for q in range(p, p + count)):
+            return p
+    raise PortError(f"no {count} consecutive free ports on {host}")
 
 
 def _url_host(host: str) -> str:
