@@ -6,14 +6,17 @@
 - the 3D scene (:mod:`ui._scene`): the arm, a ghost at the reference, joint
   rings coloured by their margin to the limits, the end-effector marker that
   flashes with the trigger events, trails;
-- controls generated from the preset schema (:mod:`ui._controls`): folders
-  Run, Controller, Trigger, Disturbance, Plant, Presets;
-- live plots (:mod:`ui._plots`) and a metrics panel.
+- controls generated from the preset schema (:mod:`ui._controls`), in the
+  control panel's folders Run, Controller, Trigger, Disturbance, Plant (the
+  settings that apply on reset, marked ⟲) and Presets;
+- live plots (:mod:`ui._plots`) and the metrics table, in the tabs "Plots"
+  and "Metrics" of a panel docked on the left, beside the scene.
 
-It reads the session only through :meth:`LiveSession.snapshot` and
-:meth:`LiveSession.metrics`; every change goes through a session method
-(``patch``, ``load``, ``reset``, ...), so the browser, the REST API and a
-YAML file see the same settings.
+It reads the session through :meth:`LiveSession.snapshot` (the record's
+rows below its counts are final), :meth:`LiveSession.metrics`,
+``plant_model`` and the export methods; every change goes through a session
+method (``patch``, ``load``, ``reset``, ...), so the browser, the REST API and
+a YAML file see the same settings.
 
 GUI and REST stay in sync both ways without feedback loops: a control's
 ``on_update`` patches the one field it shows; when ``snapshot.version``
@@ -68,6 +71,7 @@ _PAYLOAD_PRESET = "fr3_paper_h1_payload"
 _USER_PREFIX = "user: "
 _STATUS_HZ = 5.0
 _PANEL_WIDTH_PX = 440
+_PULSE_LEVELS = 20
 _REL_TOL = 1e-12
 
 
@@ -161,9 +165,10 @@ class Dashboard:
             self._payload_kg = float(load_preset(_PAYLOAD_PRESET).plant.payload_kg)
         except PresetError:
             self._payload_kg = 0.0
-        # A three-quarter view of a 1.3 m arm standing at the origin.
-        server.initial_camera.position = (1.35, -1.25, 1.05)
-        server.initial_camera.look_at = (0.0, 0.0, 0.5)
+        # A three-quarter view of a 1.3 m arm standing at the origin, aimed a little to its
+        # side so that the arm sits in the part of the canvas the control panel leaves free.
+        server.initial_camera.position = (1.6, -1.0, 1.05)
+        server.initial_camera.look_at = (0.25, 0.25, 0.5)
         server.gui.configure_theme(control_width="large")
         self._build_gui(snap)
         self._scene = ArmScene(server, session.plant_model)
@@ -599,9 +604,8 @@ class Dashboard:
             self._refuse(e, client)
             return False
         self._clear_error()
-        with self._quiet():
-            self._preset_dd.options = self._preset_options()
-            self._preset_dd.value = _USER_PREFIX + name.strip()
+        self._refresh_presets()
+        self._preset_dd.value = _USER_PREFIX + name.strip()
         self._notify("Preset saved", str(path), client)
         return True
 
@@ -655,14 +659,14 @@ class Dashboard:
         if self._pending:
             self.flush_edits(older_than_s=NUMBER_DEBOUNCE_S)
         self._pulse(snap)
-        watched = force or not self._idle or bool(self.server.get_clients())
-        if watched:
-            lim = snap.preset.limits
-            self._scene.update(snap.q, snap.qpos_ref, np.asarray(lim.q_lo), np.asarray(lim.q_hi), flash=self._flash, rate=self._rate)
+        if not (force or not self._idle or self.server.get_clients()):
+            return  # nobody is looking: keep the controls in sync, draw nothing
+        lim = snap.preset.limits
+        self._scene.update(snap.q, snap.qpos_ref, np.asarray(lim.q_lo), np.asarray(lim.q_hi), flash=self._flash, rate=self._rate)
         if force or now >= self._next_status:
             self._next_status = now + 1.0 / _STATUS_HZ
             self._update_status(snap)
-        if watched and (force or now >= self._next_plot):
+        if force or now >= self._next_plot:
             self._next_plot = now + self._plot_period
             key = (id(snap.record), snap.n_samples, self._plots.log_scale)
             if key != self._plot_key:
@@ -671,6 +675,7 @@ class Dashboard:
         if force or now >= self._next_metrics:
             self._next_metrics = now + self._metrics_period
             self._update_metrics(snap)
+            self._refresh_presets()
 
     def _new_run(self, snap: Snapshot) -> None:
         model = self._session.plant_model
@@ -685,21 +690,21 @@ class Dashboard:
         self._mon_seen = 0
 
     def _pulse(self, snap: Snapshot) -> None:
-        """Event flash (1 on a frame with a new event, halving after) and rate (events per instant)."""
+        """Event flash (1 on a frame with a new event, halving after) and rate (events per instant).
+
+        Both are rounded to 1/20 so that a steady event rate sends no new colour every frame.
+        """
         m0, m1 = self._mon_seen, snap.n_monitor
         if m1 < m0:
             m0 = 0
         if m1 > m0:
             ev = int(np.count_nonzero(snap.record.arrays["event"][m0:m1]))
-            self._rate = ev / (m1 - m0)
-            self._flash = 1.0 if ev else self._flash * 0.5
-        else:
-            self._flash *= 0.5
-            self._rate *= 0.5
-        if self._flash < 0.02:
-            self._flash = 0.0
-        if self._rate < 0.005:
-            self._rate = 0.0
+            rate = ev / (m1 - m0)
+            flash = 1.0 if ev else self._flash * 0.5
+        else:  # paused, or no instant in this frame: fade out
+            rate, flash = self._rate * 0.5, self._flash * 0.5
+        self._rate = round(rate * _PULSE_LEVELS) / _PULSE_LEVELS
+        self._flash = round(flash * _PULSE_LEVELS) / _PULSE_LEVELS
         self._mon_seen = m1
 
     def _sync(self, snap: Snapshot) -> None:
@@ -731,6 +736,23 @@ class Dashboard:
                     "**Pending:** " + ", ".join(f"`{p}`" for p in snap.pending_reset) + " — press **Reset** to apply."
                 )
             self._pending_md.visible = bool(snap.pending_reset)
+            self._show_preset_name(conf)
+
+    def _show_preset_name(self, conf: Preset) -> None:
+        """Select the configured preset in the dropdown when it is one of its options."""
+        for cand in (conf.name, _USER_PREFIX + conf.name):
+            if cand in self._preset_dd.options:
+                self._preset_dd.value = cand
+                return
+
+    def _refresh_presets(self) -> None:
+        """Pick up user presets saved elsewhere (the REST API, another browser)."""
+        opts = tuple(self._preset_options())
+        if opts != tuple(self._preset_dd.options):
+            value = self._preset_dd.value
+            self._preset_dd.options = opts
+            if value in opts:
+                self._preset_dd.value = value
 
     def _update_status(self, snap: Snapshot) -> None:
         duration = snap.preset.simulation.duration
