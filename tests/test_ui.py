@@ -19,12 +19,13 @@ import pytest
 import viser
 
 from controller.params import TRIGGER_MODES, LawParams, TriggerParams, field_range
+from controller.trigger import beta
 from server.live import LiveSession
 from server.preset_store import UserPresets
 from server.presets import MODEL_DOF, load_preset, preset_from_yaml
 from server.simulate import Simulation
 from ui._controls import field_meta, slider_span
-from ui._plots import LivePlots
+from ui._plots import LivePlots, _beta
 from ui._scene import margin_colors, model_fingerprint
 from ui.dashboard import Dashboard
 
@@ -317,6 +318,11 @@ def test_plotted_trigger_test_matches_the_recorded_events():
         assert e.max() == pytest.approx(full.max())  # the bins keep the peak
     finally:
         gui_server.stop()
+
+
+def test_plotted_threshold_uses_the_triggers_beta():
+    t = np.array([0.0, 1.0, 3.999, 4.0, 7.0])
+    np.testing.assert_array_equal(_beta(t, np.full(t.size, 0.0241), 4.0), [beta(x, 0.0241, 4.0) for x in t])
 
 
 class _Snap:

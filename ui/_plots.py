@@ -24,7 +24,6 @@ Threading: not thread-safe; the dashboard's refresh thread calls it.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
