@@ -549,7 +549,7 @@ class Dashboard:
             try:
                 c.add_notification(title, body, auto_close_seconds=8.0, color=color)
             except Exception:  # a client that just left
-                log.debug("notification to a client failed", exc_info=True)
+                log.warning("notification to a client failed", exc_info=True)
 
     # -- presets ---------------------------------------------------------------------
 
