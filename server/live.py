@@ -70,7 +70,8 @@ SPEED_MIN = 0.1
 SPEED_MAX = 100.0
 _MAX_BODY_DEPTH = 6  # sections are at most three levels deep (simulation.noise.q_std)
 _TICK_S = 0.004  # [s] wall time between loop wake-ups when paced
-_MAX_CHUNK_S = 0.05  # [s] of simulated time per loop iteration at most
+_MAX_CHUNK_S = 0.05  # [s] of simulated time per paced loop iteration at most
+_FAST_CHUNK_S = 0.1  # [s] per iteration when unpaced: few GIL hand-overs per simulated second
 _BEHIND_S = 0.25  # [s] of lag after which pacing gives up catching up
 _RTF_WINDOW_S = 0.5  # [s] of wall time per real-time-factor measurement
 _KICK_FRACTION = 0.25  # default kick: this share of each joint's torque limit
@@ -472,7 +473,10 @@ class LiveSession:
             running = preset_from_dict(merged, source="patch")
             xi_norm = self._snapshot.xi_norm
             omega = running.controller.omega
-            if not self._snapshot.done and self._sim.k > 0 and omega <= xi_norm:
+            # Only a change of omega is checked: other changes must not be refused
+            # because the run already breached the barrier.
+            omega_changed = omega != base.controller.omega
+            if omega_changed and not self._snapshot.done and self._sim.k > 0 and omega <= xi_norm:
                 raise PresetError(
                     f"controller.omega = {omega:g} must exceed the current ||xi|| = {xi_norm:.4g} "
                     f"(the barrier of eq:petc_control_policy); the loop runs on with omega = "
@@ -615,7 +619,7 @@ class LiveSession:
             if steps:
                 n = 0  # one monitoring period, below
             elif math.isinf(speed):
-                n = int(round(_MAX_CHUNK_S / 2 / sim.dt))
+                n = int(round(_FAST_CHUNK_S / sim.dt))
             else:
                 due = anchor_t + speed * (now - anchor_wall)
                 lag = due - t_sim

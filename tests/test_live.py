@@ -129,6 +129,18 @@ def test_omega_below_the_current_barrier_level_is_refused_with_the_margin(paper)
     s.patch({"controller": {"omega": max(30.0, 4 * xi)}})  # above it: accepted
 
 
+def test_a_breached_barrier_does_not_block_other_changes():
+    s = LiveSession(load_preset("iiwa14_paper"), paused=True)
+    with s:
+        s.step(50)
+        wait_for(lambda: s.snapshot().n_monitor == 50)
+        omega = s.snapshot().xi_norm * 0.9  # as if the run had breached the barrier
+        s._running = s._configured = load_preset("iiwa14_paper", [f"controller.omega={omega}"])
+        s.patch({"trigger": {"alpha": 0.02}})  # not refused: omega does not change
+        with pytest.raises(PresetError, match="must exceed"):
+            s.patch({"controller": {"omega": omega * 1.01}})  # still below ||xi||
+
+
 def test_reset_only_fields_wait_for_a_reset(paper):
     s = paper
     wait_for(lambda: s.snapshot().t > 0.05)
