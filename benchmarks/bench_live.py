@@ -91,6 +91,19 @@ class SocketClient:
         self._ws.close()
 
 
+def browser_cpu_s() -> float:
+    """CPU seconds used so far by Chromium processes (psutil, if installed; else nan)."""
+    try:
+        import psutil
+    except ImportError:
+        return math.nan
+    total = 0.0
+    for p in psutil.process_iter(["name", "cpu_times"]):
+        if "chrom" in (p.info["name"] or "") and p.info["cpu_times"] is not None:
+            total += p.info["cpu_times"].user + p.info["cpu_times"].system
+    return total
+
+
 def windows(samples: list[tuple[float, float, float]]) -> list[tuple[float, float]]:
     """(core share, real-time factor) per window from (wall, cpu, sim time) samples."""
     out = []
@@ -115,6 +128,7 @@ def main() -> None:
     session = server.session
     assert session is not None
     client = None
+    browser_share = math.nan
     try:
         if not args.no_browser and os.path.exists(CHROMIUM):
             client = BrowserClient(urls["dashboard"])
@@ -139,6 +153,7 @@ def main() -> None:
                 stop.wait(0.25)
 
         samples = []
+        b0, bw0 = browser_cpu_s(), time.perf_counter()
         rt = threading.Thread(target=retune, daemon=True)
         rt.start()
         t_end = time.perf_counter() + args.seconds
@@ -148,6 +163,7 @@ def main() -> None:
         samples.append((time.perf_counter(), time.process_time(), session.snapshot().t))
         stop.set()
         rt.join()
+        browser_share = (browser_cpu_s() - b0) / (time.perf_counter() - bw0)
         paced = windows(samples)
         core = statistics.median(c for c, _ in paced)
         rtf_paced = statistics.median(r for _, r in paced)
@@ -178,7 +194,9 @@ def main() -> None:
     print(f"paced (speed 1, {args.seconds:g} s): real-time factor {rtf_paced:.3f}, core share {100 * core:.1f} % (median of 1 s windows; target <= 35 %)")
     print(f"PATCH -> first instant using it: median {lat_med:.1f} ms, p90 {lat_p90:.1f} ms over {len(lat)} retunes (target median <= 50 ms)")
     print(f"unpaced ({args.fast_seconds:g} s): real-time factor {rtf_fast:.2f} (median of 1 s windows)")
-    print(json.dumps({"rtf_unpaced": rtf_fast, "core_share_paced": core, "rtf_paced": rtf_paced, "latency_ms_median": lat_med, "latency_ms_p90": lat_p90, "retunes": len(lat)}))
+    if client is not None and client.kind == "chromium":
+        print(f"the browser (software WebGL) used {100 * browser_share:.0f} % of one core meanwhile, beside the server")
+    print(json.dumps({"rtf_unpaced": rtf_fast, "core_share_paced": core, "rtf_paced": rtf_paced, "latency_ms_median": lat_med, "latency_ms_p90": lat_p90, "retunes": len(lat), "browser_core_share": browser_share if client is not None and client.kind == "chromium" else None}))
     print(f"ratio={0.35 / core:.2f}")
 
 
