@@ -117,3 +117,32 @@ def test_progress_bar_only_on_a_terminal_and_only_for_long_runs():
     bar = _Progress("run", after_s=0.0, stream=pipe)
     bar(1.0)
     assert pipe.getvalue() == ""
+
+
+@pytest.mark.parametrize("args, needles", [
+    (["--port", "99999"], ["--port", "1-65535"]),
+    (["--api-port", "http"], ["--api-port", "1-65535"]),
+    (["--speed", "500"], ["--speed", "0.1-100", "max"]),
+    (["--preset", "no_such_preset"], ["no_such_preset", "iiwa14_paper"]),
+    (["--set", "trigger.alpha=3"], ["trigger.alpha", "(0, 1)"]),
+])
+def test_serve_refuses_bad_flags_with_exit_2(args, needles, tmp_path):
+    r = run_cli("serve", "--presets-dir", str(tmp_path), *args)
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr
+    for s in needles:
+        assert s in r.stderr, (s, r.stderr)
+
+
+def test_serve_names_the_flag_of_a_port_in_use(tmp_path):
+    import socket
+
+    from server.serve import free_port_block
+
+    base = free_port_block(4)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", base + 1))
+        s.listen()
+        r = run_cli("serve", "--port", str(base), "--presets-dir", str(tmp_path))
+    assert r.returncode == 2
+    assert f"--api-port: port {base + 1} on 127.0.0.1 is already in use" in r.stderr
