@@ -24,6 +24,7 @@ from pydantic import BaseModel, Field
 from .live import LIVE_PATHS, SPEED_MAX, SPEED_MIN, LiveSession
 from .preset_store import PresetExistsError, PresetNotFoundError
 from .presets import Preset, PresetError, list_presets, load_preset, preset_from_upload
+from .record import json_safe
 
 
 def shipped_names() -> list[str]:
@@ -48,19 +49,6 @@ class ApiConfig:
     urls: dict[str, str] = field(default_factory=dict)
     store: Any = None
     rrd: Callable[[], bytes] | None = None
-
-
-def _clean(x: Any) -> Any:
-    """JSON-safe copy: NaN and inf become null, numpy scalars plain numbers."""
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {str(k): _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    if hasattr(x, "tolist"):
-        return _clean(x.tolist())
-    return x
 
 
 def _problem(e: Exception, status: int = 422) -> HTTPException:
@@ -105,7 +93,7 @@ class LoadBody(BaseModel):
 
 def _state(session: LiveSession, config: ApiConfig) -> dict[str, Any]:
     s = session.snapshot()
-    return _clean(
+    return json_safe(
         {
             "run_id": s.run_id,
             "version": s.version,
@@ -160,7 +148,7 @@ def create_app(session: LiveSession, config: ApiConfig | None = None) -> FastAPI
     @api.get("/params", tags=["params"])
     def get_params() -> dict[str, Any]:
         """The configured settings: the full resolved preset (pending reset-only changes included)."""
-        return _clean(session.snapshot().configured.resolved())
+        return json_safe(session.snapshot().configured.resolved())
 
     patch_doc = {
         "requestBody": {
@@ -186,7 +174,7 @@ def create_app(session: LiveSession, config: ApiConfig | None = None) -> FastAPI
             snap = session.patch(body)
         except PresetError as e:
             raise _problem(e) from None
-        return _clean({"version": snap.version, "params": snap.configured.resolved(), "pending_reset": list(snap.pending_reset)})
+        return json_safe({"version": snap.version, "params": snap.configured.resolved(), "pending_reset": list(snap.pending_reset)})
 
     @api.post("/reset", tags=["run"])
     def reset() -> dict[str, Any]:

@@ -25,17 +25,6 @@ EXIT_BAD_INPUT = 2
 EXIT_FAILED = 1
 
 
-def _clean(x: Any) -> Any:
-    """JSON-safe copy: NaN and inf become null."""
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    return x
-
-
 class _Progress:
     """A one-line progress bar on stderr, shown only on a terminal and only
     once a run has taken longer than ``after_s``."""
@@ -138,6 +127,7 @@ def _positive_duration(text: str) -> float:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
+    from .record import json_safe
     from .presets import PresetError, load_preset
 
     try:
@@ -167,7 +157,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         m["out"] = str(path)
     paper = preset.paper.model_dump() if preset.paper is not None else None
     if args.json:
-        print(json.dumps(_clean({"preset": preset.name, **m, "paper": paper})))
+        print(json.dumps(json_safe({"preset": preset.name, **m, "paper": paper})))
     else:
         print(format_table(preset.name, m, paper))
         if args.out:

@@ -464,12 +464,12 @@ class LiveSession:
             base = self._pending_live or self._running
             merged = base.model_dump(mode="json")
             new = configured.model_dump(mode="json")
-            for section in {p.split(".")[0] for p in live}:
-                if section == "controller":
-                    for k in ("K", "rho", "omega", "gamma1", "gamma2"):
-                        merged["controller"][k] = new["controller"][k]
-                else:
-                    merged[section] = new[section]
+            for path in LIVE_PATHS:  # the live fields from the new settings, the rest as running
+                *parents, leaf = path.split(".")
+                dst, src = merged, new
+                for key in parents:
+                    dst, src = dst[key], src[key]
+                dst[leaf] = src[leaf]
             running = preset_from_dict(merged, source="patch")
             xi_norm = self._snapshot.xi_norm
             omega = running.controller.omega

@@ -23,13 +23,14 @@ from __future__ import annotations
 
 import io
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["RunRecord", "LoadedRun", "load_npz", "load_run"]
+__all__ = ["RunRecord", "LoadedRun", "load_npz", "load_run", "json_safe"]
 
 SAMPLE_ARRAYS = ("t", "q", "dq", "q_ref", "dq_ref", "u")
 NOISE_ARRAYS = ("q_true", "dq_true")
@@ -99,6 +100,21 @@ class RunRecord:
         buf = io.BytesIO()
         self.write_npz(buf)
         return buf.getvalue()
+
+
+def json_safe(x: Any) -> Any:
+    """A JSON-safe copy of metrics or parameters: NaN and inf become null, numpy values plain ones."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {str(k): json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_safe(v) for v in x]
+    if isinstance(x, np.generic):
+        return json_safe(x.item())
+    if isinstance(x, np.ndarray):
+        return json_safe(x.tolist())
+    return x
 
 
 @dataclass

@@ -218,9 +218,10 @@ class Simulation:
         params = preset.to_params()
         self.set_params(params)
         self.preset = preset
-        self.plant.set_disturbance(preset.resolved()["disturbance"]["d"])
+        resolved = preset.resolved()
+        self.plant.set_disturbance(resolved["disturbance"]["d"])
         j = int(self._counters[0])
-        self.record.param_changes.append({"mon_index": j, "params": preset.resolved()})
+        self.record.param_changes.append({"mon_index": j, "params": resolved})
         return j
 
     def advance(self, n_steps: int) -> None:

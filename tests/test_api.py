@@ -17,13 +17,7 @@ from server.presets import load_preset, preset_from_yaml
 from server.record import load_run
 from server.verify import check_record
 
-
-def wait_for(pred, timeout=20.0, what="condition"):
-    t0 = time.monotonic()
-    while not pred():
-        if time.monotonic() - t0 > timeout:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.005)
+from helpers import wait_for
 
 
 @pytest.fixture

@@ -24,6 +24,8 @@ import pytest
 from server.presets import load_preset
 from server.serve import DashboardServer, ServeConfig, free_port_block
 
+from helpers import wait_for
+
 CHROMIUM = "/usr/bin/chromium"
 ARGS = [
     "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
@@ -45,17 +47,6 @@ def _need_browser():
         if os.environ.get("PETC_REQUIRE_BROWSER") == "1":
             pytest.fail(why)
         pytest.skip(why)
-
-
-def wait_for(pred, timeout=30.0, what="condition"):
-    t0 = time.monotonic()
-    while True:
-        v = pred()
-        if v:
-            return v
-        if time.monotonic() - t0 > timeout:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)
 
 
 @pytest.fixture(scope="module")
@@ -97,7 +88,7 @@ def test_the_page_shows_the_arm_plots_and_controls(dashboard):
     page, urls, server, errors = dashboard
     page.wait_for_selector("canvas", timeout=60_000)
     assert page.locator("canvas").count() >= 1
-    wait_for(lambda: page.locator(".uplot").count() >= 3, what="three live plots")
+    wait_for(lambda: page.locator(".uplot").count() >= 3, 30.0, "three live plots", 0.05)
     for label in ("alpha", "beta0", "rho", "omega", "h"):
         assert _slider(page, label).count() == 1, label
     assert not errors, errors
@@ -118,10 +109,10 @@ def test_moving_the_alpha_slider_retunes_the_run_and_events_keep_counting(dashbo
     assert v1 > v0
     alpha1 = wait_for(
         lambda: (a := api.get("/api/params").json()["trigger"]["alpha"]) == pytest.approx(v1, rel=1e-6) and a,
-        what="alpha in the settings to reach the slider's value",
+        timeout=30.0, what="alpha in the settings to reach the slider's value",
     )
     assert alpha1 > alpha0
-    wait_for(lambda: api.get("/api/state").json()["in_force"]["trigger"]["alpha"] == alpha1, what="alpha in force")
+    wait_for(lambda: api.get("/api/state").json()["in_force"]["trigger"]["alpha"] == alpha1, timeout=30.0, what="alpha in force")
     s1 = api.get("/api/state").json()
     time.sleep(1.5)
     s2 = api.get("/api/state").json()
@@ -129,7 +120,7 @@ def test_moving_the_alpha_slider_retunes_the_run_and_events_keep_counting(dashbo
     assert s2["t"] != s1["t"]
     # The other way: a PATCH moves the slider.
     assert api.patch("/api/params", json={"trigger": {"alpha": 0.011}}).status_code == 200
-    wait_for(lambda: float(slider.get_attribute("aria-valuenow")) == pytest.approx(0.011), what="the slider to follow the PATCH")
+    wait_for(lambda: float(slider.get_attribute("aria-valuenow")) == pytest.approx(0.011), timeout=30.0, what="the slider to follow the PATCH")
     SHOTS.mkdir(parents=True, exist_ok=True)
     time.sleep(1.0)  # a few plot refreshes after the change
     page.screenshot(path=str(SHOTS / "dashboard.png"))

@@ -15,13 +15,7 @@ from server.presets import PresetError, load_preset
 from server.record import load_run
 from server.verify import RecordMismatch, check_record
 
-
-def wait_for(pred, timeout=20.0, what="condition"):
-    t0 = time.monotonic()
-    while not pred():
-        if time.monotonic() - t0 > timeout:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.005)
+from helpers import wait_for
 
 
 def sim_time_passes(s: LiveSession, dt_s: float = 0.01) -> None:
