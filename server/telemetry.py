@@ -222,8 +222,8 @@ def trigger_rows(
         u_c: [N m] (M, n) The law's output there.
         event: (M,) bool, whether u_c was transmitted.
         carry: The state after the previous block (:meth:`TriggerCarry.initial` first).
-        alpha: Relative threshold of the trigger, in (0, 1).
-        beta0: [N m/s] Slope of the decaying absolute threshold.
+        alpha: Relative threshold of the trigger, in (0, 1); one value, or one per row (retunes).
+        beta0: [N m/s] Slope of the decaying absolute threshold; one value, or one per row.
         T: [s] Prescribed time, where beta vanishes.
 
     Returns:
@@ -240,7 +240,8 @@ def trigger_rows(
     last = np.searchsorted(ev, np.arange(m), side="left") - 1
     u_held = np.where((last >= 0)[:, None], u_c[ev[np.maximum(last, 0)]] if ev.size else carry.u_held, carry.u_held)
     gap = np.linalg.norm(u_c - u_held, axis=1) if m else np.zeros(0)
-    b = np.fromiter((beta(float(x), beta0, T) for x in t), dtype=float, count=m)
+    b0 = np.broadcast_to(np.asarray(beta0, dtype=float), (m,))
+    b = np.fromiter((beta(float(x), float(y), T) for x, y in zip(t, b0)), dtype=float, count=m)
     threshold = alpha * np.linalg.norm(u_held, axis=1) + b if m else np.zeros(0)
 
     event_t = t[ev]
@@ -399,7 +400,8 @@ class _RunWriter:
         if m1 > m0:
             t_mon = t_all[a["mon_idx"][m0:m1]]
             u_c = a["u_c"][m0:m1]
-            tr = trigger_rows(t_mon, u_c, a["event"][m0:m1], self.carry, alpha=self.alpha, beta0=self.beta0, T=self.T)
+            alpha, beta0 = self._trigger_params(record, m0, m1)
+            tr = trigger_rows(t_mon, u_c, a["event"][m0:m1], self.carry, alpha=alpha, beta0=beta0, T=self.T)
             for i, k in enumerate(self.keys):
                 self._send(f"torques/{k}/u_c", t_mon, u_c[:, i])
             self._send("trigger/gap", tr.t, tr.gap)
@@ -407,6 +409,20 @@ class _RunWriter:
             self._send("trigger/events", tr.event_t, tr.event_gap)
             self._send("trigger/iet", tr.iet_t, tr.iet)
             self.carry = tr.carry
+
+
+    def _trigger_params(self, record: RunRecord, m0: int, m1: int) -> tuple[np.ndarray, np.ndarray]:
+        """alpha and beta0 in force at monitoring rows [m0, m1): the start's, then each retune's
+        (``record.param_changes``), so the threshold drawn is the one the loop tested."""
+        alpha = np.full(m1 - m0, self.alpha)
+        beta0 = np.full(m1 - m0, self.beta0)
+        for ch in getattr(record, "param_changes", ()):
+            j = int(ch["mon_index"])
+            if j < m1:
+                trig = ch["params"]["trigger"]
+                alpha[max(j - m0, 0) :] = trig["alpha"]
+                beta0[max(j - m0, 0) :] = trig["beta0"]
+        return alpha, beta0
 
 
 def _new_recording(run_id: str, preset: Any) -> rr.RecordingStream:

@@ -290,3 +290,29 @@ def test_serving_answers_http_on_loopback_only_and_close_frees_both_ports(run):
         stream.close()
     stream.close()  # idempotent
     assert _wait_for(lambda: _port_is_free(grpc_port) and _port_is_free(web_port), timeout=5.0)
+
+
+def test_the_threshold_drawn_follows_retunes_of_alpha_and_beta0():
+    """After a retune the trigger/threshold series uses the alpha and beta0 in force (param_changes)."""
+    from server.presets import load_preset
+    from server.simulate import Simulation
+
+    preset = load_preset("iiwa14_hold")
+    sim = Simulation(preset, duration=0.2)
+    sim.advance(600)
+    retuned = load_preset("iiwa14_hold", ["trigger.alpha=0.3", "trigger.beta0=0.5"])
+    j = sim.retune(retuned)
+    sim.advance(600)
+    record = sim.record
+    a = record.view()
+    names = [f"j{i + 1}" for i in range(7)]
+    got = tm.read_rrd(tm.rrd_bytes(record, preset, names, "retuned"))
+    t_thr, thr = got.series["trigger/threshold"]
+    t_gap, gap = got.series["trigger/gap"]
+    assert t_thr.size == a["mon_idx"].size
+    ev = a["event"]
+    assert 0 < ev[j:].sum() < ev[j:].size and 0 < ev[1:j].sum() < j - 1  # both parts have both decisions
+    np.testing.assert_array_equal(gap[1:] >= thr[1:], ev[1:])  # fails if the threshold ignores the retune
+    u_before = a["u"][a["mon_idx"][j:] - 1]
+    beta = 0.5 * np.clip(preset.controller.T - t_thr[j:], 0.0, None)
+    np.testing.assert_allclose(thr[j:], 0.3 * np.linalg.norm(u_before, axis=1) + beta, rtol=1e-9)
