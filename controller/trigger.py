@@ -15,9 +15,15 @@ from .params import TriggerParams
 __all__ = ["beta", "threshold", "is_event"]
 
 
-def beta(t: float, beta0: float, T: float) -> float:
-    """[N m] The decaying absolute threshold of eq:petc_mechanism."""
-    return beta0 * (T - t) if t < T else 0.0
+def beta(t, beta0, T: float):
+    """[N m] The decaying absolute threshold of eq:petc_mechanism: beta0 (T - t) before T, 0 after.
+
+    Scalars give a float; arrays (of t, or of t and beta0 per instant) an array.
+    """
+    if np.ndim(t) == 0 and np.ndim(beta0) == 0:
+        return float(beta0) * (T - float(t)) if t < T else 0.0
+    t = np.asarray(t, dtype=float)
+    return np.where(t < T, np.asarray(beta0, dtype=float) * (T - t), 0.0)
 
 
 def threshold(trig: TriggerParams, T: float, t: float, u: np.ndarray) -> float:

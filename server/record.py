@@ -70,6 +70,29 @@ class RunRecord:
             a[k] = np.zeros((n_monitor, n))
         return cls(arrays=a, params=params)
 
+    def parameter_sets(self) -> tuple[np.ndarray, list[dict[str, Any]]]:
+        """(first monitoring row of each parameter set, its resolved preset): the start, then each retune."""
+        starts = np.array([0] + [int(c["mon_index"]) for c in self.param_changes], dtype=np.int64)
+        return starts, [self.params] + [c["params"] for c in self.param_changes]
+
+    def set_index(self, mon_rows: np.ndarray) -> np.ndarray:
+        """Index into :meth:`parameter_sets` of the set in force at each monitoring row."""
+        starts, _ = self.parameter_sets()
+        return np.searchsorted(starts, np.asarray(mon_rows), side="right") - 1
+
+    def in_force(self, mon_rows: np.ndarray, *path: str) -> np.ndarray:
+        """The value at ``path`` (e.g. ``"trigger", "alpha"``) in force at each monitoring row.
+
+        Per-joint values give shape (len(mon_rows), n).
+        """
+        _, sets = self.parameter_sets()
+        values = []
+        for p in sets:
+            for key in path:
+                p = p[key]
+            values.append(p)
+        return np.asarray(values, dtype=float)[self.set_index(mon_rows)]
+
     def view(self) -> dict[str, np.ndarray]:
         """The filled part of every array (no copy)."""
         out = {}
