@@ -240,8 +240,7 @@ def trigger_rows(
     last = np.searchsorted(ev, np.arange(m), side="left") - 1
     u_held = np.where((last >= 0)[:, None], u_c[ev[np.maximum(last, 0)]] if ev.size else carry.u_held, carry.u_held)
     gap = np.linalg.norm(u_c - u_held, axis=1) if m else np.zeros(0)
-    b0 = np.broadcast_to(np.asarray(beta0, dtype=float), (m,))
-    b = np.fromiter((beta(float(x), float(y), T) for x, y in zip(t, b0)), dtype=float, count=m)
+    b = beta(t, np.broadcast_to(np.asarray(beta0, dtype=float), (m,)), T)
     threshold = alpha * np.linalg.norm(u_held, axis=1) + b if m else np.zeros(0)
 
     event_t = t[ev]
@@ -331,12 +330,7 @@ class _RunWriter:
         self.keys = _joint_keys(n)
         self.dt = float(preset.simulation.dt)
         self.stride = decimation_stride(self.dt)
-        self.alpha = float(preset.trigger.alpha)
-        self.beta0 = float(preset.trigger.beta0)
-        self.T = float(preset.controller.T)
-        self.limits = {name: np.asarray(getattr(lim, name), dtype=float) for name in ("q_lo", "q_hi", "u_lo", "u_hi")}
         self.carry = TriggerCarry.initial(n)
-        self.limits_sent = False
 
     def send_styles(self) -> None:
         """Names and colours of the series, static (logged once per recording)."""
@@ -377,14 +371,6 @@ class _RunWriter:
         m0, m1 = max(0, int(m0)), min(int(m1), record.n_monitor)
         t_all = a["t"]
 
-        if not self.limits_sent and t_all.shape[0]:
-            # A limit is a line from t = 0 to the end of the allocated run.
-            t_lim = np.array([0.0, (t_all.shape[0] - 1) * self.dt])
-            for name, group in (("q_lo", "joints"), ("q_hi", "joints"), ("u_lo", "torques"), ("u_hi", "torques")):
-                for i, k in enumerate(self.keys):
-                    self._send(f"{group}/{k}/{name}", t_lim, np.full(2, self.limits[name][i]))
-            self.limits_sent = True
-
         idx = decimated_indices(k0, k1, self.stride)
         if idx.size:
             t = t_all[idx]
@@ -392,6 +378,18 @@ class _RunWriter:
             q_ref, dq_ref = a["q_ref"][idx], a["dq_ref"][idx]
             self._send("errors/e_norm", t, np.linalg.norm(q - q_ref, axis=1))
             self._send("errors/de_norm", t, np.linalg.norm(dq - dq_ref, axis=1))
+            # The limits in force (they may be retuned live): drawn at the ends of each
+            # push and on both sides of each retune inside it, so the lines step there.
+            mon = a["mon_idx"][: record.n_monitor]
+            starts, _ = record.parameter_sets()
+            k_change = mon[starts[(starts > 0) & (starts < mon.size)]]
+            inside = k_change[(k_change > idx[0]) & (k_change <= idx[-1])]
+            ends = np.unique(np.concatenate([idx[[0, -1]], inside - 1, inside]))
+            rows = np.maximum(np.searchsorted(mon, ends, side="right") - 1, 0)
+            for name, group in (("q_lo", "joints"), ("q_hi", "joints"), ("u_lo", "torques"), ("u_hi", "torques")):
+                lim = record.in_force(rows, "limits", name)
+                for i, k in enumerate(self.keys):
+                    self._send(f"{group}/{k}/{name}", t_all[ends], lim[:, i])
             for i, k in enumerate(self.keys):
                 self._send(f"joints/{k}/q", t, q[:, i])
                 self._send(f"joints/{k}/q_ref", t, q_ref[:, i])
@@ -400,8 +398,11 @@ class _RunWriter:
         if m1 > m0:
             t_mon = t_all[a["mon_idx"][m0:m1]]
             u_c = a["u_c"][m0:m1]
-            alpha, beta0 = self._trigger_params(record, m0, m1)
-            tr = trigger_rows(t_mon, u_c, a["event"][m0:m1], self.carry, alpha=alpha, beta0=beta0, T=self.T)
+            # The trigger's parameters in force at each instant (the start's, then each retune's).
+            rows = np.arange(m0, m1)
+            alpha, beta0 = record.in_force(rows, "trigger", "alpha"), record.in_force(rows, "trigger", "beta0")
+            T = float(record.params["controller"]["T"])  # applies on reset only
+            tr = trigger_rows(t_mon, u_c, a["event"][m0:m1], self.carry, alpha=alpha, beta0=beta0, T=T)
             for i, k in enumerate(self.keys):
                 self._send(f"torques/{k}/u_c", t_mon, u_c[:, i])
             self._send("trigger/gap", tr.t, tr.gap)
@@ -409,20 +410,6 @@ class _RunWriter:
             self._send("trigger/events", tr.event_t, tr.event_gap)
             self._send("trigger/iet", tr.iet_t, tr.iet)
             self.carry = tr.carry
-
-
-    def _trigger_params(self, record: RunRecord, m0: int, m1: int) -> tuple[np.ndarray, np.ndarray]:
-        """alpha and beta0 in force at monitoring rows [m0, m1): the start's, then each retune's
-        (``record.param_changes``), so the threshold drawn is the one the loop tested."""
-        alpha = np.full(m1 - m0, self.alpha)
-        beta0 = np.full(m1 - m0, self.beta0)
-        for ch in getattr(record, "param_changes", ()):
-            j = int(ch["mon_index"])
-            if j < m1:
-                trig = ch["params"]["trigger"]
-                alpha[max(j - m0, 0) :] = trig["alpha"]
-                beta0[max(j - m0, 0) :] = trig["beta0"]
-        return alpha, beta0
 
 
 def _new_recording(run_id: str, preset: Any) -> rr.RecordingStream:
@@ -870,6 +857,7 @@ class TelemetryPump(threading.Thread):
         self.period_s = float(period_s)
         self._stop_event = threading.Event()
         self._run_key: int | None = None
+        self._run_ok = False  # whether the current run's recording started
         self._k = 0
         self._m = 0
         self._failures = 0
@@ -890,8 +878,10 @@ class TelemetryPump(threading.Thread):
                 rid = f"run-{snap.run_id}-{uuid.uuid4().hex[:8]}"
                 # Mark the run seen even if rerun fails, or we retry every tick.
                 self._run_key, self._k, self._m = snap.run_id, 0, 0
-                if not self.stream.start_run(rid, snap.preset, list(snap.joint_names)):
-                    return
+                self._run_ok = False
+                self._run_ok = bool(self.stream.start_run(rid, snap.preset, list(snap.joint_names)))
+            if not self._run_ok:  # this run's recording failed to start: wait for the next run
+                return
             k1, m1 = int(snap.n_samples), int(snap.n_monitor)
             if k1 > self._k or m1 > self._m:
                 # Advance even if the push failed: telemetry drops rows rather than piling them up.

@@ -300,13 +300,19 @@ def test_the_threshold_drawn_follows_retunes_of_alpha_and_beta0():
     preset = load_preset("iiwa14_hold")
     sim = Simulation(preset, duration=0.2)
     sim.advance(600)
-    retuned = load_preset("iiwa14_hold", ["trigger.alpha=0.3", "trigger.beta0=0.5"])
+    u_hi = list(preset.limits.u_hi)
+    retuned = load_preset("iiwa14_hold", ["trigger.alpha=0.3", "trigger.beta0=0.5", f"limits.u_hi=[{u_hi[0] + 10}, {', '.join(map(str, u_hi[1:]))}]"])
     j = sim.retune(retuned)
     sim.advance(600)
     record = sim.record
     a = record.view()
     names = [f"j{i + 1}" for i in range(7)]
-    got = tm.read_rrd(tm.rrd_bytes(record, preset, names, "retuned"))
+    # As the dashboard does: the preset passed is the one in force at the end.
+    got = tm.read_rrd(tm.rrd_bytes(record, retuned, names, "retuned"))
+    t_lim, lim = got.series["torques/j1/u_hi"]
+    t_j = a["t"][a["mon_idx"][j]]
+    assert set(lim[t_lim < t_j]) == {u_hi[0]} and set(lim[t_lim >= t_j]) == {u_hi[0] + 10}
+    assert np.max(t_lim[t_lim < t_j]) == pytest.approx(t_j - 1e-4)  # the line steps at the retune
     t_thr, thr = got.series["trigger/threshold"]
     t_gap, gap = got.series["trigger/gap"]
     assert t_thr.size == a["mon_idx"].size
@@ -316,3 +322,23 @@ def test_the_threshold_drawn_follows_retunes_of_alpha_and_beta0():
     u_before = a["u"][a["mon_idx"][j:] - 1]
     beta = 0.5 * np.clip(preset.controller.T - t_thr[j:], 0.0, None)
     np.testing.assert_allclose(thr[j:], 0.3 * np.linalg.norm(u_before, axis=1) + beta, rtol=1e-9)
+
+
+def test_the_pump_does_not_push_a_run_whose_recording_failed_to_start():
+    class Stream:
+        pushes = 0
+
+        def start_run(self, *a):
+            return False
+
+        def push(self, *a):
+            Stream.pushes += 1
+
+    class Snap:
+        run_id, n_samples, n_monitor, preset, joint_names, record = 0, 10, 5, None, ["j1"], None
+
+    pump = tm.TelemetryPump(Stream(), lambda: Snap)
+    pump.tick()
+    Snap.n_samples = 20
+    pump.tick()
+    assert Stream.pushes == 0
