@@ -15,7 +15,7 @@ Pure functions of the run record's arrays (see ``server.record``):
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -42,14 +42,23 @@ def _times(t: np.ndarray, bad: np.ndarray) -> dict[str, Any]:
     }
 
 
-def summarize(rec: Mapping[str, np.ndarray], params: PetcParams, *, settle_bound_rad: float = math.radians(1.0)) -> dict[str, Any]:
+def summarize(
+    rec: Mapping[str, np.ndarray],
+    params: PetcParams,
+    *,
+    changes: Sequence[tuple[int, PetcParams]] = (),
+    settle_bound_rad: float = math.radians(1.0),
+) -> dict[str, Any]:
     """Metrics of one run.
 
     Args:
         rec: Arrays ``t, q, dq, q_ref, dq_ref, u, mon_idx, u_c, event, xi`` and,
             with measurement noise, ``q_true, dq_true`` (shapes as in the run record).
-        params: The parameters of the run (limits, T, omega, dt); for a run
-            whose parameters changed, the last ones.
+        params: The parameters of the run (limits, T, omega, dt) at its start.
+        changes: Retunes: (first monitoring row, parameters in force from
+            there on), in order. Violations, saturation and barrier breaches
+            are judged with the limits and omega in force at each sample and
+            instant; T and dt must not change (they apply on reset).
         settle_bound_rad: [rad] Bound on ||e|| for ``settle_s``.
 
     Returns:
@@ -62,7 +71,6 @@ def summarize(rec: Mapping[str, np.ndarray], params: PetcParams, *, settle_bound
     t = np.asarray(rec["t"])
     dt = params.dt
     T = params.law.T
-    lim = params.limits
     q, dq = np.asarray(rec["q"]), np.asarray(rec["dq"])
     q_true = np.asarray(rec["q_true"]) if "q_true" in rec else q
     dq_true = np.asarray(rec["dq_true"]) if "dq_true" in rec else dq
@@ -82,12 +90,29 @@ def summarize(rec: Mapping[str, np.ndarray], params: PetcParams, *, settle_bound
     iet = np.diff(mon_idx[event]) * dt  # from sample indices: no round-off of t
     steady = t >= T - 0.5 * dt
 
-    q_bad = np.any((q_true < lim.q_lo) | (q_true > lim.q_hi), axis=1)
-    dq_bad = np.any((dq_true < lim.dq_lo) | (dq_true > lim.dq_hi), axis=1)
-    u_bad = np.any((u < lim.u_lo - 1e-9) | (u > lim.u_hi + 1e-9), axis=1)
-    sat = np.any((u_c <= lim.u_lo + 1e-12) | (u_c >= lim.u_hi - 1e-12), axis=1)
+    q_bad = np.zeros(n_samples, dtype=bool)
+    dq_bad = np.zeros(n_samples, dtype=bool)
+    u_bad = np.zeros(n_samples, dtype=bool)
+    sat = np.zeros(n_mon, dtype=bool)
     xi_norm = np.linalg.norm(xi, axis=1)
-    breach = xi_norm >= params.law.omega
+    omega = np.empty(n_mon)
+    sets = [(0, params), *((int(j), p) for j, p in changes)]
+    for s, (j0, p) in enumerate(sets):
+        if p.law.T != T or p.dt != dt:
+            raise ValueError(f"retune {s}: T and dt apply on reset only")
+        j1 = sets[s + 1][0] if s + 1 < len(sets) else n_mon
+        j0, j1 = min(j0, n_mon), min(j1, n_mon)
+        k0 = 0 if s == 0 else (int(mon_idx[j0]) if j0 < n_mon else n_samples)
+        k1 = int(mon_idx[j1]) if j1 < n_mon else n_samples
+        lim = p.limits
+        ks = slice(k0, k1)
+        q_bad[ks] = np.any((q_true[ks] < lim.q_lo) | (q_true[ks] > lim.q_hi), axis=1)
+        dq_bad[ks] = np.any((dq_true[ks] < lim.dq_lo) | (dq_true[ks] > lim.dq_hi), axis=1)
+        u_bad[ks] = np.any((u[ks] < lim.u_lo - 1e-9) | (u[ks] > lim.u_hi + 1e-9), axis=1)
+        js = slice(j0, j1)
+        sat[js] = np.any((u_c[js] <= lim.u_lo + 1e-12) | (u_c[js] >= lim.u_hi - 1e-12), axis=1)
+        omega[js] = p.law.omega
+    breach = xi_norm >= omega
     e_norm = np.linalg.norm(e, axis=1)
     above = np.nonzero(e_norm > settle_bound_rad)[0]
     if above.size == 0:
@@ -119,7 +144,7 @@ def summarize(rec: Mapping[str, np.ndarray], params: PetcParams, *, settle_bound
         "barrier_breaches": int(np.count_nonzero(breach)),
         "barrier_breach_times": _times(t_mon, breach),
         "saturated_instants": _times(t_mon, sat),
-        "max_xi_over_omega": float(xi_norm.max() / params.law.omega) if n_mon else float("nan"),
+        "max_xi_over_omega": float(np.max(xi_norm / omega)) if n_mon else float("nan"),
         "max_abs_u": [float(v) for v in np.max(np.abs(u), axis=0)],
         "max_abs_e_steady_deg": float(np.max(np.abs(e[steady])) * _DEG) if np.any(steady) else None,
         "settle_bound_rad": settle_bound_rad,

@@ -328,8 +328,13 @@ class LiveSession:
             return c[2]
         if c is not None and c[0][0] == snap.run_id and now - c[1] < max_age_s:
             return c[2]
-        m = summarize(snap.view(), snap.preset.to_params())
-        m["actuator_clips"] = int(self._sim.plant.clips) if self._snapshot.run_id == snap.run_id else 0
+        sim = self._sim
+        if self._snapshot.run_id != snap.run_id:  # a reset in between: start over
+            return self.metrics(max_age_s)
+        retunes = [(j, p) for j, p in list(sim.retunes) if j <= snap.n_monitor]
+        m = summarize(snap.view(), sim.params0, changes=retunes)
+        m["evaluated_with"] = "the limits and omega in force at each instant"
+        m["actuator_clips"] = int(sim.plant.clips)
         m["sim_s"] = snap.t
         m["engine"] = self._sim.engine
         m["retunes"] = len(snap.record.param_changes)

@@ -119,6 +119,10 @@ class Simulation:
         self.engine = engine
         self.preset = preset
         self.params: PetcParams = preset.to_params()
+        self.params0: PetcParams = self.params
+        """The parameters at the start of the run."""
+        self.retunes: list[tuple[int, PetcParams]] = []
+        """(first monitoring row, parameters) of each retune, as in ``record.param_changes``."""
         sim = preset.simulation
         self.dt = sim.dt
         self.duration = sim.duration if duration is None else float(duration)
@@ -222,6 +226,7 @@ class Simulation:
         self.plant.set_disturbance(resolved["disturbance"]["d"])
         j = int(self._counters[0])
         self.record.param_changes.append({"mon_index": j, "params": resolved})
+        self.retunes.append((j, params))
         return j
 
     def advance(self, n_steps: int) -> None:
@@ -313,7 +318,7 @@ class Simulation:
 
     def metrics(self) -> dict[str, Any]:
         """Metrics of what has been simulated so far."""
-        m = summarize(self.record.view(), self.params)
+        m = summarize(self.record.view(), self.params0, changes=self.retunes)
         m["actuator_clips"] = int(self.plant.clips)
         m["wall_s"] = self.wall_s
         m["sim_s"] = self.k * self.dt

@@ -265,3 +265,30 @@ def test_load_replaces_everything_and_resets(paper):
     snap = s.snapshot()
     assert snap.preset.name == "fr3_paper_h2" and snap.preset.plant.model == "fr3"
     assert s.plant_model.nu == 7 and "fr3" in s.simulation.plant.config.model
+
+
+def test_metrics_judge_each_instant_with_the_omega_and_limits_in_force_then():
+    s = LiveSession(load_preset("iiwa14_paper"), paused=True)
+    with s:
+        s.step(400)
+        wait_for(lambda: s.snapshot().n_monitor == 400)
+        omega0 = s.snapshot().preset.controller.omega
+        s.patch({"controller": {"omega": 4 * omega0}, "limits": {"u_hi": [1.0] * 7}})
+        s.step(400)
+        wait_for(lambda: s.snapshot().n_monitor == 800)
+        snap = s.snapshot()
+        a = snap.view()
+        j = snap.record.param_changes[0]["mon_index"]
+        xi = np.linalg.norm(a["xi"], axis=1)
+        m = s.metrics(max_age_s=0)
+        want = max(xi[:j].max() / omega0, xi[j:].max() / (4 * omega0))
+        assert m["max_xi_over_omega"] == pytest.approx(want)
+        # u_hi = 1 N m only from the retune on: the earlier instants are judged with the old limits.
+        lim0 = load_preset("iiwa14_paper").limits
+        u_c = a["u_c"]
+        sat_old = np.any((u_c[:j] <= np.array(lim0.u_lo) + 1e-12) | (u_c[:j] >= np.array(lim0.u_hi) - 1e-12), axis=1)
+        sat_new = np.any((u_c[j:] <= np.array(lim0.u_lo) + 1e-12) | (u_c[j:] >= 1.0 - 1e-12), axis=1)
+        all_new = np.any((u_c[:j] <= np.array(lim0.u_lo) + 1e-12) | (u_c[:j] >= 1.0 - 1e-12), axis=1)
+        assert m["saturated_instants"]["count"] == sat_old.sum() + sat_new.sum()
+        assert all_new.sum() != sat_old.sum()  # judging the past with the new limits would differ
+        assert "in force" in m["evaluated_with"]
