@@ -38,7 +38,7 @@ import numpy as np
 
 from controller.metrics import summarize
 
-from .presets import Preset, PresetError, preset_from_dict
+from .presets import Preset, PresetError, check_structure, preset_from_dict
 from .record import RunRecord
 from .simulate import Simulation, SimulationError
 
@@ -68,7 +68,6 @@ LIVE_PATHS: tuple[str, ...] = (
 
 SPEED_MIN = 0.1
 SPEED_MAX = 100.0
-_MAX_BODY_DEPTH = 6  # sections are at most three levels deep (simulation.noise.q_std)
 _TICK_S = 0.004  # [s] wall time between loop wake-ups when paced
 _MAX_CHUNK_S = 0.05  # [s] of simulated time per paced loop iteration at most
 _FAST_CHUNK_S = 0.1  # [s] per iteration when unpaced: few GIL hand-overs per simulated second
@@ -163,25 +162,6 @@ class Snapshot:
 
 
 _MONITOR_KEYS = frozenset(("mon_idx", "u_c", "chi", "event", "xi", "psi_lo", "psi_hi"))
-
-
-def _depth(body: Any, limit: int) -> int:
-    """Nesting depth of dicts/lists in ``body``, iteratively (stops past ``limit``)."""
-    stack = [(body, 1)]
-    deepest = 0
-    while stack:
-        x, d = stack.pop()
-        if isinstance(x, Mapping):
-            children = list(x.values())
-        elif isinstance(x, (list, tuple)):
-            children = list(x)
-        else:
-            continue
-        deepest = max(deepest, d)
-        if deepest > limit:
-            return deepest
-        stack.extend((c, d + 1) for c in children)
-    return deepest
 
 
 def _merge(base: dict[str, Any], body: Mapping[str, Any]) -> dict[str, Any]:
@@ -372,8 +352,7 @@ class LiveSession:
         """
         if not isinstance(body, Mapping):
             raise PresetError(f"the body must be a mapping of sections, e.g. {{'trigger': {{'alpha': 0.05}}}}, got {type(body).__name__}")
-        if _depth(body, _MAX_BODY_DEPTH) > _MAX_BODY_DEPTH:
-            raise PresetError(f"the body is nested deeper than {_MAX_BODY_DEPTH} levels; presets are at most 3 deep")
+        check_structure(body, "patch")  # before any copy: a hostile body must not exhaust the stack
         with self._lock:
             configured = preset_from_dict(_merge(self._configured.model_dump(mode="json"), body), source="patch")
             self._accept(configured)

@@ -101,6 +101,7 @@ __all__ = [
     "apply_overrides",
     "MAX_YAML_BYTES",
     "MAX_DEPTH",
+    "check_structure",
     "MAX_NODES",
 ]
 
@@ -1152,7 +1153,7 @@ def _parse_yaml(text: str, source: str) -> Any:
         raise PresetError(msg, source=source, problems=[msg]) from None
 
 
-def _check_structure(data: Any, source: str) -> None:
+def check_structure(data: Any, source: str) -> None:
     """Refuse plain data (a REST body, parsed YAML) beyond :data:`MAX_DEPTH` or :data:`MAX_NODES`.
 
     Iterative, so a 10 000-deep or self-referencing body cannot exhaust the
@@ -1245,7 +1246,7 @@ def preset_from_dict(data: Mapping[str, Any], *, source: str = "<dict>") -> Pres
     Raises:
         PresetError: one line per problem, naming the key path, the value and what is allowed.
     """
-    _check_structure(data, source)
+    check_structure(data, source)
     if not isinstance(data, Mapping):
         msg = (
             f"{source}: a preset must be a mapping of sections (name, description, plant, controller, ...), "

@@ -85,6 +85,13 @@ def test_check_record_catches_a_record_checked_with_the_wrong_parameters(paper):
         check_record(bad, run.params, run.param_changes)
 
 
+def _nested(depth):
+    body = 1
+    for _ in range(depth):
+        body = {"x": body}
+    return body
+
+
 @pytest.mark.parametrize(
     "body, fragment",
     [
@@ -97,7 +104,8 @@ def test_check_record_catches_a_record_checked_with_the_wrong_parameters(paper):
         ({"trigger": {"alfa": 0.1}}, "alfa"),
         ({"trigger": {"mode": "sometimes"}}, "trigger.mode"),
         ([1, 2, 3], "mapping"),
-        ({"a": {"b": {"c": {"d": {"e": {"f": {"g": 1}}}}}}}, "nested"),
+        (_nested(30), "nested deeper"),
+        ({"trigger": {"alpha": [0.1] * 20_000}}, "values"),
     ],
 )
 def test_a_refused_change_loses_nothing_and_the_loop_runs_on(paper, body, fragment):
