@@ -11,6 +11,7 @@ import pytest
 
 from server.presets import load_preset
 from server.serve import DashboardServer, PortError, ServeConfig, free_port_block, port_problem
+from server.telemetry import RRD_MAGIC, read_rrd
 
 
 def _listeners(port: int) -> set[str]:
@@ -45,6 +46,10 @@ def test_every_part_listens_on_loopback_and_stop_frees_every_port(tmp_path):
         t0 = server.session.snapshot().t
         time.sleep(0.3)
         assert server.session.snapshot().t > t0
+        rrd = httpx.get(urls["api"] + "/run.rrd", timeout=30)
+        assert rrd.status_code == 200 and rrd.content[:4] == RRD_MAGIC
+        contents = read_rrd(rrd.content)
+        assert "trigger/events" in contents.series and contents.n_blueprints == 1
     finally:
         server.stop()
     deadline = time.monotonic() + 10
