@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import socket
+import threading
 import time
 
 import numpy as np
@@ -172,6 +173,33 @@ def test_typed_numbers_wait_for_the_typing_to_stop(dash, session):
     # The slider was re-spanned to show a value beyond its old span.
     assert alpha.slider.min <= 0.5 <= alpha.slider.max == pytest.approx(alpha.slider.max)
     assert alpha.slider.value == 0.5
+
+
+def test_a_commit_during_the_refresh_is_not_reverted(dash, session):
+    """A browser's drag committed while the refresh frame reads the session keeps its value."""
+    alpha = dash.controls["trigger.alpha"]
+    session.patch({"controller": {"rho": 20.0}})  # a version change: the next frame syncs
+    real_snapshot = session.snapshot
+    # The drag as viser runs it: the value set, then on_update, in a pool thread.
+    drag = threading.Thread(target=setattr, args=(alpha.slider, "value", 0.01))
+
+    def snapshot_then_drag():
+        snap = real_snapshot()
+        if not drag.is_alive() and drag.ident is None:  # the frame's own call, not the drag's
+            drag.start()
+            drag.join(0.2)  # commits now unless the frame holds the commit lock
+        return snap
+
+    session.snapshot = snapshot_then_drag  # type: ignore[method-assign]
+    try:
+        dash.update_once()
+        drag.join(5.0)
+    finally:
+        session.snapshot = real_snapshot  # type: ignore[method-assign]
+    assert session.snapshot().configured.trigger.alpha == 0.01
+    assert alpha.slider.value == 0.01 and alpha.number.value == 0.01
+    dash.update_once()
+    assert alpha.slider.value == 0.01
 
 
 def test_k_scale_multiplies_every_gain(dash, session):

@@ -29,7 +29,8 @@ further typing, so a half-typed "0." is never sent.
 
 Threading: :meth:`Dashboard.start` runs the refresh in its own daemon thread
 (scene at ``scene_hz``, plots at ``plot_hz``, metrics at ``metrics_hz``);
-control callbacks run in viser's thread pool and serialise on one lock.
+control callbacks run in viser's thread pool and serialise on one lock,
+under which the refresh also reads the snapshot it syncs the controls from.
 """
 
 from __future__ import annotations
@@ -395,8 +396,9 @@ class Dashboard:
         def _(ev: viser.GuiEvent) -> None:
             if self._quiet_now():
                 return
-            speed = _speed_value(self._speed.value)
-            self._call(lambda: self._session.set_speed(speed), ev.client)
+            with self._lock:  # as _commit: the refresh's sync must not re-show the old speed meanwhile
+                speed = _speed_value(self._speed.value)
+                self._call(lambda: self._session.set_speed(speed), ev.client)
 
         @self._pause_btn.on_click
         def _(ev: viser.GuiEvent) -> None:
@@ -650,12 +652,15 @@ class Dashboard:
         without a connected browser.
         """
         now = time.perf_counter()
-        snap = self._session.snapshot()
-        if snap.run_id != self._run_id:
-            self._new_run(snap)
-        if snap.version != self._version:
-            self._sync(snap)
-            self._version = snap.version
+        # The snapshot is taken under the commit lock: one taken before a commit would make
+        # the sync re-show (and send the browser) the value that commit just replaced.
+        with self._lock:
+            snap = self._session.snapshot()
+            if snap.run_id != self._run_id:
+                self._new_run(snap)
+            if snap.version != self._version:
+                self._sync(snap)
+                self._version = snap.version
         if self._pending:
             self.flush_edits(older_than_s=NUMBER_DEBOUNCE_S)
         self._pulse(snap)
