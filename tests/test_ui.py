@@ -309,6 +309,22 @@ def test_a_bad_yaml_import_changes_nothing_and_says_why(dash, session):
     assert dash.error_text == ""
 
 
+def test_load_preset_takes_only_the_listed_presets(dash, session, tmp_path):
+    """viser does not check a client's dropdown value against the options: no path may load a file."""
+    before = session.snapshot().configured
+    outside = tmp_path / "elsewhere" / "fr3.yaml"
+    outside.parent.mkdir()
+    outside.write_text(load_preset("fr3_paper_h1").to_yaml())
+    for option in (str(outside), "presets/fr3_paper_h1.yaml", "no_such_preset"):
+        assert not dash.load_preset(option)
+        assert "not in the list" in dash.error_text
+        assert option not in dash.error_text  # not echoed to every browser
+    assert not dash.load_preset("user: ../elsewhere/fr3")  # the store checks user names
+    assert session.snapshot().configured == before
+    assert dash.load_preset("fr3_paper_h1")
+    assert session.snapshot().configured.name == "fr3_paper_h1"
+
+
 def test_export_and_save_as(dash, session, tmp_path):
     text = dash.export_preset()
     assert preset_from_yaml(text) == session.snapshot().configured

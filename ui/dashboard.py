@@ -337,10 +337,13 @@ class Dashboard:
                 ctrl.add_number(gui)
                 self._add(ctrl)
 
-    def _preset_options(self) -> list[str]:
+    def _shipped_names(self) -> list[str]:
         if self._shipped is None:  # parsed once: the shipped folder does not change while we run
             self._shipped = [n for n, _ in list_presets()]
-        names = list(self._shipped)
+        return self._shipped
+
+    def _preset_options(self) -> list[str]:
+        names = list(self._shipped_names())
         try:
             names += [_USER_PREFIX + n for n in self._store.names()]
         except PresetError as e:  # an unreadable folder must not break the page
@@ -556,12 +559,23 @@ class Dashboard:
     # -- presets ---------------------------------------------------------------------
 
     def load_preset(self, option: str, *, client: Any = None) -> bool:
-        """Load a shipped preset (by name) or a user preset (``"user: name"``), then reset."""
+        """Load a shipped preset (by name) or a user preset (``"user: name"``), then reset.
+
+        ``option`` comes from the browser, and viser does not check that a
+        client's dropdown value is one of the options: anything but a shipped
+        name or a ``"user: "`` name (checked by the store) is refused, never
+        read as a file path.
+        """
+        option = str(option)
         try:
             if option.startswith(_USER_PREFIX):
                 preset = self._store.load(option[len(_USER_PREFIX) :])
-            else:
+            elif option in self._shipped_names():
                 preset = load_preset(option)
+            else:
+                # Not echoed: the error box is shown to every browser.
+                msg = "that preset is not in the list; choose a shipped preset or a 'user: ' one"
+                raise PresetError(msg, source="preset", problems=[msg])
         except PresetError as e:
             self._refuse(e, client)
             return False
