@@ -325,6 +325,23 @@ def test_load_preset_takes_only_the_listed_presets(dash, session, tmp_path):
     assert session.snapshot().configured.name == "fr3_paper_h1"
 
 
+def test_the_preset_dropdown_keeps_the_users_choice_until_a_load(dash, session):
+    dd = dash._preset_dd
+    assert dd.value == "iiwa14_hold"
+    dd.value = "fr3_paper_h1"  # chosen, not loaded yet
+    session.pause()
+    session.patch({"trigger": {"alpha": 0.01}})
+    dash.update_once()
+    assert dd.value == "fr3_paper_h1"
+    assert dash.save_preset("my_case")
+    session.patch({"trigger": {"alpha": 0.02}})
+    dash.update_once(force=True)
+    assert dd.value == "user: my_case"
+    session.load(load_preset("fr3_paper_h2"))  # a load (here over REST) selects what was loaded
+    dash.update_once()
+    assert dd.value == "fr3_paper_h2"
+
+
 def test_export_and_save_as(dash, session, tmp_path):
     text = dash.export_preset()
     assert preset_from_yaml(text) == session.snapshot().configured

@@ -159,6 +159,7 @@ class Dashboard:
         self._errors_logged = 0
         self.controls: dict[str, NumberControl | ChoiceControl] = {}
         self._shipped: list[str] | None = None
+        self._preset_name_shown: str | None = None  # conf.name the preset dropdown last selected
 
         snap = session.snapshot()
         self._n = snap.configured.n
@@ -294,7 +295,8 @@ class Dashboard:
 
         with gui.add_folder("Presets"):
             opts = self._preset_options()
-            self._preset_dd = gui.add_dropdown("preset", opts, initial_value=self._preset_initial(conf, opts))
+            self._preset_dd = gui.add_dropdown("preset", opts, initial_value=self._preset_option(conf.name, opts) or opts[0])
+            self._preset_name_shown = conf.name
             self._load_btn = gui.add_button("Load preset", hint="Replace all settings and reset")
             self._export_btn = gui.add_button("Export YAML", hint="Download the configured settings")
             self._import_btn = gui.add_upload_button(
@@ -350,11 +352,13 @@ class Dashboard:
             log.warning("user presets: %s", e)
         return names
 
-    def _preset_initial(self, conf: Preset, opts: list[str]) -> str:
-        for cand in (conf.name, _USER_PREFIX + conf.name):
+    @staticmethod
+    def _preset_option(name: str, opts: Any) -> str | None:
+        """The dropdown option of preset ``name`` (shipped, else user), or None."""
+        for cand in (name, _USER_PREFIX + name):
             if cand in opts:
                 return cand
-        return opts[0]
+        return None
 
     @staticmethod
     def _speed_label(speed: float) -> str:
@@ -758,11 +762,17 @@ class Dashboard:
             self._show_preset_name(conf)
 
     def _show_preset_name(self, conf: Preset) -> None:
-        """Select the configured preset in the dropdown when it is one of its options."""
-        for cand in (conf.name, _USER_PREFIX + conf.name):
-            if cand in self._preset_dd.options:
-                self._preset_dd.value = cand
-                return
+        """Select the configured preset in the dropdown when its name changed (a load, an import).
+
+        Only then: at other version changes (a slider, pause, REST) the
+        user's choice in the dropdown, not yet loaded, stays selected.
+        """
+        if conf.name == self._preset_name_shown:
+            return
+        self._preset_name_shown = conf.name
+        option = self._preset_option(conf.name, self._preset_dd.options)
+        if option is not None:
+            self._preset_dd.value = option
 
     def _refresh_presets(self) -> None:
         """Pick up user presets saved elsewhere (the REST API, another browser)."""
