@@ -175,6 +175,16 @@ def test_typed_numbers_wait_for_the_typing_to_stop(dash, session):
     assert alpha.slider.value == 0.5
 
 
+def test_a_typed_value_already_set_over_rest_still_reaches_the_slider(dash, session):
+    alpha = dash.controls["trigger.alpha"]
+    alpha.number.value = 0.5  # typing ...
+    session.patch({"trigger": {"alpha": 0.5}})  # ... while the REST API sets the same value
+    dash.update_once()  # the sync skips the control being typed in
+    dash.flush_edits()  # nothing to patch: the value is configured already
+    assert alpha.slider.min <= alpha.slider.value == 0.5 <= alpha.slider.max
+    assert alpha.number.value == 0.5
+
+
 def test_a_commit_during_the_refresh_is_not_reverted(dash, session):
     """A browser's drag committed while the refresh frame reads the session keeps its value."""
     alpha = dash.controls["trigger.alpha"]

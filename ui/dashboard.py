@@ -473,6 +473,11 @@ class Dashboard:
             conf = self._session.snapshot().configured
             current = ctrl.read(conf)
             if _same(value, current):
+                # Already configured (e.g. by REST while this number was being typed, so the
+                # sync skipped it): the other widget may still show an older value.
+                self._shown[ctrl.key] = current
+                with self._quiet():
+                    ctrl.show(current, respan=respan)
                 return True
             try:
                 self._session.patch(ctrl.body(value, conf))
