@@ -10,6 +10,7 @@ values set from code; a browser's edits run them in viser's thread pool).
 
 from __future__ import annotations
 
+import logging
 import math
 import socket
 import threading
@@ -28,6 +29,7 @@ from server.simulate import Simulation
 from ui._controls import field_meta, slider_span
 from ui._plots import LivePlots, _beta
 from ui._scene import margin_colors, model_fingerprint
+import ui.dashboard
 from ui.dashboard import Dashboard
 
 
@@ -411,6 +413,36 @@ def test_margin_colours():
     assert rgb[0, 1] > rgb[0, 0]  # centre: green
     assert rgb[1, 0] > 200 and 100 < rgb[1, 1] < 180  # 12.5 % of the range left: orange
     assert tuple(rgb[2]) == (230, 40, 40)  # 0.5 %: red
+
+
+def test_a_failing_scene_rebuild_does_not_stop_the_controls(dash, session, monkeypatch, caplog):
+    def broken(*args, **kwargs):
+        raise RuntimeError("cannot draw this model")
+
+    monkeypatch.setattr(ui.dashboard, "ArmScene", broken)
+    monkeypatch.setattr(ui.dashboard, "NUMBER_DEBOUNCE_S", 0.0)  # typed numbers due at once
+    run0 = session.snapshot().run_id
+    session.start()
+    session.load(load_preset("fr3_paper_h1"))  # another robot: a new scene
+    _wait(lambda: session.snapshot().run_id != run0)
+    session.pause()
+    with caplog.at_level(logging.ERROR, logger="ui.dashboard"):
+        dash.update_once(force=True)
+    assert "scene rebuild failed" in caplog.text and "cannot draw this model" in caplog.text
+    # Controls still follow REST, and typed numbers are still committed.
+    session.patch({"trigger": {"alpha": 0.02}})
+    dash.update_once(force=True)
+    assert dash.controls["trigger.alpha"].slider.value == 0.02
+    dash.controls["controller.rho"].number.value = 20.0
+    dash.update_once(force=True)
+    assert session.snapshot().configured.controller.rho == 20.0
+    # The next run draws the scene again.
+    monkeypatch.undo()
+    run1 = session.snapshot().run_id
+    session.reset()
+    _wait(lambda: session.snapshot().run_id != run1)
+    dash.update_once(force=True)
+    assert dash._scene is not None and dash._scene.fingerprint == model_fingerprint(session.plant_model)
 
 
 def test_live_run_end_to_end_and_another_robot(server, tmp_path):

@@ -74,6 +74,8 @@ _STATUS_HZ = 5.0
 _PANEL_WIDTH_PX = 440
 _PULSE_LEVELS = 20
 _REL_TOL = 1e-12
+_LOG_FIRST, _LOG_EVERY = 5, 300
+"""A failure that repeats every frame is logged its first 5 times, then every 300th time."""
 
 
 def _same(a: Any, b: Any) -> bool:
@@ -156,7 +158,7 @@ class Dashboard:
         self._thread: threading.Thread | None = None
         self._frame_s: collections.deque[float] = collections.deque(maxlen=600)  # wall time per frame
         self._frame_cpu_s: collections.deque[float] = collections.deque(maxlen=600)  # this thread's CPU time per frame
-        self._errors_logged = 0
+        self._failures: collections.Counter[str] = collections.Counter()  # per part of the frame, for rate-limited logs
         self.controls: dict[str, NumberControl | ChoiceControl] = {}
         self._shipped: list[str] | None = None
         self._preset_name_shown: str | None = None  # conf.name the preset dropdown last selected
@@ -173,7 +175,7 @@ class Dashboard:
         server.initial_camera.look_at = (0.25, 0.25, 0.5)
         server.gui.configure_theme(control_width="large")
         self._build_gui(snap)
-        self._scene = ArmScene(server, session.plant_model)
+        self._scene: ArmScene | None = ArmScene(server, session.plant_model)
         self._run_id = snap.run_id
         self._version = -1
         self._mon_seen = snap.n_monitor
@@ -657,65 +659,94 @@ class Dashboard:
             try:
                 self.update_once()
             except Exception:  # keep refreshing; say what broke, but not 30 times a second
-                self._errors_logged += 1
-                if self._errors_logged <= 5 or self._errors_logged % 300 == 0:
-                    log.exception("dashboard refresh failed (%d so far)", self._errors_logged)
+                self._failed("dashboard refresh")
             dt = time.perf_counter() - t0
             self._frame_s.append(dt)
             self._frame_cpu_s.append(time.thread_time() - c0)
             self._stop.wait(max(0.0, self._scene_period - dt))
 
+    def _failed(self, what: str) -> None:
+        """Log the exception being handled, rate-limited per ``what`` (it may repeat every frame)."""
+        self._failures[what] += 1
+        k = self._failures[what]
+        if k <= _LOG_FIRST or k % _LOG_EVERY == 0:
+            log.exception("%s failed (%d so far)", what, k)
+
     def update_once(self, *, force: bool = False) -> None:
         """One refresh frame (the refresh thread calls it; tests may too).
 
         Syncs the controls with the configured settings when the version
-        changed, commits typed numbers that stopped changing, rebuilds the
-        scene for another robot, and updates the scene, plots, status and
-        metrics when they are due. ``force``: update everything now, even
-        without a connected browser.
+        changed and commits typed numbers that stopped changing (first, so
+        that a failure in the drawing cannot stop the controls), rebuilds
+        the scene for another robot, and updates the scene, plots, status
+        and metrics when they are due. ``force``: update everything now,
+        even without a connected browser.
         """
         now = time.perf_counter()
         # The snapshot is taken under the commit lock: one taken before a commit would make
         # the sync re-show (and send the browser) the value that commit just replaced.
         with self._lock:
             snap = self._session.snapshot()
-            if snap.run_id != self._run_id:
-                self._new_run(snap)
             if snap.version != self._version:
                 self._sync(snap)
                 self._version = snap.version
         if self._pending:
             self.flush_edits(older_than_s=NUMBER_DEBOUNCE_S)
+        if snap.run_id != self._run_id:
+            self._new_run(snap)
         self._pulse(snap)
         if not (force or not self._idle or self.server.get_clients()):
             return  # nobody is looking: keep the controls in sync, draw nothing
-        lim = snap.preset.limits
-        self._scene.update(snap.q, snap.qpos_ref, np.asarray(lim.q_lo), np.asarray(lim.q_hi), flash=self._flash, rate=self._rate)
+        if self._scene is not None:
+            lim = snap.preset.limits
+            try:
+                self._scene.update(snap.q, snap.qpos_ref, np.asarray(lim.q_lo), np.asarray(lim.q_hi), flash=self._flash, rate=self._rate)
+            except Exception:
+                self._failed("scene update")
         if force or now >= self._next_status:
             self._next_status = now + 1.0 / _STATUS_HZ
             self._update_status(snap)
         if force or now >= self._next_plot:
             self._next_plot = now + self._plot_period
-            key = (id(snap.record), snap.n_samples, self._plots.log_scale)
-            if key != self._plot_key:
-                self._plots.update(snap)
-                self._plot_key = key
+            try:
+                self._update_plots(snap)
+            except Exception:
+                self._failed("plot update")
         if force or now >= self._next_metrics:
             self._next_metrics = now + self._metrics_period
-            self._update_metrics(snap)
+            try:
+                self._update_metrics(snap)
+            except Exception:
+                self._failed("metrics update")
             self._refresh_presets()
 
+    def _update_plots(self, snap: Snapshot) -> None:
+        key = (id(snap.record), snap.n_samples, self._plots.log_scale)
+        if key != self._plot_key:
+            self._plots.update(snap)
+            self._plot_key = key
+
     def _new_run(self, snap: Snapshot) -> None:
-        model = self._session.plant_model
-        if model_fingerprint(model) != self._scene.fingerprint:
-            # Another robot (or the payload body on/off): draw the new model.
-            self._scene.remove()
-            self._scene = ArmScene(self.server, model)
-        self._scene.clear_trails()
-        self._plots.reset()
-        self._plot_key = None
+        # Marked seen first: a scene that fails to build must not make every later frame retry and fail.
         self._run_id = snap.run_id
         self._mon_seen = 0
+        self._plot_key = None
+        self._plots.reset()
+        try:
+            self._renew_scene()
+        except Exception:
+            self._failed("scene rebuild")
+
+    def _renew_scene(self) -> None:
+        model = self._session.plant_model
+        if self._scene is not None and model_fingerprint(model) == self._scene.fingerprint:
+            self._scene.clear_trails()
+            return
+        # Another robot (or the payload body on/off), or the last build failed: draw the new model.
+        old, self._scene = self._scene, None  # no scene drawn until one is built
+        if old is not None:
+            old.remove()
+        self._scene = ArmScene(self.server, model)
 
     def _pulse(self, snap: Snapshot) -> None:
         """Event flash (1 on a frame with a new event, halving after) and rate (events per instant).
@@ -804,7 +835,8 @@ class Dashboard:
         if md != self._status_md.content:
             self._status_md.content = md
         pct = 100.0 * self._rate
-        self._scene.set_event_text(f"events {snap.events} · {pct:.0f} % of instants")
+        if self._scene is not None:
+            self._scene.set_event_text(f"events {snap.events} · {pct:.0f} % of instants")
 
     def _update_metrics(self, snap: Snapshot) -> None:
         if snap.n_samples == 0:
