@@ -398,6 +398,13 @@ def test_plotted_threshold_uses_the_triggers_beta():
     np.testing.assert_array_equal(_beta(t, np.full(t.size, 0.0241), 4.0), [beta(x, 0.0241, 4.0) for x in t])
 
 
+def test_the_log_scale_is_applied_by_the_refresh_thread(dash):
+    dash._log_cb.value = True  # a browser's click: on_update runs in viser's pool
+    assert not dash._plots.log_scale  # LivePlots is the refresh thread's only
+    dash.update_once(force=True)
+    assert dash._plots.log_scale
+
+
 class _Snap:
     """The parts of a Snapshot that LivePlots reads, from an offline Simulation."""
 

@@ -31,6 +31,7 @@ Threading: :meth:`Dashboard.start` runs the refresh in its own daemon thread
 (scene at ``scene_hz``, plots at ``plot_hz``, metrics at ``metrics_hz``);
 control callbacks run in viser's thread pool and serialise on one lock,
 under which the refresh also reads the snapshot it syncs the controls from.
+Only the refresh thread touches the scene and the plots.
 """
 
 from __future__ import annotations
@@ -162,6 +163,7 @@ class Dashboard:
         self.controls: dict[str, NumberControl | ChoiceControl] = {}
         self._shipped: list[str] | None = None
         self._preset_name_shown: str | None = None  # conf.name the preset dropdown last selected
+        self._log_wanted = False  # the log-scale checkbox; the refresh thread applies it to the plots
 
         snap = session.snapshot()
         self._n = snap.configured.n
@@ -542,8 +544,8 @@ class Dashboard:
             self._refuse(e, client)
 
     def _set_log(self, on: bool) -> None:
-        self._plots.log_scale = on
-        self._plot_key = None  # redraw now
+        """Ask for log y axes; the refresh thread applies it (LivePlots is not thread-safe)."""
+        self._log_wanted = bool(on)
 
     def _refuse(self, e: Exception, client: Any) -> None:
         """Show why a change was refused: the error box (until the next accepted change) and a notification."""
@@ -721,6 +723,8 @@ class Dashboard:
             self._refresh_presets()
 
     def _update_plots(self, snap: Snapshot) -> None:
+        if self._plots.log_scale != self._log_wanted:
+            self._plots.log_scale = self._log_wanted  # part of the key below: redrawn now
         key = (id(snap.record), snap.n_samples, self._plots.log_scale)
         if key != self._plot_key:
             self._plots.update(snap)
