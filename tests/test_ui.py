@@ -27,7 +27,7 @@ from server.preset_store import UserPresets
 from server.presets import MODEL_DOF, load_preset, preset_from_yaml
 from server.simulate import Simulation
 from ui._controls import field_meta, slider_span
-from ui._plots import LivePlots, _beta
+from ui._plots import LivePlots
 from ui._scene import margin_colors, model_fingerprint
 import ui.dashboard
 from ui.dashboard import Dashboard
@@ -393,9 +393,23 @@ def test_plotted_trigger_test_matches_the_recorded_events():
         gui_server.stop()
 
 
-def test_plotted_threshold_uses_the_triggers_beta():
-    t = np.array([0.0, 1.0, 3.999, 4.0, 7.0])
-    np.testing.assert_array_equal(_beta(t, np.full(t.size, 0.0241), 4.0), [beta(x, 0.0241, 4.0) for x in t])
+def test_plotted_threshold_follows_retunes_of_alpha_and_beta0(server):
+    preset = load_preset("iiwa14_hold")
+    sim = Simulation(preset, duration=0.2)
+    plots = LivePlots(server.gui, window_s=0.5, max_points=100)
+    sim.advance(600)
+    plots.update(_Snap(sim))  # the rows before the retune, then the others (incremental)
+    j = sim.retune(load_preset("iiwa14_hold", ["trigger.alpha=0.3", "trigger.beta0=0.5"]))
+    sim.advance(600)
+    snap = _Snap(sim)
+    plots.update(snap)
+    c, a, nm = plots._cache, sim.record.view(), snap.n_monitor
+    ev = a["event"]
+    assert 0 < ev[j:].sum() < nm - j and 0 < ev[1:j].sum() < j - 1  # both parts have both decisions
+    np.testing.assert_array_equal(ev[1:], c.lhs[1:nm] >= c.rhs[1:nm])
+    k = a["mon_idx"][j:]
+    expected = 0.3 * np.linalg.norm(a["u"][k - 1], axis=1) + beta(a["t"][k], 0.5, preset.controller.T)
+    np.testing.assert_allclose(c.rhs[j:nm], expected, rtol=1e-12)
 
 
 def test_the_log_scale_is_applied_by_the_refresh_thread(dash):

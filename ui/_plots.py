@@ -17,7 +17,7 @@ decimation. The charts:
    beta(t) = beta0 (T - t) before T (``controller.trigger.beta``). Per bin
    both series are taken at the instant with the largest ratio of the two,
    so a bin with an event shows the test crossing its threshold. alpha and
-   beta0 are those in force at each instant (``record.param_changes``).
+   beta0 are those in force at each instant (``RunRecord.in_force``).
 
 Threading: not thread-safe; the dashboard's refresh thread calls it.
 """
@@ -29,6 +29,8 @@ from typing import Any
 import numpy as np
 import viser
 import viser.uplot as uplot
+
+from controller.trigger import beta
 
 __all__ = ["LivePlots", "bins", "bin_max"]
 
@@ -46,11 +48,6 @@ def bins(i0: int, i1: int, max_points: int) -> np.ndarray:
 def bin_max(x: np.ndarray, edges: np.ndarray) -> np.ndarray:
     """Largest value of ``x`` in each bin [edges[j], edges[j + 1]) (``x`` indexed like the edges)."""
     return np.maximum.reduceat(x[edges[0] : edges[-1]], edges[:-1] - edges[0])
-
-
-def _beta(t: np.ndarray, beta0: np.ndarray, T: float) -> np.ndarray:
-    """:func:`controller.trigger.beta` for arrays: beta0 (T - t) before T, 0 after."""
-    return np.where(t < T, beta0 * (T - t), 0.0)
 
 
 def _fill_forward(arr: np.ndarray) -> None:
@@ -95,7 +92,7 @@ class LivePlots:
         self._log = False
         self._cache: _Cache | None = None
         self._run: Any = None
-        self._changes: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._sets: tuple[int, np.ndarray, np.ndarray] | None = None  # (retunes, alpha, beta0 per parameter set)
         z = np.zeros(2)
         x_axis = uplot.Axis(label="t [s]")
         self.errors = gui.add_uplot(
@@ -176,7 +173,7 @@ class LivePlots:
         """Forget the cached norms (a new run)."""
         self._cache = None
         self._run = None
-        self._changes = None
+        self._sets = None
 
     def update(self, snap: Any) -> None:
         """Recompute the norms of the new rows of ``snap.record`` and send the windowed bins."""
@@ -186,7 +183,7 @@ class LivePlots:
         if self._cache is None or self._run is not rec:
             self._cache = _Cache(len(a["t"]), len(a["mon_idx"]))
             self._run = rec
-            self._changes = None
+            self._sets = None
         c = self._cache
         if ns < c.ns or nm < c.nm:  # cannot happen for one record; start over rather than show garbage
             self.reset()
@@ -226,18 +223,20 @@ class LivePlots:
         c.u[sl] = np.linalg.norm(a["u"][sl], axis=1)
         c.ns = ns
 
-    def _params_at(self, rec: Any, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        """alpha, beta0 in force at each monitoring row, and the run's T (reset-only)."""
-        changes = rec.param_changes
-        if self._changes is None or self._changes[0] != len(changes):
-            p0 = rec.params
-            starts = np.array([0] + [int(ch["mon_index"]) for ch in changes])
-            al = np.array([p0["trigger"]["alpha"]] + [ch["params"]["trigger"]["alpha"] for ch in changes], dtype=float)
-            b0 = np.array([p0["trigger"]["beta0"]] + [ch["params"]["trigger"]["beta0"] for ch in changes], dtype=float)
-            self._changes = (len(changes), starts, al, b0)
-        _, starts, al, b0 = self._changes
-        idx = np.searchsorted(starts, rows, side="right") - 1
-        return al[idx], b0[idx], float(rec.params["controller"]["T"])
+    def _trigger_params(self, rec: Any, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """alpha and beta0 in force at each monitoring row (``RunRecord.in_force``).
+
+        The values per parameter set are kept until the next retune: a long
+        tuning session logs thousands of retunes, and this runs every frame.
+        """
+        n = len(rec.param_changes)
+        if self._sets is None or self._sets[0] != n:
+            starts, _ = rec.parameter_sets()
+            self._sets = (n, rec.in_force(starts, "trigger", "alpha"), rec.in_force(starts, "trigger", "beta0"))
+        _, alpha, beta0 = self._sets
+        # A retune the loop appends meanwhile starts at or after the snapshot's n_monitor: never in force at these rows.
+        i = rec.set_index(rows)
+        return alpha[i], beta0[i]
 
     def _extend_monitor(self, rec: Any, a: dict[str, np.ndarray], c: _Cache, nm: int) -> None:
         j0 = c.nm
@@ -248,10 +247,9 @@ class LivePlots:
         # The input held before the instant: u one sample earlier (0 before the first event).
         u_prev = np.where((k > 0)[:, None], a["u"][np.maximum(k - 1, 0)], 0.0)
         c.lhs[j0:nm] = np.linalg.norm(a["u_c"][j0:nm] - u_prev, axis=1)
-        alpha, beta0, T = self._params_at(rec, rows)
-        t_k = a["t"][k]
-        b = _beta(t_k, beta0, T)
-        c.rhs[j0:nm] = alpha * np.linalg.norm(u_prev, axis=1) + b
+        alpha, beta0 = self._trigger_params(rec, rows)
+        T = float(rec.params["controller"]["T"])  # reset-only: the run's own
+        c.rhs[j0:nm] = alpha * np.linalg.norm(u_prev, axis=1) + beta(a["t"][k], beta0, T)
         c.ratio[j0:nm] = c.lhs[j0:nm] / np.maximum(c.rhs[j0:nm], 1e-300)
         c.ev_cum[j0 + 1 : nm + 1] = c.ev_cum[j0] + np.cumsum(a["event"][j0:nm])
         c.nm = nm

@@ -48,9 +48,9 @@ import numpy as np
 import viser
 
 from server.live import LiveSession, Snapshot
-from server.presets import Preset, PresetError, list_presets, load_preset
+from server.presets import Preset, PresetError, list_presets, load_preset, preset_from_upload
 
-from ._controls import ChoiceControl, NumberControl, field_meta
+from ._controls import ChoiceControl, NumberControl, field_meta, read_path
 from ._plots import LivePlots
 from ._scene import ArmScene, model_fingerprint
 
@@ -181,6 +181,7 @@ class Dashboard:
         self._run_id = snap.run_id
         self._version = -1
         self._mon_seen = snap.n_monitor
+        self._events_seen = snap.events
         self._flash = 0.0
         self._rate = 0.0
         self._next_plot = self._next_metrics = self._next_status = 0.0
@@ -292,7 +293,7 @@ class Dashboard:
                 disabled=conf.plant.model != "fr3",
             )
             section = [
-                NumberControl(gui, field_meta(p), float(_read(conf, p)))
+                NumberControl(gui, field_meta(p), float(read_path(conf, p)))
                 for p in ("simulation.noise.q_std", "simulation.noise.dq_std", "simulation.duration")
             ]
             self._exact(gui, section)
@@ -603,14 +604,9 @@ class Dashboard:
         Returns:
             Whether the preset was loaded.
         """
-        from server import presets
-
         try:
-            if hasattr(presets, "preset_from_upload"):
-                preset = presets.preset_from_upload(content, source=filename or "<upload>")
-            else:  # pragma: no cover - older server.presets
-                preset = presets.preset_from_yaml(bytes(content).decode("utf-8"), source=filename or "<upload>")
-        except (PresetError, UnicodeDecodeError) as e:
+            preset = preset_from_upload(content, source=filename or "<upload>")
+        except PresetError as e:
             self._refuse(e, client)
             return False
         self._session.load(preset)
@@ -733,7 +729,7 @@ class Dashboard:
     def _new_run(self, snap: Snapshot) -> None:
         # Marked seen first: a scene that fails to build must not make every later frame retry and fail.
         self._run_id = snap.run_id
-        self._mon_seen = 0
+        self._mon_seen = self._events_seen = 0
         self._plot_key = None
         self._plots.reset()
         try:
@@ -758,17 +754,17 @@ class Dashboard:
         Both are rounded to 1/20 so that a steady event rate sends no new colour every frame.
         """
         m0, m1 = self._mon_seen, snap.n_monitor
-        if m1 < m0:
-            m0 = 0
+        ev = snap.events - self._events_seen
+        if m1 < m0 or ev < 0:  # cannot happen within one run; start counting again
+            m0, ev = m1, 0
         if m1 > m0:
-            ev = int(np.count_nonzero(snap.record.arrays["event"][m0:m1]))
             rate = ev / (m1 - m0)
             flash = 1.0 if ev else self._flash * 0.5
         else:  # paused, or no instant in this frame: fade out
             rate, flash = self._rate * 0.5, self._flash * 0.5
         self._rate = round(rate * _PULSE_LEVELS) / _PULSE_LEVELS
         self._flash = round(flash * _PULSE_LEVELS) / _PULSE_LEVELS
-        self._mon_seen = m1
+        self._mon_seen, self._events_seen = m1, snap.events
 
     def _sync(self, snap: Snapshot) -> None:
         """Show the configured settings where they changed since last shown (REST, load, reset)."""
@@ -855,13 +851,6 @@ class Dashboard:
 def _speed_value(label: str) -> float:
     """The real-time factor of a speed label ("0.5x", "max", or "3x" added for a speed set over REST)."""
     return dict(SPEEDS).get(label) or float(label.rstrip("x"))
-
-
-def _read(preset: Preset, path: str) -> Any:
-    x: Any = preset
-    for k in path.split("."):
-        x = getattr(x, k)
-    return x
 
 
 def _margin(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[float, int]:
