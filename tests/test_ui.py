@@ -436,6 +436,18 @@ def test_margin_colours():
     assert tuple(rgb[2]) == (230, 40, 40)  # 0.5 %: red
 
 
+def test_rings_recolour_after_a_limits_retune_while_paused(dash, session):
+    scene, snap = dash._scene, session.snapshot()
+    q, q_ref = snap.q, snap.q_ref
+    lo, hi = np.asarray(snap.preset.limits.q_lo), np.asarray(snap.preset.limits.q_hi)
+    scene.update(q, q_ref, lo, hi)
+    assert not scene.update(q, q_ref, lo, hi)  # nothing changed: nothing sent
+    near = q - 1e-3, q + 1.0  # the arm now at its lower limits
+    assert scene.update(q, q_ref, *near)
+    np.testing.assert_array_equal(scene._rings.batched_colors, margin_colors(q, *near))
+    assert not np.array_equal(margin_colors(q, *near), margin_colors(q, lo, hi))
+
+
 def test_a_failing_scene_rebuild_does_not_stop_the_controls(dash, session, monkeypatch, caplog):
     def broken(*args, **kwargs):
         raise RuntimeError("cannot draw this model")

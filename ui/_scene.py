@@ -158,6 +158,7 @@ class ArmScene:
         self._last_q: np.ndarray | None = None
         self._last_qr: np.ndarray | None = None
         self._last_pulse = -1.0
+        self._last_lim: tuple[np.ndarray, np.ndarray] | None = None  # q_lo, q_hi of the ring colours sent
 
     # -- building -------------------------------------------------------------
 
@@ -258,7 +259,11 @@ class ArmScene:
             return False
         pulse = max(flash, rate)
         moved = self._last_q is None or not (np.array_equal(q, self._last_q) and np.array_equal(q_ref, self._last_qr))
-        if not moved and pulse == self._last_pulse:
+        # A limits retune while paused changes the ring colours without moving the arm.
+        retuned = self._last_lim is None or not (
+            np.array_equal(q_lo, self._last_lim[0]) and np.array_equal(q_hi, self._last_lim[1])
+        )
+        if not moved and not retuned and pulse == self._last_pulse:
             return False
         m, d, dr = self.model, self._data, self._ref
         with self.server.atomic():
@@ -277,6 +282,7 @@ class ArmScene:
                 self._rings.batched_wxyzs = _z_to(d.xaxis[self._jnt])
             if len(q_lo) == len(self._jnt):
                 self._rings.batched_colors = margin_colors(q, np.asarray(q_lo), np.asarray(q_hi))
+            self._last_lim = (np.array(q_lo, dtype=float), np.array(q_hi, dtype=float))
             if moved:
                 self._ee.position = self._ee_pos(d)
             rgb = _EE_IDLE_RGB + (_EE_FLASH_RGB - _EE_IDLE_RGB) * min(1.0, flash)
