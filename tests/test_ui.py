@@ -448,6 +448,24 @@ def test_rings_recolour_after_a_limits_retune_while_paused(dash, session):
     assert not np.array_equal(margin_colors(q, *near), margin_colors(q, lo, hi))
 
 
+def test_metrics_note_what_they_were_evaluated_with(dash, session, monkeypatch):
+    session.start()
+    _wait(lambda: session.snapshot().n_samples > 10)
+    session.pause()
+    real = session.metrics
+    said: dict = {}
+    monkeypatch.setattr(session, "metrics", lambda: {**{k: v for k, v in real().items() if k != "evaluated_with"}, **said})
+    dash._update_metrics(session.snapshot())
+    assert "evaluated with" not in dash._metrics_md.content  # the session need not say
+    assert "barrier breaches" in dash._metrics_md.content
+    said["evaluated_with"] = "the parameters in force now (set 2 of 2)"
+    dash._update_metrics(session.snapshot())
+    assert dash._metrics_md.content.endswith("*Violations and barrier breaches evaluated with: the parameters in force now (set 2 of 2)*")
+    said["evaluated_with"] = {"trigger.alpha": 0.01, "limits": "in force now"}
+    dash._update_metrics(session.snapshot())
+    assert "evaluated with: trigger.alpha = 0.01, limits = in force now*" in dash._metrics_md.content
+
+
 def test_a_failing_scene_rebuild_does_not_stop_the_controls(dash, session, monkeypatch, caplog):
     def broken(*args, **kwargs):
         raise RuntimeError("cannot draw this model")

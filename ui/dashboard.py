@@ -892,4 +892,21 @@ def _metrics_markdown(m: dict[str, Any], snap: Snapshot, lim: Any) -> str:
     if paper is not None and paper.transmission_pct is not None:
         rows.append(("paper: transmission · mean IET", f"{paper.transmission_pct:g} % · {_ms(paper.iet_mean_s)} ms"))
     body = "\n".join(f"| {k} | {val} |" for k, val in rows)
-    return f"| metric | value |\n|---|---|\n{body}\n\n_run {snap.run_id}, {m.get('sim_s', snap.t):.2f} s simulated_"
+    md = f"| metric | value |\n|---|---|\n{body}\n\n_run {snap.run_id}, {m.get('sim_s', snap.t):.2f} s simulated_"
+    note = _evaluated_with_note(m.get("evaluated_with"))
+    return md + (f"\n\n*{note}*" if note else "")
+
+
+def _evaluated_with_note(value: Any) -> str:
+    """The metrics' ``evaluated_with`` (which parameters the violations and breaches were judged with), as text.
+
+    The session may or may not say (a text, or a mapping of names to values); "" when it does not.
+    """
+    if value is None or (isinstance(value, (str, dict)) and not value):
+        return ""
+    if isinstance(value, dict):
+        text = ", ".join(f"{k} = {v}" for k, v in value.items())
+    else:
+        text = str(value)
+    text = " ".join(text.replace("*", "×").replace("`", "'").split())  # one line, no markup of its own
+    return f"Violations and barrier breaches evaluated with: {text}"
