@@ -85,13 +85,14 @@ class RunRecord:
 
         Per-joint values give shape (len(mon_rows), n).
         """
-        _, sets = self.parameter_sets()
+        starts, sets = self.parameter_sets()  # once: the loop may append a retune meanwhile
         values = []
         for p in sets:
             for key in path:
                 p = p[key]
             values.append(p)
-        return np.asarray(values, dtype=float)[self.set_index(mon_rows)]
+        index = np.searchsorted(starts, np.asarray(mon_rows), side="right") - 1
+        return np.asarray(values, dtype=float)[index]
 
     def view(self) -> dict[str, np.ndarray]:
         """The filled part of every array (no copy)."""
