@@ -145,7 +145,7 @@ def summarize(
         "barrier_breach_times": _times(t_mon, breach),
         "saturated_instants": _times(t_mon, sat),
         "max_xi_over_omega": float(np.max(xi_norm / omega)) if n_mon else float("nan"),
-        "max_abs_u": [float(v) for v in np.max(np.abs(u), axis=0)],
+        "max_abs_u": [float(v) for v in np.max(np.abs(u), axis=0)] if n_samples else [],
         "max_abs_e_steady_deg": float(np.max(np.abs(e[steady])) * _DEG) if np.any(steady) else None,
         "settle_bound_rad": settle_bound_rad,
         "settle_s": settle,

@@ -68,7 +68,7 @@ LIVE_PATHS: tuple[str, ...] = (
 
 SPEED_MIN = 0.1
 SPEED_MAX = 100.0
-_TICK_S = 0.004  # [s] wall time between loop wake-ups when paced
+_TICK_S = 0.01  # [s] wall time between loop segments when paced (a change waiting starts one at once)
 _MAX_CHUNK_S = 0.05  # [s] of simulated time per paced loop iteration at most
 _FAST_CHUNK_S = 0.1  # [s] per iteration when unpaced: few GIL hand-overs per simulated second
 _BEHIND_S = 0.25  # [s] of lag after which pacing gives up catching up
@@ -610,8 +610,11 @@ class LiveSession:
                 if lag > _BEHIND_S * max(speed, 1.0):  # too slow to keep up: stop trying to catch up
                     anchor_wall, anchor_t = now, t_sim
                     lag = 0.0
-                if lag < sim.dt * sim.params.steps_per_monitor:
-                    self._wake.wait(_TICK_S)
+                # Simulate in chunks of about _TICK_S of wall time (fewer, larger
+                # segments cost less), but at once when a change waits to be applied.
+                urgent = self._pending_live is not None or self._kick_request is not None
+                if lag < sim.dt * sim.params.steps_per_monitor or (lag < _TICK_S * speed and not urgent):
+                    self._wake.wait(max(_TICK_S - lag / speed, 0.0005))
                     self._wake.clear()
                     continue
                 n = int(min(lag, _MAX_CHUNK_S * max(speed, 1.0)) / sim.dt)

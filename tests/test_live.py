@@ -300,3 +300,9 @@ def test_metrics_judge_each_instant_with_the_omega_and_limits_in_force_then():
         assert m["saturated_instants"]["count"] == sat_old.sum() + sat_new.sum()
         assert all_new.sum() != sat_old.sum()  # judging the past with the new limits would differ
         assert "in force" in m["evaluated_with"]
+
+
+def test_metrics_of_a_run_that_has_not_started_yet():
+    s = LiveSession(load_preset("iiwa14_paper"), paused=True)
+    m = s.metrics()
+    assert m["events"] == 0 and m["samples"] == 0 and m["max_abs_u"] == []
