@@ -224,6 +224,73 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep_h(args: argparse.Namespace) -> int:
+    """petc sweep-h: one run per monitoring period h (Remark rem:PETC); CSV, PNG, table."""
+    from pathlib import Path
+
+    from .presets import PresetError, load_preset
+    from .sweep import SweepError, format_sweep_table, parse_h, plot, sweep_h, write_csv
+
+    def bad(msg: str) -> int:
+        print(f"petc sweep-h: {msg}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+    overrides = list(args.set or ())
+    if any(o.split("=", 1)[0].strip() == "trigger.h" for o in overrides):
+        return bad("trigger.h is what --h sweeps; drop --set trigger.h=...")
+    if args.jobs is not None and not 1 <= args.jobs <= 1024:
+        return bad(f"--jobs {args.jobs} is outside the allowed range 1-1024")
+    if args.h_star is not None and not (math.isfinite(args.h_star) and args.h_star > 0):
+        return bad(f"--h-star {args.h_star:g} must be a positive number of seconds")
+    try:
+        preset = load_preset(args.preset, overrides)
+        hs = parse_h(args.h, preset.simulation.dt)
+    except (PresetError, SweepError) as e:
+        return bad(str(e))
+    h_star = args.h_star
+    if h_star is None:
+        try:
+            from .bounds import h_star_for_preset
+        except (ImportError, AttributeError):
+            print("note: server.bounds.h_star_for_preset is not available: no h* line (give --h-star S)")
+        else:
+            try:
+                h_star = h_star_for_preset(preset)
+            except Exception as e:  # a bound that cannot be computed must not cost the sweep
+                print(f"note: h_star_for_preset failed ({type(e).__name__}: {e}): no h* line")
+            else:
+                if h_star is None or not math.isfinite(h_star) or h_star <= 0:
+                    print(f"note: h_star_for_preset gave {h_star!r}: no h* line")
+                    h_star = None
+    if preset.trigger.mode != "petc":
+        print(f"note: trigger.mode = {preset.trigger.mode} in this preset (kept as is)")
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        return bad(f"cannot create --out {args.out}: {e.strerror}")
+    bar = _Progress(f"sweep-h {preset.name}", after_s=0.0)
+    try:
+        result = sweep_h(args.preset, hs, overrides=overrides, duration=args.duration, jobs=args.jobs,
+                         progress=bar, h_star=h_star)
+    except (PresetError, SweepError) as e:
+        return bad(str(e))
+    finally:
+        bar.close()
+    stem = f"sweep_h_{preset.name}"
+    try:
+        csv_path = write_csv(result, out / f"{stem}.csv")
+        png_path = plot(result, out / f"{stem}.png")
+    except OSError as e:
+        return bad(f"cannot write into --out {args.out}: {e.strerror}")
+    print(f"{result.preset}: {len(hs)} values of h, {result.duration:g} s each, "
+          f"{result.jobs} workers, {result.wall_s:.1f} s"
+          + (f"; h* = {1e3 * h_star:.4g} ms" if h_star is not None else ""))
+    print(format_sweep_table(result))
+    print(f"\nwrote {csv_path}\n      {png_path}")
+    return 0 if not any(r["error"] for r in result.rows) else EXIT_FAILED
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .simulate import ENGINES
 
@@ -250,6 +317,17 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--no-rerun", action="store_true", help="do not stream to rerun")
     sv.add_argument("--presets-dir", metavar="DIR", help="user presets folder (default $PETC_PRESETS_DIR or ~/.local/share/petc-dashboard/presets)")
     sv.set_defaults(func=_cmd_serve)
+    sw = sub.add_parser("sweep-h", help="sweep the monitoring period h (Remark rem:PETC): CSV, plot, table")
+    sw.add_argument("--preset", required=True, metavar="NAME_OR_PATH", help="a shipped preset name or a YAML file")
+    sw.add_argument("--h", required=True, metavar="A:B:N|h1,h2,...",
+                    help="N values from A to B s inclusive, linear (1 <= N <= 200), or a comma list [s]; each is "
+                         "rounded to the nearest whole multiple of simulation.dt and duplicates dropped")
+    sw.add_argument("--out", default="out", metavar="DIR", help="where sweep_h_<preset>.csv and .png go (default out/)")
+    sw.add_argument("--duration", type=_positive_duration, metavar="S", help="simulated time per run [s] (default: the preset's)")
+    sw.add_argument("--jobs", type=int, metavar="N", help="worker processes (default: the number of cores)")
+    sw.add_argument("--set", action="append", metavar="KEY.PATH=VALUE", help="override a preset value in every run (repeatable)")
+    sw.add_argument("--h-star", type=float, metavar="S", help="draw h* [s] (default: server.bounds.h_star_for_preset, if present)")
+    sw.set_defaults(func=_cmd_sweep_h)
     return ap
 
 
