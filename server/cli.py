@@ -3,6 +3,7 @@
     petc presets
     petc simulate --preset NAME_OR_PATH [--set key.path=value ...]
                   [--duration S] [--out run.npz] [--json] [--engine E]
+    petc bounds --preset NAME_OR_PATH [--json] [--samples N] [--seed S] [--duration S]
     petc serve [--preset NAME] [--host 127.0.0.1] [--port 8080]
                [--api-port P] [--rerun-port P] [--speed X] [--no-rerun]
 
@@ -291,6 +292,39 @@ def _cmd_sweep_h(args: argparse.Namespace) -> int:
     return 0 if not any(r["error"] for r in result.rows) else EXIT_FAILED
 
 
+def _samples(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number; allowed: 100-1000000") from None
+    if not 100 <= v <= 1_000_000:
+        raise argparse.ArgumentTypeError(f"{v} is outside the allowed range 100-1000000")
+    return v
+
+
+def _cmd_bounds(args: argparse.Namespace) -> int:
+    from .bounds import compute_bounds, format_bounds
+    from .presets import PresetError, load_preset
+    from .record import json_safe
+    from .simulate import SimulationError
+
+    try:
+        preset = load_preset(args.preset, args.set or ())
+    except PresetError as e:
+        print(f"petc bounds: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        b = compute_bounds(preset, samples=args.samples, seed=args.seed, duration=args.duration)
+    except SimulationError as e:
+        print(f"petc bounds: {e}", file=sys.stderr)
+        return EXIT_FAILED
+    if args.json:
+        print(json.dumps(json_safe(b)))
+    else:
+        print(format_bounds(b))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .simulate import ENGINES
 
@@ -306,6 +340,14 @@ def build_parser() -> argparse.ArgumentParser:
     ss.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     ss.add_argument("--engine", choices=ENGINES, default="auto", help="closed-loop engine (default: compiled if numba is present)")
     ss.set_defaults(func=_cmd_simulate)
+    sb = sub.add_parser("bounds", help="the paper's bounds (eps_bar, a, l_1, nu, h*) beside what a run measured")
+    sb.add_argument("--preset", required=True, metavar="NAME_OR_PATH", help="a shipped preset name or a YAML file")
+    sb.add_argument("--set", action="append", metavar="KEY.PATH=VALUE", help="override a preset value (repeatable)")
+    sb.add_argument("--samples", type=_samples, default=10_000, help="states of the constraint box sampled for the model constants (default 10000)")
+    sb.add_argument("--seed", type=int, default=0, help="seed of the sampling (default 0)")
+    sb.add_argument("--duration", type=_positive_duration, metavar="S", help="simulated time of the run [s] (default: the preset's)")
+    sb.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    sb.set_defaults(func=_cmd_bounds)
     sv = sub.add_parser("serve", help="the live dashboard: viser page, REST API and rerun viewer")
     sv.add_argument("--preset", default="iiwa14_paper", metavar="NAME_OR_PATH", help="shipped or user preset, or a YAML file (default: iiwa14_paper)")
     sv.add_argument("--set", action="append", metavar="KEY.PATH=VALUE", help="override a preset value (repeatable)")
