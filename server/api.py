@@ -44,11 +44,14 @@ class ApiConfig:
         urls: Name -> URL of every part (dashboard, api, docs, rerun_viewer, ...), for ``/api/health``.
         store: The user presets folder (``server.preset_store.UserPresets``), or None.
         rrd: Returns the current run as ``.rrd`` bytes (``server.telemetry``), or None.
+        theory: Returns the paper's bounds beside the run's figures
+            (``server.bounds.LiveTheory``), or None.
     """
 
     urls: dict[str, str] = field(default_factory=dict)
     store: Any = None
     rrd: Callable[[], bytes] | None = None
+    theory: Callable[[], dict[str, Any] | None] | None = None
 
 
 def _problem(e: Exception, status: int = 422) -> HTTPException:
@@ -273,6 +276,20 @@ def create_app(session: LiveSession, config: ApiConfig | None = None) -> FastAPI
                 raise _problem(e) from None
         session.load(preset)
         return {"ok": True, "preset": preset.name}
+
+    @api.get("/theory", tags=["status"])
+    def theory() -> dict[str, Any]:
+        """The paper's bounds (eps_bar, a, l_1, nu, h*) for the settings in force, beside what the run measured.
+
+        Model constants are sampled estimates (not guaranteed bounds); r and
+        a_0, which the derivation leaves open, are the values the run implies.
+        """
+        if config.theory is None:
+            raise HTTPException(503, detail={"message": "the theory is not enabled in this server", "problems": []})
+        out = config.theory()
+        if out is None:
+            raise HTTPException(409, detail={"message": "the run has no two monitoring instants yet; resume or step it", "problems": []})
+        return json_safe(out)
 
     @api.get("/run.npz", tags=["records"], response_class=Response)
     def run_npz() -> Response:

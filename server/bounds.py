@@ -39,6 +39,7 @@ __all__ = [
     "compute_bounds",
     "h_star_for_preset",
     "format_bounds",
+    "LiveTheory",
 ]
 
 
@@ -305,3 +306,41 @@ def format_bounds(b: Mapping[str, Any]) -> str:
     lines.append("notes:")
     lines.extend(f"  - {n}" for n in b["notes"])
     return "\n".join(lines)
+
+
+class LiveTheory:
+    """:func:`theory_for_run` of a live session's run so far, recomputed at most every ``max_age_s``.
+
+    Shared by ``GET /api/theory`` and the dashboard's Theory panel. The model
+    constants are sampled once per plant and box (about 0.1-0.4 s the first
+    time); each update then costs a pass over the record (~10 ms). With
+    retunes during the run, the bounds use the parameters in force now and
+    the measured figures cover the whole run. Thread-safe.
+    """
+
+    def __init__(self, session: Any, *, max_age_s: float = 1.0, samples: int = 10_000) -> None:
+        import threading
+
+        self._session = session
+        self._max_age_s = float(max_age_s)
+        self._samples = int(samples)
+        self._lock = threading.Lock()
+        self._cached: tuple[tuple[int, int], float, dict[str, Any] | None] | None = None
+
+    def __call__(self) -> dict[str, Any] | None:
+        """The bounds and the measured figures; None before the run has two monitoring instants."""
+        import time
+
+        snap = self._session.snapshot()
+        if snap.n_monitor < 2:
+            return None
+        now = time.monotonic()
+        with self._lock:
+            c = self._cached
+            if c is not None and c[0][0] == snap.run_id and (c[0][1] == snap.n_monitor or now - c[1] < self._max_age_s):
+                return c[2]
+            out = theory_for_run(snap.preset, snap.view(), samples=self._samples)
+            out["run_id"] = snap.run_id
+            out["t"] = snap.t
+            self._cached = ((snap.run_id, snap.n_monitor), now, out)
+            return out

@@ -162,7 +162,10 @@ class DashboardServer:
                 return rrd_bytes(s.record, s.preset, list(s.joint_names), f"run-{s.run_id}")
 
             self._pump = TelemetryPump(self._rerun, self.session.snapshot)
-        self.app = create_app(self.session, ApiConfig(urls=self.urls, store=store, rrd=rrd))
+        from .bounds import LiveTheory
+
+        theory = LiveTheory(self.session)
+        self.app = create_app(self.session, ApiConfig(urls=self.urls, store=store, rrd=rrd, theory=theory))
         self.session.start()
         if self._pump is not None:
             self._pump.start()
@@ -183,6 +186,7 @@ class DashboardServer:
                 api_url=f"http://{h}:{api_port}",
                 rrd_bytes=rrd,
                 store=store,
+                theory=theory,
             )
             self._ui.start()
         self._start_uvicorn(c.host, api_port)

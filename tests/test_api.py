@@ -223,3 +223,25 @@ def test_openapi_docs_are_served(live):
     assert client.get("/docs").status_code == 200
     assert "properties" in client.get("/api/schema").json()
     assert MAX_BODY_BYTES >= 64 * 1024
+
+
+def test_theory_is_served_beside_the_runs_figures(tmp_path):
+    from server.bounds import LiveTheory
+
+    session = LiveSession(load_preset("iiwa14_paper"), paused=True)
+    theory = LiveTheory(session, samples=1000)
+    with TestClient(create_app(session, ApiConfig(theory=theory))) as client:
+        session.start()
+        r = client.get("/api/theory")
+        assert r.status_code == 409 and "monitoring instants" in r.json()["detail"]["message"]
+        session.step(200)
+        wait_for(lambda: session.snapshot().n_monitor == 200)
+        b = client.get("/api/theory").json()
+        for k in ("eps_bar", "a", "l_1", "nu_s", "h_star_s", "measured", "samples", "model_path"):
+            assert k in b, k
+        assert b["samples"] == 1000 and b["measured"]["max_xi_over_omega"] < b["a"]
+        assert theory() is theory()  # cached while the run stands still
+        assert b["h_star_s"] == pytest.approx((1 - b["a"]) * 25.0 / b["l_1"])
+    session.stop()
+    with TestClient(create_app(session, ApiConfig())) as client:
+        assert client.get("/api/theory").status_code == 503

@@ -515,3 +515,36 @@ def test_live_run_end_to_end_and_another_robot(server, tmp_path):
     finally:
         d.stop()
         s.stop()
+
+
+def _fake_theory(h_star, a=0.9):
+    def theory():
+        return {
+            "run_id": 0, "eps_bar": 12.5, "a": a, "l_1": 3.0e4, "nu_s": 1e-9, "h_star_s": h_star, "h_s": 2e-4,
+            "m_lo": 1e-3, "m_hi": 3.9, "c_bar": 2.0, "g_bar_seen": 55.4, "samples": 10000,
+            "measured": {"max_error_after_T": 0.02, "max_xi_over_omega": 0.7, "max_dxi": 1338.0, "iet_min_s": 2e-4, "r": 0.85},
+        }
+
+    return theory
+
+
+@pytest.mark.parametrize("h_star, fragment", [(1e-6, "⚠ h = 0.2 ms > h* = 0.001 ms"), (1e-3, "h = 0.2 ms < h* = 1 ms"), (None, "gives none")])
+def test_theory_tab_h_star_note_and_the_bound_a_in_the_status(server, session, tmp_path, h_star, fragment):
+    session.step(5)
+    session.start()
+    wait_for_instants = time.monotonic() + 10
+    while session.snapshot().n_monitor < 5 and time.monotonic() < wait_for_instants:
+        time.sleep(0.01)
+    d = Dashboard(server, session, store=UserPresets(tmp_path), theory=_fake_theory(h_star))
+    try:
+        d.update_once(force=True)
+        assert fragment in d._h_star_md.content and d._h_star_md.visible
+        tab = d._theory_md.content
+        assert "Remark rm2" in tab and "0.9" in tab and "1338" in tab and "not a guaranteed bound" in tab
+        assert "theory: < a = 0.9 omega" in d._status_md.content
+    finally:
+        d.stop()
+
+
+def test_no_theory_tab_without_a_theory_source(dash):
+    assert not hasattr(dash, "_theory_md") and not dash._h_star_md.visible

@@ -72,6 +72,7 @@ _PAYLOAD_PRESET = "fr3_paper_h1_payload"
 """The shipped preset whose ``plant.payload_kg`` is the paper's payload (the checkbox's "on")."""
 _USER_PREFIX = "user: "
 _STATUS_HZ = 5.0
+_THEORY_PERIOD_S = 2.0  # [s] between updates of the Theory tab (a pass over the record each)
 _PANEL_WIDTH_PX = 440
 _PULSE_LEVELS = 20
 _REL_TOL = 1e-12
@@ -93,6 +94,7 @@ def _fmt(x: float | None, unit: str = "", digits: int = 3) -> str:
 
 def _ms(x: float | None) -> str:
     return "–" if x is None or not math.isfinite(x) else f"{1e3 * x:.3g}"
+
 
 
 class Dashboard:
@@ -128,6 +130,7 @@ class Dashboard:
         api_url: str | None = None,
         rrd_bytes: Callable[[], bytes] | None = None,
         store: Any = None,
+        theory: Callable[[], dict[str, Any] | None] | None = None,
         scene_hz: float = 30.0,
         plot_hz: float = 30.0,
         metrics_hz: float = 2.0,
@@ -140,6 +143,9 @@ class Dashboard:
         self._rerun_url = rerun_url
         self._api_url = api_url
         self._rrd_bytes = rrd_bytes
+        self._theory = theory
+        self._theory_last: dict[str, Any] | None = None
+        self._next_theory = 0.0
         if store is None:
             from server.preset_store import UserPresets
 
@@ -271,6 +277,7 @@ class Dashboard:
             self._add(ChoiceControl(gui, "trigger.mode", conf.trigger.mode))
             self._h = NumberControl(gui, field_meta("trigger.h"), conf.trigger.h, step=conf.simulation.dt)
             section = [self._h] + [NumberControl(gui, field_meta(f"trigger.{k}"), getattr(conf.trigger, k)) for k in ("alpha", "beta0")]
+            self._h_star_md = gui.add_markdown("", visible=False)
             self._exact(gui, section)
 
         with gui.add_folder("Disturbance"):
@@ -329,6 +336,9 @@ class Dashboard:
             self._plots = LivePlots(gui, window_s=self._window_s, max_points=self._max_points)
         with self._panel.add_tab("Metrics"):
             self._metrics_md = gui.add_markdown("_waiting for the first samples_")
+        if self._theory is not None:
+            with self._panel.add_tab("Theory"):
+                self._theory_md = gui.add_markdown("_waiting for the first monitoring instants_")
         self._panel.dock_left()
         self._panel.set_width(_PANEL_WIDTH_PX)
 
@@ -717,6 +727,12 @@ class Dashboard:
             except Exception:
                 self._failed("metrics update")
             self._refresh_presets()
+        if self._theory is not None and (force or now >= self._next_theory):
+            self._next_theory = now + _THEORY_PERIOD_S
+            try:
+                self._update_theory(snap)
+            except Exception:
+                self._failed("theory update")
 
     def _update_plots(self, snap: Snapshot) -> None:
         if self._plots.log_scale != self._log_wanted:
@@ -828,7 +844,9 @@ class Dashboard:
         md = (
             f"**t = {snap.t:.2f} s** of {duration:g} s · run {snap.run_id} · **{state}** at {speed}{rtf}  \n"
             f"**events: {snap.events}** · last at {_fmt(snap.last_event_t, 's', 5)} · "
-            f"‖xi‖ = {snap.xi_norm:.3g} ({snap.xi_norm / omega:.2f} omega)"
+            f"‖xi‖ = {snap.xi_norm:.3g} ({snap.xi_norm / omega:.2f} omega"
+            + (f"; theory: < a = {a:.4g} omega" if (a := (self._theory_last or {}).get("a")) is not None else "")
+            + ")"
         )
         if snap.message:
             md += f"  \n⚠ {snap.message}"
@@ -838,6 +856,26 @@ class Dashboard:
         if self._scene is not None:
             self._scene.set_event_text(f"events {snap.events} · {pct:.0f} % of instants")
 
+    def _update_theory(self, snap: Snapshot) -> None:
+        """The Theory tab, the h* note under h and the bound a in the status line."""
+        th = self._theory()
+        if th is None or th.get("run_id", snap.run_id) != snap.run_id:
+            return
+        self._theory_last = th
+        md = _theory_markdown(th)
+        if md != self._theory_md.content:
+            self._theory_md.content = md
+        h_star, h = th.get("h_star_s"), snap.preset.trigger.h
+        if h_star is None:
+            note = "h*: the theory gives none here (a >= 1)"
+        elif h > h_star:
+            note = f"⚠ h = {_ms(h)} ms > h* = {_ms(h_star)} ms: Prop. thm:petc_upper_bound_h does not cover it"
+        else:
+            note = f"h = {_ms(h)} ms < h* = {_ms(h_star)} ms (eq:petc_MXIET)"
+        if note != self._h_star_md.content:
+            self._h_star_md.content = note
+        self._h_star_md.visible = True
+
     def _update_metrics(self, snap: Snapshot) -> None:
         if snap.n_samples == 0:
             return
@@ -846,6 +884,32 @@ class Dashboard:
         md = _metrics_markdown(m, snap, lim)
         if md != self._metrics_md.content:
             self._metrics_md.content = md
+
+
+def _theory_markdown(th: dict[str, Any]) -> str:
+    """The Theory tab: each bound of the paper beside what the run measured."""
+    m = th["measured"]
+
+    def g(x: Any) -> str:
+        return "–" if x is None else f"{x:.4g}"
+
+    rows = [
+        ("‖[e; ė]‖ after T < ε̄ (thm:petc_stab)", g(th["eps_bar"]), g(m.get("max_error_after_T"))),
+        ("‖ξ‖/ω < a (Remark rm2)", g(th["a"]), g(m["max_xi_over_omega"])),
+        ("‖ξ̇‖ ≤ l₁ [rad/s²]", g(th["l_1"]), g(m["max_dxi"])),
+        ("MIET > ν [ms] (eq:petc_MIET)", _ms(th["nu_s"]), _ms(m["iet_min_s"])),
+        ("h < h* [ms] (eq:petc_MXIET)", _ms(th["h_star_s"]), _ms(th["h_s"])),
+    ]
+    lines = ["| bound | theory | this run |", "|---|---|---|"] + [f"| {a} | {b} | {c} |" for a, b, c in rows]
+    lines += [
+        "",
+        f"Model constants (Properties prope2–prope3): m_lo {g(th['m_lo'])}, m_hi {g(th['m_hi'])} kg m², "
+        f"c̄ {g(th['c_bar'])}, ḡ {g(th['g_bar_seen'])} N m — sampled over {th['samples']} states of the "
+        "constraint box: an estimate, not a guaranteed bound.",
+        f"r = {g(m['r'])} and a₀ = {g(m['max_xi_over_omega'])} are the values this run implies (the proofs leave them open). "
+        "The proofs' bounds are expected to be very conservative.",
+    ]
+    return "\n".join(lines)
 
 
 def _speed_value(label: str) -> float:
