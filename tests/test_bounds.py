@@ -47,7 +47,8 @@ def test_r_is_the_smallest_saturation_ratio_recomputed_from_the_law(paper_run):
     for l, k in enumerate(a["mon_idx"][:2000]):
         err = law.filtered_error(p.law, t[k], q[k], dq[k], qr[k], dqr[k], q[0] - qr[0], dq[0] - dqr[0])
         tau, _ = law.barrier_torque(p.law, err, a["chi"][l])
-        lows.append(np.min(np.where(tau != 0, a["u_c"][l] / tau, 1.0)))
+        ratio = np.divide(a["u_c"][l], tau, out=np.ones_like(tau), where=tau != 0)
+        lows.append(np.min(ratio))
     assert r == pytest.approx(min(lows))
 
 
