@@ -598,8 +598,9 @@ class LiveSession:
                 win_wall, win_t = anchor_wall, anchor_t
                 continue
             t_sim = sim.k * sim.dt
-            if speed != last_speed:  # pace the new speed from here, not from the start
+            if speed != last_speed:  # pace (and measure) the new speed from here, not from the start
                 anchor_wall, anchor_t, last_speed = now, t_sim, speed
+                win_wall, win_t = now, t_sim
             if steps:
                 n = 0  # one monitoring period, below
             elif math.isinf(speed):
