@@ -73,6 +73,8 @@ from controller.params import (
 )
 from controller.reference import minjerk_profile
 
+from .baselines import BaselineSection, baseline_params
+
 __all__ = [
     "MODEL_DOF",
     "PresetError",
@@ -484,6 +486,9 @@ class Preset(_Section):
     initial: InitialSection = Field(default_factory=InitialSection)
     simulation: SimulationSection
     paper: PaperFigures | None = Field(None, description="the paper's published figures for this case")
+    baseline: Optional[BaselineSection] = Field(  # type: ignore[valid-type]
+        None, description="run a comparison controller (re-implemented) instead of the paper's law; null: the paper's law"
+    )
 
     @field_validator("name")
     @classmethod
@@ -628,6 +633,11 @@ def _joint_fields(model: BaseModel, prefix: str):
 def _cross_problems(p: Preset) -> list[str]:
     n, model = p.n, p.plant.model
     lines: list[str] = []
+    if p.baseline is not None:
+        try:
+            baseline_params(p)
+        except ValueError as e:
+            lines.append(f"baseline ({p.baseline.kind}): {e}")
 
     # 1. every per-joint list has n entries (nothing else is checkable otherwise)
     for section in type(p).model_fields:

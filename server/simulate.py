@@ -30,6 +30,7 @@ from controller import Observation, PetcParams, PetcState, initial_state, step
 from controller.metrics import summarize
 
 from . import _kernel
+from .baselines import baseline_params
 from .plant import MujocoPlant, PlantConfig
 from .presets import Preset
 from .record import RunRecord
@@ -111,6 +112,11 @@ class Simulation:
     def __init__(self, preset: Preset, *, duration: float | None = None, engine: str = "auto") -> None:
         if engine not in ENGINES:
             raise ValueError(f"engine = {engine!r} is not one of {', '.join(ENGINES)}")
+        if preset.baseline is not None:
+            # The comparison controllers run in the plain loop (controller.baselines).
+            if engine == "compiled":
+                raise SimulationError(f"engine 'compiled' runs the paper's law only; baseline {preset.baseline.kind!r} needs 'python'")
+            engine = "python"
         if engine == "auto":
             engine = "compiled" if _kernel.HAVE_NUMBA else "python"
         if engine == "compiled" and not _kernel.HAVE_NUMBA:
@@ -166,6 +172,9 @@ class Simulation:
         self._scal = np.zeros(1)
         self._counters = np.zeros(2, dtype=np.int64)
         self._state: PetcState | None = None
+        self.baseline = None if preset.baseline is None else baseline_params(preset, self.q_ref)
+        """(module, parameters) of the comparison controller, or None for the paper's law."""
+        self._bstate: Any = None
         self.k = 0
         self.k_phase = 0  # the sample where the current monitoring period began
         if engine == "compiled":
@@ -236,7 +245,9 @@ class Simulation:
         if k1 <= k0:
             return
         t0 = time.perf_counter()
-        if self.engine == "compiled":
+        if self.baseline is not None:
+            self._advance_baseline(k0, k1)
+        elif self.engine == "compiled":
             self._advance_compiled(k0, k1)
         else:
             self._advance_python(k0, k1)
@@ -294,6 +305,44 @@ class Simulation:
                 a["psi_hi"][row] = out.psi_hi
                 self._counters[0] = row + 1
                 self._u[:] = out.u
+            a["u"][k] = self._u
+            plant.step(self._u)
+        self._counters[1] = plant.clips
+
+    def _advance_baseline(self, k0: int, k1: int) -> None:
+        """The comparison controller at every base sample (it keeps its own check clock).
+
+        Recorded like the paper's law, where meaningful: a monitoring row at
+        each sample the controller evaluated its trigger (every sample for
+        wang2022's continuous ETC, every h for chen2023's PETC), with
+        ``u_c`` = its command omega clipped to the torque limits and ``event``
+        = some joint transmitted. ``chi``, ``xi``, ``psi_lo``, ``psi_hi``
+        belong to the paper's law and stay zero.
+        """
+        mod, bp = self.baseline
+        a = self.record.arrays
+        plant = self.plant
+        lim = self.params.limits
+        for k in range(k0, k1):
+            q, dq = plant.q, plant.dq
+            if self.use_noise:
+                a["q_true"][k] = q
+                a["dq_true"][k] = dq
+                q = q + self.noise_q[k]
+                dq = dq + self.noise_dq[k]
+            a["q"][k] = q
+            a["dq"][k] = dq
+            obs = Observation(k * self.dt, q, dq, self.q_ref[k], self.dq_ref[k])
+            if self._bstate is None:
+                self._bstate = mod.initial_state(bp, obs)
+            self._bstate, out = mod.step(bp, self._bstate, obs)
+            if getattr(out, "monitored", True):
+                row = int(self._counters[0])
+                a["mon_idx"][row] = k
+                a["u_c"][row] = np.clip(out.omega, lim.u_lo, lim.u_hi)
+                a["event"][row] = bool(np.any(out.event))
+                self._counters[0] = row + 1
+            self._u[:] = out.u
             a["u"][k] = self._u
             plant.step(self._u)
         self._counters[1] = plant.clips

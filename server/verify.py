@@ -90,7 +90,13 @@ def check_record(
     Raises:
         RecordMismatch: at the first disagreement, naming the row, the time
             and the quantity.
+        ValueError: the run used a comparison controller (``baseline``).
     """
+    if params.get("baseline"):
+        raise ValueError(
+            f"check_record checks the paper's law; this run used the comparison controller "
+            f"{params['baseline'].get('kind')!r} (controller.baselines), which it does not model"
+        )
     t, q, dq, qr, dqr, u = (np.asarray(arrays[k]) for k in ("t", "q", "dq", "q_ref", "dq_ref", "u"))
     mon, u_c, chi, ev, xi = (np.asarray(arrays[k]) for k in ("mon_idx", "u_c", "chi", "event", "xi"))
     segs = params_by_instant(params, param_changes, mon.size)

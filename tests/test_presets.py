@@ -23,9 +23,11 @@ SHIPPED = [
     "fr3_paper_h1_payload",
     "fr3_paper_h2",
     "fr3_paper_h2_payload",
+    "iiwa14_chen2023",
     "iiwa14_hold",
     "iiwa14_paper",
     "iiwa14_sine",
+    "iiwa14_wang2022",
 ]
 PAPER = ["iiwa14_paper", "fr3_paper_h1", "fr3_paper_h2", "fr3_paper_h1_payload", "fr3_paper_h2_payload"]
 

@@ -12,7 +12,7 @@ import controller as c
 from server.presets import list_presets, load_preset
 from server.verify import check_record
 from server.record import MONITOR_ARRAYS, SAMPLE_ARRAYS, load_npz
-from server.simulate import Simulation, simulate
+from server.simulate import Simulation, SimulationError, simulate
 
 
 def _run(name, duration, engine="compiled", overrides=()):
@@ -77,7 +77,7 @@ def test_record_satisfies_the_law_and_the_trigger_at_every_instant(name, duratio
 
 @pytest.mark.parametrize("name", [n for n, _ in list_presets()])
 def test_every_preset_runs_a_short_simulation_without_nan(name):
-    res = _run(name, 0.1)
+    res = simulate(load_preset(name), duration=0.1)  # engine auto: the baselines run in the plain loop
     for k, v in res.record.view().items():
         assert np.all(np.isfinite(v)), k
     m = res.metrics
@@ -130,3 +130,26 @@ def test_retuning_between_segments_applies_at_the_next_instant():
     after = rec["mon_idx"] >= 100
     assert np.all(rec["event"][after])
     assert not np.all(rec["event"][~after])
+
+
+@pytest.mark.parametrize("kind", ["wang2022", "chen2023"])
+def test_a_baseline_preset_runs_its_own_controller_on_the_same_harness(kind):
+    preset = load_preset(f"iiwa14_{kind}")
+    proposed = load_preset("iiwa14_paper")
+    for section in ("plant", "limits", "disturbance", "reference", "initial", "simulation"):
+        assert getattr(preset, section) == getattr(proposed, section), section  # only the controller differs
+    with pytest.raises(SimulationError, match="python"):
+        Simulation(preset, duration=0.01, engine="compiled")
+    res = simulate(preset, duration=0.05)
+    assert res.metrics["engine"] == "python"
+    a = res.record.view()
+    lim = preset.to_params().limits
+    assert np.all(a["u"] >= lim.u_lo - 1e-12) and np.all(a["u"] <= lim.u_hi + 1e-12)  # the same saturation
+    h = preset.baseline.h if kind == "chen2023" else preset.simulation.dt  # its own check clock
+    assert np.all(np.diff(a["mon_idx"]) == round(h / preset.simulation.dt))
+    # The record's u is the controller's, held between events.
+    ev = a["mon_idx"][a["event"]]
+    changes = np.flatnonzero(np.any(np.diff(a["u"], axis=0) != 0, axis=1)) + 1
+    assert set(changes) <= set(ev)
+    with pytest.raises(ValueError, match="comparison controller"):
+        check_record(a, res.record.params, res.record.param_changes)
