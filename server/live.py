@@ -165,12 +165,12 @@ _MONITOR_KEYS = frozenset(("mon_idx", "u_c", "chi", "event", "xi", "psi_lo", "ps
 
 
 def _merge(base: dict[str, Any], body: Mapping[str, Any]) -> dict[str, Any]:
-    """``base`` with ``body`` merged in, section by section (a new reference ``kind`` replaces the section)."""
+    """``base`` with ``body`` merged in, section by section (a new ``kind`` of reference or baseline replaces the section)."""
     out = copy.deepcopy(base)
     for k, v in body.items():
         cur = out.get(k)
         if isinstance(v, Mapping) and isinstance(cur, dict):
-            if k == "reference" and "kind" in v and v["kind"] != cur.get("kind"):
+            if "kind" in v and v["kind"] != cur.get("kind"):  # another reference or baseline kind: a new section
                 out[k] = dict(v)
             else:
                 out[k] = _merge(cur, v)
@@ -614,7 +614,7 @@ class LiveSession:
                 # Simulate in chunks of about _TICK_S of wall time (fewer, larger
                 # segments cost less), but at once when a change waits to be applied.
                 urgent = self._pending_live is not None or self._kick_request is not None
-                if lag < sim.dt * sim.params.steps_per_monitor or (lag < _TICK_S * speed and not urgent):
+                if lag < sim.dt * sim.steps_per_monitor or (lag < _TICK_S * speed and not urgent):
                     self._wake.wait(max(_TICK_S - lag / speed, 0.0005))
                     self._wake.clear()
                     continue

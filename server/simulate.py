@@ -189,16 +189,24 @@ class Simulation:
         return self.k >= self.n_samples
 
     @property
+    def steps_per_monitor(self) -> int:
+        """Base samples per monitoring period of the controller running: h/dt (1 in cetc mode),
+        or a baseline's own check period (chen2023: its h; wang2022: every sample)."""
+        if self.baseline is not None:
+            return max(1, int(round(getattr(self.baseline[1], "h", self.dt) / self.dt)))
+        return self.params.steps_per_monitor
+
+    @property
     def at_instant(self) -> bool:
         """Whether the next sample to simulate, k, is a monitoring instant."""
-        return (self.k - self.k_phase) % self.params.steps_per_monitor == 0
+        return (self.k - self.k_phase) % self.steps_per_monitor == 0
 
     def steps_to_instant(self, n_steps: int) -> int:
         """The smallest count >= max(n_steps, 1) of samples that ends on a monitoring instant.
 
         Call it when :attr:`at_instant` holds; parameters can change there.
         """
-        spm = self.params.steps_per_monitor
+        spm = self.steps_per_monitor
         return max(1, -(-int(n_steps) // spm)) * spm
 
     def set_params(self, params: PetcParams) -> None:

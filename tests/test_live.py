@@ -306,3 +306,19 @@ def test_metrics_of_a_run_that_has_not_started_yet():
     s = LiveSession(load_preset("iiwa14_paper"), paused=True)
     m = s.metrics()
     assert m["events"] == 0 and m["samples"] == 0 and m["max_abs_u"] == []
+
+
+def test_switching_the_controller_is_a_reset_only_change():
+    s = LiveSession(load_preset("iiwa14_paper"), paused=True)
+    with s:
+        s.patch({"baseline": {"kind": "wang2022"}})
+        assert s.snapshot().preset.baseline is None and "baseline.kind" in s.snapshot().pending_reset
+        s.patch({"baseline": {"kind": "chen2023", "h": 0.0003}})
+        assert s.snapshot().configured.baseline.h == 0.0003
+        s.reset()
+        wait_for(lambda: s.snapshot().run_id == 1, what="the reset")
+        s.step(3)
+        wait_for(lambda: s.snapshot().n_samples == 9)
+        snap = s.snapshot()
+        assert snap.preset.baseline.kind == "chen2023" and s.simulation.baseline is not None
+        assert np.all(np.diff(snap.view()["mon_idx"]) == 3)  # its own check clock, h = 3 dt

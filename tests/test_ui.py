@@ -548,3 +548,22 @@ def test_theory_tab_h_star_note_and_the_bound_a_in_the_status(server, session, t
 
 def test_no_theory_tab_without_a_theory_source(dash):
     assert not hasattr(dash, "_theory_md") and not dash._h_star_md.visible
+
+
+def test_the_controller_choice_applies_on_reset_and_follows_rest(dash, session):
+    from ui.dashboard import CONTROLLERS
+
+    labels = list(CONTROLLERS)
+    assert dash._controller_dd.value == labels[0] and CONTROLLERS[labels[0]] is None
+    wang = next(l for l, k in CONTROLLERS.items() if k == "wang2022")
+    assert "re-implemented, structure reconstructed" in wang
+    dash._controller_dd.value = wang
+    snap = session.snapshot()
+    assert snap.configured.baseline.kind == "wang2022" and snap.preset.baseline is None  # pending
+    assert any(p.startswith("baseline") for p in snap.pending_reset)
+    session.patch({"baseline": {"kind": "chen2023"}})  # REST, another kind: a new section
+    dash.update_once(force=True)
+    assert CONTROLLERS[dash._controller_dd.value] == "chen2023"
+    session.patch({"baseline": None})
+    dash.update_once(force=True)
+    assert dash._controller_dd.value == labels[0]

@@ -47,6 +47,7 @@ from typing import Any, Callable, Iterator
 import numpy as np
 import viser
 
+from server.baselines import BASELINES
 from server.live import LiveSession, Snapshot
 from server.presets import Preset, PresetError, list_presets, load_preset, preset_from_upload
 
@@ -72,6 +73,11 @@ _PAYLOAD_PRESET = "fr3_paper_h1_payload"
 """The shipped preset whose ``plant.payload_kg`` is the paper's payload (the checkbox's "on")."""
 _USER_PREFIX = "user: "
 _STATUS_HZ = 5.0
+CONTROLLERS: dict[str, str | None] = {
+    "proposed (the paper's law)": None,
+    **{mod.LABEL: kind for kind, mod in BASELINES.items()},
+}
+"""Controller dropdown label -> ``baseline.kind`` (None: the paper's law)."""
 _THEORY_PERIOD_S = 2.0  # [s] between updates of the Theory tab (a pass over the record each)
 _PANEL_WIDTH_PX = 440
 _PULSE_LEVELS = 20
@@ -255,6 +261,14 @@ class Dashboard:
             )
 
         with gui.add_folder("Controller"):
+            self._controller_dd = gui.add_dropdown(
+                "controller ⟲",
+                tuple(CONTROLLERS),
+                initial_value=_controller_option(conf),
+                hint="The paper's law, or a comparison controller re-implemented with a reconstructed structure "
+                "(shared BASELINES.md), on the same arm, reference and limits; applies on reset. "
+                "The gains below belong to the paper's law.",
+            )
             self._k_base = np.array(conf.controller.K, dtype=float)
             lo, hi, st = _K_SCALE_SPAN
             self._k_scale = gui.add_slider(
@@ -421,6 +435,20 @@ class Dashboard:
             with self._lock:  # as _commit: the refresh's sync must not re-show the old speed meanwhile
                 speed = _speed_value(self._speed.value)
                 self._call(lambda: self._session.set_speed(speed), ev.client)
+
+        @self._controller_dd.on_update
+        def _(ev: viser.GuiEvent) -> None:
+            if self._quiet_now():
+                return
+            kind = CONTROLLERS[self._controller_dd.value]
+            body = {"baseline": None if kind is None else {"kind": kind}}
+            with self._lock:
+                try:
+                    self._session.patch(body)
+                except PresetError as e:
+                    self._refuse(e, ev.client)
+                    with self._quiet():
+                        self._controller_dd.value = _controller_option(self._session.snapshot().configured)
 
         @self._pause_btn.on_click
         def _(ev: viser.GuiEvent) -> None:
@@ -812,6 +840,9 @@ class Dashboard:
                 )
             self._pending_md.visible = bool(snap.pending_reset)
             self._show_preset_name(conf)
+            option = _controller_option(conf)
+            if self._controller_dd.value != option:
+                self._controller_dd.value = option
 
     def _show_preset_name(self, conf: Preset) -> None:
         """Select the configured preset in the dropdown when its name changed (a load, an import).
@@ -910,6 +941,12 @@ def _theory_markdown(th: dict[str, Any]) -> str:
         "The proofs' bounds are expected to be very conservative.",
     ]
     return "\n".join(lines)
+
+
+def _controller_option(conf: Preset) -> str:
+    """The controller dropdown's option for the configured settings."""
+    kind = conf.baseline.kind if conf.baseline is not None else None
+    return next(label for label, k in CONTROLLERS.items() if k == kind)
 
 
 def _speed_value(label: str) -> float:
