@@ -286,7 +286,10 @@ def create_app(session: LiveSession, config: ApiConfig | None = None) -> FastAPI
         """
         if config.theory is None:
             raise HTTPException(503, detail={"message": "the theory is not enabled in this server", "problems": []})
-        out = config.theory()
+        try:
+            out = config.theory()
+        except ValueError as e:  # TheoryNotApplicable: a comparison controller is running
+            raise HTTPException(409, detail={"message": str(e), "problems": []}) from None
         if out is None:
             raise HTTPException(409, detail={"message": "the run has no two monitoring instants yet; resume or step it", "problems": []})
         return json_safe(out)

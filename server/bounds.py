@@ -31,6 +31,8 @@ import numpy as np
 from controller import law
 from controller.params import PetcParams
 
+from .baselines import label_of
+
 __all__ = [
     "Measured",
     "measured_from_record",
@@ -40,7 +42,12 @@ __all__ = [
     "h_star_for_preset",
     "format_bounds",
     "LiveTheory",
+    "TheoryNotApplicable",
 ]
+
+
+class TheoryNotApplicable(ValueError):
+    """The run does not use the paper's law (a comparison controller), so its theory says nothing."""
 
 
 @dataclass(frozen=True)
@@ -189,6 +196,10 @@ def theory_for_run(
 
     from .model_bounds import reference_bounds
 
+    if getattr(preset, "baseline", None) is not None:
+        raise TheoryNotApplicable(
+            f"the bounds are those of the paper's law; this run uses {label_of(preset)}"
+        )
     params = preset.to_params()
     mc = _constants(preset, samples, seed)
     measured = measured_from_record(arrays, params)
@@ -328,7 +339,11 @@ class LiveTheory:
         self._cached: tuple[tuple[int, int], float, dict[str, Any] | None] | None = None
 
     def __call__(self) -> dict[str, Any] | None:
-        """The bounds and the measured figures; None before the run has two monitoring instants."""
+        """The bounds and the measured figures; None before the run has two monitoring instants.
+
+        Raises:
+            TheoryNotApplicable: the run uses a comparison controller.
+        """
         import time
 
         snap = self._session.snapshot()

@@ -108,3 +108,12 @@ def test_petc_bounds_table_and_bad_flags():
     bad = subprocess.run([sys.executable, "-m", "server.cli", "bounds", "--preset", "iiwa14_hold", "--samples", "5"],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "--samples" in bad.stderr and "100-1000000" in bad.stderr
+
+
+def test_the_theory_refuses_a_run_of_a_comparison_controller():
+    from server.bounds import TheoryNotApplicable
+
+    preset = load_preset("iiwa14_wang2022")
+    res = simulate(preset, duration=0.02)
+    with pytest.raises(TheoryNotApplicable, match="re-implemented"):
+        theory_for_run(preset, res.record.view(), samples=200)

@@ -889,7 +889,15 @@ class Dashboard:
 
     def _update_theory(self, snap: Snapshot) -> None:
         """The Theory tab, the h* note under h and the bound a in the status line."""
-        th = self._theory()
+        try:
+            th = self._theory()
+        except ValueError as e:  # TheoryNotApplicable: a comparison controller is running
+            note = f"_{e}._"
+            if note != self._theory_md.content:
+                self._theory_md.content = note
+            self._h_star_md.visible = False
+            self._theory_last = None
+            return
         if th is None or th.get("run_id", snap.run_id) != snap.run_id:
             return
         self._theory_last = th
