@@ -325,6 +325,31 @@ def _cmd_bounds(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    """petc reproduce: the iiwa comparison and the FR3 cases; report.md, CSVs, figures, npz."""
+    from .reproduce import reproduce
+
+    if args.jobs is not None and not 1 <= args.jobs <= 1024:
+        print(f"petc reproduce: --jobs {args.jobs} is outside the allowed range 1-1024", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    bar = _Progress("reproduce", after_s=0.0)
+    try:
+        result = reproduce(args.out, quick=args.quick, jobs=args.jobs, progress=bar)
+    except OSError as e:
+        print(f"petc reproduce: cannot write into --out {args.out}: {e.strerror or e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    finally:
+        bar.close()
+    print(f"petc reproduce: {'quick' if result.quick else 'full'} runs, {result.jobs} worker{'s' if result.jobs != 1 else ''}, {result.wall_s:.1f} s")
+    for c in result.cases:
+        what = f"{c.wall_s:.1f} s" if c.ok else f"{c.status}{': ' + c.note if c.note else ''}"
+        print(f"  {c.method:<22} {c.preset:<22} {what}")
+    for cl in result.claims:
+        print(f"  claim {cl.number}: {cl.verdict}")
+    print(f"wrote {len(result.files)} files into {result.out} (report: {result.out / 'report.md'})")
+    return EXIT_FAILED if result.failed else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .simulate import ENGINES
 
@@ -370,6 +395,11 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--set", action="append", metavar="KEY.PATH=VALUE", help="override a preset value in every run (repeatable)")
     sw.add_argument("--h-star", type=float, metavar="S", help="draw h* [s] (default: server.bounds.h_star_for_preset, if present)")
     sw.set_defaults(func=_cmd_sweep_h)
+    sr = sub.add_parser("reproduce", help="the paper's tables and figures: iiwa comparison and FR3 cases, claims checked")
+    sr.add_argument("--out", default="out/reproduce", metavar="DIR", help="where report.md, the CSVs, PNGs and npz go (default out/reproduce)")
+    sr.add_argument("--quick", action="store_true", help="short runs (iiwa 5 s, FR3 6 s) instead of the presets' durations")
+    sr.add_argument("--jobs", type=int, metavar="N", help="worker processes (default: the number of cores)")
+    sr.set_defaults(func=_cmd_reproduce)
     return ap
 
 
