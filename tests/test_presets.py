@@ -392,3 +392,12 @@ def test_json_schema_has_units_everywhere():
             numeric = numeric or any(a.get("type") == "number" for a in prop.get("anyOf", []))
             if numeric:
                 assert "unit" in prop and "range" in prop and prop.get("description"), f"{name}.{key}"
+
+
+def test_every_baseline_label_says_re_implemented_structure_reconstructed():
+    from server.baselines import BASELINES, label_of
+
+    for kind, mod in BASELINES.items():
+        assert "re-implemented, structure reconstructed" in mod.LABEL, kind
+        assert label_of(P.load_preset(f"iiwa14_{kind}")) == mod.LABEL
+    assert "re-implemented" not in label_of(P.load_preset("iiwa14_paper"))

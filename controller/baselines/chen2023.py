@@ -116,7 +116,7 @@ __all__ = [
     "rbf",
 ]
 
-LABEL = "chen2023 (re-implemented, PST and trigger form reconstructed)"
+LABEL = "chen2023 (re-implemented, structure reconstructed: PST and trigger form)"
 
 BETA_ROLES = ("trigger", "learning_rate")
 SIGMA_ROLES = ("rbf_width", "sigma_modification")
