@@ -284,20 +284,26 @@ class Simulation:
         )
         self.plant.clips = int(self._counters[1])
 
+    def _measure(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """What the controller sees at sample k (the plant's state, plus noise), recorded."""
+        a = self.record.arrays
+        q, dq = self.plant.q, self.plant.dq
+        if self.use_noise:
+            a["q_true"][k] = q
+            a["dq_true"][k] = dq
+            q = q + self.noise_q[k]
+            dq = dq + self.noise_dq[k]
+        a["q"][k] = q
+        a["dq"][k] = dq
+        return q, dq
+
     def _advance_python(self, k0: int, k1: int) -> None:
         p = self.params
         spm = p.steps_per_monitor
         a = self.record.arrays
         plant = self.plant
         for k in range(k0, k1):
-            q, dq = plant.q, plant.dq
-            if self.use_noise:
-                a["q_true"][k] = q
-                a["dq_true"][k] = dq
-                q = q + self.noise_q[k]
-                dq = dq + self.noise_dq[k]
-            a["q"][k] = q
-            a["dq"][k] = dq
+            q, dq = self._measure(k)
             if (k - self.k_phase) % spm == 0:
                 obs = Observation(k * self.dt, q, dq, self.q_ref[k], self.dq_ref[k])
                 if k == 0:
@@ -332,14 +338,7 @@ class Simulation:
         plant = self.plant
         lim = self.params.limits
         for k in range(k0, k1):
-            q, dq = plant.q, plant.dq
-            if self.use_noise:
-                a["q_true"][k] = q
-                a["dq_true"][k] = dq
-                q = q + self.noise_q[k]
-                dq = dq + self.noise_dq[k]
-            a["q"][k] = q
-            a["dq"][k] = dq
+            q, dq = self._measure(k)
             obs = Observation(k * self.dt, q, dq, self.q_ref[k], self.dq_ref[k])
             if self._bstate is None:
                 self._bstate = mod.initial_state(bp, obs)
