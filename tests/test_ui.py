@@ -567,3 +567,21 @@ def test_the_controller_choice_applies_on_reset_and_follows_rest(dash, session):
     session.patch({"baseline": None})
     dash.update_once(force=True)
     assert dash._controller_dd.value == labels[0]
+
+
+def test_the_trigger_plot_is_not_drawn_for_a_comparison_controller(server, tmp_path):
+    s = LiveSession(load_preset("iiwa14_wang2022"), paused=True)
+    with s:
+        d = Dashboard(server, s, store=UserPresets(tmp_path))
+        try:
+            s.step(200)
+            t0 = time.monotonic()
+            while s.snapshot().n_samples < 200 and time.monotonic() - t0 < 20:
+                time.sleep(0.01)
+            d.update_once(force=True)
+            assert "wang2022" in d._plots.trigger.title
+            _, lhs, rhs = d._plots.trigger.data
+            assert np.all(np.isnan(lhs)) and np.all(np.isnan(rhs))
+            assert np.any(np.isfinite(d._plots.errors.data[1]))  # the other plots are drawn
+        finally:
+            d.stop()

@@ -45,6 +45,9 @@ def bins(i0: int, i1: int, max_points: int) -> np.ndarray:
     return np.unique(np.linspace(i0, i1, k + 1).astype(np.int64))
 
 
+_TRIGGER_TITLE = "Trigger test (event when the first reaches the second)"
+
+
 def bin_max(x: np.ndarray, edges: np.ndarray) -> np.ndarray:
     """Largest value of ``x`` in each bin [edges[j], edges[j + 1]) (``x`` indexed like the edges)."""
     return np.maximum.reduceat(x[edges[0] : edges[-1]], edges[:-1] - edges[0])
@@ -136,7 +139,7 @@ class LivePlots:
                 uplot.Series(label="||u_c - u||", stroke=_LHS_COLOR, width=1.5, scale="y"),
                 uplot.Series(label="alpha ||u|| + beta(t)", stroke=_RHS_COLOR, width=1.5, dash=(6.0, 3.0), scale="y"),
             ),
-            title="Trigger test (event when the first reaches the second)",
+            title=_TRIGGER_TITLE,
             scales=self._scales(("y",)),
             axes=(x_axis, uplot.Axis(scale="y", label="[N m]")),
             legend=uplot.Legend(show=True),
@@ -207,7 +210,18 @@ class LivePlots:
         f = self._floor
         self.errors.data = (x, f(e), f(de))
         self.input.data = (x, f(u), ev if not self._log else np.where(has_event, f(u), np.nan))
-        self.trigger.data = (x, f(lhs), f(rhs))
+        baseline = (rec.params or {}).get("baseline")
+        title = (
+            _TRIGGER_TITLE if not baseline
+            else f"Trigger test of the paper's law (not shown: this run uses {baseline.get('kind')})"
+        )
+        if self.trigger.title != title:
+            self.trigger.title = title
+        if baseline:  # its own trigger is another rule (controller/baselines): draw nothing misleading
+            nan = np.full_like(x, np.nan)
+            self.trigger.data = (x, nan, nan)
+        else:
+            self.trigger.data = (x, f(lhs), f(rhs))
 
     def _floor(self, y: np.ndarray) -> np.ndarray:
         return np.maximum(y, _LOG_FLOOR) if self._log else y
