@@ -265,13 +265,13 @@ class PetcParams:
         return self.steps_per_monitor * self.dt
 
 
-def monitor_steps(h: float, dt: float) -> int:
-    """h/dt as an integer, refusing an h that is not a whole multiple of dt."""
+def monitor_steps(h: float, dt: float, *, names: tuple[str, str] = ("trigger.h", "simulation.dt")) -> int:
+    """h/dt as an integer, refusing an h that is not a whole multiple of dt (``names`` in the message)."""
     ratio = h / dt
     k = int(round(ratio))
     if k < 1 or abs(ratio - k) > 1e-6 * max(1.0, ratio):
         raise ParamError(
-            f"trigger.h = {h:g} s is not a whole multiple of simulation.dt = {dt:g} s "
+            f"{names[0]} = {h:g} s is not a whole multiple of {names[1]} = {dt:g} s "
             f"(allowed: {dt:g}, {2 * dt:g}, {3 * dt:g}, ... s)"
         )
     return k

@@ -469,6 +469,13 @@ def _claim_rmse(prop: Case | None, bases: list[Case], missing: list[Case]) -> Cl
             results.append(low)
             if not low:
                 fails.append(f"overall {what} RMSE {_g(ra)} {unit} is not below {b.method}'s {_g(rb)}")
+    return _conclude(claim, results, fails, prop, bases, missing)
+
+
+def _conclude(
+    claim: Claim, results: list[bool], fails: list[str], prop: Case, bases: list[Case], missing: list[Case]
+) -> Claim:
+    """The verdict of a claim against the baselines, what was not checked, and why it fails."""
     claim.verdict = TRUE if all(results) else FALSE
     if missing:
         claim.lines.append("not checked against: " + "; ".join(f"{c.preset} ({c.status})" for c in missing))
@@ -512,12 +519,7 @@ def _claim_transmission(prop: Case | None, bases: list[Case], missing: list[Case
         results.append(low)
         if not low:
             fails.append(f"{b.method} transmits {bt:.2f} %, not more than the proposed {pt:.2f} %")
-    claim.verdict = TRUE if all(results) else FALSE
-    if missing:
-        claim.lines.append("not checked against: " + "; ".join(f"{c.preset} ({c.status})" for c in missing))
-    if fails:
-        claim.why = "; ".join(fails + _context(prop, [b for b in bases if any(b.method in f for f in fails)]))
-    return claim
+    return _conclude(claim, results, fails, prop, bases, missing)
 
 
 def _claim_violations(cases: Sequence[Case]) -> Claim:

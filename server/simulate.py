@@ -193,7 +193,7 @@ class Simulation:
         """Base samples per monitoring period of the controller running: h/dt (1 in cetc mode),
         or a baseline's own check period (chen2023: its h; wang2022: every sample)."""
         if self.baseline is not None:
-            return max(1, int(round(getattr(self.baseline[1], "h", self.dt) / self.dt)))
+            return getattr(self.baseline[1], "steps_per_check", 1)  # wang2022 checks every sample
         return self.params.steps_per_monitor
 
     @property

@@ -95,7 +95,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ..core import Observation
-from ..params import ParamError, Range, format_number
+from ..params import ParamError, Range, format_number, monitor_steps
 
 __all__ = [
     "LABEL",
@@ -254,14 +254,7 @@ class Chen2023Params:
     @property
     def steps_per_check(self) -> int:
         """h/dt, an integer (refuses an h that is not a whole multiple of dt)."""
-        ratio = self.h / self.dt
-        k = int(round(ratio))
-        if k < 1 or abs(ratio - k) > 1e-6 * max(1.0, ratio):
-            raise ParamError(
-                f"chen2023.h = {self.h:g} s is not a whole multiple of chen2023.dt = {self.dt:g} s "
-                f"(allowed: {self.dt:g}, {2 * self.dt:g}, {3 * self.dt:g}, ... s)"
-            )
-        return k
+        return monitor_steps(self.h, self.dt, names=("chen2023.h", "chen2023.dt"))
 
     @property
     def beta_trigger(self) -> float:
