@@ -435,11 +435,7 @@ def _claim_rmse(prop: Case | None, bases: list[Case], missing: list[Case]) -> Cl
     text = ("The proposed law has a lower steady-state RMSE (t >= T) than both baselines: "
             "position (deg) and velocity (deg/s), per joint (every joint) and overall (RMS over the joints)")
     claim = Claim(1, text, NOT_CHECKED)
-    if prop is None or not prop.ok:
-        claim.why = "the proposed run (iiwa14_paper) did not run"
-        return claim
-    if not bases:
-        claim.why = "no baseline run: " + "; ".join(f"{c.preset} {c.status}" for c in missing)
+    if not _comparable(claim, prop, bases, missing):
         return claim
     pm = prop.metrics
     results: list[bool] = []
@@ -470,6 +466,17 @@ def _claim_rmse(prop: Case | None, bases: list[Case], missing: list[Case]) -> Cl
             if not low:
                 fails.append(f"overall {what} RMSE {_g(ra)} {unit} is not below {b.method}'s {_g(rb)}")
     return _conclude(claim, results, fails, prop, bases, missing)
+
+
+def _comparable(claim: Claim, prop: Case | None, bases: list[Case], missing: list[Case]) -> bool:
+    """Whether a claim against the baselines can be checked; if not, ``claim.why`` says why."""
+    if prop is None or not prop.ok:
+        claim.why = "the proposed run (iiwa14_paper) did not run"
+        return False
+    if not bases:
+        claim.why = "no baseline run: " + "; ".join(f"{c.preset} {c.status}" for c in missing)
+        return False
+    return True
 
 
 def _conclude(
@@ -503,11 +510,7 @@ def _context(prop: Case, winners: list[Case]) -> list[str]:
 def _claim_transmission(prop: Case | None, bases: list[Case], missing: list[Case]) -> Claim:
     claim = Claim(2, "The proposed law transmits less (lower transmission %, events / base samples) than both baselines",
                   NOT_CHECKED)
-    if prop is None or not prop.ok:
-        claim.why = "the proposed run (iiwa14_paper) did not run"
-        return claim
-    if not bases:
-        claim.why = "no baseline run: " + "; ".join(f"{c.preset} {c.status}" for c in missing)
+    if not _comparable(claim, prop, bases, missing):
         return claim
     pt = _f(prop.metrics["transmission_pct"])
     results, fails = [], []
