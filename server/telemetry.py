@@ -64,6 +64,7 @@ from urllib.parse import quote
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
+import rerun_bindings  # flush_and_cleanup_orphaned_recordings: see _release_dropped_recordings
 
 from controller.trigger import beta
 
@@ -311,6 +312,43 @@ def _blueprint(n: int) -> rrb.Blueprint:
     )
 
 
+_layout_lock = threading.Lock()
+_layout_streams: dict[int, rr.RecordingStream] = {}
+
+
+def _layout(n: int) -> Any:
+    """The viewer layout of an n-joint arm, ready to send once (a rerun memory-sink storage).
+
+    ``rec.send_blueprint(bp)`` and ``rec.connect_grpc(url, default_blueprint=bp)``
+    each create a new blueprint recording that rerun 0.41 never frees (two
+    native threads and its buffers, even after
+    ``flush_and_cleanup_orphaned_recordings``). So each n gets one blueprint
+    stream for the life of the process, and every send re-logs the layout
+    into a fresh memory sink of it: the same content as the SDK's
+    ``create_in_memory_blueprint``, without a stream per run. A storage is
+    drained by the send that takes it: call this once per send.
+    """
+    with _layout_lock:
+        stream = _layout_streams.get(n)
+        if stream is None:
+            stream = rr.RecordingStream._from_native(
+                rerun_bindings.new_blueprint(
+                    application_id=APPLICATION_ID, make_default=False, make_thread_default=False, default_enabled=True
+                )
+            )
+            _layout_streams[n] = stream
+        mem = stream.memory_recording()  # the sink first: everything logged below lands in it
+        stream.set_time("blueprint", sequence=0)
+        _blueprint(n).to_blueprint()._log_to_stream(stream)
+        stream.flush()
+        return mem.storage
+
+
+def _send_layout(rec: rr.RecordingStream, n: int) -> None:
+    """Make the n-joint layout the recording's active and default blueprint."""
+    rerun_bindings.send_blueprint(_layout(n), True, True, recording=rec.to_native())
+
+
 class _RunWriter:
     """Sends one run's rows to one recording; keeps what carries across pushes.
 
@@ -412,6 +450,23 @@ class _RunWriter:
             self.carry = tr.carry
 
 
+def _release_dropped_recordings() -> None:
+    """Free the native side of every recording that no Python object holds any more.
+
+    In rerun 0.41 a dropped ``RecordingStream`` keeps its two native threads
+    (``RecordingStream``, ``ChunkBatcher``) and its buffers until
+    ``flush_and_cleanup_orphaned_recordings`` runs, which the SDK itself calls
+    only from ``rr.init`` (never used here: no global recording). A server
+    that starts one recording per run, and one per ``.rrd`` download, would
+    otherwise keep two threads and about 3 MB per run for its whole life.
+    Call it after the last reference to a finished recording is gone.
+    """
+    try:
+        rerun_bindings.flush_and_cleanup_orphaned_recordings()
+    except Exception:
+        log.exception("telemetry: releasing finished recordings failed")
+
+
 def _new_recording(run_id: str, preset: Any) -> rr.RecordingStream:
     # An explicit stream, never the global one: several runs and tests must not interfere.
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=run_id, make_default=False, make_thread_default=False)
@@ -442,19 +497,25 @@ def rrd_bytes(record: RunRecord, preset: Any, joint_names: Sequence[str], run_id
             not called by the simulation, so the caller gets the error).
     """
     rec = _new_recording(run_id, preset)
-    mem = rec.memory_recording()
-    writer = _RunWriter(rec, preset, joint_names)
     try:
-        rec.send_blueprint(_blueprint(len(joint_names)), make_active=True, make_default=True)
-        writer.send_styles()
-        writer.write(record, 0, record.n_samples, 0, record.n_monitor)
-        return mem.drain_as_bytes()
+        return _whole_run(rec, record, preset, joint_names)
     except ValueError:
         raise
     except Exception as exc:
         raise RuntimeError(f"rerun could not build the .rrd of run {run_id!r}: {exc}") from exc
     finally:
         rec.disconnect()
+        del rec
+        _release_dropped_recordings()
+
+
+def _whole_run(rec: rr.RecordingStream, record: RunRecord, preset: Any, joint_names: Sequence[str]) -> bytes:
+    mem = rec.memory_recording()
+    writer = _RunWriter(rec, preset, joint_names)
+    _send_layout(rec, len(joint_names))
+    writer.send_styles()
+    writer.write(record, 0, record.n_samples, 0, record.n_monitor)
+    return mem.drain_as_bytes()
 
 
 @dataclass(frozen=True)
@@ -708,17 +769,17 @@ class RerunStream:
                 return False
             try:
                 n = len(joint_names)
-                bp = _blueprint(n)
                 if self.serve:
                     # The default layout becomes active only if the viewer has none
                     # for the application yet, so a user's changes survive a reset;
                     # a different number of joints needs the new layout now.
-                    rec.connect_grpc(self.grpc_url, default_blueprint=bp)
+                    # (rec.connect_grpc(url, default_blueprint=...) would leak: see _layout.)
+                    rerun_bindings.connect_grpc(url=self.grpc_url, default_blueprint=_layout(n), recording=rec.to_native())
                     if self._last_n is not None and self._last_n != n:
-                        rec.send_blueprint(bp, make_active=True, make_default=True)
+                        _send_layout(rec, n)
                 else:
                     self._mem = rec.memory_recording()
-                    rec.send_blueprint(bp, make_active=True, make_default=True)
+                    _send_layout(rec, n)
                 writer.send_styles()
             except Exception:
                 log.exception("telemetry: could not start run %r", run_id)
@@ -773,6 +834,7 @@ class RerunStream:
                 mem.drain_as_bytes()  # nobody drained it: drop it quietly, not with rerun's warning
             except Exception:
                 log.exception("telemetry: dropping the memory sink failed")
+            del mem
         if rec is not None:
             try:
                 rec.flush(timeout_sec=_FLUSH_TIMEOUT_S)
@@ -782,6 +844,8 @@ class RerunStream:
                 rec.disconnect()
             except Exception:
                 log.exception("telemetry: disconnecting the previous run failed")
+            del rec
+            _release_dropped_recordings()
 
     def _shutdown_server(self) -> None:
         try:

@@ -342,3 +342,34 @@ def test_the_pump_does_not_push_a_run_whose_recording_failed_to_start():
     Snap.n_samples = 20
     pump.tick()
     assert Stream.pushes == 0
+
+
+def _native_threads() -> int:
+    """Threads of this process, rerun's native ones included (Linux /proc)."""
+    return len(os.listdir("/proc/self/task"))
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="counts threads in /proc")
+@pytest.mark.parametrize("serve", [False, True], ids=["memory-sink", "grpc-server"])
+def test_a_run_after_a_run_keeps_no_thread_and_no_layout_behind(run, serve):
+    """Issue 9, finding 1: each run's recording (and each .rrd built) used to leave two native threads behind."""
+    record, preset, names = run
+    grpc_port, web_port = _free_port(), _free_port()
+    stream = tm.RerunStream(grpc_port=grpc_port, web_port=web_port, serve=serve)
+    try:
+        assert stream.start_run("run-0", preset, names)
+        assert tm.read_rrd(tm.rrd_bytes(record, preset, names, "dl-0")).n_blueprints == 1
+        time.sleep(0.2)
+        before = _native_threads()
+        for i in range(1, 21):
+            assert stream.start_run(f"run-{i}", preset, names)
+            assert stream.push(record, 0, 200, 0, 100)
+            if i % 4 == 0:  # a download now and then: a full .rrd with its one layout
+                contents = tm.read_rrd(tm.rrd_bytes(record, preset, names, f"dl-{i}"))
+                assert contents.n_blueprints == 1 and "trigger/events" in contents.series
+        time.sleep(0.2)
+        assert _native_threads() <= before + 2, "recordings of finished runs keep their threads"
+        if not serve:
+            assert tm.read_rrd(stream.drain_rrd()).n_blueprints == 1  # the live run still has its layout
+    finally:
+        stream.close()
