@@ -132,6 +132,11 @@ class DashboardServer:
     def start(self) -> dict[str, str]:
         """Start everything; returns name -> URL. Raises :class:`PortError` if a port is taken."""
         c = self.config
+        rerun_ports = [p for flag, p in c.ports.items() if flag.startswith("--rerun-port")]
+        if any(port_problem(c.host, p) for p in rerun_ports):
+            from .telemetry import reclaim_ports
+
+            reclaim_ports(c.host, rerun_ports)  # a viewer server left by a dashboard that was killed
         for flag, port in c.ports.items():
             why = port_problem(c.host, port)
             if why:

@@ -50,6 +50,7 @@ from __future__ import annotations
 import logging
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -86,6 +87,8 @@ __all__ = [
     "rrd_bytes",
     "read_rrd",
     "RrdContents",
+    "stale_viewers",
+    "reclaim_ports",
 ]
 
 log = logging.getLogger(__name__)
@@ -620,6 +623,80 @@ def _private_rerun_env(exe: str) -> dict[str, str]:
     return env
 
 
+_WATCHDOG = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_rerun_watchdog.py")
+"""Runs the viewer server so that it ends with this process, even on SIGKILL (see that file)."""
+
+_PARENT_ENV = "PETC_RERUN_PARENT"
+"""Set in the viewer server's environment: ``"<pid>:<start time>"`` of the dashboard that started it."""
+
+
+def _process_key(pid: int) -> str:
+    """``"pid:start"`` with the process's start time (clock ticks after boot), so a reused pid does not match."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            fields = f.read().rsplit(b")", 1)[1].split()
+        return f"{pid}:{int(fields[19])}"
+    except (OSError, IndexError, ValueError):
+        return f"{pid}:?"
+
+
+def stale_viewers(ports: Sequence[int]) -> list[int]:
+    """PIDs of rerun viewer servers on any of ``ports`` left behind by a dashboard that is gone.
+
+    A viewer server of ours carries :data:`_PARENT_ENV` in its environment;
+    it is stale when the process named there no longer exists (or its pid now
+    belongs to another process). A viewer of a dashboard that still runs, or
+    any process that is not ours, is never listed. Linux only (/proc); [] elsewhere.
+    """
+    if not os.path.isdir("/proc"):
+        return []
+    wanted = {str(int(p)) for p in ports}
+    out = []
+    for entry in os.scandir("/proc"):
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            with open(f"/proc/{entry.name}/cmdline", "rb") as f:
+                argv = f.read().decode("utf-8", "replace").split("\0")
+            if "--serve-web" not in argv:
+                continue
+            held = {argv[i + 1] for i, a in enumerate(argv[:-1]) if a in ("--port", "--web-viewer-port")}
+            if not held & wanted:
+                continue
+            with open(f"/proc/{entry.name}/environ", "rb") as f:
+                env = dict(kv.split("=", 1) for kv in f.read().decode("utf-8", "replace").split("\0") if "=" in kv)
+        except OSError:  # gone meanwhile, or not ours to read
+            continue
+        key = env.get(_PARENT_ENV)
+        if key is None:
+            continue
+        parent = key.partition(":")[0]
+        if parent.isdigit() and _process_key(int(parent)) != key:
+            out.append(int(entry.name))
+    return sorted(out)
+
+
+def reclaim_ports(host: str, ports: Sequence[int], timeout_s: float = 5.0) -> list[int]:
+    """End the stale viewer servers (:func:`stale_viewers`) holding ``ports``; wait until the ports are free.
+
+    Returns:
+        The PIDs ended ([] if none was found).
+    """
+    pids = stale_viewers(ports)
+    for pid in pids:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        log.warning("telemetry: ended the rerun viewer server (pid %d) left on port %s by a dashboard that is gone",
+                    pid, "/".join(map(str, ports)))
+    deadline = time.monotonic() + timeout_s
+    probe = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
+    while pids and any(_listening(probe, p) for p in ports) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return pids
+
+
 def _listening(host: str, port: int) -> bool:
     try:
         with socket.create_connection((host, port), timeout=0.2):
@@ -681,7 +758,9 @@ class RerunStream:
     def _start_servers(self) -> None:
         exe = _rerun_cli()
         env = _private_rerun_env(exe)
+        env[_PARENT_ENV] = _process_key(os.getpid())
         cmd = [
+            sys.executable, "-I", "-S", _WATCHDOG,
             exe, "--serve-web", "--bind", self.host, "--port", str(self.grpc_port),
             "--web-viewer-port", str(self.web_port), "--server-memory-limit", SERVER_MEMORY_LIMIT,
             "--hide-welcome-screen",
