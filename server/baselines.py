@@ -22,7 +22,7 @@ import re
 from typing import Annotated, Any, Literal, Optional, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, create_model
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt, StrictStr, create_model
 
 from controller.baselines import chen2023, wang2022
 from controller.params import field_range
@@ -63,6 +63,9 @@ def _attribute_docs(cls: type) -> dict[str, tuple[str, str]]:
     return out
 
 
+_Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+
+
 def _section(kind: str) -> type[BaseModel]:
     mod = BASELINES[kind]
     # The defaults for a 7-joint arm; per-joint fields are given per joint.
@@ -86,14 +89,17 @@ def _section(kind: str) -> type[BaseModel]:
             allowed = f"checked by {type(ref).__name__} (controller/baselines/{kind}.py)"
         desc = f"{text or f.name} ({mod.LABEL}; {_DOCS[kind]})"
         extra = {"unit": unit, "range": allowed}
+        # Strict types, as every field of a preset: a number is a number, not "0.5" or true.
         if isinstance(v, np.ndarray):
-            fields[f.name] = (Optional[tuple[float, ...]], Field(None, description=desc + "; per joint; null: the default", json_schema_extra=extra))
-        elif isinstance(v, bool) or isinstance(v, str):
-            fields[f.name] = (type(v), Field(v, description=desc))
+            fields[f.name] = (Optional[tuple[_Finite, ...]], Field(None, description=desc + "; per joint; null: the default", json_schema_extra=extra))
+        elif isinstance(v, bool):
+            fields[f.name] = (StrictBool, Field(v, description=desc))
+        elif isinstance(v, str):
+            fields[f.name] = (StrictStr, Field(v, description=desc))
         elif v is None or isinstance(v, int):
-            fields[f.name] = (Optional[int], Field(v, description=desc, json_schema_extra=extra))
+            fields[f.name] = (Optional[StrictInt], Field(v, description=desc, json_schema_extra=extra))
         else:
-            fields[f.name] = (float, Field(float(v), description=desc, json_schema_extra=extra, **bounds))
+            fields[f.name] = (_Finite, Field(float(v), description=desc, json_schema_extra=extra, **bounds))
     model = create_model(
         f"{kind.capitalize()}Section",
         __config__=ConfigDict(extra="forbid", frozen=True),

@@ -42,10 +42,12 @@ from typing import Annotated, Any, Literal, Optional, Union
 import numpy as np
 import yaml
 from pydantic import (
+    AfterValidator,
     BaseModel,
     BeforeValidator,
     ConfigDict,
     Field,
+    StrictBool,
     ValidationError,
     WithJsonSchema,
     field_validator,
@@ -164,16 +166,38 @@ def _description(rng: Range, doc: str | None = None) -> str:
     return f"{text} [{rng.unit}]" if rng.unit else text
 
 
-def _reject_bool(v: Any) -> Any:
-    # pydantic's lax mode would read `rho: yes` as 1.0.
-    if isinstance(v, bool):
-        raise PydanticCustomError("not_a_number", "must be a number, not true/false")
+def _number(rng: Range) -> Any:
+    """The element type: a finite float inside ``rng``.
+
+    Strict: a number only (an int is fine); not ``"0.05"``, not ``true``
+    (pydantic's lax mode would read ``rho: yes`` as 1.0), so YAML, a REST body
+    and a slider are held to the same rule.
+    """
+    return Annotated[float, Field(strict=True, allow_inf_nan=False, **_constraints(rng))]
+
+
+def text_problem(s: str) -> str | None:
+    """Why ``s`` is not text that can be stored and sent (UTF-8), or None.
+
+    JSON's ``"\\ud800"`` and YAML's ``"\\uD800"`` decode to a lone UTF-16
+    surrogate, which no UTF-8 file or HTTP answer can carry.
+    """
+    try:
+        s.encode("utf-8")
+    except UnicodeEncodeError as e:
+        return f"character {e.start} (U+{ord(s[e.start]):04X}) is a lone UTF-16 surrogate, not text"
+    return None
+
+
+def _text(v: str) -> str:
+    bad = text_problem(v)
+    if bad:
+        raise PydanticCustomError("not_text", "{what}", {"what": bad})
     return v
 
 
-def _number(rng: Range) -> Any:
-    """The element type: a finite float inside ``rng``."""
-    return Annotated[float, Field(allow_inf_nan=False, **_constraints(rng)), BeforeValidator(_reject_bool)]
+Text = Annotated[str, Field(strict=True), AfterValidator(_text)]
+"""A string that is text: strict (not a number or true/false), without lone surrogates."""
 
 
 def _meta(rng: Range, default: Any = ..., *, doc: str | None = None, per_joint: Any = False, **kw: Any) -> Any:
@@ -191,12 +215,9 @@ def _scalar_or_joints(rng: Range, *, nullable: bool) -> Any:
     """Type of a field that takes one number (all joints) or a list of n (or null)."""
 
     def one(x: Any, i: int | None) -> float:
-        if isinstance(x, bool) or not isinstance(x, (int, float, str)):
+        if isinstance(x, bool) or not isinstance(x, (int, float)):  # strict, as _number
             raise PydanticCustomError("joint_value", "{what}", {"what": "must be a number", "index": i, "value": x})
-        try:
-            f = float(x)
-        except ValueError:
-            raise PydanticCustomError("joint_value", "{what}", {"what": "must be a number", "index": i, "value": x}) from None
+        f = float(x)
         bad = rng.violation(f)
         if bad:
             raise PydanticCustomError("joint_value", "{what}", {"what": bad, "index": i, "value": x})
@@ -297,7 +318,7 @@ class PlantSection(_Section):
     damping: _scalar_or_joints(_R_DAMPING, nullable=True) = _meta(_R_DAMPING, None, per_joint=True)  # type: ignore[valid-type]
     armature: _scalar_or_joints(_R_ARMATURE, nullable=True) = _meta(_R_ARMATURE, None, per_joint=True)  # type: ignore[valid-type]
     payload_kg: _number(_R_PAYLOAD) = _meta(_R_PAYLOAD, 0.0)  # type: ignore[valid-type]
-    gravity_compensation: Optional[bool] = Field(
+    gravity_compensation: Optional[StrictBool] = Field(
         None,
         description="add G(q) of the arm without payload to the command, as the real FR3 does; "
         "null: true for fr3, false otherwise",
@@ -431,7 +452,7 @@ class SimulationSection(_Section):
 
     dt: _number(_R_DT) = _meta(_R_DT)  # type: ignore[valid-type]
     duration: _number(_R_DURATION) = _meta(_R_DURATION)  # type: ignore[valid-type]
-    seed: Annotated[int, Field(ge=0, le=2**32 - 1), BeforeValidator(_reject_bool)] = Field(
+    seed: Annotated[int, Field(strict=True, ge=0, le=2**32 - 1)] = Field(
         0,
         description=_R_SEED.doc,
         json_schema_extra={**_extra(_R_SEED), "allowed": "a whole number in [0, 4294967295]"},
@@ -442,7 +463,7 @@ class SimulationSection(_Section):
 class PaperFigures(_Section):
     """The paper's published figures for this case, printed beside a run's."""
 
-    source: str = Field(description="which table(s) of the paper")
+    source: Text = Field(description="which table(s) of the paper")
     transmission_pct: Optional[_number(_R_PCT)] = _meta(_R_PCT, None)  # type: ignore[valid-type]
     iet_mean_s: Optional[_number(_R_IET)] = _meta(_R_IET, None, doc="mean inter-event time (the paper's average release period)")  # type: ignore[valid-type]
     iet_min_s: Optional[_number(_R_IET)] = _meta(_R_IET, None, doc="minimum inter-event time")  # type: ignore[valid-type]
@@ -475,8 +496,8 @@ class Preset(_Section):
     skips validation: use :func:`apply_overrides` and reload instead.
     """
 
-    name: str = Field(description="preset name; equals the file stem for shipped presets")
-    description: str = Field("", description="one line, shown by `petc presets`")
+    name: Text = Field(description="preset name; equals the file stem for shipped presets")
+    description: Text = Field("", description="one line, shown by `petc presets`")
     plant: PlantSection
     controller: ControllerSection
     trigger: TriggerSection
@@ -929,6 +950,8 @@ def _problem_lines(err: ValidationError) -> list[str]:
         elif typ in ("too_short", "too_long"):
             lines.append(f"{path} = {_show(shown)}: {_length_problem(typ, ctx, w.field)}")
             continue
+        elif typ in ("float_type", "int_type") and isinstance(value, (bool, str)):  # strict numbers
+            what = _WHAT[typ] + (", not true/false" if isinstance(value, bool) else ", not a string (no quotes)")
         elif typ in _WHAT:
             what = _WHAT[typ].format(**{k: (format_number(v) if isinstance(v, float) else v) for k, v in ctx.items()})
         else:
@@ -1169,8 +1192,9 @@ def check_structure(data: Any, source: str) -> None:
     Iterative, so a 10 000-deep or self-referencing body cannot exhaust the
     stack (pydantic, ``copy.deepcopy`` and the error formatter all recurse);
     counts before it descends, so a list of a million items is refused
-    without walking it. Also refuses non-string keys and strings longer than
-    :data:`MAX_YAML_BYTES`.
+    without walking it. Also refuses non-string keys, strings longer than
+    :data:`MAX_YAML_BYTES` and keys or strings that are not text (a lone
+    surrogate, :func:`text_problem`), before anything echoes them.
     """
 
     def fail(what: str) -> typing.NoReturn:
@@ -1190,6 +1214,9 @@ def check_structure(data: Any, source: str) -> None:
                     f"{where(path) or '<top level>'}: a string of {len(obj)} characters; "
                     f"the limit is MAX_YAML_BYTES = {MAX_YAML_BYTES}"
                 )
+            bad = text_problem(obj)
+            if bad:
+                fail(f"{where(path) or '<top level>'} = {_show(obj, 40)}: {bad}; allowed: Unicode text")
             continue
         if isinstance(obj, Mapping):
             items: Any = obj.items()
@@ -1218,6 +1245,8 @@ def check_structure(data: Any, source: str) -> None:
                     f"{where(path) or '<top level>'}: a key of {len(k)} characters; "
                     "keys are names (plant, rho, ...), at most 100"
                 )
+            if is_map and text_problem(k):
+                fail(f"{where(path) or '<top level>'}: the key {_show(k, 40)}: {text_problem(k)}; keys are names (plant, rho, ...)")
             key = (f"{path}.{k[:40]}" if path else k[:40]) if is_map else f"{path}[{k}]"
             stack.append((v, depth + 1, key))
 

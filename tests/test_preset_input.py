@@ -323,7 +323,8 @@ def test_core_tags_are_still_allowed():
         ("  rho: 12.5 ", "  rho: true ", ["controller.rho = true", "not true/false"]),
         ("  rho: 12.5 ", "  rho: .nan ", ["controller.rho = nan", "finite"]),
         ("  rho: 12.5 ", "  rho: -.inf ", ["controller.rho = -inf", "finite"]),
-        ("  rho: 12.5 ", '  rho: "nan" ', ["controller.rho = 'nan'", "finite"]),
+        ("  rho: 12.5 ", '  rho: "nan" ', ["controller.rho = 'nan'", "not a string"]),  # strict numbers (issue 9)
+        ("  rho: 12.5 ", '  rho: "12.5" ', ["controller.rho = '12.5'", "not a string"]),
         ("  rho: 12.5 ", "  rho: 1e999 ", ["controller.rho = inf", "finite"]),
         ("  rho: 12.5 ", "  rho: [12.5] ", ["controller.rho", "must be a number"]),
         ("  rho: 12.5 ", "  rho: {a: 1} ", ["controller.rho", "must be a number"]),
@@ -424,3 +425,45 @@ def test_wrong_types_in_a_dict_body():
     data["trigger"]["alpha"] = float("nan")
     with pytest.raises(P.PresetError, match=r"trigger\.alpha = nan: must be finite"):
         P.preset_from_dict(data)
+
+
+# Strict numbers, booleans and text (issue 9, finding 8): YAML, a PATCH body and a
+# slider are one schema, and none of them turns a string into a number.
+
+
+@pytest.mark.parametrize(
+    "patch, fragment",
+    [
+        ({"trigger": {"alpha": "0.05"}}, "trigger.alpha = '0.05': must be a number, not a string"),
+        ({"trigger": {"alpha": True}}, "trigger.alpha = true: must be a number, not true/false"),
+        ({"controller": {"K": [1600, "8000", 2200, 4000, 800, 1200, 128]}}, "controller.K[1] = '8000'"),
+        ({"initial": {"offset": "0.1"}}, "initial.offset = '0.1': must be a number"),
+        ({"plant": {"damping": ["1"] * 7}}, "plant.damping[0] = '1': must be a number"),
+        ({"plant": {"gravity_compensation": "yes"}}, "plant.gravity_compensation = 'yes': must be true or false"),
+        ({"plant": {"gravity_compensation": 1}}, "plant.gravity_compensation = 1: must be true or false"),
+        ({"simulation": {"seed": 3.0}}, "simulation.seed = 3.0: must be a whole number"),
+        ({"simulation": {"seed": "3"}}, "simulation.seed = '3': must be a whole number, not a string"),
+        ({"description": 5}, "description = 5: must be a string"),
+        ({"description": "\ud800"}, "lone UTF-16 surrogate"),
+        ({"paper": {"source": "Table \udfff"}}, "lone UTF-16 surrogate"),
+        ({"baseline": {"kind": "wang2022", "c1": "2.0"}}, "baseline.wang2022.c1 = '2.0'"),
+        ({"baseline": {"kind": "wang2022", "c1": float("inf")}}, "must be finite"),
+        ({"baseline": {"kind": "wang2022", "trigger": 1}}, "must be a string"),
+    ],
+)
+def test_numbers_booleans_and_text_are_strict(patch, fragment):
+    data = P.load_preset(SHIPPED).model_dump(mode="json")
+    for section, value in patch.items():
+        if isinstance(value, dict) and isinstance(data.get(section), dict) and "kind" not in value:
+            data[section] = {**data[section], **value}
+        else:
+            data[section] = value
+    msg = _refused(lambda: P.preset_from_dict(data), one_line=False)
+    assert fragment in msg, msg
+    msg.encode("utf-8")  # the message itself can be sent
+
+
+def test_quoted_numbers_in_yaml_are_refused_and_plain_ones_still_load():
+    text = _with("  rho: 12.5 ", '  rho: "12.5" ')
+    _refused(lambda: P.preset_from_yaml(text), "controller.rho = '12.5'", "not a string", one_line=False)
+    assert P.preset_from_yaml(_with("  rho: 12.5 ", "  rho: 12 ")).controller.rho == 12.0  # an int is a number
