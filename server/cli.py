@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 import time
 from typing import Any, Sequence
@@ -176,6 +177,17 @@ def _port(text: str) -> int:
     return v
 
 
+_HOST_NAME = re.compile(r"(?=.{1,253}$)[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*\.?")
+
+
+def _host_name(text: str) -> str:
+    if not _HOST_NAME.fullmatch(text):
+        raise argparse.ArgumentTypeError(
+            f"{text[:80]!r} is not a host name; allowed: a DNS name such as mylab-pc or mylab-pc.local (IP addresses need no flag)"
+        )
+    return text.lower()
+
+
 def _speed(text: str) -> float:
     if text.strip().lower() in ("max", "inf"):
         return math.inf
@@ -198,6 +210,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     cfg = ServeConfig(
         host=args.host, port=args.port, api_port=args.api_port, rerun_port=args.rerun_port,
         rerun=not args.no_rerun, speed=args.speed, presets_dir=args.presets_dir,
+        allowed_hosts=tuple(args.allowed_host or ()),
     )
     try:
         preset = load_any(args.preset, UserPresets(args.presets_dir), args.set or ())
@@ -382,6 +395,11 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--rerun-port", type=_port, metavar="P", help="rerun gRPC (default: port + 2; its web viewer on P + 1)")
     sv.add_argument("--speed", type=_speed, default=1.0, metavar="X", help="target real-time factor 0.1-100, or max (default 1)")
     sv.add_argument("--no-rerun", action="store_true", help="do not stream to rerun")
+    sv.add_argument(
+        "--allowed-host", action="append", type=_host_name, metavar="NAME",
+        help="a host name the dashboard answers besides IP addresses and localhost, e.g. the machine's name "
+        "when students reach it with --host 0.0.0.0 (repeatable); other names are refused (DNS rebinding)",
+    )
     sv.add_argument("--presets-dir", metavar="DIR", help="user presets folder (default $PETC_PRESETS_DIR or ~/.local/share/petc-dashboard/presets)")
     sv.set_defaults(func=_cmd_serve)
     sw = sub.add_parser("sweep-h", help="sweep the monitoring period h (Remark rem:PETC): CSV, plot, table")

@@ -107,6 +107,10 @@ __all__ = [
     "MAX_DEPTH",
     "check_structure",
     "MAX_NODES",
+    "Text",
+    "text_problem",
+    "describe_error",
+    "show_value",
 ]
 
 MODEL_DOF: dict[str, int] = {"iiwa14": 7, "iiwa14_authors": 7, "fr3": 7}
@@ -616,7 +620,7 @@ _Dumper.add_representer(list, _represent_list)
 
 
 def _show(v: Any, limit: int = 80) -> str:
-    """A value as the user wrote it (YAML-like), shortened."""
+    """A value as the user wrote it (YAML-like), shortened; always encodable text (strings are repr'd)."""
     if v is None:
         s = "null"
     elif isinstance(v, bool):
@@ -637,6 +641,10 @@ def _show(v: Any, limit: int = 80) -> str:
     if len(s) <= limit:
         return s
     return s[: limit - 5] + " ...]" if s.startswith("[") else s[: limit - 3] + "..."
+
+
+show_value = _show
+"""A value as the user wrote it, for a problem line: YAML-like, at most ``limit`` characters."""
 
 
 def _joint_fields(model: BaseModel, prefix: str):
@@ -900,6 +908,26 @@ _WHAT = {
 }
 
 
+def describe_error(e: Mapping[str, Any]) -> str:
+    """What a pydantic error (one item of ``ValidationError.errors()``) says, as a problem line says it.
+
+    E.g. ``must be < 1``, ``must be a number, not a string (no quotes)``.
+    """
+    typ, ctx, value = e["type"], e.get("ctx") or {}, e.get("input")
+    if typ == "literal_error":
+        return "is not one of the allowed values"
+    if typ in ("float_type", "int_type") and isinstance(value, (bool, str)):  # strict numbers
+        return _WHAT[typ] + (", not true/false" if isinstance(value, bool) else ", not a string (no quotes)")
+    if typ in ("too_short", "too_long"):
+        return _length_problem(typ, ctx, None)
+    if typ == "missing":
+        return "missing"
+    if typ in _WHAT:
+        return _WHAT[typ].format(**{k: (format_number(v) if isinstance(v, float) else v) for k, v in ctx.items()})
+    what = str(e["msg"]).removeprefix("Value error, ")
+    return what[:1].lower() + what[1:]
+
+
 def _length_problem(typ: str, ctx: dict[str, Any], fi: FieldInfo | None) -> str:
     lo = hi = None
     for m in fi.metadata if fi is not None else ():
@@ -945,18 +973,11 @@ def _problem_lines(err: ValidationError) -> list[str]:
                 path = f"{path}[{ctx['index']}]"
             shown = ctx.get("value")
             what = str(ctx.get("what"))
-        elif typ == "literal_error":
-            what = "is not one of the allowed values"
         elif typ in ("too_short", "too_long"):
             lines.append(f"{path} = {_show(shown)}: {_length_problem(typ, ctx, w.field)}")
             continue
-        elif typ in ("float_type", "int_type") and isinstance(value, (bool, str)):  # strict numbers
-            what = _WHAT[typ] + (", not true/false" if isinstance(value, bool) else ", not a string (no quotes)")
-        elif typ in _WHAT:
-            what = _WHAT[typ].format(**{k: (format_number(v) if isinstance(v, float) else v) for k, v in ctx.items()})
         else:
-            what = str(e["msg"]).removeprefix("Value error, ")
-            what = what[:1].lower() + what[1:]
+            what = describe_error(e)
         allowed = _allowed(w.field)
         extra = w.field.json_schema_extra if w.field is not None and isinstance(w.field.json_schema_extra, dict) else {}
         if allowed and extra.get("per_joint") is True and typ != "joint_value" and not isinstance(loc[-1], int):

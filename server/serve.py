@@ -25,6 +25,7 @@ from typing import Any
 
 from .api import ApiConfig, create_app
 from .live import LiveSession
+from .origins import OriginPolicy
 from .presets import Preset
 
 __all__ = ["ServeConfig", "DashboardServer", "PortError", "port_problem", "free_port_block"]
@@ -50,6 +51,8 @@ class ServeConfig:
         speed: Target real-time factor (inf: as fast as possible).
         engine: Simulation engine.
         presets_dir: The user presets folder; None: the default of ``server.preset_store``.
+        allowed_hosts: Host names the page and the API answer besides IP addresses,
+            localhost and ``host`` (``--allowed-host``; see ``server.origins``).
     """
 
     host: str = "127.0.0.1"
@@ -61,6 +64,7 @@ class ServeConfig:
     speed: float = 1.0
     engine: str = "auto"
     presets_dir: Path | None = None
+    allowed_hosts: tuple[str, ...] = ()
 
     @property
     def ports(self) -> dict[str, int]:
@@ -170,16 +174,16 @@ class DashboardServer:
         from .bounds import LiveTheory
 
         theory = LiveTheory(self.session)
-        self.app = create_app(self.session, ApiConfig(urls=self.urls, store=store, rrd=rrd, theory=theory))
+        policy = OriginPolicy.for_server(c.host, ports.values(), c.allowed_hosts)
+        self.app = create_app(self.session, ApiConfig(urls=self.urls, store=store, rrd=rrd, theory=theory, policy=policy))
         self.session.start()
         if self._pump is not None:
             self._pump.start()
         if c.ui:
-            import viser
-
+            from ui._viser_guard import guarded_viser_server
             from ui.dashboard import Dashboard
 
-            self._viser = viser.ViserServer(host=c.host, port=c.port, verbose=False)
+            self._viser = guarded_viser_server(c.host, c.port, policy, verbose=False)
             if self._viser.get_port() != c.port:  # viser moves on silently when a port is busy
                 got = self._viser.get_port()
                 self.stop()

@@ -19,6 +19,8 @@ from server.verify import check_record
 
 from helpers import wait_for
 
+API = "http://127.0.0.1:8081"  # a Host the API answers (TestClient's default, testserver, is refused)
+
 
 @pytest.fixture
 def live(tmp_path):
@@ -26,7 +28,7 @@ def live(tmp_path):
     store = UserPresets(tmp_path / "user")
     app = create_app(session, ApiConfig(urls={"dashboard": "http://127.0.0.1:8080/"}, store=store, rrd=lambda: b"RRF2 fake"))
     session.start()
-    with TestClient(app) as client:
+    with TestClient(app, base_url=API) as client:
         wait_for(lambda: session.snapshot().t > 0.05)
         yield client, session, store
     session.stop()
@@ -230,7 +232,7 @@ def test_theory_is_served_beside_the_runs_figures(tmp_path):
 
     session = LiveSession(load_preset("iiwa14_paper"), paused=True)
     theory = LiveTheory(session, samples=1000)
-    with TestClient(create_app(session, ApiConfig(theory=theory))) as client:
+    with TestClient(create_app(session, ApiConfig(theory=theory)), base_url=API) as client:
         session.start()
         r = client.get("/api/theory")
         assert r.status_code == 409 and "monitoring instants" in r.json()["detail"]["message"]
@@ -243,5 +245,214 @@ def test_theory_is_served_beside_the_runs_figures(tmp_path):
         assert theory() is theory()  # cached while the run stands still
         assert b["h_star_s"] == pytest.approx((1 - b["a"]) * 25.0 / b["l_1"])
     session.stop()
-    with TestClient(create_app(session, ApiConfig())) as client:
+    with TestClient(create_app(session, ApiConfig()), base_url=API) as client:
         assert client.get("/api/theory").status_code == 503
+
+
+# -- issue 9: hostile input ------------------------------------------------------------------
+
+
+def _raw(client, method, path, raw: bytes, **headers):
+    return client.request(method, path, content=raw, headers={"content-type": "application/json", **headers})
+
+
+def test_lone_surrogates_are_refused_naming_the_field_and_nothing_breaks(live, tmp_path):
+    """Finding 2: a lone surrogate was accepted, then every GET of the state answered 500, and a save persisted it."""
+    client, session, store = live
+    before = client.get("/api/params").json()
+    for raw, field in (
+        (b'{"description": "\\ud800"}', "description"),
+        (b'{"paper": {"source": "x\\udfff"}}', "paper.source"),
+        (b'{"\\ud800": 1}', "key"),
+    ):
+        r = _raw(client, "PATCH", "/api/params", raw)
+        assert r.status_code == 422, r.text
+        assert field in r.json()["detail"]["message"] and "surrogate" in r.json()["detail"]["message"]
+    assert client.get("/api/params").json() == before
+    assert client.get("/api/state").status_code == 200
+    r = _raw(client, "POST", "/api/load", b'{"yaml": "name: \\ud800\\n"}')
+    assert r.status_code == 422 and "yaml" in r.json()["detail"]["message"], r.text
+    r = _raw(client, "POST", "/api/presets", b'{"name": "a\\ud800"}')
+    assert r.status_code == 422 and "name" in r.json()["detail"]["message"], r.text
+    # A file such a save wrote before this fix: skipped (and logged), never a 500 for everyone.
+    assert client.post("/api/presets", json={"name": "good"}).status_code == 201
+    store.root.joinpath("bad.yaml").write_text(
+        store.root.joinpath("good.yaml").read_text().replace("description:", 'description: "\\uD800"\nx_description:', 1)
+    )
+    r = client.get("/api/presets")
+    assert r.status_code == 200 and [p["name"] for p in r.json()["user"]] == ["good"]
+    assert client.get("/api/presets/bad").status_code == 422
+    advancing(session)
+
+
+@pytest.mark.parametrize(
+    "method, path, raw, fragment",
+    [
+        ("PATCH", "/api/params", b'{"trigger": {"alpha": "0.05"}}', "trigger.alpha = '0.05': must be a number, not a string"),
+        ("PATCH", "/api/params", b'{"trigger": {"alpha": NaN}}', "trigger.alpha = nan: must be finite"),
+        ("PUT", "/api/speed", b'{"speed": true}', "speed = true: must be a number, not true/false"),
+        ("PUT", "/api/speed", b'{"speed": "1"}', "speed = '1': must be a number, not a string"),
+        ("PUT", "/api/speed", b'{"speed": Infinity}', "speed = inf: must be finite"),
+        ("PUT", "/api/speed", b'{"speed": NaN}', "speed = nan"),
+        ("PUT", "/api/speed", b'{"speed": 1, "x": 2}', "x: unknown key"),
+        ("POST", "/api/kick", b'{"duration_s": true}', "duration_s = true: must be a number"),
+        ("POST", "/api/kick", b'{"torque": [1, 2]}', "torque"),
+        ("POST", "/api/presets", b'{"name": "x1", "overwrite": "yes"}', "overwrite = 'yes': must be true or false"),
+        ("POST", "/api/presets", b'{"name": ""}', "name = ''"),
+        ("POST", "/api/load", b'{"name": "iiwa14_hold", "yaml": "x"}', "exactly one"),
+        ("POST", "/api/load", b'{}', "exactly one"),
+        ("POST", "/api/step?periods=0", b"", "periods = '0': must be >= 1"),
+        ("POST", "/api/step?periods=abc", b"", "periods = 'abc': must be a whole number"),
+    ],
+)
+def test_loose_conversions_are_refused_with_the_field_and_the_allowed_values(live, method, path, raw, fragment):
+    """Finding 8: strings and booleans where numbers belong, and infinities, were accepted by some routes."""
+    client, session, _ = live
+    before = (session.snapshot().speed, session.snapshot().configured)
+    r = _raw(client, method, path, raw)
+    assert r.status_code == 422, r.text
+    detail = r.json()["detail"]
+    assert any(fragment in p for p in detail["problems"]) or fragment in detail["message"], detail
+    assert (session.snapshot().speed, session.snapshot().configured) == before
+    assert _raw(client, "PUT", "/api/speed", b'{"speed": 2}').status_code == 200  # a plain int is a number
+
+
+def test_a_huge_list_is_refused_by_size_or_in_a_short_answer(live):
+    """Finding 5: a 1M-element torque list answered a 34 MB 422 repeating every element."""
+    client, session, _ = live
+    r = _raw(client, "POST", "/api/kick", b'{"torque": [' + b"0.0," * 1_000_000 + b'0.0]}')
+    assert r.status_code == 413 and "exceeds" in r.json()["detail"]["message"]
+    r = _raw(client, "POST", "/api/kick", b'{"torque": [' + b"0," * 20_000 + b"0]}")
+    assert r.status_code == 422 and len(r.content) < 4096, len(r.content)
+    r = client.patch("/api/params", json={"controller": {"K": [1.0] * 30_000}})
+    assert r.status_code == 422 and len(r.content) < 4096, len(r.content)
+    advancing(session)
+
+
+def test_a_body_over_the_limit_is_refused_before_it_is_read(live):
+    """Finding 5: a 300 MB body was read whole (RSS to 1.4 GB) and answered 200."""
+    client, session, _ = live
+    big = b'{"speed": 1.0' + b" " * (MAX_BODY_BYTES + 10) + b"}"
+    r = _raw(client, "PUT", "/api/speed", big)
+    assert r.status_code == 413 and str(MAX_BODY_BYTES) in r.json()["detail"]["message"]
+
+    reads = []
+
+    def chunks():  # no Content-Length: counted as it arrives
+        for _ in range(100):
+            reads.append(1)
+            yield b" " * 16384
+
+    r = client.put("/api/speed", content=chunks(), headers={"content-type": "application/json"})
+    assert r.status_code == 413
+    r = client.post("/api/load", json={"yaml": "x" * (MAX_BODY_BYTES + 1)})
+    assert r.status_code == 413
+    assert client.put("/api/speed", json={"speed": 1.0}).status_code == 200
+
+
+STATE_CHANGES = [
+    ("POST", "/api/pause", None),
+    ("POST", "/api/reset", None),
+    ("POST", "/api/resume", None),
+    ("POST", "/api/step", None),
+    ("PUT", "/api/speed", {"speed": 0.5}),
+    ("PATCH", "/api/params", {"trigger": {"alpha": 0.05}}),
+    ("POST", "/api/kick", {}),
+    ("POST", "/api/load", {"name": "iiwa14_hold"}),
+    ("POST", "/api/presets", {"name": "from_elsewhere"}),
+]
+
+
+@pytest.mark.parametrize("method, path, body", STATE_CHANGES)
+@pytest.mark.parametrize("origin", ["http://evil.example", "null", "http://127.0.0.1.evil.example:8081", "http://10.1.2.3:8081"])
+def test_another_sites_page_cannot_change_the_run(live, method, path, body, origin):
+    """Finding 4: a "simple" POST from any page the user visits paused or reset the run."""
+    client, session, store = live
+    before = session.snapshot()
+    r = client.request(method, path, json=body, headers={"Origin": origin})
+    assert r.status_code == 403, r.text
+    assert "Origin" in r.json()["detail"]["message"]
+    time.sleep(0.05)
+    after = session.snapshot()
+    assert (after.paused, after.run_id, after.speed, after.configured) == (before.paused, before.run_id, before.speed, before.configured)
+    assert store.names() == []
+
+
+@pytest.mark.parametrize("origin", [None, "http://127.0.0.1:8081", "http://localhost:8081", "http://[::1]:8081"])
+def test_the_dashboards_own_pages_and_non_browser_clients_may(live, origin):
+    client, session, _ = live
+    headers = {"Origin": origin} if origin else {}
+    assert client.post("/api/pause", headers=headers).status_code == 200
+    wait_for(lambda: session.snapshot().paused)
+    assert client.post("/api/resume", headers=headers).status_code == 200
+
+
+def test_with_allowed_ports_a_page_on_another_port_of_the_same_host_is_another_site(tmp_path):
+    from server.origins import OriginPolicy
+
+    session = LiveSession(load_preset("iiwa14_hold"), paused=True)
+    app = create_app(session, ApiConfig(policy=OriginPolicy.for_server("127.0.0.1", [8080, 8081])))
+    with TestClient(app, base_url=API) as client:
+        assert client.post("/api/pause", headers={"Origin": "http://127.0.0.1:8080"}).status_code == 200
+        assert client.post("/api/pause", headers={"Origin": "http://127.0.0.1:3000"}).status_code == 403
+
+
+@pytest.mark.parametrize("host, status", [("evil.example", 403), ("evil.example:8081", 403), ("localhost:8081", 200),
+                                          ("127.0.0.1:8081", 200), ("[::1]:8081", 200), ("192.168.1.20:8081", 200)])
+def test_the_host_header_is_checked_on_every_route(live, host, status):
+    """Finding 4: no Host check, so DNS rebinding reached the whole API (reads included)."""
+    client, _, _ = live
+    for path in ("/api/state", "/api/params", "/openapi.json"):
+        r = client.get(path, headers={"Host": host})
+        assert r.status_code == status, (path, r.text[:200])
+        if status == 403:
+            assert "Host" in r.json()["detail"]["message"]
+
+
+def test_an_allowed_host_name_is_answered(tmp_path):
+    from server.origins import OriginPolicy
+
+    session = LiveSession(load_preset("iiwa14_hold"), paused=True)
+    app = create_app(session, ApiConfig(policy=OriginPolicy.for_server("0.0.0.0", [8080, 8081], ["lab-pc.local"])))
+    with TestClient(app, base_url="http://lab-pc.local:8081") as client:
+        assert client.get("/api/health").status_code == 200
+        assert client.post("/api/pause", headers={"Origin": "http://lab-pc.local:8080"}).status_code == 200
+        assert client.get("/api/health", headers={"Host": "other-pc.local:8081"}).status_code == 403
+
+
+def test_options_and_unknown_methods_answer_allow(live):
+    client, _, _ = live
+    r = client.options("/api/params")
+    assert r.status_code == 204 and {"GET", "PATCH", "OPTIONS"} <= set(r.headers["allow"].replace(" ", "").split(","))
+    r = client.options("/api/params", headers={"Origin": "http://evil.example", "Access-Control-Request-Method": "PATCH"})
+    assert r.status_code == 403
+    assert client.options("/api/nothing-here").status_code == 404
+    r = client.delete("/api/state")
+    assert r.status_code == 405 and "GET" in r.headers["allow"]
+    assert r.json()["detail"]["message"]
+
+
+def test_the_openapi_document_describes_the_errors_and_the_limits(live):
+    """Finding 9: the 422 body, 403/404/409/413 and the refused ranges were not in the document."""
+    client, _, _ = live
+    spec = client.get("/openapi.json").json()
+    error = {"$ref": "#/components/schemas/ErrorBody"}
+    assert set(spec["components"]["schemas"]["ErrorBody"]["properties"]) == {"detail"}
+    assert "HTTPValidationError" not in spec["components"]["schemas"]
+    for path, ops in spec["paths"].items():
+        for method, op in ops.items():
+            assert op["responses"]["403"]["content"]["application/json"]["schema"] == error, (method, path)
+            if method in ("put", "patch") or (method == "post" and "requestBody" in op):
+                for code in ("413", "422"):
+                    assert op["responses"][code]["content"]["application/json"]["schema"] == error, (method, path, code)
+    ops = spec["paths"]
+    step = ops["/api/step"]["post"]["parameters"][0]["schema"]
+    assert (step["minimum"], step["maximum"]) == (1, 10000)
+    assert "404" in ops["/api/presets/{name}"]["get"]["responses"] and "409" in ops["/api/presets"]["post"]["responses"]
+    assert "409" in ops["/api/theory"]["get"]["responses"]
+    assert ops["/api/presets/{name}"]["get"]["responses"]["200"]["content"].keys() == {"application/yaml"}
+    patch = ops["/api/params"]["patch"]["requestBody"]["content"]["application/json"]["schema"]
+    alpha = patch["properties"]["trigger"]["properties"]["alpha"]
+    assert alpha["exclusiveMinimum"] == 0 and alpha["exclusiveMaximum"] == 1 and "required" not in patch
+    speed = spec["components"]["schemas"]["SpeedBody"]["properties"]["speed"]["anyOf"][0]
+    assert (speed["minimum"], speed["maximum"]) == (0.1, 100.0)

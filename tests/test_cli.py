@@ -125,6 +125,9 @@ def test_progress_bar_only_on_a_terminal_and_only_for_long_runs():
     (["--speed", "500"], ["--speed", "0.1-100", "max"]),
     (["--preset", "no_such_preset"], ["no_such_preset", "iiwa14_paper"]),
     (["--set", "trigger.alpha=3"], ["trigger.alpha", "(0, 1)"]),
+    (["--set", "trigger.alpha='0.05'"], ["trigger.alpha", "not a string"]),
+    (["--allowed-host", "evil.example/x"], ["--allowed-host", "not a host name"]),
+    (["--allowed-host", "a" * 300], ["--allowed-host", "not a host name"]),
 ])
 def test_serve_refuses_bad_flags_with_exit_2(args, needles, tmp_path):
     r = run_cli("serve", "--presets-dir", str(tmp_path), *args)

@@ -183,3 +183,35 @@ def test_a_viewer_left_by_a_dead_dashboard_is_replaced_and_one_of_a_live_dashboa
         finally:
             orphan.kill()
             orphan.wait()
+
+
+def test_the_page_and_its_websocket_refuse_other_sites_and_foreign_hosts(tmp_path):
+    """Finding 4: the viser websocket accepted any Origin (a page of evil.example received the scene)."""
+    import viser
+    from websockets.exceptions import InvalidStatus
+    from websockets.sync.client import connect
+
+    base = free_port_block(4)
+    config = ServeConfig(port=base, presets_dir=tmp_path, rerun=False, allowed_hosts=("lab-pc.local",))
+    server = DashboardServer(load_preset("iiwa14_hold"), config)
+    server.start()
+    page, ws = f"http://127.0.0.1:{base}/", f"ws://127.0.0.1:{base}"
+    proto = [f"viser-v{viser.__version__}"]
+    try:
+        assert httpx.get(page, timeout=10).status_code == 200
+        r = httpx.get(page, headers={"Host": f"evil.example:{base}"}, timeout=10)
+        assert r.status_code == 403 and "Host" in r.text
+        assert httpx.get(page, headers={"Host": f"lab-pc.local:{base}"}, timeout=10).status_code == 200  # --allowed-host
+        assert httpx.get(f"http://127.0.0.1:{base + 1}/api/health", headers={"Host": "lab-pc.local"}, timeout=10).status_code == 200
+        for origin in ("http://evil.example", "null", f"http://evil.example:{base}"):
+            with pytest.raises(InvalidStatus) as info:
+                connect(ws, origin=origin, subprotocols=proto, open_timeout=10)
+            assert info.value.response.status_code == 403, origin
+        with connect(ws, origin=f"http://127.0.0.1:{base}", subprotocols=proto, open_timeout=10) as c:
+            assert c.recv(timeout=10)  # the scene: viser talks to its own page
+        with connect(ws, origin=f"http://localhost:{base}", subprotocols=proto, open_timeout=10):
+            pass
+        r = httpx.post(f"http://127.0.0.1:{base + 1}/api/pause", headers={"Origin": "http://evil.example"}, timeout=10)
+        assert r.status_code == 403 and not server.session.snapshot().paused
+    finally:
+        server.stop()
