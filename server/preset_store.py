@@ -35,6 +35,7 @@ import os
 import re
 import stat
 import tempfile
+import time
 import unicodedata
 from collections.abc import Sequence
 from pathlib import Path
@@ -75,6 +76,8 @@ _RULE = (
 # can be copied between machines.
 _DEVICE_NAMES = frozenset(["con", "prn", "aux", "nul", *(f"com{i}" for i in range(10)), *(f"lpt{i}" for i in range(10))])
 _SUFFIX = ".yaml"
+_TMP_SUFFIX = ".tmp"  # a save writes ".<name>.<pid>.<random>.tmp" first, then renames it
+_TMP_STALE_S = 3600.0  # a temporary file this old is a leftover, whoever wrote it
 
 
 class PresetNameError(PresetError):
@@ -290,6 +293,40 @@ class UserPresets:
     def __contains__(self, name: object) -> bool:
         return isinstance(name, str) and self._valid(name) and self.path(name).is_file()
 
+    def remove_leftovers(self) -> list[str]:
+        """Remove the temporary files of saves that never finished (the process was killed meanwhile).
+
+        A save writes ``.<name>.<pid>.<random>.tmp`` and renames it: one whose
+        writer (``pid``) is no longer running, or older than an hour, is a
+        leftover. Files of a save in progress in another process are kept.
+        Called when ``petc serve`` starts.
+
+        Returns:
+            The names of the files removed.
+        """
+        try:
+            entries = builtins.list(os.scandir(self._real_root()))
+        except OSError:
+            return []
+        now, removed = time.time(), []
+        for entry in entries:
+            if not (entry.name.startswith(".") and entry.name.endswith(_TMP_SUFFIX)) or not entry.is_file(follow_symlinks=False):
+                continue
+            parts = entry.name[1 : -len(_TMP_SUFFIX)].rsplit(".", 2)
+            writer = int(parts[1]) if len(parts) == 3 and parts[1].isdigit() else None
+            try:
+                age = now - entry.stat(follow_symlinks=False).st_mtime
+                # No pid in the name: written before pids were (older than a minute is no save in progress).
+                stale = age > _TMP_STALE_S or (not _running(writer) if writer is not None else age > 60.0)
+                if stale:
+                    os.unlink(entry.path)
+                    removed.append(entry.name)
+            except OSError as e:
+                _log.warning("user presets: cannot remove the leftover %s: %s", entry.path, e)
+        if removed:
+            _log.info("user presets: removed %d leftover temporary file(s) in %s", len(removed), self._root)
+        return removed
+
     # ---- load, save, delete
 
     def load(self, name: str, overrides: Sequence[str] = ()) -> Preset:
@@ -366,7 +403,7 @@ class UserPresets:
             raise _err(PresetError, f"{root}: is the shipped presets folder; refusing to write")
         try:
             root.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=root, prefix=f".{stem}.", suffix=".tmp")
+            fd, tmp = tempfile.mkstemp(dir=root, prefix=f".{stem}.{os.getpid()}.", suffix=_TMP_SUFFIX)
         except OSError as e:
             raise _err(PresetError, f"{root}: cannot create the user presets folder or write in it: {e}") from None
         try:
@@ -426,6 +463,19 @@ class UserPresets:
         except OSError as e:
             raise _err(PresetError, f"{p}: cannot delete the user preset: {e}") from None
         _fsync_dir(self._real_root())
+
+
+def _running(pid: int) -> bool:
+    """Whether a process ``pid`` exists (ours or another user's)."""
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except PermissionError:  # another user's
+        return True
+    except (ProcessLookupError, OverflowError):
+        return False
+    return True
 
 
 def _fsync_dir(path: Path) -> None:

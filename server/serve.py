@@ -151,6 +151,7 @@ class DashboardServer:
         from .preset_store import UserPresets
 
         store = UserPresets(c.presets_dir)
+        store.remove_leftovers()  # of saves cut short by a kill
         api_port = ports["--api-port"]
         self.urls = {
             "dashboard": f"http://{h}:{c.port}/",

@@ -486,3 +486,52 @@ def test_load_any_unknown_name_lists_shipped_and_user(store, preset):
 def test_load_any_does_not_take_a_bad_name_as_a_user_preset(store):
     with pytest.raises(P.PresetError, match="no such preset file"):
         S.load_any("../etc/passwd.yaml", store)
+
+
+def test_a_save_killed_midway_leaves_a_file_that_the_next_start_removes(tmp_path):
+    """Issue 9, finding 6: `.NAME.XXXX.tmp` files of saves cut short by a kill stayed forever."""
+    import signal
+    import subprocess
+    import sys
+    import textwrap
+    import time
+
+    root = tmp_path / "user"
+    writer = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
+        import os, time
+        from server.preset_store import UserPresets
+        from server.presets import load_preset
+        os.fsync = lambda fd: (print("writing", flush=True), time.sleep(60))  # killed here, mid-save
+        UserPresets({str(root)!r}).save(load_preset("iiwa14_hold"), "cut_short")
+    """)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert writer.stdout.readline().strip() == "writing"
+    finally:
+        writer.send_signal(signal.SIGKILL)
+        writer.wait(10)
+    leftovers = [p.name for p in root.iterdir()]
+    assert len(leftovers) == 1 and leftovers[0].startswith(".cut_short.") and leftovers[0].endswith(".tmp")
+
+    store = S.UserPresets(root)
+    (root / f".in_flight.{os.getpid()}.abc123.tmp").write_text("a save of this process, in progress")
+    legacy_old = root / ".older.k3j2h1g0.tmp"  # written before the names carried the pid
+    legacy_old.write_text("x")
+    os.utime(legacy_old, (time.time() - 120, time.time() - 120))
+    (root / ".fresh.k3j2h1g0.tmp").write_text("maybe a save in progress")
+    (root / "kept.yaml").write_text("not a temporary file")
+    removed = store.remove_leftovers()
+    assert sorted(removed) == sorted([leftovers[0], legacy_old.name])
+    assert sorted(p.name for p in root.iterdir()) == sorted(
+        [f".in_flight.{os.getpid()}.abc123.tmp", ".fresh.k3j2h1g0.tmp", "kept.yaml"]
+    )
+    assert store.remove_leftovers() == []
+
+
+def test_petc_serve_removes_leftovers_at_start(tmp_path):
+    from server.serve import DashboardServer, ServeConfig, free_port_block
+
+    (tmp_path / ".gone.999999999.abc.tmp").write_text("x")
+    server = DashboardServer(P.load_preset("iiwa14_hold"), ServeConfig(port=free_port_block(4), presets_dir=tmp_path, ui=False, rerun=False))
+    server.start()
+    server.stop()
+    assert list(tmp_path.iterdir()) == []
