@@ -563,13 +563,15 @@ class LiveSession:
     def _loop(self) -> None:
         anchor_wall = time.perf_counter()
         anchor_t = self._sim.k * self._sim.dt
-        win_wall, win_t = anchor_wall, anchor_t
+        # The achieved real-time factor: simulated seconds over wall seconds in a window of
+        # _RTF_WINDOW_S. The window runs on across resets (runs shorter than it would
+        # otherwise never complete one), and restarts at a pause or a change of speed.
+        win_wall, win_sim = anchor_wall, 0.0
         last_speed = self._speed
         while not self._stop.is_set():
             if self._reset_requested:
                 self._do_reset()
                 anchor_wall, anchor_t = time.perf_counter(), 0.0
-                win_wall, win_t = anchor_wall, 0.0
                 continue
             sim = self._sim
             with self._lock:
@@ -595,12 +597,12 @@ class LiveSession:
                 self._wake.wait(0.1)
                 self._wake.clear()
                 anchor_wall, anchor_t = time.perf_counter(), sim.k * sim.dt
-                win_wall, win_t = anchor_wall, anchor_t
+                win_wall, win_sim = anchor_wall, 0.0
                 continue
             t_sim = sim.k * sim.dt
             if speed != last_speed:  # pace (and measure) the new speed from here, not from the start
                 anchor_wall, anchor_t, last_speed = now, t_sim, speed
-                win_wall, win_t = now, t_sim
+                win_wall, win_sim = now, 0.0
             if steps:
                 n = 0  # one monitoring period, below
             elif math.isinf(speed):
@@ -619,16 +621,17 @@ class LiveSession:
                     self._wake.clear()
                     continue
                 n = int(min(lag, _MAX_CHUNK_S * max(speed, 1.0)) / sim.dt)
+            k0 = sim.k
             self._segment(n, one_period=bool(steps))
+            win_sim += (sim.k - k0) * sim.dt
             if steps:
                 with self._lock:
                     self._step_requests = max(0, self._step_requests - 1)
             now = time.perf_counter()
             if now - win_wall >= _RTF_WINDOW_S:
-                t_sim = self._sim.k * self._sim.dt
                 with self._lock:
-                    self._rtf = (t_sim - win_t) / (now - win_wall)
-                win_wall, win_t = now, t_sim
+                    self._rtf = win_sim / (now - win_wall)
+                win_wall, win_sim = now, 0.0
 
     def _segment(self, n: int, *, one_period: bool) -> None:
         """Advance one segment: apply what is pending at this instant, then simulate."""

@@ -195,6 +195,25 @@ def test_pacing_follows_the_wall_clock_and_the_speed_setting():
         assert s.snapshot().rtf == pytest.approx(0.25, rel=0.4)
 
 
+def test_the_real_time_factor_counts_runs_shorter_than_its_window():
+    """Issue 9, finding 7: with runs shorter than the 0.5 s window the factor froze (0.996 while the loop ran ~29x)."""
+    from server.presets import apply_overrides, preset_from_dict
+
+    short = preset_from_dict(apply_overrides(load_preset("iiwa14_hold").model_dump(mode="json"), ["simulation.duration=0.1"]))
+    s = LiveSession(short, speed=math.inf, loop_runs=True)
+    with s:
+        wait_for(lambda: s.snapshot().run_id >= 3, what="a few short runs")
+        fast = wait_for(lambda: s.snapshot().rtf > 2.0 and s.snapshot().rtf, timeout=10, what="a factor above 2 at max")
+        r0, w0 = s.snapshot().run_id, time.perf_counter()
+        time.sleep(1.0)
+        runs_per_s = (s.snapshot().run_id - r0) / (time.perf_counter() - w0)
+        assert runs_per_s > 2, "runs of 0.1 s at max speed"
+        # the factor is measured, not stuck: about the runs' simulated time per wall second
+        assert s.snapshot().rtf == pytest.approx(runs_per_s * 0.1, rel=0.6), (fast, runs_per_s)
+        s.set_speed(1.0)
+        wait_for(lambda: 0.6 < s.snapshot().rtf < 1.4, timeout=10, what="the factor to follow the speed down to 1x")
+
+
 @pytest.mark.parametrize("speed", [0.0, 0.05, 101, -1, math.nan, "fast", True])
 def test_bad_speed_is_refused_with_the_range(speed):
     s = LiveSession(load_preset("iiwa14_hold"), paused=True)
