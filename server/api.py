@@ -101,7 +101,7 @@ class ApiError(Exception):
         super().__init__(message)
         self.status = status
         self.message = message
-        self.problems = list(problems or [])
+        self.problems = list(problems or [message])  # never empty: one line per problem
         self.headers = headers
 
     def response(self) -> JSONResponse:
@@ -131,6 +131,7 @@ def _error_doc(description: str) -> dict[str, Any]:
 _GUARDED = {403: _error_doc("Host is not this dashboard's, or a state change from another site's page (Origin)")}
 _WITH_BODY = {
     **_GUARDED,
+    400: _error_doc("the body could not be read as JSON (nested too deeply, say), or Content-Length is not a number"),
     413: _error_doc(f"the body is over {MAX_BODY_BYTES} bytes"),
     422: _error_doc("a field is refused: each problem names it and what is allowed"),
 }
@@ -414,6 +415,8 @@ def create_app(session: LiveSession, config: ApiConfig | None = None) -> FastAPI
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        if isinstance(exc.__cause__, RecursionError):  # FastAPI's 400 for a body json.loads cannot nest so deep
+            return ApiError(422, "the body is nested too deeply").response()
         message = exc.detail if isinstance(exc.detail, str) else json.dumps(exc.detail)
         return ApiError(exc.status_code, message, headers=getattr(exc, "headers", None)).response()
 
@@ -453,7 +456,7 @@ def create_app(session: LiveSession, config: ApiConfig | None = None) -> FastAPI
         }
     }
 
-    @api.patch("/params", tags=["params"], openapi_extra=patch_doc, responses={**_WITH_BODY, 400: _error_doc("Content-Length is not a number")})
+    @api.patch("/params", tags=["params"], openapi_extra=patch_doc, responses=_WITH_BODY)
     async def patch_params(request: Request) -> dict[str, Any]:
         """Change settings with a partial nested body, e.g. ``{"trigger": {"alpha": 0.05}}``.
 
@@ -524,7 +527,10 @@ def create_app(session: LiveSession, config: ApiConfig | None = None) -> FastAPI
         tags=["presets"],
         response_class=Response,
         responses={
-            200: {"content": {"application/yaml": {"schema": {"type": "string"}}}, "description": "the preset's YAML"},
+            200: {
+                "content": {"application/yaml": {"schema": {"type": "object", "description": "a preset (GET /api/schema)"}}},
+                "description": "the preset's YAML",
+            },
             404: _error_doc("no shipped or user preset of that name"),
             422: _error_doc("not a preset name, or the file is not a valid preset"),
         },

@@ -456,3 +456,11 @@ def test_the_openapi_document_describes_the_errors_and_the_limits(live):
     assert alpha["exclusiveMinimum"] == 0 and alpha["exclusiveMaximum"] == 1 and "required" not in patch
     speed = spec["components"]["schemas"]["SpeedBody"]["properties"]["speed"]["anyOf"][0]
     assert (speed["minimum"], speed["maximum"]) == (0.1, 100.0)
+
+
+@pytest.mark.parametrize("method, path", [("PUT", "/api/speed"), ("POST", "/api/kick"), ("POST", "/api/load"), ("PATCH", "/api/params")])
+def test_a_body_nested_too_deep_for_json_is_a_422_on_every_route(live, method, path):
+    client, session, _ = live
+    r = _raw(client, method, path, b"[" * 100_000 + b"]" * 100_000)
+    assert r.status_code == 422 and r.json()["detail"] == {"message": "the body is nested too deeply", "problems": ["the body is nested too deeply"]}
+    advancing(session)
