@@ -51,9 +51,7 @@ import argparse
 import base64
 import json
 import math
-import os
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -66,12 +64,10 @@ from typing import Any, Callable, Iterable
 
 import httpx
 
+from served import ROOT, ServeProcess
 from server.serve import free_port_block
 
-ROOT = Path(__file__).resolve().parents[1]
 EVIL = "http://evil.example"
-START_TIMEOUT_S = 120.0  # the first start compiles the kernel
-STOP_TIMEOUT_S = 20.0
 RATE_RANGE = (0.7, 1.3)  # simulated / wall time after a part
 SETTLE_S = 0.3  # for the loop to act on a request before the state is compared
 
@@ -79,79 +75,13 @@ SETTLE_S = 0.3  # for the loop to act on a request before the state is compared
 # ---------------------------------------------------------------- the server
 
 
-class Server:
-    """One ``petc serve`` subprocess, its output in ``log``."""
-
-    def __init__(self, port: int, workdir: Path) -> None:
-        self.port = port
-        self.api_url = f"http://127.0.0.1:{port + 1}"
-        self.log = workdir / "serve.log"
-        self.presets = workdir / "presets"
-        self.presets.mkdir(exist_ok=True)
-        self.proc: subprocess.Popen | None = None
-
-    def start(self) -> None:
-        cmd = [sys.executable, "-m", "server.cli", "serve", "--port", str(self.port),
-               "--presets-dir", str(self.presets)]
-        print("server: " + " ".join(cmd), flush=True)
-        with open(self.log, "wb") as out:
-            self.proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                         env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        t0 = time.perf_counter()
-        while time.perf_counter() - t0 < START_TIMEOUT_S:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"petc serve exited with {self.proc.returncode} while starting\n{self.tail()}")
-            try:
-                if httpx.get(f"{self.api_url}/api/health", timeout=2.0).status_code == 200:
-                    print(f"server: healthy after {time.perf_counter() - t0:.1f} s (pid {self.proc.pid}, page :{self.port}, "
-                          f"API :{self.port + 1})", flush=True)
-                    return
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.5)
-        raise RuntimeError(f"petc serve not healthy after {START_TIMEOUT_S:.0f} s\n{self.tail()}")
-
-    def alive(self) -> bool:
-        return self.proc is not None and self.proc.poll() is None
-
-    def rss_mb(self) -> float:
-        """VmRSS of the server process [MB] (nan if gone)."""
-        try:
-            for line in Path(f"/proc/{self.proc.pid}/status").read_text().splitlines():
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024
-        except (OSError, AttributeError):
-            pass
-        return math.nan
-
-    def tail(self, lines: int = 40) -> str:
-        try:
-            text = self.log.read_text(errors="replace").splitlines()[-lines:]
-        except OSError:
-            return "(no server log)"
-        return "---- server log (tail) ----\n" + "\n".join(text) + "\n---- end of server log ----"
-
-    def stop(self) -> None:
-        """SIGINT (Ctrl+C), then SIGKILL after STOP_TIMEOUT_S."""
-        if self.proc is None or self.proc.poll() is not None:
-            return
-        self.proc.send_signal(signal.SIGINT)
-        try:
-            self.proc.wait(STOP_TIMEOUT_S)
-            print(f"server: stopped (exit {self.proc.returncode})")
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-            print(f"server: did not stop within {STOP_TIMEOUT_S:.0f} s of SIGINT; killed")
-
-
-def fresh_client(server: Server) -> httpx.Client:
+def fresh_client(server: ServeProcess) -> httpx.Client:
     """A client that opens a new connection per request: a connection the server
     dropped after one row (uvicorn closes it after a 500) does not fail the next."""
     return httpx.Client(base_url=server.api_url, timeout=30.0, limits=httpx.Limits(max_keepalive_connections=0))
 
 
-def restore_and_check_rate(api: httpx.Client, server: Server, what: str) -> bool:
+def restore_and_check_rate(api: httpx.Client, server: ServeProcess, what: str) -> bool:
     """Speed 1, load iiwa14_paper, resume; then health 200 and simulated / wall time over 3 s in RATE_RANGE."""
     print(f"\n-- after {what}: restore (speed 1, load iiwa14_paper, resume) and check the loop runs at 1x")
     if not server.alive():
@@ -284,7 +214,7 @@ class FuzzTally:
         return out
 
 
-def run_fuzz(server: Server, cases: int, seed: int, workers: int, workdir: Path) -> bool:
+def run_fuzz(server: ServeProcess, cases: int, seed: int, workers: int, workdir: Path) -> bool:
     """Part 1; True if schemathesis ran to the end and no response was a 5xx."""
     url = f"{server.api_url}/openapi.json"
     n_ops, n_input = operations(server.api_url)
@@ -366,7 +296,7 @@ class Ctx:
     api: httpx.Client
     page_port: int
     api_port: int
-    server: Server
+    server: ServeProcess
     before: dict[str, Any] = field(default_factory=dict)  # GET /api/state before this row
     marks: dict[str, Any] = field(default_factory=dict)  # kept across rows
     notes: list[str] = field(default_factory=list)
@@ -650,7 +580,7 @@ def run_case(ctx: Ctx, case: Case) -> bool:
     return ok
 
 
-def run_hostile(server: Server) -> tuple[int, int]:
+def run_hostile(server: ServeProcess) -> tuple[int, int]:
     """Part 2; (cases, failures)."""
     print(f"\n== part 2: {len(HOSTILE)} hostile requests")
     api = fresh_client(server)
@@ -684,7 +614,7 @@ def main() -> int:
     args = ap.parse_args()
 
     workdir = Path(tempfile.mkdtemp(prefix="petc-fuzz-"))
-    server = Server(args.port if args.port is not None else free_port_block(4), workdir)
+    server = ServeProcess(args.port if args.port is not None else free_port_block(4), workdir)
     results: dict[str, bool] = {}
     hostile = (0, 0)
     try:

@@ -164,26 +164,18 @@ class RequestGuard:
         self.max_body = int(max_body)
 
     async def __call__(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
-        if scope["type"] not in ("http", "websocket"):
+        if scope["type"] != "http":  # the API has no websocket route; lifespan passes
             await self.app(scope, receive, send)
             return
         headers = Headers(scope=scope)
-        method = scope.get("method", "GET")
+        method = scope["method"]
         why = self.policy.host_problem(headers.get("host"))
         if why is None and (
-            scope["type"] == "websocket" or method in STATE_CHANGING_METHODS
-            or (method == "OPTIONS" and "access-control-request-method" in headers)
+            method in STATE_CHANGING_METHODS or (method == "OPTIONS" and "access-control-request-method" in headers)
         ):
             why = self.policy.origin_problem(headers.get("origin"), headers.get("host"))
         if why is not None:
-            if scope["type"] == "websocket":
-                await send({"type": "websocket.http.response.start", "status": 403, "headers": []})
-                await send({"type": "websocket.http.response.body", "body": why.encode()})
-                return
             await ApiError(403, why)(scope, receive, send)
-            return
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
             return
         length = headers.get("content-length")
         if length is not None:
@@ -253,7 +245,7 @@ class KickBody(_Body):
     )
 
 
-_NAME = Annotated[Text, Field(pattern=f"^{NAME_PATTERN}$", max_length=64)]
+_NAME = Annotated[Text, Field(pattern=f"^{NAME_PATTERN}$", min_length=1, max_length=64)]
 _NAME_ALLOWED = f"{NAME_PATTERN}: 1 to 64 ASCII letters, digits, '_', '.', '-', starting with a letter or digit"
 
 

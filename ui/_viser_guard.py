@@ -12,7 +12,7 @@ dashboard's own ``Origin``. Either is refused with 403 before viser sees it.
 The substitution is visible to viser's module only (``viser.infra._infra``
 looks ``websockets`` up through a stand-in that differs in ``serve`` alone)
 and lasts while the server starts; viser is pinned (``viser>=1.1,<1.2``) and
-``tests/test_ui.py`` fails if a release moves that call.
+``tests/test_serve.py`` fails if a release moves that call.
 """
 
 from __future__ import annotations
