@@ -373,28 +373,46 @@ class _RunWriter:
         self.stride = decimation_stride(self.dt)
         self.carry = TriggerCarry.initial(n)
 
-    def send_styles(self) -> None:
-        """Names and colours of the series, static (logged once per recording)."""
-        log_static = self.rec.log
-        log_static("errors/e_norm", rr.SeriesLines(colors=[_BLUE], names=["||e|| [rad]"]), static=True)
-        log_static("errors/de_norm", rr.SeriesLines(colors=[_ORANGE], names=["||de|| [rad/s]"]), static=True)
+    def _styles(self) -> list[tuple[str, Any]]:
+        """(entity path, its style): the names and colours of the series."""
+        out: list[tuple[str, Any]] = [
+            ("errors/e_norm", rr.SeriesLines(colors=[_BLUE], names=["||e|| [rad]"])),
+            ("errors/de_norm", rr.SeriesLines(colors=[_ORANGE], names=["||de|| [rad/s]"])),
+        ]
         for k, nm in zip(self.keys, self.joint_names):
-            log_static(f"joints/{k}/q", rr.SeriesLines(colors=[_BLUE], names=[f"q {nm}"]), static=True)
-            log_static(f"joints/{k}/q_ref", rr.SeriesLines(colors=[_GREEN], widths=[1.0], names=[f"q_ref {nm}"]), static=True)
-            log_static(f"torques/{k}/u", rr.SeriesLines(colors=[_BLUE], names=[f"u {nm} (held)"], interpolation_mode="StepAfter"), static=True)
-            log_static(f"torques/{k}/u_c", rr.SeriesLines(colors=[_ORANGE], widths=[1.0], names=[f"u_c {nm}"]), static=True)
-            for s in ("q_lo", "q_hi"):
-                log_static(f"joints/{k}/{s}", rr.SeriesLines(colors=[_RED], widths=[1.0], names=[s]), static=True)
-            for s in ("u_lo", "u_hi"):
-                log_static(f"torques/{k}/{s}", rr.SeriesLines(colors=[_RED], widths=[1.0], names=[s]), static=True)
-        log_static("trigger/gap", rr.SeriesLines(colors=[_BLUE], widths=[1.0], names=["||u_c - u||"]), static=True)
-        log_static(
-            "trigger/threshold",
-            rr.SeriesLines(colors=[_RED], widths=[1.0], names=["alpha ||u|| + beta(t)"], interpolation_mode="StepAfter"),
-            static=True,
-        )
-        log_static("trigger/events", rr.SeriesPoints(colors=[_PURPLE], markers=["Circle"], marker_sizes=[3.0], names=["event"]), static=True)
-        log_static("trigger/iet", rr.SeriesPoints(colors=[_GREY], markers=["Circle"], marker_sizes=[2.0], names=["inter-event time [s]"]), static=True)
+            out += [
+                (f"joints/{k}/q", rr.SeriesLines(colors=[_BLUE], names=[f"q {nm}"])),
+                (f"joints/{k}/q_ref", rr.SeriesLines(colors=[_GREEN], widths=[1.0], names=[f"q_ref {nm}"])),
+                (f"torques/{k}/u", rr.SeriesLines(colors=[_BLUE], names=[f"u {nm} (held)"], interpolation_mode="StepAfter")),
+                (f"torques/{k}/u_c", rr.SeriesLines(colors=[_ORANGE], widths=[1.0], names=[f"u_c {nm}"])),
+            ]
+            out += [(f"joints/{k}/{s}", rr.SeriesLines(colors=[_RED], widths=[1.0], names=[s])) for s in ("q_lo", "q_hi")]
+            out += [(f"torques/{k}/{s}", rr.SeriesLines(colors=[_RED], widths=[1.0], names=[s])) for s in ("u_lo", "u_hi")]
+        return out + [
+            ("trigger/gap", rr.SeriesLines(colors=[_BLUE], widths=[1.0], names=["||u_c - u||"])),
+            (
+                "trigger/threshold",
+                rr.SeriesLines(colors=[_RED], widths=[1.0], names=["alpha ||u|| + beta(t)"], interpolation_mode="StepAfter"),
+            ),
+            ("trigger/events", rr.SeriesPoints(colors=[_PURPLE], markers=["Circle"], marker_sizes=[3.0], names=["event"])),
+            ("trigger/iet", rr.SeriesPoints(colors=[_GREY], markers=["Circle"], marker_sizes=[2.0], names=["inter-event time [s]"])),
+        ]
+
+    def send_styles(self, *, static: bool = True) -> None:
+        """Names and colours of the series, once per recording.
+
+        Static in a file. The live stream sends them as data at t = 0 of the
+        run instead (``static=False``; a series reads its style latest-at,
+        so it holds for the whole run): rerun's gRPC server never drops
+        static data, and one static set per run (about 40 chunks, 0.2 MB in
+        the viewer server) grew it without bound, past its memory limit.
+        """
+        if not static:
+            self.rec.set_time(TIMELINE, duration=0.0)
+        for path, style in self._styles():
+            self.rec.log(path, style, static=static)
+        if not static:
+            self.rec.reset_time()
 
     def _send(self, path: str, t: np.ndarray, values: np.ndarray) -> None:
         if t.size == 0:
@@ -851,15 +869,21 @@ class RerunStream:
                 if self.serve:
                     # The default layout becomes active only if the viewer has none
                     # for the application yet, so a user's changes survive a reset;
-                    # a different number of joints needs the new layout now.
+                    # a different number of joints needs the new layout now. It goes
+                    # with the first run only: the gRPC server keeps it for viewers
+                    # that connect later (it never drops a blueprint), and one per run
+                    # would grow the server by 0.1 MB a run for good.
                     # (rec.connect_grpc(url, default_blueprint=...) would leak: see _layout.)
-                    rerun_bindings.connect_grpc(url=self.grpc_url, default_blueprint=_layout(n), recording=rec.to_native())
-                    if self._last_n is not None and self._last_n != n:
+                    first = self._last_n is None
+                    rerun_bindings.connect_grpc(
+                        url=self.grpc_url, default_blueprint=_layout(n) if first else None, recording=rec.to_native()
+                    )
+                    if not first and self._last_n != n:
                         _send_layout(rec, n)
                 else:
                     self._mem = rec.memory_recording()
                     _send_layout(rec, n)
-                writer.send_styles()
+                writer.send_styles(static=False)
             except Exception:
                 log.exception("telemetry: could not start run %r", run_id)
                 rec.disconnect()

@@ -373,3 +373,32 @@ def test_a_run_after_a_run_keeps_no_thread_and_no_layout_behind(run, serve):
             assert tm.read_rrd(stream.drain_rrd()).n_blueprints == 1  # the live run still has its layout
     finally:
         stream.close()
+
+
+def test_the_live_stream_leaves_no_static_data_per_run(run, monkeypatch):
+    """Issue 9, finding 1 (the rerun child): rerun's server never drops static data, and every run sent its
+    styles and its layout as static data, so the viewer server grew by ~0.3 MB a run past its memory limit."""
+    record, preset, names = run
+    stream = tm.RerunStream(grpc_port=0, web_port=0, serve=False)
+    try:
+        for i in range(2):
+            assert stream.start_run(f"run-{i}", preset, names)
+            assert stream.push(record, 0, 500, 0, 250)
+        live = tm.read_rrd(stream.drain_rrd())
+    finally:
+        stream.close()
+    # Only the recording's name and start (rerun's own, a few kB): styles are data at t = 0, dropped with the run.
+    assert live.static_paths == frozenset({"__properties"}), live.static_paths
+    assert "errors/e_norm" in live.series and live.n_blueprints == 1
+    assert set(tm.entity_paths(len(names))) <= tm.read_rrd(tm.rrd_bytes(record, preset, names, "file")).static_paths
+
+    sent = []
+    real = tm.rerun_bindings.connect_grpc
+    monkeypatch.setattr(tm.rerun_bindings, "connect_grpc", lambda **kw: (sent.append(kw["default_blueprint"] is not None), real(**kw)))
+    served = tm.RerunStream(grpc_port=_free_port(), web_port=_free_port())
+    try:
+        for i in range(3):
+            assert served.start_run(f"run-{i}", preset, names)
+    finally:
+        served.close()
+    assert sent == [True, False, False], "the layout goes with the first run only"
