@@ -3,7 +3,7 @@
     server = ServeProcess(free_port_block(4), workdir, "--speed", "max")
     server.start()            # waits for GET /api/health (the first start compiles the kernel)
     ...                       # server.api_url, server.rss_mb(), server.tail()
-    server.stop()             # SIGINT as Ctrl+C, SIGKILL after 20 s
+    server.stop()             # SIGTERM (petc serve stops as on Ctrl+C), SIGKILL after 20 s
 """
 
 from __future__ import annotations
@@ -87,19 +87,24 @@ class ServeProcess:
         return "---- server log (tail) ----\n" + "\n".join(text) + "\n---- end of server log ----"
 
     def stop(self) -> str:
-        """SIGINT (Ctrl+C), then SIGKILL after STOP_TIMEOUT_S; returns (and prints) how it ended."""
+        """SIGTERM, then SIGKILL after STOP_TIMEOUT_S; returns (and prints) how it ended.
+
+        SIGTERM, not SIGINT: petc serve stops the same way on either, but a
+        shell starts a background job with SIGINT ignored, and the server
+        inherits that.
+        """
         if self.proc is None:
             return "never started"
         if self.proc.poll() is not None:
             return f"had already exited (status {self.proc.returncode})"
-        self.proc.send_signal(signal.SIGINT)
+        self.proc.send_signal(signal.SIGTERM)
         t0 = time.monotonic()
         try:
             self.proc.wait(STOP_TIMEOUT_S)
-            ending = f"stopped on SIGINT in {time.monotonic() - t0:.1f} s (status {self.proc.returncode})"
+            ending = f"stopped on SIGTERM in {time.monotonic() - t0:.1f} s (status {self.proc.returncode})"
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
-            ending = f"did not stop within {STOP_TIMEOUT_S:.0f} s of SIGINT: killed"
+            ending = f"did not stop within {STOP_TIMEOUT_S:.0f} s of SIGTERM: killed"
         print(f"server: {ending}", flush=True)
         return ending

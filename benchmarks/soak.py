@@ -7,7 +7,7 @@ an open dashboard, and every ``--interval`` seconds (5 s) samples from
 /proc (Linux) the resident memory and the thread count of the server and of
 its rerun viewer process (``rerun --serve-web``, started by the server's
 watchdog child), with the number of runs so far. At the end it stops the
-server with SIGINT (as Ctrl+C does) and checks the rerun processes went with
+server with SIGTERM (as Docker does) and checks the rerun processes went with
 it. The summary gives, for the server and the viewer,
 the least-squares slope of RSS against runs [MB/run] and against time
 [MB/h] after the first minute (warm-up: numba compile, first allocations),

@@ -38,6 +38,7 @@ from .presets import (
     MODEL_DOF,
     Preset,
     PresetError,
+    TEXT_CHECK,
     Text,
     describe_error,
     list_presets,
@@ -245,7 +246,8 @@ class KickBody(_Body):
     )
 
 
-_NAME = Annotated[Text, Field(pattern=f"^{NAME_PATTERN}$", min_length=1, max_length=64)]
+# The pattern before the text check: pydantic leaves a pattern after a validator out of the JSON schema.
+_NAME = Annotated[str, Field(strict=True, pattern=f"^{NAME_PATTERN}$", min_length=1, max_length=64), TEXT_CHECK]
 _NAME_ALLOWED = f"{NAME_PATTERN}: 1 to 64 ASCII letters, digits, '_', '.', '-', starting with a letter or digit"
 
 

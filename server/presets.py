@@ -108,6 +108,7 @@ __all__ = [
     "check_structure",
     "MAX_NODES",
     "Text",
+    "TEXT_CHECK",
     "text_problem",
     "describe_error",
     "show_value",
@@ -200,7 +201,10 @@ def _text(v: str) -> str:
     return v
 
 
-Text = Annotated[str, Field(strict=True), AfterValidator(_text)]
+TEXT_CHECK = AfterValidator(_text)
+"""Refuses a string with a lone surrogate (:func:`text_problem`); put it after any ``pattern`` of the field."""
+
+Text = Annotated[str, Field(strict=True), TEXT_CHECK]
 """A string that is text: strict (not a number or true/false), without lone surrogates."""
 
 
@@ -500,7 +504,10 @@ class Preset(_Section):
     skips validation: use :func:`apply_overrides` and reload instead.
     """
 
-    name: Text = Field(description="preset name; equals the file stem for shipped presets")
+    name: Text = Field(
+        description="preset name; equals the file stem for shipped presets",
+        json_schema_extra={"pattern": "^[A-Za-z0-9][A-Za-z0-9_.-]*$"},  # _NAME_RE, checked by _name_ok
+    )
     description: Text = Field("", description="one line, shown by `petc presets`")
     plant: PlantSection
     controller: ControllerSection
@@ -900,6 +907,7 @@ _WHAT = {
     "bool_parsing": "must be true or false",
     "bool_type": "must be true or false",
     "string_type": "must be a string",
+    "string_pattern_mismatch": "has a character that is not allowed here",
     "tuple_type": "must be a list",
     "list_type": "must be a list",
     "model_type": "must be a mapping of keys (key: value)",

@@ -456,6 +456,10 @@ def test_the_openapi_document_describes_the_errors_and_the_limits(live):
     assert alpha["exclusiveMinimum"] == 0 and alpha["exclusiveMaximum"] == 1 and "required" not in patch
     speed = spec["components"]["schemas"]["SpeedBody"]["properties"]["speed"]["anyOf"][0]
     assert (speed["minimum"], speed["maximum"]) == (0.1, 100.0)
+    for body in ("SaveBody", "LoadBody"):  # what the store refuses, as far as a pattern can say it
+        name = spec["components"]["schemas"][body]["properties"]["name"]
+        assert name["pattern"].startswith("^[A-Za-z0-9]") and name["maxLength"] == 64, name
+    assert patch["properties"]["name"]["pattern"].startswith("^[A-Za-z0-9]")
 
 
 @pytest.mark.parametrize("method, path", [("PUT", "/api/speed"), ("POST", "/api/kick"), ("POST", "/api/load"), ("PATCH", "/api/params")])

@@ -141,7 +141,7 @@ def test_sigkill_of_petc_serve_leaves_no_viewer_and_the_next_one_starts_on_the_s
     finally:
         for p in (first, second):
             if p is not None and p.poll() is None:
-                p.send_signal(signal.SIGINT)
+                p.send_signal(signal.SIGTERM)
                 try:
                     p.wait(20)
                 except subprocess.TimeoutExpired:
