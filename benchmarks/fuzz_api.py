@@ -99,7 +99,16 @@ def restore_and_check_rate(api: httpx.Client, server: ServeProcess, what: str) -
         print(f"  GET /api/health -> {health.status_code}")
         if health.status_code != 200:
             return False
-        time.sleep(1.0)  # let the reset run settle
+        # The loaded preset is in force once the loop has built it (a reset the fuzz asked
+        # for just before, a run of up to MAX_LIVE_SAMPLES, may take the loop tens of seconds).
+        w = time.perf_counter()
+        while (s := api.get("/api/state").json())["preset"] != "iiwa14_paper" or s["pending_reset"] or s["paused"]:
+            if time.perf_counter() - w > 120:
+                print(f"FAIL: iiwa14_paper not running 120 s after the load: {json.dumps(s)[:300]}")
+                return False
+            time.sleep(0.2)
+        print(f"  iiwa14_paper in force after {time.perf_counter() - w:.1f} s")
+        time.sleep(1.0)  # let the new run settle
         t0, w0 = api.get("/api/state").json()["t"], time.perf_counter()
         time.sleep(3.0)
         t1, w1 = api.get("/api/state").json()["t"], time.perf_counter()

@@ -220,7 +220,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     server = DashboardServer(preset, cfg)
     try:
         urls = server.start()
-    except PortError as e:
+    except (PortError, PresetError) as e:  # a port taken, or a run too long to hold live
         print(f"petc serve: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
     # Docker stops containers with SIGTERM: stop as cleanly as for Ctrl+C.

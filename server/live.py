@@ -44,6 +44,8 @@ from .simulate import Simulation, SimulationError
 
 __all__ = [
     "LIVE_PATHS",
+    "MAX_LIVE_SAMPLES",
+    "live_run_problem",
     "SPEED_MIN",
     "SPEED_MAX",
     "LiveSession",
@@ -74,6 +76,28 @@ _FAST_CHUNK_S = 0.1  # [s] per iteration when unpaced: few GIL hand-overs per si
 _BEHIND_S = 0.25  # [s] of lag after which pacing gives up catching up
 _RTF_WINDOW_S = 0.5  # [s] of wall time per real-time-factor measurement
 _KICK_FRACTION = 0.25  # default kick: this share of each joint's torque limit
+
+MAX_LIVE_SAMPLES = 1_000_000
+"""Most base samples of a live run (simulation.duration / simulation.dt).
+
+A run's record is allocated whole at a reset, about 0.65 KB a sample (plus
+the reference), so this bounds a live run at about 1 GB: 100 s at dt = 0.1 ms,
+1000 s at 1 ms. Without it a REST body within the schema's ranges (3600 s at
+dt = 1 us) asked for terabytes. ``petc simulate`` has no such limit."""
+
+
+def live_run_problem(preset: Preset) -> PresetError | None:
+    """Why ``preset`` cannot run live (too many samples, :data:`MAX_LIVE_SAMPLES`), or None."""
+    dt, duration = preset.simulation.dt, preset.simulation.duration
+    samples = int(round(duration / dt))
+    if samples <= MAX_LIVE_SAMPLES:
+        return None
+    line = (
+        f"simulation.duration = {duration:g}: with simulation.dt = {dt:g} s the run has {samples:,} samples, "
+        f"and a live run holds at most MAX_LIVE_SAMPLES = {MAX_LIVE_SAMPLES:,} (about 1 GB of record); "
+        f"allowed: (0, {MAX_LIVE_SAMPLES * dt:g}] s at this dt (petc simulate runs longer ones)"
+    )
+    return PresetError(line, problems=[line])
 
 
 def is_live_path(path: str) -> bool:
@@ -217,6 +241,9 @@ class LiveSession:
         paused: bool = False,
     ) -> None:
         self._check_speed(speed)
+        too_long = live_run_problem(preset)
+        if too_long is not None:
+            raise too_long
         self.engine = engine
         self.loop_runs = loop_runs
         self._lock = threading.RLock()
@@ -355,11 +382,21 @@ class LiveSession:
         check_structure(body, "patch")  # before any copy: a hostile body must not exhaust the stack
         with self._lock:
             configured = preset_from_dict(_merge(self._configured.model_dump(mode="json"), body), source="patch")
+            too_long = live_run_problem(configured)
+            if too_long is not None:
+                raise too_long
             self._accept(configured)
             return self._snapshot
 
     def load(self, preset: Preset) -> None:
-        """Replace all settings with ``preset`` and reset."""
+        """Replace all settings with ``preset`` and reset.
+
+        Raises:
+            PresetError: the run would be too long to hold live (:data:`MAX_LIVE_SAMPLES`).
+        """
+        too_long = live_run_problem(preset)
+        if too_long is not None:
+            raise too_long
         with self._lock:
             self._configured = preset
             self._pending_live = None

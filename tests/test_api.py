@@ -468,3 +468,22 @@ def test_a_body_nested_too_deep_for_json_is_a_422_on_every_route(live, method, p
     r = _raw(client, method, path, b"[" * 100_000 + b"]" * 100_000)
     assert r.status_code == 422 and r.json()["detail"] == {"message": "the body is nested too deeply", "problems": ["the body is nested too deeply"]}
     advancing(session)
+
+
+def test_a_run_too_long_to_hold_live_is_refused_and_the_run_goes_on(live):
+    """Found by the fuzz run: 2241 s at dt = 61 us (37M samples, tens of GB of record) was accepted and stalled the loop at reset."""
+    from server.live import MAX_LIVE_SAMPLES
+
+    client, session, _ = live
+    before = client.get("/api/params").json()
+    r = client.patch("/api/params", json={"simulation": {"duration": 2241.5, "dt": 6.103515625e-05}, "trigger": {"h": 1.220703125e-04}})
+    assert r.status_code == 422, r.text
+    problem = r.json()["detail"]["problems"][0]
+    assert problem.startswith("simulation.duration = 2241.5") and f"{MAX_LIVE_SAMPLES:,}" in problem and "allowed: (0, 61.0" in problem
+    yaml_text = load_preset("iiwa14_hold").to_yaml().replace("duration: 6.0", "duration: 3600.0").replace("dt: 0.0001", "dt: 1.0e-06")
+    assert "3600.0" in yaml_text
+    r = client.post("/api/load", json={"yaml": yaml_text})
+    assert r.status_code == 422 and "MAX_LIVE_SAMPLES" in r.json()["detail"]["message"], r.text
+    assert client.get("/api/params").json() == before
+    assert client.patch("/api/params", json={"simulation": {"duration": 100.0}}).status_code == 200  # 1,000,000 samples: fine
+    advancing(session)

@@ -127,6 +127,7 @@ def test_progress_bar_only_on_a_terminal_and_only_for_long_runs():
     (["--set", "trigger.alpha=3"], ["trigger.alpha", "(0, 1)"]),
     (["--set", "trigger.alpha='0.05'"], ["trigger.alpha", "not a string"]),
     (["--allowed-host", "evil.example/x"], ["--allowed-host", "not a host name"]),
+    (["--set", "simulation.duration=3600", "--set", "simulation.dt=1e-6"], ["simulation.duration = 3600", "MAX_LIVE_SAMPLES"]),
     (["--allowed-host", "a" * 300], ["--allowed-host", "not a host name"]),
 ])
 def test_serve_refuses_bad_flags_with_exit_2(args, needles, tmp_path):

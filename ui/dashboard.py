@@ -628,10 +628,10 @@ class Dashboard:
                 # Not echoed: the error box is shown to every browser.
                 msg = "that preset is not in the list; choose a shipped preset or a 'user: ' one"
                 raise PresetError(msg, source="preset", problems=[msg])
+            self._session.load(preset)  # refuses a run too long to hold live
         except PresetError as e:
             self._refuse(e, client)
             return False
-        self._session.load(preset)
         self._clear_error()
         self._notify("Preset loaded", f"{preset.name}: {preset.description}", client)
         return True
@@ -644,10 +644,10 @@ class Dashboard:
         """
         try:
             preset = preset_from_upload(content, source=filename or "<upload>")
+            self._session.load(preset)  # refuses a run too long to hold live
         except PresetError as e:
             self._refuse(e, client)
             return False
-        self._session.load(preset)
         self._clear_error()
         self._notify("Preset imported", f"{filename}: {preset.name}", client)
         return True
