@@ -570,12 +570,15 @@ class LiveSession:
             self._reset_requested = False
         try:
             sim = Simulation(preset, engine=self.engine)
-        except (SimulationError, ValueError) as e:
+        except Exception as e:  # a bad run (or a bug) must not end the previous one
             with self._lock:
                 self._message = f"reset failed, the previous run goes on: {e}"
                 self._paused = True
                 self._refresh_snapshot()
-            log.warning("reset failed: %s", e)
+            if isinstance(e, (SimulationError, ValueError)):
+                log.warning("reset failed: %s", e)
+            else:
+                log.exception("reset failed")
             return
         with self._lock:
             self._sim = sim
@@ -598,6 +601,24 @@ class LiveSession:
                 log.exception("reset listener failed")
 
     def _loop(self) -> None:
+        """The simulation thread: :meth:`_run`, restarted paused after an unexpected error.
+
+        An error that escaped would end the thread while the page and the API
+        went on showing a run that never moves; instead it is logged, shown
+        in ``message``, and the run pauses (resume or reset goes on).
+        """
+        while not self._stop.is_set():
+            try:
+                self._run()
+            except Exception as e:
+                log.exception("simulation loop: unexpected error; the run is paused")
+                with self._lock:
+                    self._message = f"internal error, the run is paused: {type(e).__name__}: {e}"
+                    self._paused = True
+                    self._step_requests = 0
+                    self._refresh_snapshot()
+
+    def _run(self) -> None:
         anchor_wall = time.perf_counter()
         anchor_t = self._sim.k * self._sim.dt
         # The achieved real-time factor: simulated seconds over wall seconds in a window of

@@ -96,7 +96,7 @@ def plant_config(preset: Preset) -> PlantConfig:
         payload_kg=p.payload_kg,
         gravity_compensation=p.gravity_compensation,
         integrator=p.integrator,
-        disturbance=list(preset.disturbance.d),
+        disturbance=None if preset.disturbance.d is None else list(preset.disturbance.d),  # null: zeros
     )
 
 

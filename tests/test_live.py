@@ -341,3 +341,43 @@ def test_switching_the_controller_is_a_reset_only_change():
         snap = s.snapshot()
         assert snap.preset.baseline.kind == "chen2023" and s.simulation.baseline is not None
         assert np.all(np.diff(snap.view()["mon_idx"]) == 3)  # its own check clock, h = 3 dt
+
+
+def test_a_null_disturbance_resets_and_runs():
+    """Found by the fuzz run: {"disturbance": {"d": null}} (null: zeros) was accepted, and the next reset ended the loop thread."""
+    s = LiveSession(load_preset("iiwa14_hold"), speed=5.0)
+    with s:
+        s.patch({"disturbance": {"d": None}})
+        s.reset()
+        wait_for(lambda: s.snapshot().run_id == 1, what="the reset")
+        sim_time_passes(s)
+        assert s.snapshot().message == "" and s._thread.is_alive()
+
+
+def test_an_unexpected_error_pauses_the_run_and_the_loop_goes_on(monkeypatch):
+    """A bug in a segment or a reset must not end the simulation thread (the API would show a frozen run)."""
+    import server.live as live_module
+
+    s = LiveSession(load_preset("iiwa14_hold"), speed=5.0)
+    with s:
+        sim_time_passes(s)
+        real_advance, calls = s.simulation.advance, []
+
+        def broken(n):
+            calls.append(n)
+            if len(calls) == 1:
+                raise TypeError("a bug")
+            return real_advance(n)
+
+        monkeypatch.setattr(s.simulation, "advance", broken)
+        wait_for(lambda: s.snapshot().paused, what="the pause after the error")
+        assert "internal error" in s.snapshot().message and "a bug" in s.snapshot().message
+        assert s._thread.is_alive()
+        s.resume()
+        sim_time_passes(s)
+
+        monkeypatch.setattr(live_module, "Simulation", lambda *a, **k: (_ for _ in ()).throw(TypeError("another bug")))
+        run = s.snapshot().run_id
+        s.reset()
+        wait_for(lambda: "reset failed" in s.snapshot().message, what="the refused reset")
+        assert s.snapshot().run_id == run and "another bug" in s.snapshot().message and s._thread.is_alive()
