@@ -35,8 +35,9 @@ take about 5 minutes. schemathesis reads ``benchmarks/schemathesis.toml``
 (413, the documented answer to a body over the limit, counts as rejecting
 negative data).
 
-The exit status is 0 only if there was no 5xx, every hostile case passed and
-the loop still ran at 1x after each part. The temporary folder (server log,
+The exit status is 0 only if there was no 5xx, every hostile case passed,
+the loop still ran at 1x after each part and the server's log holds no
+traceback (an error the API did not show, in the simulation thread say). The temporary folder (server log,
 schemathesis output and reports, user presets) is removed on success and kept
 (its path printed) otherwise.
 
@@ -641,6 +642,11 @@ def main() -> int:
         results["the run itself"] = False
     finally:
         server.stop()
+    # A bug the API hid (an error in the simulation thread, a failed reset) leaves a traceback in the log.
+    tracebacks = server.log.read_text(errors="replace").count("Traceback") if server.log.exists() else 0
+    results["no traceback in the server log"] = tracebacks == 0
+    if tracebacks:
+        print(f"\nFAIL: {tracebacks} traceback(s) in the server log\n{server.tail(80)}")
 
     print("\n== summary")
     if hostile[0]:
