@@ -908,6 +908,7 @@ _WHAT = {
     "bool_type": "must be true or false",
     "string_type": "must be a string",
     "string_pattern_mismatch": "has a character that is not allowed here",
+    "string_unicode": "is not text (a lone UTF-16 surrogate)",
     "tuple_type": "must be a list",
     "list_type": "must be a list",
     "model_type": "must be a mapping of keys (key: value)",
