@@ -45,7 +45,7 @@ from .simulate import Simulation, SimulationError
 __all__ = [
     "LIVE_PATHS",
     "MAX_LIVE_SAMPLES",
-    "live_run_problem",
+    "check_live_run",
     "SPEED_MIN",
     "SPEED_MAX",
     "LiveSession",
@@ -86,18 +86,22 @@ the reference), so this bounds a live run at about 1 GB: 100 s at dt = 0.1 ms,
 dt = 1 us) asked for terabytes. ``petc simulate`` has no such limit."""
 
 
-def live_run_problem(preset: Preset) -> PresetError | None:
-    """Why ``preset`` cannot run live (too many samples, :data:`MAX_LIVE_SAMPLES`), or None."""
+def check_live_run(preset: Preset) -> None:
+    """Refuse a preset too long to run live (:data:`MAX_LIVE_SAMPLES`).
+
+    Raises:
+        PresetError: naming ``simulation.duration`` and the longest allowed at its dt.
+    """
     dt, duration = preset.simulation.dt, preset.simulation.duration
     samples = int(round(duration / dt))
     if samples <= MAX_LIVE_SAMPLES:
-        return None
+        return
     line = (
         f"simulation.duration = {duration:g}: with simulation.dt = {dt:g} s the run has {samples:,} samples, "
         f"and a live run holds at most MAX_LIVE_SAMPLES = {MAX_LIVE_SAMPLES:,} (about 1 GB of record); "
         f"allowed: (0, {MAX_LIVE_SAMPLES * dt:g}] s at this dt (petc simulate runs longer ones)"
     )
-    return PresetError(line, problems=[line])
+    raise PresetError(line, problems=[line])
 
 
 def is_live_path(path: str) -> bool:
@@ -241,9 +245,7 @@ class LiveSession:
         paused: bool = False,
     ) -> None:
         self._check_speed(speed)
-        too_long = live_run_problem(preset)
-        if too_long is not None:
-            raise too_long
+        check_live_run(preset)
         self.engine = engine
         self.loop_runs = loop_runs
         self._lock = threading.RLock()
@@ -382,9 +384,7 @@ class LiveSession:
         check_structure(body, "patch")  # before any copy: a hostile body must not exhaust the stack
         with self._lock:
             configured = preset_from_dict(_merge(self._configured.model_dump(mode="json"), body), source="patch")
-            too_long = live_run_problem(configured)
-            if too_long is not None:
-                raise too_long
+            check_live_run(configured)
             self._accept(configured)
             return self._snapshot
 
@@ -394,9 +394,7 @@ class LiveSession:
         Raises:
             PresetError: the run would be too long to hold live (:data:`MAX_LIVE_SAMPLES`).
         """
-        too_long = live_run_problem(preset)
-        if too_long is not None:
-            raise too_long
+        check_live_run(preset)
         with self._lock:
             self._configured = preset
             self._pending_live = None
@@ -617,6 +615,7 @@ class LiveSession:
                     self._paused = True
                     self._step_requests = 0
                     self._refresh_snapshot()
+                self._stop.wait(0.2)  # an error that repeats does not spin
 
     def _run(self) -> None:
         anchor_wall = time.perf_counter()
