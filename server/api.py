@@ -30,7 +30,7 @@ from starlette.datastructures import Headers
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Route, compile_path
 
-from .live import LIVE_PATHS, SPEED_MAX, SPEED_MIN, LiveSession
+from .live import KICK_MAX_S, LIVE_PATHS, SPEED_MAX, SPEED_MIN, STEP_PERIODS_MAX, LiveSession
 from .origins import STATE_CHANGING_METHODS, OriginPolicy
 from .preset_store import NAME_PATTERN, PresetExistsError, PresetNotFoundError
 from .presets import (
@@ -241,8 +241,8 @@ class KickBody(_Body):
         description="[N m] one per joint, each within its torque limit; null: a quarter of each torque limit, alternating in sign",
         json_schema_extra={"allowed": f"{'/'.join(map(str, _JOINTS))} numbers [N m], each within the joint's torque limit, or null"},
     )
-    duration_s: Annotated[_Finite, Field(gt=0, le=1)] = Field(
-        0.05, description="[s] in (0, 1]", json_schema_extra={"allowed": "(0, 1] s"}
+    duration_s: Annotated[_Finite, Field(gt=0, le=KICK_MAX_S)] = Field(
+        0.05, description=f"[s] in (0, {KICK_MAX_S:g}]", json_schema_extra={"allowed": f"(0, {KICK_MAX_S:g}] s"}
     )
 
 
@@ -281,11 +281,8 @@ def _piece(x: Any) -> str:
     return text if len(text) <= 40 else text[:37] + "..."
 
 
-_PERIODS_ALLOWED = "a whole number in [1, 10000]"
-
-
 def _allowed_by_field() -> dict[str, str]:
-    out = {"periods": _PERIODS_ALLOWED, "overwrite": "true, false"}
+    out = {"periods": f"a whole number in [1, {STEP_PERIODS_MAX}]", "overwrite": "true, false"}
     for model in (SpeedBody, KickBody, SaveBody, LoadBody):
         for name, fi in model.model_fields.items():
             extra = fi.json_schema_extra if isinstance(fi.json_schema_extra, dict) else {}
@@ -294,9 +291,12 @@ def _allowed_by_field() -> dict[str, str]:
     return out
 
 
+_ALLOWED = _allowed_by_field()
+"""Request field name -> what it allows, for the problem lines."""
+
+
 def _validation_problems(exc: RequestValidationError) -> list[str]:
     """One line per refused field of a request (body, query or path), as the presets' own problem lines read."""
-    allowed = _allowed_by_field()
     lines: list[str] = []
     for e in exc.errors():
         loc = list(e["loc"][1:]) or list(e["loc"])  # without "body" / "query" / "path"
@@ -307,7 +307,7 @@ def _validation_problems(exc: RequestValidationError) -> list[str]:
         if e["type"] not in ("missing", "extra_forbidden") and "input" in e:
             line += f" = {show_value(e['input'], 60)}"
         line += ": unknown key" if e["type"] == "extra_forbidden" else f": {describe_error(e)}"
-        field_allowed = allowed.get(str(loc[0])) if loc and e["type"] != "extra_forbidden" else None
+        field_allowed = _ALLOWED.get(str(loc[0])) if loc and e["type"] != "extra_forbidden" else None
         lines.append(line + (f"; allowed: {field_allowed}" if field_allowed else ""))
     return list(dict.fromkeys(lines))  # a union reports each of its branches: one line per text
 
@@ -479,7 +479,9 @@ def create_app(session: LiveSession, config: ApiConfig | None = None) -> FastAPI
         return {"ok": True}
 
     @api.post("/step", tags=["run"], responses=_WITH_BODY)
-    def step(periods: Annotated[int, Query(ge=1, le=10_000, description="monitoring periods, 1-10000")] = 1) -> dict[str, Any]:
+    def step(
+        periods: Annotated[int, Query(ge=1, le=STEP_PERIODS_MAX, description=f"monitoring periods, 1-{STEP_PERIODS_MAX}")] = 1,
+    ) -> dict[str, Any]:
         """Advance ``periods`` monitoring periods (pauses the run)."""
         session.step(periods)
         return {"ok": True}

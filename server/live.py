@@ -30,7 +30,7 @@ import logging
 import math
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable, Mapping, Sequence
 
 import mujoco
@@ -48,6 +48,8 @@ __all__ = [
     "check_live_run",
     "SPEED_MIN",
     "SPEED_MAX",
+    "STEP_PERIODS_MAX",
+    "KICK_MAX_S",
     "LiveSession",
     "Snapshot",
     "AppliedChange",
@@ -76,6 +78,10 @@ _FAST_CHUNK_S = 0.1  # [s] per iteration when unpaced: few GIL hand-overs per si
 _BEHIND_S = 0.25  # [s] of lag after which pacing gives up catching up
 _RTF_WINDOW_S = 0.5  # [s] of wall time per real-time-factor measurement
 _KICK_FRACTION = 0.25  # default kick: this share of each joint's torque limit
+STEP_PERIODS_MAX = 10_000
+"""Most monitoring periods one :meth:`LiveSession.step` advances."""
+KICK_MAX_S = 1.0
+"""[s] Longest kick (:meth:`LiveSession.kick`)."""
 
 MAX_LIVE_SAMPLES = 1_000_000
 """Most base samples of a live run (simulation.duration / simulation.dt).
@@ -425,8 +431,8 @@ class LiveSession:
 
     def step(self, periods: int = 1) -> None:
         """While paused, advance ``periods`` monitoring periods (pauses if running)."""
-        if not (isinstance(periods, int) and 1 <= periods <= 10_000):
-            raise ValueError(f"periods = {periods!r} must be a whole number in [1, 10000]")
+        if not (isinstance(periods, int) and 1 <= periods <= STEP_PERIODS_MAX):
+            raise ValueError(f"periods = {periods!r} must be a whole number in [1, {STEP_PERIODS_MAX}]")
         with self._lock:
             self._paused = True
             self._step_requests += periods
@@ -461,8 +467,8 @@ class LiveSession:
             lim = np.maximum(np.abs(sim.plant.torque_lo), np.abs(sim.plant.torque_hi))
             if np.any(np.abs(tau) > lim):
                 raise ValueError(f"kick torque must stay within the torque limits ±{lim.tolist()} N m")
-        if not (isinstance(duration_s, (int, float)) and 0 < duration_s <= 1.0):
-            raise ValueError(f"kick duration_s = {duration_s!r} must be in (0, 1] s")
+        if not (isinstance(duration_s, (int, float)) and 0 < duration_s <= KICK_MAX_S):
+            raise ValueError(f"kick duration_s = {duration_s!r} must be in (0, {KICK_MAX_S:g}] s")
         with self._lock:
             self._kick_request = (tau, float(duration_s))
         self._wake.set()
