@@ -1,4 +1,4 @@
-"""Sampled model constants (server.model_bounds) against the 2 s target.
+"""Sampled model constants (server.studies.model_constants) against the 2 s target.
 
 Estimates the constants of Properties prope2-prope3 with
 ``estimate_constants(preset, samples=N)`` for each preset given: first a cold
@@ -16,8 +16,8 @@ import argparse
 import statistics
 import time
 
-from server.model_bounds import estimate_constants
-from server.presets import load_preset
+from server.schema import load_preset
+from server.studies.model_constants import estimate_constants
 
 TARGET_S = 2.0
 

@@ -1,6 +1,6 @@
 """The live loop as a user runs it: one browser connected, rerun streaming, REST retunes.
 
-Starts the whole dashboard (``server.serve.DashboardServer``: simulation
+Starts the whole dashboard (``ui.app.DashboardServer``: simulation
 thread, viser page, REST API, rerun gRPC + web viewer) on free loopback
 ports with the ``iiwa14_paper`` preset (dt = 0.1 ms, h = 0.2 ms), connects
 one client to the page (headless Chromium through Playwright when
@@ -35,13 +35,18 @@ import time
 
 import httpx
 
-from server.presets import load_preset
-from server.serve import DashboardServer, ServeConfig, free_port_block
+from server.schema import load_preset
+from ui.app import DashboardServer, ServeConfig, free_port_block
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-    "--disable-component-update", "--disable-sync", "--no-first-run",
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
 ]
 
 
@@ -167,9 +172,7 @@ def main() -> None:
         paced = windows(samples)
         core = statistics.median(c for c, _ in paced)
         rtf_paced = statistics.median(r for _, r in paced)
-        lat = sorted(
-            (ch.applied_wall - sent[ch.version]) * 1e3 for ch in session.changes if ch.version in sent
-        )
+        lat = sorted((ch.applied_wall - sent[ch.version]) * 1e3 for ch in session.changes if ch.version in sent)
 
         # 2. unpaced
         api.put("/api/speed", json={"speed": None}).raise_for_status()
@@ -191,12 +194,28 @@ def main() -> None:
     lat_med = statistics.median(lat) if lat else math.nan
     lat_p90 = lat[int(0.9 * (len(lat) - 1))] if lat else math.nan
     print(f"preset {args.preset}, client: {client.kind if client else 'none'}, rerun streaming: yes")
-    print(f"paced (speed 1, {args.seconds:g} s): real-time factor {rtf_paced:.3f}, core share {100 * core:.1f} % (median of 1 s windows; target <= 35 %)")
-    print(f"PATCH -> first instant using it: median {lat_med:.1f} ms, p90 {lat_p90:.1f} ms over {len(lat)} retunes (target median <= 50 ms)")
+    print(
+        f"paced (speed 1, {args.seconds:g} s): real-time factor {rtf_paced:.3f}, core share {100 * core:.1f} % (median of 1 s windows; target <= 35 %)"
+    )
+    print(
+        f"PATCH -> first instant using it: median {lat_med:.1f} ms, p90 {lat_p90:.1f} ms over {len(lat)} retunes (target median <= 50 ms)"
+    )
     print(f"unpaced ({args.fast_seconds:g} s): real-time factor {rtf_fast:.2f} (median of 1 s windows)")
     if client is not None and client.kind == "chromium":
         print(f"the browser (software WebGL) used {100 * browser_share:.0f} % of one core meanwhile, beside the server")
-    print(json.dumps({"rtf_unpaced": rtf_fast, "core_share_paced": core, "rtf_paced": rtf_paced, "latency_ms_median": lat_med, "latency_ms_p90": lat_p90, "retunes": len(lat), "browser_core_share": browser_share if client is not None and client.kind == "chromium" else None}))
+    print(
+        json.dumps(
+            {
+                "rtf_unpaced": rtf_fast,
+                "core_share_paced": core,
+                "rtf_paced": rtf_paced,
+                "latency_ms_median": lat_med,
+                "latency_ms_p90": lat_p90,
+                "retunes": len(lat),
+                "browser_core_share": browser_share if client is not None and client.kind == "chromium" else None,
+            }
+        )
+    )
     print(f"ratio={0.35 / core:.2f}")
 
 

@@ -4,7 +4,7 @@ Runs the ``iiwa14_paper`` preset (10 s at dt = 0.1 ms, h = 0.2 ms: 100 000
 steps, 50 000 law evaluations) with the compiled loop, then steps the same
 model from the same initial state over the same duration with the recorded
 commands and nothing else: ``ctrl = u[k]; mj_step`` in a compiled loop
-(``server._kernel.replay``), so that no Python overhead flatters either side.
+(``server.engine.kernel.replay``), so that no Python overhead flatters either side.
 Both follow the same trajectory (same joint-limit and constraint activity).
 Prints the median wall time of each over a few repetitions, two other
 baselines for information, and as its last line
@@ -24,9 +24,9 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
-from server import _kernel
-from server.presets import load_preset
-from server.simulate import Simulation
+from server.engine import kernel as _kernel
+from server.engine.simulation import Simulation
+from server.schema import load_preset
 
 FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
@@ -80,8 +80,10 @@ def main() -> None:
     n = u.shape[0]
     loop, bare = statistics.median(loop_s), statistics.median(bare_s)
     us = lambda s: f"{s:.3f} s ({s / n * 1e6:.2f} us/step)"
-    print(f"preset {args.preset}: {n} steps of {sim.dt * 1e3:g} ms, h = {sim.params.h_eff * 1e3:g} ms, "
-          f"{args.repeats} repeats, medians")
+    print(
+        f"preset {args.preset}: {n} steps of {sim.dt * 1e3:g} ms, h = {sim.params.h_eff * 1e3:g} ms, "
+        f"{args.repeats} repeats, medians"
+    )
     print(f"closed loop, compiled (law + trigger + recording + mj_step): {us(loop)}")
     print(f"bare stepping of the same commands, compiled:               {us(bare)}  (final |q - q_run| {drift:.1e} rad)")
     print(f"  for information: mujoco.rollout of the same commands:     {us(statistics.median(roll_s))}")

@@ -58,15 +58,16 @@ import sys
 import tempfile
 import time
 from collections import Counter
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from importlib.metadata import version
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any
 
 import httpx
-
 from served import ROOT, ServeProcess
-from server.serve import free_port_block
+
+from ui.app import free_port_block
 
 EVIL = "http://evil.example"
 RATE_RANGE = (0.7, 1.3)  # simulated / wall time after a part
@@ -89,8 +90,11 @@ def restore_and_check_rate(api: httpx.Client, server: ServeProcess, what: str) -
         print(f"FAIL: the server is gone (exit {server.proc.returncode})\n{server.tail()}")
         return False
     try:
-        for method, path, body in (("PUT", "/api/speed", {"speed": 1.0}), ("POST", "/api/load", {"name": "iiwa14_paper"}),
-                                   ("POST", "/api/resume", None)):
+        for method, path, body in (
+            ("PUT", "/api/speed", {"speed": 1.0}),
+            ("POST", "/api/load", {"name": "iiwa14_paper"}),
+            ("POST", "/api/resume", None),
+        ):
             r = api.request(method, path, json=body)
             print(f"  {method} {path} {json.dumps(body) if body else ''} -> {r.status_code}")
             if r.status_code != 200:
@@ -118,8 +122,10 @@ def restore_and_check_rate(api: httpx.Client, server: ServeProcess, what: str) -
         return False
     rate = (t1 - t0) / (w1 - w0)
     ok = RATE_RANGE[0] <= rate <= RATE_RANGE[1]
-    print(f"{'PASS' if ok else 'FAIL'}: the loop advanced {t1 - t0:.3f} s simulated in {w1 - w0:.3f} s wall: "
-          f"{rate:.3f}x (must be in [{RATE_RANGE[0]}, {RATE_RANGE[1]}])")
+    print(
+        f"{'PASS' if ok else 'FAIL'}: the loop advanced {t1 - t0:.3f} s simulated in {w1 - w0:.3f} s wall: "
+        f"{rate:.3f}x (must be in [{RATE_RANGE[0]}, {RATE_RANGE[1]}])"
+    )
     return ok
 
 
@@ -136,19 +142,36 @@ def operations(api_url: str) -> tuple[int, int]:
 
 def schemathesis_cmd(url: str, max_examples: int, seed: int, phases: str, workers: int, report: Path) -> list[str]:
     return [
-        sys.executable, "-m", "schemathesis.cli", "--config-file", str(ROOT / "benchmarks" / "schemathesis.toml"), "run", url,
-        "--checks", "all",
-        "--phases", phases,
-        "--max-examples", str(max_examples),
-        "--seed", str(seed),
-        "--workers", str(workers),
+        sys.executable,
+        "-m",
+        "schemathesis.cli",
+        "--config-file",
+        str(ROOT / "benchmarks" / "schemathesis.toml"),
+        "run",
+        url,
+        "--checks",
+        "all",
+        "--phases",
+        phases,
+        "--max-examples",
+        str(max_examples),
+        "--seed",
+        str(seed),
+        "--workers",
+        str(workers),
         "--continue-on-failure",  # keep generating after a failure: the case count is what we asked for
-        "--suppress-health-check", "all",
-        "--request-timeout", "30",
-        "--generation-database", "none",  # no .hypothesis folder, no replay of earlier runs
-        "--report", "json,ndjson",
-        "--report-json-path", str(report / "report.json"),
-        "--report-ndjson-path", str(report / "events.ndjson"),
+        "--suppress-health-check",
+        "all",
+        "--request-timeout",
+        "30",
+        "--generation-database",
+        "none",  # no .hypothesis folder, no replay of earlier runs
+        "--report",
+        "json,ndjson",
+        "--report-json-path",
+        str(report / "report.json"),
+        "--report-ndjson-path",
+        str(report / "events.ndjson"),
         "--no-color",
     ]
 
@@ -228,8 +251,10 @@ def run_fuzz(server: ServeProcess, cases: int, seed: int, workers: int, workdir:
     """Part 1; True if schemathesis ran to the end and no response was a 5xx."""
     url = f"{server.api_url}/openapi.json"
     n_ops, n_input = operations(server.api_url)
-    print(f"\n== part 1: schemathesis {version('schemathesis')} on {url}: {n_ops} operations "
-          f"({n_input} with parameters or a body), at least {cases} test cases")
+    print(
+        f"\n== part 1: schemathesis {version('schemathesis')} on {url}: {n_ops} operations "
+        f"({n_input} with parameters or a body), at least {cases} test cases"
+    )
     tally, total, ok, t_start = FuzzTally(), 0, True, time.perf_counter()
     # Round 1 (every phase): max-examples from the number of operations. The
     # coverage and stateful phases add cases of their own, operations without
@@ -247,7 +272,7 @@ def run_fuzz(server: ServeProcess, cases: int, seed: int, workers: int, workdir:
         wall = time.perf_counter() - t0
         text = (rdir / "output.txt").read_text(errors="replace")
         at = text.rfind("= SUMMARY =")
-        summary = text[text.rfind("\n", 0, at) + 1:] if at >= 0 else text[-3000:]
+        summary = text[text.rfind("\n", 0, at) + 1 :] if at >= 0 else text[-3000:]
         print(summary.rstrip())
         print(f"   (exit {rc}; full output: {rdir / 'output.txt'})")
         try:
@@ -258,8 +283,10 @@ def run_fuzz(server: ServeProcess, cases: int, seed: int, workers: int, workdir:
             return False
         generated = report["test_cases"]["generated"]
         total += generated
-        print(f"   round {rnd}: {generated} test cases in {wall:.1f} s ({1e3 * wall / max(generated, 1):.1f} ms per case); "
-              f"stop reason: {report['stop_reason']}")
+        print(
+            f"   round {rnd}: {generated} test cases in {wall:.1f} s ({1e3 * wall / max(generated, 1):.1f} ms per case); "
+            f"stop reason: {report['stop_reason']}"
+        )
         if not report["complete"] or rc not in (0, 1):
             print(f"FAIL: schemathesis did not complete (exit {rc}, stop reason {report['stop_reason']})")
             ok = False
@@ -272,8 +299,10 @@ def run_fuzz(server: ServeProcess, cases: int, seed: int, workers: int, workdir:
     wall = time.perf_counter() - t_start
 
     n5 = sum(tally.server_errors.values())
-    print(f"\n-- part 1 summary: {total} test cases (the JSON reports; {tally.cases} in the event logs), "
-          f"{tally.responses} responses, {wall:.0f} s ({1e3 * wall / max(total, 1):.1f} ms per case)")
+    print(
+        f"\n-- part 1 summary: {total} test cases (the JSON reports; {tally.cases} in the event logs), "
+        f"{tally.responses} responses, {wall:.0f} s ({1e3 * wall / max(total, 1):.1f} ms per case)"
+    )
     if total < cases:
         print(f"FAIL: {total} test cases < --cases {cases}")
         ok = False
@@ -357,11 +386,13 @@ def floats(n: int) -> bytes:
 
 def chunked(total: int, piece: int = 64 * 1024) -> Callable[[], Iterable[bytes]]:
     """A body of ``total`` bytes sent in chunks (no Content-Length)."""
+
     def gen() -> Iterable[bytes]:
         yield b'{"speed": "'
         for _ in range(total // piece):
             yield b"x" * piece
         yield b'"}'
+
     return gen
 
 
@@ -390,6 +421,7 @@ def unchanged(*keys: str) -> Check:
 
     Read after SETTLE_S: the loop thread does resets and steps at its next iteration.
     """
+
     def check(ctx: Ctx, r: httpx.Response | None) -> str | None:
         if not ctx.before:
             return "cannot compare: the state before is unknown"
@@ -397,6 +429,7 @@ def unchanged(*keys: str) -> Check:
         now = ctx.state()
         moved = [f"{k}: {_get(ctx.before, k)!r} -> {_get(now, k)!r}" for k in keys if _get(now, k) != _get(ctx.before, k)]
         return "changed anyway: " + ", ".join(moved) if moved else None
+
     return check
 
 
@@ -407,6 +440,7 @@ def allow_lists(*methods: str) -> Check:
         if "allow" not in r.headers:
             return "no Allow header"
         return f"Allow: {r.headers['allow']} lacks {', '.join(missing)}" if missing else None
+
     return check
 
 
@@ -417,8 +451,11 @@ def rss_mark(ctx: Ctx) -> None:
 def rss_growth_below(mb: float) -> Check:
     def check(ctx: Ctx, r: httpx.Response | None) -> str | None:
         before, after = ctx.marks.get("rss_mb", math.nan), ctx.server.rss_mb()
-        ctx.notes.append(f"server RSS {before:.0f} MB before the oversized bodies, {after:.0f} MB after ({after - before:+.0f} MB)")
+        ctx.notes.append(
+            f"server RSS {before:.0f} MB before the oversized bodies, {after:.0f} MB after ({after - before:+.0f} MB)"
+        )
         return f"RSS grew by {after - before:.0f} MB (limit {mb:.0f})" if after - before > mb else None
+
     return check
 
 
@@ -447,32 +484,85 @@ HOSTILE: list[Case] = [
     # 4. huge arrays: over the limit 413, under it a short 422 (no echo of every element)
     Case("torque x 1,000,000", "POST", "/api/kick", lambda: b'{"torque": ' + floats(1_000_000) + b"}", 413, JSON, small=True),
     Case("torque x 20,000", "POST", "/api/kick", lambda: b'{"torque": ' + floats(20_000) + b"}", 422, JSON, small=True),
-    Case("controller.K x 50,000", "PATCH", "/api/params", lambda: b'{"controller": {"K": ' + floats(50_000) + b"}}",
-         any_of(422, 413), JSON, small=True),
+    Case(
+        "controller.K x 50,000",
+        "PATCH",
+        "/api/params",
+        lambda: b'{"controller": {"K": ' + floats(50_000) + b"}}",
+        any_of(422, 413),
+        JSON,
+        small=True,
+    ),
     # 5. deep nesting
     Case("object 10,000 deep", "PATCH", "/api/params", lambda: b'{"a": ' * 10_000 + b"1" + b"}" * 10_000, 422, JSON, small=True),
-    Case("array 100,000 deep: params", "PATCH", "/api/params", lambda: b"[" * 100_000 + b"]" * 100_000, any_of(413, 422), JSON,
-         small=True),
-    Case("array 100,000 deep: speed", "PUT", "/api/speed", lambda: b"[" * 100_000 + b"]" * 100_000, any_of(413, 422), JSON,
-         small=True),
+    Case(
+        "array 100,000 deep: params",
+        "PATCH",
+        "/api/params",
+        lambda: b"[" * 100_000 + b"]" * 100_000,
+        any_of(413, 422),
+        JSON,
+        small=True,
+    ),
+    Case(
+        "array 100,000 deep: speed",
+        "PUT",
+        "/api/speed",
+        lambda: b"[" * 100_000 + b"]" * 100_000,
+        any_of(413, 422),
+        JSON,
+        small=True,
+    ),
     # 6. a foreign Origin changes nothing
     Case("origin evil: pause", "POST", "/api/pause", None, 403, {"Origin": EVIL}, setup=running, check=unchanged("paused")),
     Case("origin evil: reset", "POST", "/api/reset", None, 403, {"Origin": EVIL}, setup=remember, check=unchanged("run_id")),
     Case("origin evil: resume", "POST", "/api/resume", None, 403, {"Origin": EVIL}, setup=paused, check=unchanged("paused")),
     Case("origin evil: step", "POST", "/api/step", None, 403, {"Origin": EVIL}, setup=running, check=unchanged("paused")),
-    Case("origin evil: speed", "PUT", "/api/speed", b'{"speed": 2.0}', 403, {**JSON, "Origin": EVIL}, setup=remember,
-         check=unchanged("speed")),
-    Case("origin evil: patch", "PATCH", "/api/params", b'{"trigger": {"alpha": 0.04}}', 403, {**JSON, "Origin": EVIL},
-         setup=remember, check=unchanged("version", "params.trigger.alpha")),
-    Case("origin evil: load", "POST", "/api/load", b'{"name": "iiwa14_paper"}', 403, {**JSON, "Origin": EVIL}, setup=remember,
-         check=unchanged("run_id", "version")),
+    Case(
+        "origin evil: speed",
+        "PUT",
+        "/api/speed",
+        b'{"speed": 2.0}',
+        403,
+        {**JSON, "Origin": EVIL},
+        setup=remember,
+        check=unchanged("speed"),
+    ),
+    Case(
+        "origin evil: patch",
+        "PATCH",
+        "/api/params",
+        b'{"trigger": {"alpha": 0.04}}',
+        403,
+        {**JSON, "Origin": EVIL},
+        setup=remember,
+        check=unchanged("version", "params.trigger.alpha"),
+    ),
+    Case(
+        "origin evil: load",
+        "POST",
+        "/api/load",
+        b'{"name": "iiwa14_paper"}',
+        403,
+        {**JSON, "Origin": EVIL},
+        setup=remember,
+        check=unchanged("run_id", "version"),
+    ),
     Case("origin null: pause", "POST", "/api/pause", None, 403, {"Origin": "null"}, setup=running, check=unchanged("paused")),
     Case("origin same: resume", "POST", "/api/resume", None, 200, {"Origin": "http://127.0.0.1:{api}"}),
     Case("no origin (curl): speed", "PUT", "/api/speed", b'{"speed": 1.0}', 200, JSON),
     # 7. a foreign Host (DNS rebinding): any route, GET too
     Case("host evil: GET state", "GET", "/api/state", None, 403, {"Host": "evil.example:{api}"}),
-    Case("host evil: pause", "POST", "/api/pause", None, 403, {"Host": "evil.example:{api}"}, setup=running,
-         check=unchanged("paused")),
+    Case(
+        "host evil: pause",
+        "POST",
+        "/api/pause",
+        None,
+        403,
+        {"Host": "evil.example:{api}"},
+        setup=running,
+        check=unchanged("paused"),
+    ),
     Case("host localhost: GET state", "GET", "/api/state", None, 200, {"Host": "localhost:{api}"}),
     Case("host 127.0.0.1: GET state", "GET", "/api/state", None, 200, {"Host": "127.0.0.1:{api}"}),
     # 8. the viser page and its websocket on port P
@@ -481,8 +571,17 @@ HOSTILE: list[Case] = [
     Case("page host evil", "GET", "/", None, 403, {"Host": "evil.example:{page}"}, port="page"),
     Case("page host normal", "GET", "/", None, 200, port="page"),
     # 9. oversized bodies: refused early, without the server swallowing them
-    Case("10 MB body, Content-Length", "PUT", "/api/speed", lambda: b'{"speed": "' + b"x" * 10_000_000 + b'"}', 413, JSON,
-         small=True, fast=2.0, setup=rss_mark),
+    Case(
+        "10 MB body, Content-Length",
+        "PUT",
+        "/api/speed",
+        lambda: b'{"speed": "' + b"x" * 10_000_000 + b'"}',
+        413,
+        JSON,
+        small=True,
+        fast=2.0,
+        setup=rss_mark,
+    ),
     Case("10 MB body, chunked", "PUT", "/api/speed", chunked(10_000_000), 413, JSON, small=True, fast=2.0),
     Case("300 KB yaml", "POST", "/api/load", lambda: json.dumps({"yaml": "a: b\n" * 60_000}).encode(), 413, JSON, small=True),
     Case("RSS after oversized bodies", "GET", "/api/health", check=rss_growth_below(100)),
@@ -493,8 +592,14 @@ HOSTILE: list[Case] = [
     Case("step periods=1", "POST", "/api/step?periods=1", None, 200),
     # 11. OPTIONS
     Case("OPTIONS params", "OPTIONS", "/api/params", None, any_of(200, 204), check=allow_lists("GET", "PATCH")),
-    Case("OPTIONS params, evil preflight", "OPTIONS", "/api/params", None, 403,
-         {"Origin": EVIL, "Access-Control-Request-Method": "PATCH"}),
+    Case(
+        "OPTIONS params, evil preflight",
+        "OPTIONS",
+        "/api/params",
+        None,
+        403,
+        {"Origin": EVIL, "Access-Control-Request-Method": "PATCH"},
+    ),
     # 12. an unknown method
     Case("DELETE state", "DELETE", "/api/state", None, 405, check=allow_lists()),
 ]
@@ -524,8 +629,9 @@ def _websocket(ctx: Ctx, origin: str) -> tuple[int, bytes]:
     from websockets.sync.client import connect
 
     try:
-        ws = connect(f"ws://127.0.0.1:{ctx.page_port}", origin=origin, subprotocols=[f"viser-v{version('viser')}"],
-                     open_timeout=10)
+        ws = connect(
+            f"ws://127.0.0.1:{ctx.page_port}", origin=origin, subprotocols=[f"viser-v{version('viser')}"], open_timeout=10
+        )
     except InvalidStatus as e:
         return e.response.status_code, e.response.body or b""
     ws.close()
@@ -583,8 +689,11 @@ def run_case(ctx: Ctx, case: Case) -> bool:
     ok = not problems
     text = " ".join(body[:400].decode("utf-8", "replace").split())[:120]
     exp = "/".join(map(str, sorted(expect)))
-    print(f"{'PASS' if ok else 'FAIL'}  {case.name:32s} expect {exp:8s} got {str(got)[:12]:12s} {1e3 * dt:8.1f} ms "
-          f"{len(body):8d} B  {text}", flush=True)
+    print(
+        f"{'PASS' if ok else 'FAIL'}  {case.name:32s} expect {exp:8s} got {str(got)[:12]:12s} {1e3 * dt:8.1f} ms "
+        f"{len(body):8d} B  {text}",
+        flush=True,
+    )
     for p in problems + ctx.notes:
         print(f"      {'- ' if p in problems else '  '}{p}")
     return ok
@@ -631,7 +740,9 @@ def main() -> int:
         server.start()
         with fresh_client(server) as api:
             if not args.hostile_only:
-                results["part 1: schemathesis ran --cases cases, no 5xx"] = run_fuzz(server, args.cases, args.seed, args.workers, workdir)
+                results["part 1: schemathesis ran --cases cases, no 5xx"] = run_fuzz(
+                    server, args.cases, args.seed, args.workers, workdir
+                )
                 results["part 1: the loop runs at 1x afterwards"] = restore_and_check_rate(api, server, "the fuzz run")
             if not args.fuzz_only:
                 hostile = run_hostile(server)

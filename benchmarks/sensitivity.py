@@ -28,8 +28,8 @@ NOISE = [0.0, 0.005, 0.0075, 0.01, 0.02]
 
 def _run(job):
     name, overrides = job
-    from server.presets import load_preset
-    from server.simulate import simulate
+    from server.engine.simulation import simulate
+    from server.schema import load_preset
 
     res = simulate(load_preset(name, overrides))
     return job, res.metrics, (res.preset.paper.model_dump() if res.preset.paper else None)
@@ -49,7 +49,9 @@ def main() -> None:
         results = {job: (m, paper) for job, m, paper in ex.map(_run, jobs)}
 
     print("### iiwa 14, the paper's parameters (10 s)\n")
-    print("| plant | transmission % | mean / min / max IET [ms] | max RMSE q [deg] (joint) | max RMSE dq [deg/s] | barrier breaches | dq violations (last) |")
+    print(
+        "| plant | transmission % | mean / min / max IET [ms] | max RMSE q [deg] (joint) | max RMSE dq [deg/s] | barrier breaches | dq violations (last) |"
+    )
     print("|---|---|---|---|---|---|---|")
     for label, ov in IIWA:
         m, paper = results[("iiwa14_paper", ov)]
@@ -57,10 +59,14 @@ def main() -> None:
         j = max(range(len(rq)), key=rq.__getitem__)
         vt = m["violation_times"]["dq"]
         viol = str(vt["count"]) if vt["last_s"] is None else f"{vt['count']} ({vt['last_s']:.2f} s)"
-        print(f"| {label} | {m['transmission_pct']:.2f} | {_ms(m['iet_mean_s'])} / {_ms(m['iet_min_s'])} / {_ms(m['iet_max_s'])} "
-              f"| {rq[j]:.3f} (j{j + 1}) | {max(m['rmse_dq_deg_s']):.2f} | {m['barrier_breaches']} | {viol} |")
-    print(f"| **paper** | **{paper['transmission_pct']:.2f}** | **{_ms(paper['iet_mean_s'])} / {_ms(paper['iet_min_s'])} / {_ms(paper['iet_max_s'])}** "
-          f"| **{max(paper['rmse_q_deg']):.3f}** | **{max(paper['rmse_dq_deg_s']):.1f}** | - | - |")
+        print(
+            f"| {label} | {m['transmission_pct']:.2f} | {_ms(m['iet_mean_s'])} / {_ms(m['iet_min_s'])} / {_ms(m['iet_max_s'])} "
+            f"| {rq[j]:.3f} (j{j + 1}) | {max(m['rmse_dq_deg_s']):.2f} | {m['barrier_breaches']} | {viol} |"
+        )
+    print(
+        f"| **paper** | **{paper['transmission_pct']:.2f}** | **{_ms(paper['iet_mean_s'])} / {_ms(paper['iet_min_s'])} / {_ms(paper['iet_max_s'])}** "
+        f"| **{max(paper['rmse_q_deg']):.3f}** | **{max(paper['rmse_dq_deg_s']):.1f}** | - | - |"
+    )
 
     print("\n### FR3, the paper's parameters (12 s), against velocity-measurement noise\n")
     print("| case | paper transmission % | " + " | ".join(f"dq noise {s:g} rad/s" for s in NOISE) + " |")
@@ -69,7 +75,9 @@ def main() -> None:
         cells = []
         for s in NOISE:
             m, paper = results[(n, (f"simulation.noise.dq_std={s}",) if s else ())]
-            cells.append(f"{m['transmission_pct']:.2f} (RMSE {max(m['rmse_q_deg']):.2f} deg, {max(m['rmse_dq_deg_s']):.2f} deg/s)")
+            cells.append(
+                f"{m['transmission_pct']:.2f} (RMSE {max(m['rmse_q_deg']):.2f} deg, {max(m['rmse_dq_deg_s']):.2f} deg/s)"
+            )
         print(f"| {n} | {paper['transmission_pct']:.2f} | " + " | ".join(cells) + " |")
     print("\nminimum inter-event time [ms] (the robot's: = h):\n")
     print("| case | " + " | ".join(f"{s:g} rad/s" for s in NOISE) + " |")
@@ -77,6 +85,7 @@ def main() -> None:
     for n in FR3:
         mins = [_ms(results[(n, (f"simulation.noise.dq_std={s}",) if s else ())][0]["iet_min_s"]) for s in NOISE]
         print(f"| {n} | " + " | ".join(mins) + " |")
+
 
 if __name__ == "__main__":
     main()

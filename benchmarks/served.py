@@ -1,9 +1,9 @@
 """A real ``petc serve`` in a subprocess, for the benchmarks that drive it from outside (soak, fuzz).
 
-    server = ServeProcess(free_port_block(4), workdir, "--speed", "max")
-    server.start()            # waits for GET /api/health (the first start compiles the kernel)
-    ...                       # server.api_url, server.rss_mb(), server.tail()
-    server.stop()             # SIGTERM (petc serve stops as on Ctrl+C), SIGKILL after 20 s
+server = ServeProcess(free_port_block(4), workdir, "--speed", "max")
+server.start()            # waits for GET /api/health (the first start compiles the kernel)
+...                       # server.api_url, server.rss_mb(), server.tail()
+server.stop()             # SIGTERM (petc serve stops as on Ctrl+C), SIGKILL after 20 s
 """
 
 from __future__ import annotations
@@ -54,8 +54,13 @@ class ServeProcess:
         print("server: " + " ".join(self.cmd), flush=True)
         with open(self.log, "wb") as out:
             self.proc = subprocess.Popen(
-                self.cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                env={**os.environ, "PYTHONUNBUFFERED": "1"}, start_new_session=True,
+                self.cmd,
+                cwd=ROOT,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                start_new_session=True,
             )
         t0 = time.perf_counter()
         while time.perf_counter() - t0 < START_TIMEOUT_S:
@@ -63,8 +68,11 @@ class ServeProcess:
                 raise RuntimeError(f"petc serve exited with {self.proc.returncode} while starting\n{self.tail()}")
             try:
                 if httpx.get(f"{self.api_url}/api/health", timeout=2.0).status_code == 200:
-                    print(f"server: healthy after {time.perf_counter() - t0:.1f} s (pid {self.proc.pid}, page :{self.port}, "
-                          f"API :{self.port + 1}, log {self.log})", flush=True)
+                    print(
+                        f"server: healthy after {time.perf_counter() - t0:.1f} s (pid {self.proc.pid}, page :{self.port}, "
+                        f"API :{self.port + 1}, log {self.log})",
+                        flush=True,
+                    )
                     return
             except httpx.HTTPError:
                 pass

@@ -36,9 +36,9 @@ from pathlib import Path
 
 import httpx
 import numpy as np
-
 from served import ServeProcess, proc_status
-from server.serve import free_port_block
+
+from ui.app import free_port_block
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -123,8 +123,10 @@ def main() -> int:
         proc = server.proc
         rr_pids = [] if args.no_rerun else rerun_procs(proc.pid)
         child = rr_pids[-1] if rr_pids else None
-        print(f"petc serve pid {proc.pid} ({args.preset}, speed max, rerun "
-              f"{'off' if args.no_rerun else f'on, viewer pid {child} (of {rr_pids})'}), ports {port}-{port + 3}")
+        print(
+            f"petc serve pid {proc.pid} ({args.preset}, speed max, rerun "
+            f"{'off' if args.no_rerun else f'on, viewer pid {child} (of {rr_pids})'}), ports {port}-{port + 3}"
+        )
         print(f"{'elapsed_s':>9} {'runs':>6} {'srv_MB':>8} {'srv_thr':>7} {'rr_MB':>8} {'rr_thr':>6}", flush=True)
         poller = Poller(api)
         poller.start()
@@ -174,26 +176,34 @@ def main() -> int:
     ref = next(i for i, e in enumerate(el) if e >= warm)
     if el[-1] < 120:
         print(f"note: run shorter than 2 min: the reference sample is the first at or after 1/4 of it ({warm:.0f} s)")
-    print(f"{el[-1]:.0f} s, {runs[-1]} runs ({runs[-1] / (el[-1] / 60):.1f} per minute), {len(samples)} samples, "
-          f"fits over the {len(samples) - ref} samples from {el[ref]:.0f} s")
+    print(
+        f"{el[-1]:.0f} s, {runs[-1]} runs ({runs[-1] / (el[-1] / 60):.1f} per minute), {len(samples)} samples, "
+        f"fits over the {len(samples) - ref} samples from {el[ref]:.0f} s"
+    )
     for name, k in (("server", 2), ("rerun viewer", 4)):
         rss, thr = [s[k] for s in samples[ref:]], [s[k + 1] for s in samples[ref:]]
         if not all(np.isfinite(rss)):
             print(f"{name}: {'none (--no-rerun)' if args.no_rerun else 'not found at every sample'}")
             continue
-        print(f"{name}: RSS {rss[0]:.1f} -> {rss[-1]:.1f} MB (max {max(rss):.1f}); "
-              f"slope {slope(runs[ref:], rss):+.3f} MB/run, {slope([e / 3600 for e in el[ref:]], rss):+.1f} MB/h; "
-              f"threads {thr[0]} / {thr[-1]} / max {max(thr)} (from {el[ref]:.0f} s / end / max)")
+        print(
+            f"{name}: RSS {rss[0]:.1f} -> {rss[-1]:.1f} MB (max {max(rss):.1f}); "
+            f"slope {slope(runs[ref:], rss):+.3f} MB/run, {slope([e / 3600 for e in el[ref:]], rss):+.1f} MB/h; "
+            f"threads {thr[0]} / {thr[-1]} / max {max(thr)} (from {el[ref]:.0f} s / end / max)"
+        )
     lat = sorted(poller.latency_ms) if poller else []
     lat_s = f", latency median {statistics.median(lat):.1f} ms, p90 {lat[int(0.9 * (len(lat) - 1))]:.1f} ms" if lat else ""
-    print(f"GET /api/state: {poller.polls if poller else 0} polls, {poller.errors if poller else 0} errors{lat_s}"
-          + (f" (last: {poller.last_error})" if poller and poller.errors else ""))
+    print(
+        f"GET /api/state: {poller.polls if poller else 0} polls, {poller.errors if poller else 0} errors{lat_s}"
+        + (f" (last: {poller.last_error})" if poller and poller.errors else "")
+    )
     ratio = samples[-1][2] / samples[ref][2]
     flat = samples[-1][3] <= samples[ref][3] + 5
     ok = flat and ratio <= 1.2 and not interrupted
-    print(f"verdict: {'PASS' if ok else 'FAIL'}: server threads {'flat' if flat else 'GROWING'} "
-          f"({samples[ref][3]} -> {samples[-1][3]}, allowed +5), RSS ratio {ratio:.3f} (target <= 1.2)"
-          + (", interrupted early" if interrupted else ""))
+    print(
+        f"verdict: {'PASS' if ok else 'FAIL'}: server threads {'flat' if flat else 'GROWING'} "
+        f"({samples[ref][3]} -> {samples[-1][3]}, allowed +5), RSS ratio {ratio:.3f} (target <= 1.2)"
+        + (", interrupted early" if interrupted else "")
+    )
     print(f"ratio={ratio:.3f}")
     return 0
 

@@ -12,11 +12,11 @@ from .core import Output as Output
 from .core import PetcState as PetcState
 from .core import initial_state as initial_state
 from .core import step as step
-from .params import Limits as Limits
+from .params import TRIGGER_MODES as TRIGGER_MODES
 from .params import LawParams as LawParams
+from .params import Limits as Limits
 from .params import ParamError as ParamError
 from .params import PetcParams as PetcParams
 from .params import Range as Range
 from .params import TriggerParams as TriggerParams
-from .params import TRIGGER_MODES as TRIGGER_MODES
 from .tbg import tbg as tbg

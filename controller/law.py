@@ -1,7 +1,7 @@
 """The adaptive barrier law at one monitoring instant.
 
 Reference implementation in plain numpy: clear rather than fast. The
-compiled closed loop (``server/_kernel.py``) must reproduce it, and a test
+compiled closed loop (``server/engine/kernel.py``) must reproduce it, and a test
 holds the two together.
 
 Equations: eq:petc_transformed_error, eq:petc_filter (errors),

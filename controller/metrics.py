@@ -1,6 +1,6 @@
 """Metrics of a run, as the paper's tables report them (SPEC section 4).
 
-Pure functions of the run record's arrays (see ``server.record``):
+Pure functions of the run record's arrays (see ``server.engine.record``):
 
 - transmission % = events / base samples x 100 (the paper's sample instants
   are the loop's), and events per monitoring instant;
@@ -15,7 +15,8 @@ Pure functions of the run record's arrays (see ``server.record``):
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 

@@ -5,7 +5,7 @@ a parameter object never changes during a run segment; a new one is handed in
 at a monitoring instant when a user retunes.
 
 Every scalar field carries a :class:`Range` in its dataclass metadata, with its
-unit and a one-line description. The preset schema (``server.presets``), the
+unit and a one-line description. The preset schema (``server.schema``), the
 CLI and later the dashboard sliders read these, so a YAML field, a slider and
 a REST body cannot disagree about what is allowed.
 
@@ -136,9 +136,13 @@ class LawParams:
     """[rad/s] Barrier radius on ||xi||."""
     gamma1: float = _p(Range(0.0, 1e3, lo_open=True, unit="1/s", doc="adaptation rate gamma1 of chi"))
     """[1/s] Adaptation rate of chi."""
-    gamma2: float = _p(Range(0.0, 1.0 / math.sqrt(2.0), lo_open=True, unit="", doc="adaptation gain gamma2, 0 < gamma2 <= 1/||J|| = 1/sqrt(2)"))
+    gamma2: float = _p(
+        Range(0.0, 1.0 / math.sqrt(2.0), lo_open=True, unit="", doc="adaptation gain gamma2, 0 < gamma2 <= 1/||J|| = 1/sqrt(2)")
+    )
     """[-] Adaptation gain; the paper requires 0 < gamma2 <= ||J||^-1."""
-    T: float = _p(Range(0.0, 600.0, lo_open=True, unit="s", doc="prescribed time T of the time-base generator (applies on reset)"))
+    T: float = _p(
+        Range(0.0, 600.0, lo_open=True, unit="s", doc="prescribed time T of the time-base generator (applies on reset)")
+    )
     """[s] Prescribed settling time."""
 
     def __post_init__(self) -> None:
@@ -161,7 +165,16 @@ class TriggerParams:
     """[s] Monitoring period (ignored in ``cetc`` mode, which checks every dt)."""
     alpha: float = _p(Range(0.0, 1.0, lo_open=True, hi_open=True, unit="", doc="relative threshold alpha, 0 < alpha < 1"))
     """[-] Relative threshold."""
-    beta0: float = _p(Range(0.0, 1.0, lo_open=True, hi_open=True, unit="N m/s", doc="slope beta0 of the decaying threshold beta(t) = beta0 (T - t)"))
+    beta0: float = _p(
+        Range(
+            0.0,
+            1.0,
+            lo_open=True,
+            hi_open=True,
+            unit="N m/s",
+            doc="slope beta0 of the decaying threshold beta(t) = beta0 (T - t)",
+        )
+    )
     """[N m/s] Slope of the absolute threshold beta(t)."""
 
     def __post_init__(self) -> None:
@@ -246,7 +259,7 @@ class PetcParams:
         field_range(PetcParams, "dt").check("simulation.dt", self.dt)
         if self.law.n != self.limits.n:
             raise ParamError(f"controller.K has {self.law.n} values but the limits have {self.limits.n} joints")
-        self.steps_per_monitor  # validates h against dt
+        _ = self.steps_per_monitor  # validates h against dt
 
     @property
     def n(self) -> int:

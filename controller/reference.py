@@ -11,7 +11,7 @@ returns arrays sampled on it: joint references ``(q, dq, ddq)`` of shape
   acceleration and jerk vanish at both ends.
 - :func:`sine`, :func:`hold`: simple joint references.
 - :func:`deltoid`: the "tricuspid" (three-cusped hypocycloid) of the paper's
-  iiwa scenario, in Cartesian space (BASELINES.md 4.1). ``server.references``
+  iiwa scenario, in Cartesian space (BASELINES.md 4.1). ``server.engine.trajectories``
   turns it into joint references by inverse kinematics.
 """
 
@@ -74,9 +74,7 @@ def minjerk_profile(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return s, ds, dds, ddds
 
 
-def minjerk(
-    waypoints, durations, t
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def minjerk(waypoints, durations, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Piecewise rest-to-rest minimum-jerk motion through waypoints.
 
     Segment j (from waypoint j to j + 1, duration T_j) starts at
@@ -105,9 +103,7 @@ def minjerk(
     m, n = W.shape
     D = np.asarray(durations, dtype=float).reshape(-1)
     if D.shape != (m - 1,):
-        raise TrajectoryError(
-            f"durations must have shape ({m - 1},) for {m} waypoints, got {D.shape}"
-        )
+        raise TrajectoryError(f"durations must have shape ({m - 1},) for {m} waypoints, got {D.shape}")
     if np.any(~np.isfinite(D)) or np.any(D <= 0.0):
         raise TrajectoryError(f"durations must be finite and > 0 [s], got {D.tolist()}")
 
@@ -128,9 +124,7 @@ def minjerk(
     return q, dq, ddq
 
 
-def sine(
-    center, amplitude, frequency_hz, phase, t
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def sine(center, amplitude, frequency_hz, phase, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-joint sinusoid q = c + a sin(2 pi f t + phi).
 
     Args:
@@ -171,9 +165,7 @@ def hold(q, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.tile(q, (N, 1)), np.zeros((N, n)), np.zeros((N, n))
 
 
-def deltoid(
-    center, e1, e2, radius, period, t
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def deltoid(center, e1, e2, radius, period, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Deltoid ("tricuspid", Steiner's three-cusped hypocycloid) path.
 
     With theta = 2 pi t / period (BASELINES.md 4.1):

@@ -122,7 +122,7 @@ class ModelConstants:
             raise ValueError(f"m_lo = {self.m_lo:g} exceeds m_hi = {self.m_hi:g}")
 
     @classmethod
-    def coerce(cls, obj: Any) -> "ModelConstants":
+    def coerce(cls, obj: Any) -> ModelConstants:
         """A :class:`ModelConstants` from itself, a mapping, or any object with the attributes."""
         if isinstance(obj, cls):
             return obj
@@ -586,15 +586,19 @@ def bounds(
             "a value not given is the worst case over the constraint box (conservative)."
         )
     e_r1, e_r2 = e_r_bars(e0_norm, de0_norm, law.T)
-    notes.append("e_r1_bar, e_r2_bar: max|p1'| ||e(0)|| + max|p2'| ||e'(0)|| (triangle inequality); "
-                 "e_r2_bar uses p2'' e'(0) where the paper prints p2' e''(0).")
+    notes.append(
+        "e_r1_bar, e_r2_bar: max|p1'| ||e(0)|| + max|p2'| ||e'(0)|| (triangle inequality); "
+        "e_r2_bar uses p2'' e'(0) where the paper prints p2' e''(0)."
+    )
     notes.append("delta: the paper's 'K e'' read as K deps, as the derivation gives and delta_0..3 require.")
 
     terms = delta_terms(mc.m_hi, mc.c_bar, mc.g_bar, mc.f_bar, d_bar, K_max, dq_r_max, ddq_r_max, e_r1, e_r2)
     db = max(terms)
     kap = kappa(u_bar, law.T)
-    notes.append("kappa = u_bar + T as the paper writes it (alpha < 1, beta0 < 1); alpha u_bar + beta0 T "
-                 f"= {kappa_tight(trig.alpha, trig.beta0, u_bar, law.T):g} N m before the shortcut.")
+    notes.append(
+        "kappa = u_bar + T as the paper writes it (alpha < 1, beta0 < 1); alpha u_bar + beta0 T "
+        f"= {kappa_tight(trig.alpha, trig.beta0, u_bar, law.T):g} N m before the shortcut."
+    )
     a = a_bound(db, kap, r, law.rho, law.gamma2)
     notes.append(f"r = {r:g}: the value a run implies (min of u_c_i/tau_c_i); the paper only says some r > 0 exists.")
     notes.append(f"a_0 = {a_0:g}: the value a run implies (max ||xi||/omega); the paper only says 0 < a_0 < a.")
@@ -605,13 +609,17 @@ def bounds(
     L1 = l_1(mc.l_bar, u_bar, mc.c_bar, nu_bar, law.omega, db)
     notes.append("l_1 uses delta_bar for ||delta|| as the paper does (eq 'bound on uncer' has delta_bar Upsilon, Upsilon >= 4).")
     L2 = l_2(law.rho, L1, a_0)
-    notes.append("l_2 = rho l_1/(1-a_0)^2 as the paper writes it; its own first inequality gives rho l_1/(omega (1-a_0)^2)"
-                 + (" (the paper's form is then NOT conservative: omega < 1)." if law.omega < 1 else "."))
+    notes.append(
+        "l_2 = rho l_1/(1-a_0)^2 as the paper writes it; its own first inequality gives rho l_1/(omega (1-a_0)^2)"
+        + (" (the paper's form is then NOT conservative: omega < 1)." if law.omega < 1 else ".")
+    )
     L3 = l_3(law.gamma1, law.gamma2, law.omega)
     L4 = l_4(law.omega, L1, K_min, K_max)
     notes.append("l_M as the paper writes it: Upsilon taken as 4 in l_2 (4 + sqrt2 omega), though Upsilon >= 4.")
-    notes.append("nu = (alpha u_bar + beta0 T)/l_M as the paper and SPEC write it; the threshold's upper bound stands "
-                 "where a lower bound is needed, so nu is the paper's figure, not a proven MIET (PETC's IET >= h anyway).")
+    notes.append(
+        "nu = (alpha u_bar + beta0 T)/l_M as the paper and SPEC write it; the threshold's upper bound stands "
+        "where a lower bound is needed, so nu is the paper's figure, not a proven MIET (PETC's IET >= h anyway)."
+    )
 
     LM: float | None
     NU: float | None
@@ -619,8 +627,10 @@ def bounds(
     PI: float | None
     if a_ge_1:
         LM = NU = HS = PI = None
-        notes.append(f"a = {a:g} >= 1 (r rho = {r * law.rho:g} N m against delta_bar + kappa/4 = {db + kap / 4:g} N m): "
-                     "the theory gives no bound; h*, nu, l_M, Pi_bound are None.")
+        notes.append(
+            f"a = {a:g} >= 1 (r rho = {r * law.rho:g} N m against delta_bar + kappa/4 = {db + kap / 4:g} N m): "
+            "the theory gives no bound; h*, nu, l_M, Pi_bound are None."
+        )
     else:
         PI = law.rho * a / (1.0 - a)
         HS = h_star(a, law.omega, L1)
@@ -634,15 +644,38 @@ def bounds(
 
     h = params.h_eff
     return TheoryBounds(
-        K_min=K_min, K_max=K_max, u_bar=float(u_bar), nu_bar=float(nu_bar), d_bar=float(d_bar),
-        dq_r_max=float(dq_r_max), ddq_r_max=float(ddq_r_max), e0_norm=float(e0_norm), de0_norm=float(de0_norm),
-        r=float(r), a_0=float(a_0), h=h,
-        eps_bar=eps_bar(K_min, K_max, law.omega), e_r1_bar=e_r1, e_r2_bar=e_r2,
-        delta_terms=terms, delta_bar=db, kappa=kap, kappa_tight=kappa_tight(trig.alpha, trig.beta0, u_bar, law.T),
-        a=a, xi_bound=a * law.omega, Pi_bound=PI,
-        l_1=L1, l_2=L2, l_3=L3, l_4=L4, l_M=LM, nu=NU,
-        h_star=HS, h_below_h_star=None if HS is None else bool(h < HS),
-        a_ge_1=a_ge_1, notes=tuple(notes),
+        K_min=K_min,
+        K_max=K_max,
+        u_bar=float(u_bar),
+        nu_bar=float(nu_bar),
+        d_bar=float(d_bar),
+        dq_r_max=float(dq_r_max),
+        ddq_r_max=float(ddq_r_max),
+        e0_norm=float(e0_norm),
+        de0_norm=float(de0_norm),
+        r=float(r),
+        a_0=float(a_0),
+        h=h,
+        eps_bar=eps_bar(K_min, K_max, law.omega),
+        e_r1_bar=e_r1,
+        e_r2_bar=e_r2,
+        delta_terms=terms,
+        delta_bar=db,
+        kappa=kap,
+        kappa_tight=kappa_tight(trig.alpha, trig.beta0, u_bar, law.T),
+        a=a,
+        xi_bound=a * law.omega,
+        Pi_bound=PI,
+        l_1=L1,
+        l_2=L2,
+        l_3=L3,
+        l_4=L4,
+        l_M=LM,
+        nu=NU,
+        h_star=HS,
+        h_below_h_star=None if HS is None else bool(h < HS),
+        a_ge_1=a_ge_1,
+        notes=tuple(notes),
     )
 
 

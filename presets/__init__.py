@@ -1,1 +1,1 @@
-"""Shipped scenario presets (YAML data, validated by server.presets)."""
+"""Shipped scenario presets (YAML data, validated by server.schema)."""

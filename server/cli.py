@@ -19,7 +19,8 @@ import math
 import re
 import sys
 import time
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 __all__ = ["main"]
 
@@ -109,7 +110,7 @@ def format_table(name: str, m: dict[str, Any], paper: dict[str, Any] | None) -> 
 
 
 def _cmd_presets(args: argparse.Namespace) -> int:
-    from .presets import list_presets
+    from server.schema import list_presets
 
     items = list_presets()
     w = max(len(n) for n, _ in items)
@@ -129,15 +130,15 @@ def _positive_duration(text: str) -> float:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from .record import json_safe
-    from .presets import PresetError, load_preset
+    from server.engine.record import json_safe
+    from server.schema import PresetError, load_preset
 
     try:
         preset = load_preset(args.preset, args.set or ())
     except PresetError as e:
         print(f"petc simulate: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    from .simulate import Simulation, SimulationError
+    from server.engine.simulation import Simulation, SimulationError
 
     try:
         sim = Simulation(preset, duration=args.duration, engine=args.engine)
@@ -177,7 +178,9 @@ def _port(text: str) -> int:
     return v
 
 
-_HOST_NAME = re.compile(r"(?=.{1,253}$)[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*\.?")
+_HOST_NAME = re.compile(
+    r"(?=.{1,253}$)[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*\.?"
+)
 
 
 def _host_name(text: str) -> str:
@@ -203,13 +206,18 @@ def _speed(text: str) -> float:
 def _cmd_serve(args: argparse.Namespace) -> int:
     import signal
 
-    from .presets import PresetError
-    from .preset_store import UserPresets, load_any
-    from .serve import DashboardServer, PortError, ServeConfig
+    from server.schema import PresetError
+    from server.schema.store import UserPresets, load_any
+    from ui.app import DashboardServer, PortError, ServeConfig
 
     cfg = ServeConfig(
-        host=args.host, port=args.port, api_port=args.api_port, rerun_port=args.rerun_port,
-        rerun=not args.no_rerun, speed=args.speed, presets_dir=args.presets_dir,
+        host=args.host,
+        port=args.port,
+        api_port=args.api_port,
+        rerun_port=args.rerun_port,
+        rerun=not args.no_rerun,
+        speed=args.speed,
+        presets_dir=args.presets_dir,
         allowed_hosts=tuple(args.allowed_host or ()),
     )
     try:
@@ -242,8 +250,8 @@ def _cmd_sweep_h(args: argparse.Namespace) -> int:
     """petc sweep-h: one run per monitoring period h (Remark rem:PETC); CSV, PNG, table."""
     from pathlib import Path
 
-    from .presets import PresetError, load_preset
-    from .sweep import SweepError, format_sweep_table, parse_h, plot, sweep_h, write_csv
+    from server.schema import PresetError, load_preset
+    from server.studies.sweep import SweepError, format_sweep_table, parse_h, plot, sweep_h, write_csv
 
     def bad(msg: str) -> int:
         print(f"petc sweep-h: {msg}", file=sys.stderr)
@@ -264,9 +272,9 @@ def _cmd_sweep_h(args: argparse.Namespace) -> int:
     h_star = args.h_star
     if h_star is None:
         try:
-            from .bounds import h_star_for_preset
+            from server.studies.bounds import h_star_for_preset
         except (ImportError, AttributeError):
-            print("note: server.bounds.h_star_for_preset is not available: no h* line (give --h-star S)")
+            print("note: server.studies.bounds.h_star_for_preset is not available: no h* line (give --h-star S)")
         else:
             try:
                 h_star = h_star_for_preset(preset)
@@ -285,8 +293,9 @@ def _cmd_sweep_h(args: argparse.Namespace) -> int:
         return bad(f"cannot create --out {args.out}: {e.strerror}")
     bar = _Progress(f"sweep-h {preset.name}", after_s=0.0)
     try:
-        result = sweep_h(args.preset, hs, overrides=overrides, duration=args.duration, jobs=args.jobs,
-                         progress=bar, h_star=h_star)
+        result = sweep_h(
+            args.preset, hs, overrides=overrides, duration=args.duration, jobs=args.jobs, progress=bar, h_star=h_star
+        )
     except (PresetError, SweepError) as e:
         return bad(str(e))
     finally:
@@ -297,9 +306,10 @@ def _cmd_sweep_h(args: argparse.Namespace) -> int:
         png_path = plot(result, out / f"{stem}.png")
     except OSError as e:
         return bad(f"cannot write into --out {args.out}: {e.strerror}")
-    print(f"{result.preset}: {len(hs)} values of h, {result.duration:g} s each, "
-          f"{result.jobs} workers, {result.wall_s:.1f} s"
-          + (f"; h* = {1e3 * h_star:.4g} ms" if h_star is not None else ""))
+    print(
+        f"{result.preset}: {len(hs)} values of h, {result.duration:g} s each, "
+        f"{result.jobs} workers, {result.wall_s:.1f} s" + (f"; h* = {1e3 * h_star:.4g} ms" if h_star is not None else "")
+    )
     print(format_sweep_table(result))
     print(f"\nwrote {csv_path}\n      {png_path}")
     return 0 if not any(r["error"] for r in result.rows) else EXIT_FAILED
@@ -316,10 +326,10 @@ def _samples(text: str) -> int:
 
 
 def _cmd_bounds(args: argparse.Namespace) -> int:
-    from .bounds import compute_bounds, format_bounds
-    from .presets import PresetError, load_preset
-    from .record import json_safe
-    from .simulate import SimulationError
+    from server.engine.record import json_safe
+    from server.engine.simulation import SimulationError
+    from server.schema import PresetError, load_preset
+    from server.studies.bounds import compute_bounds, format_bounds
 
     try:
         preset = load_preset(args.preset, args.set or ())
@@ -340,7 +350,7 @@ def _cmd_bounds(args: argparse.Namespace) -> int:
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     """petc reproduce: the iiwa comparison and the FR3 cases; report.md, CSVs, figures, npz."""
-    from .reproduce import reproduce
+    from server.studies.reproduce import reproduce
 
     if args.jobs is not None and not 1 <= args.jobs <= 1024:
         print(f"petc reproduce: --jobs {args.jobs} is outside the allowed range 1-1024", file=sys.stderr)
@@ -353,7 +363,9 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     finally:
         bar.close()
-    print(f"petc reproduce: {'quick' if result.quick else 'full'} runs, {result.jobs} worker{'s' if result.jobs != 1 else ''}, {result.wall_s:.1f} s")
+    print(
+        f"petc reproduce: {'quick' if result.quick else 'full'} runs, {result.jobs} worker{'s' if result.jobs != 1 else ''}, {result.wall_s:.1f} s"
+    )
     for c in result.cases:
         what = f"{c.wall_s:.1f} s" if c.ok else f"{c.status}{': ' + c.note if c.note else ''}"
         print(f"  {c.method:<22} {c.preset:<22} {what}")
@@ -364,57 +376,94 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .simulate import ENGINES
+    from server.engine.simulation import ENGINES
 
     ap = argparse.ArgumentParser(prog="petc", description="PETC prescribed-time control of 7-DoF arms: simulation and tuning")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
     sp = sub.add_parser("presets", help="list the shipped presets")
     sp.set_defaults(func=_cmd_presets)
     ss = sub.add_parser("simulate", help="run a preset headless and print its metrics")
-    ss.add_argument("--preset", required=True, metavar="NAME_OR_PATH", help="a shipped preset name (see `petc presets`) or a YAML file")
-    ss.add_argument("--set", action="append", metavar="KEY.PATH=VALUE", help="override a preset value, e.g. trigger.alpha=0.01 (repeatable)")
+    ss.add_argument(
+        "--preset", required=True, metavar="NAME_OR_PATH", help="a shipped preset name (see `petc presets`) or a YAML file"
+    )
+    ss.add_argument(
+        "--set", action="append", metavar="KEY.PATH=VALUE", help="override a preset value, e.g. trigger.alpha=0.01 (repeatable)"
+    )
     ss.add_argument("--duration", type=_positive_duration, metavar="S", help="simulated time [s], overrides simulation.duration")
     ss.add_argument("--out", metavar="RUN.npz", help="write the run record (.npz)")
     ss.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
-    ss.add_argument("--engine", choices=ENGINES, default="auto", help="closed-loop engine (default: compiled if numba is present)")
+    ss.add_argument(
+        "--engine", choices=ENGINES, default="auto", help="closed-loop engine (default: compiled if numba is present)"
+    )
     ss.set_defaults(func=_cmd_simulate)
     sb = sub.add_parser("bounds", help="the paper's bounds (eps_bar, a, l_1, nu, h*) beside what a run measured")
     sb.add_argument("--preset", required=True, metavar="NAME_OR_PATH", help="a shipped preset name or a YAML file")
     sb.add_argument("--set", action="append", metavar="KEY.PATH=VALUE", help="override a preset value (repeatable)")
-    sb.add_argument("--samples", type=_samples, default=10_000, help="states of the constraint box sampled for the model constants (default 10000)")
+    sb.add_argument(
+        "--samples",
+        type=_samples,
+        default=10_000,
+        help="states of the constraint box sampled for the model constants (default 10000)",
+    )
     sb.add_argument("--seed", type=int, default=0, help="seed of the sampling (default 0)")
-    sb.add_argument("--duration", type=_positive_duration, metavar="S", help="simulated time of the run [s] (default: the preset's)")
+    sb.add_argument(
+        "--duration", type=_positive_duration, metavar="S", help="simulated time of the run [s] (default: the preset's)"
+    )
     sb.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     sb.set_defaults(func=_cmd_bounds)
     sv = sub.add_parser("serve", help="the live dashboard: viser page, REST API and rerun viewer")
-    sv.add_argument("--preset", default="iiwa14_paper", metavar="NAME_OR_PATH", help="shipped or user preset, or a YAML file (default: iiwa14_paper)")
+    sv.add_argument(
+        "--preset",
+        default="iiwa14_paper",
+        metavar="NAME_OR_PATH",
+        help="shipped or user preset, or a YAML file (default: iiwa14_paper)",
+    )
     sv.add_argument("--set", action="append", metavar="KEY.PATH=VALUE", help="override a preset value (repeatable)")
-    sv.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1; 0.0.0.0 exposes the dashboard to the network)")
+    sv.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to listen on (default 127.0.0.1; 0.0.0.0 exposes the dashboard to the network)",
+    )
     sv.add_argument("--port", type=_port, default=8080, help="the dashboard page (default 8080)")
     sv.add_argument("--api-port", type=_port, metavar="P", help="the REST API (default: port + 1)")
     sv.add_argument("--rerun-port", type=_port, metavar="P", help="rerun gRPC (default: port + 2; its web viewer on P + 1)")
     sv.add_argument("--speed", type=_speed, default=1.0, metavar="X", help="target real-time factor 0.1-100, or max (default 1)")
     sv.add_argument("--no-rerun", action="store_true", help="do not stream to rerun")
     sv.add_argument(
-        "--allowed-host", action="append", type=_host_name, metavar="NAME",
+        "--allowed-host",
+        action="append",
+        type=_host_name,
+        metavar="NAME",
         help="a host name the dashboard answers besides IP addresses and localhost, e.g. the machine's name "
         "when students reach it with --host 0.0.0.0 (repeatable); other names are refused (DNS rebinding)",
     )
-    sv.add_argument("--presets-dir", metavar="DIR", help="user presets folder (default $PETC_PRESETS_DIR or ~/.local/share/petc-dashboard/presets)")
+    sv.add_argument(
+        "--presets-dir",
+        metavar="DIR",
+        help="user presets folder (default $PETC_PRESETS_DIR or ~/.local/share/petc-dashboard/presets)",
+    )
     sv.set_defaults(func=_cmd_serve)
     sw = sub.add_parser("sweep-h", help="sweep the monitoring period h (Remark rem:PETC): CSV, plot, table")
     sw.add_argument("--preset", required=True, metavar="NAME_OR_PATH", help="a shipped preset name or a YAML file")
-    sw.add_argument("--h", required=True, metavar="A:B:N|h1,h2,...",
-                    help="N values from A to B s inclusive, linear (1 <= N <= 200), or a comma list [s]; each is "
-                         "rounded to the nearest whole multiple of simulation.dt and duplicates dropped")
+    sw.add_argument(
+        "--h",
+        required=True,
+        metavar="A:B:N|h1,h2,...",
+        help="N values from A to B s inclusive, linear (1 <= N <= 200), or a comma list [s]; each is "
+        "rounded to the nearest whole multiple of simulation.dt and duplicates dropped",
+    )
     sw.add_argument("--out", default="out", metavar="DIR", help="where sweep_h_<preset>.csv and .png go (default out/)")
     sw.add_argument("--duration", type=_positive_duration, metavar="S", help="simulated time per run [s] (default: the preset's)")
     sw.add_argument("--jobs", type=int, metavar="N", help="worker processes (default: the number of cores)")
     sw.add_argument("--set", action="append", metavar="KEY.PATH=VALUE", help="override a preset value in every run (repeatable)")
-    sw.add_argument("--h-star", type=float, metavar="S", help="draw h* [s] (default: server.bounds.h_star_for_preset, if present)")
+    sw.add_argument(
+        "--h-star", type=float, metavar="S", help="draw h* [s] (default: server.studies.bounds.h_star_for_preset, if present)"
+    )
     sw.set_defaults(func=_cmd_sweep_h)
     sr = sub.add_parser("reproduce", help="the paper's tables and figures: iiwa comparison and FR3 cases, claims checked")
-    sr.add_argument("--out", default="out/reproduce", metavar="DIR", help="where report.md, the CSVs, PNGs and npz go (default out/reproduce)")
+    sr.add_argument(
+        "--out", default="out/reproduce", metavar="DIR", help="where report.md, the CSVs, PNGs and npz go (default out/reproduce)"
+    )
     sr.add_argument("--quick", action="store_true", help="short runs (iiwa 5 s, FR3 6 s) instead of the presets' durations")
     sr.add_argument("--jobs", type=int, metavar="N", help="worker processes (default: the number of cores)")
     sr.set_defaults(func=_cmd_reproduce)

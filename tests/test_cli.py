@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from server.cli import main
-from server.presets import list_presets
+from server.schema import list_presets
 
 
 def run_cli(*args):
@@ -30,11 +30,40 @@ def test_presets_lists_one_line_each(capsys):
 
 def test_simulate_json_has_the_documented_keys(capsys, tmp_path):
     out = tmp_path / "run.npz"
-    assert main(["simulate", "--preset", "fr3_paper_h2", "--duration", "0.3", "--json", "--out", str(out),
-                 "--set", "trigger.alpha=0.05"]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "--preset",
+                "fr3_paper_h2",
+                "--duration",
+                "0.3",
+                "--json",
+                "--out",
+                str(out),
+                "--set",
+                "trigger.alpha=0.05",
+            ]
+        )
+        == 0
+    )
     d = json.loads(capsys.readouterr().out)
-    for k in ("transmission_pct", "events", "samples", "monitoring_instants", "iet_min_s", "iet_mean_s", "iet_max_s",
-              "rmse_q_deg", "rmse_dq_deg_s", "violations", "barrier_breaches", "actuator_clips", "wall_s", "sim_s"):
+    for k in (
+        "transmission_pct",
+        "events",
+        "samples",
+        "monitoring_instants",
+        "iet_min_s",
+        "iet_mean_s",
+        "iet_max_s",
+        "rmse_q_deg",
+        "rmse_dq_deg_s",
+        "violations",
+        "barrier_breaches",
+        "actuator_clips",
+        "wall_s",
+        "sim_s",
+    ):
         assert k in d, k
     assert set(d["violations"]) >= {"q", "dq", "u"}
     assert len(d["rmse_q_deg"]) == len(d["rmse_dq_deg_s"]) == 7
@@ -51,16 +80,19 @@ def test_simulate_table_shows_the_papers_figures(capsys):
     assert "paper" in text and "80.83" in text and "transmission" in text
 
 
-@pytest.mark.parametrize("args, needles", [
-    (["--preset", "no_such_preset"], ["no_such_preset", "iiwa14_paper", "fr3_paper_h1"]),
-    (["--preset", "iiwa14_paper", "--set", "trigger.alpha=1.5"], ["trigger.alpha", "1.5", "(0, 1)"]),
-    (["--preset", "iiwa14_paper", "--set", "trigger.beta0=0"], ["trigger.beta0", "(0, 1)"]),
-    (["--preset", "iiwa14_paper", "--set", "trigger.h=0.00015"], ["trigger.h", "multiple", "0.0001"]),
-    (["--preset", "iiwa14_paper", "--set", "controller.rho=-3"], ["controller.rho", "-3"]),
-    (["--preset", "iiwa14_paper", "--set", "controller.rhoo=3"], ["controller.rhoo", "rho"]),
-    (["--preset", "iiwa14_paper", "--set", "nonsense"], ["nonsense"]),
-    (["--preset", "iiwa14_paper", "--duration", "-1"], ["--duration", "(0, 3600]"]),
-])
+@pytest.mark.parametrize(
+    "args, needles",
+    [
+        (["--preset", "no_such_preset"], ["no_such_preset", "iiwa14_paper", "fr3_paper_h1"]),
+        (["--preset", "iiwa14_paper", "--set", "trigger.alpha=1.5"], ["trigger.alpha", "1.5", "(0, 1)"]),
+        (["--preset", "iiwa14_paper", "--set", "trigger.beta0=0"], ["trigger.beta0", "(0, 1)"]),
+        (["--preset", "iiwa14_paper", "--set", "trigger.h=0.00015"], ["trigger.h", "multiple", "0.0001"]),
+        (["--preset", "iiwa14_paper", "--set", "controller.rho=-3"], ["controller.rho", "-3"]),
+        (["--preset", "iiwa14_paper", "--set", "controller.rhoo=3"], ["controller.rhoo", "rho"]),
+        (["--preset", "iiwa14_paper", "--set", "nonsense"], ["nonsense"]),
+        (["--preset", "iiwa14_paper", "--duration", "-1"], ["--duration", "(0, 3600]"]),
+    ],
+)
 def test_bad_input_gets_a_message_and_exit_2(args, needles):
     r = run_cli("simulate", *args)
     assert r.returncode == 2, r.stderr
@@ -74,7 +106,7 @@ def test_malformed_and_unknown_key_files(tmp_path):
     bad.write_text("name: broken\ncontroller: {K: [1, 2\n")
     r = run_cli("simulate", "--preset", str(bad))
     assert r.returncode == 2 and "Traceback" not in r.stderr and "broken.yaml" in r.stderr and "line" in r.stderr
-    from server.presets import load_preset
+    from server.schema import load_preset
 
     text = load_preset("iiwa14_hold").to_yaml().replace("trigger:\n", "trigger:\n  gain: 3\n", 1)
     extra = tmp_path / "extra.yaml"
@@ -119,17 +151,23 @@ def test_progress_bar_only_on_a_terminal_and_only_for_long_runs():
     assert pipe.getvalue() == ""
 
 
-@pytest.mark.parametrize("args, needles", [
-    (["--port", "99999"], ["--port", "1-65535"]),
-    (["--api-port", "http"], ["--api-port", "1-65535"]),
-    (["--speed", "500"], ["--speed", "0.1-100", "max"]),
-    (["--preset", "no_such_preset"], ["no_such_preset", "iiwa14_paper"]),
-    (["--set", "trigger.alpha=3"], ["trigger.alpha", "(0, 1)"]),
-    (["--set", "trigger.alpha='0.05'"], ["trigger.alpha", "not a string"]),
-    (["--allowed-host", "evil.example/x"], ["--allowed-host", "not a host name"]),
-    (["--set", "simulation.duration=3600", "--set", "simulation.dt=1e-6"], ["simulation.duration = 3600", "MAX_LIVE_SAMPLES"]),
-    (["--allowed-host", "a" * 300], ["--allowed-host", "not a host name"]),
-])
+@pytest.mark.parametrize(
+    "args, needles",
+    [
+        (["--port", "99999"], ["--port", "1-65535"]),
+        (["--api-port", "http"], ["--api-port", "1-65535"]),
+        (["--speed", "500"], ["--speed", "0.1-100", "max"]),
+        (["--preset", "no_such_preset"], ["no_such_preset", "iiwa14_paper"]),
+        (["--set", "trigger.alpha=3"], ["trigger.alpha", "(0, 1)"]),
+        (["--set", "trigger.alpha='0.05'"], ["trigger.alpha", "not a string"]),
+        (["--allowed-host", "evil.example/x"], ["--allowed-host", "not a host name"]),
+        (
+            ["--set", "simulation.duration=3600", "--set", "simulation.dt=1e-6"],
+            ["simulation.duration = 3600", "MAX_LIVE_SAMPLES"],
+        ),
+        (["--allowed-host", "a" * 300], ["--allowed-host", "not a host name"]),
+    ],
+)
 def test_serve_refuses_bad_flags_with_exit_2(args, needles, tmp_path):
     r = run_cli("serve", "--presets-dir", str(tmp_path), *args)
     assert r.returncode == 2, r.stderr
@@ -141,7 +179,7 @@ def test_serve_refuses_bad_flags_with_exit_2(args, needles, tmp_path):
 def test_serve_names_the_flag_of_a_port_in_use(tmp_path):
     import socket
 
-    from server.serve import free_port_block
+    from ui.app import free_port_block
 
     base = free_port_block(4)
     with socket.socket() as s:

@@ -1,7 +1,7 @@
 """GUI controls generated from the preset schema's metadata.
 
 Every numeric control reads its label, unit, hint and allowed range from the
-pydantic schema in :mod:`server.presets` (whose controller and trigger ranges
+pydantic schema in :mod:`server.schema` (whose controller and trigger ranges
 are :class:`controller.params.Range` objects of :mod:`controller.params`), so
 a slider, a YAML field and a REST body cannot disagree. Nothing here
 hard-codes a range or a unit.
@@ -29,8 +29,8 @@ from pydantic import BaseModel
 from pydantic.fields import FieldInfo
 
 from controller.params import Range
-from server.live import is_live_path
-from server.presets import Preset
+from server.live.session import is_live_path
+from server.schema import Preset
 
 __all__ = [
     "FieldMeta",
@@ -68,7 +68,7 @@ class FieldMeta:
         allowed: The schema's text of what is allowed, e.g. ``"(0, 1)"``.
         per_joint: Whether the field takes one value per joint.
         live: Whether a change applies at the next monitoring instant
-            (``server.live.LIVE_PATHS``); else on reset.
+            (``server.live.session.LIVE_PATHS``); else on reset.
     """
 
     path: str
@@ -119,7 +119,7 @@ def field_meta(path: str) -> FieldMeta:
     """The schema's metadata of the field at dotted ``path``.
 
     Raises:
-        KeyError: ``path`` is not a field of :class:`server.presets.Preset`.
+        KeyError: ``path`` is not a field of :class:`server.schema.Preset`.
     """
     fi = _field_info(path)
     extra = fi.json_schema_extra if isinstance(fi.json_schema_extra, dict) else {}
@@ -270,9 +270,7 @@ class NumberControl:
         label = meta.label(name)
         lo, hi, st = slider_span(rng, value, step=step)
         hint = meta.hint()
-        self.slider = gui.add_slider(
-            label, min=lo, max=hi, step=st, initial_value=min(max(float(value), lo), hi), hint=hint
-        )
+        self.slider = gui.add_slider(label, min=lo, max=hi, step=st, initial_value=min(max(float(value), lo), hi), hint=hint)
         self.slider.precision = _precision(lo, hi, st, value)
         self._name = name
         self._shown_value = float(value)

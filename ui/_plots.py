@@ -1,6 +1,6 @@
 """Live uPlot charts of the run: tracking error, input with its events, the trigger test.
 
-Everything plotted is computed from the run record (``server.record``):
+Everything plotted is computed from the run record (``server.engine.record``):
 per base sample ``t, q, dq, q_ref, dq_ref, u``; per monitoring instant
 ``mon_idx, u_c, event``. Norms are computed once per row, incrementally
 (only the rows the loop appended since the last frame; rows below the
@@ -107,7 +107,11 @@ class LivePlots:
             ),
             title="Tracking error",
             scales=self._scales(("y", "y2")),
-            axes=(x_axis, uplot.Axis(scale="y", label="||e|| [rad]"), uplot.Axis(scale="y2", side=1, label="||de|| [rad/s]", grid={"show": False})),
+            axes=(
+                x_axis,
+                uplot.Axis(scale="y", label="||e|| [rad]"),
+                uplot.Axis(scale="y2", side=1, label="||de|| [rad/s]", grid={"show": False}),
+            ),
             legend=uplot.Legend(show=True),
             aspect=1.6,
         )
@@ -212,7 +216,8 @@ class LivePlots:
         self.input.data = (x, f(u), ev if not self._log else np.where(has_event, f(u), np.nan))
         baseline = (rec.params or {}).get("baseline")
         title = (
-            _TRIGGER_TITLE if not baseline
+            _TRIGGER_TITLE
+            if not baseline
             else f"Trigger test of the paper's law (not shown: this run uses {baseline.get('kind')})"
         )
         if self.trigger.title != title:

@@ -82,9 +82,19 @@ def model_fingerprint(model: mujoco.MjModel) -> bytes:
     """
     parts = [
         np.array([model.nbody, model.ngeom, model.njnt, model.nsite, model.nq]),
-        model.body_parentid, model.body_pos, model.body_quat,
-        model.geom_type, model.geom_bodyid, model.geom_size, model.geom_pos, model.geom_quat, model.geom_rgba,
-        model.jnt_bodyid, model.jnt_pos, model.jnt_axis, model.site_pos,
+        model.body_parentid,
+        model.body_pos,
+        model.body_quat,
+        model.geom_type,
+        model.geom_bodyid,
+        model.geom_size,
+        model.geom_pos,
+        model.geom_quat,
+        model.geom_rgba,
+        model.jnt_bodyid,
+        model.jnt_pos,
+        model.jnt_axis,
+        model.site_pos,
     ]
     return b"".join(np.ascontiguousarray(p).tobytes() for p in parts)
 
@@ -217,7 +227,11 @@ class ArmScene:
         radii = []
         for j in self._jnt:
             b = m.jnt_bodyid[j]
-            r = [m.geom_size[g, 0] for g in range(m.ngeom) if m.geom_bodyid[g] == b and m.geom_type[g] in (G.mjGEOM_CYLINDER, G.mjGEOM_CAPSULE)]
+            r = [
+                m.geom_size[g, 0]
+                for g in range(m.ngeom)
+                if m.geom_bodyid[g] == b and m.geom_type[g] in (G.mjGEOM_CYLINDER, G.mjGEOM_CAPSULE)
+            ]
             radii.append(_RING_GAP * max(r) if r else _RING_FALLBACK_R)
         self._ring_r = np.array(radii)
         torus = trimesh.creation.torus(major_radius=1.0, minor_radius=_RING_MINOR, major_sections=32, minor_sections=8)

@@ -1,10 +1,10 @@
-"""The viser page behind the dashboard's ``Host`` and ``Origin`` rule (``server.origins``).
+"""The viser page behind the dashboard's ``Host`` and ``Origin`` rule (``server.live.origins``).
 
 viser 1.1 serves its page and its websocket from one ``websockets`` server
 and accepts any ``Origin``: a page of another site could open the websocket
 and drive the arm, or read the scene after a DNS rebinding. viser offers no
 hook for the handshake, so :func:`guarded_viser_server` gives the
-``websockets.asyncio.server.serve`` call that viser makes while it starts a
+``websockets.asyncio.ui.app`` call that viser makes while it starts a
 check in front of viser's own request handler: an HTTP request (the page, its
 files) must name an allowed ``Host``; a websocket must also come from the
 dashboard's own ``Origin``. Either is refused with 403 before viser sees it.
@@ -26,7 +26,7 @@ import viser
 import viser.infra._infra as _infra
 import websockets.asyncio.server as _ws_server
 
-from server.origins import OriginPolicy
+from server.live.origins import OriginPolicy
 
 __all__ = ["guarded_viser_server", "handshake_problem"]
 

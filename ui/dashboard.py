@@ -1,7 +1,7 @@
-"""The browser dashboard: a viser page that drives a :class:`server.live.LiveSession`.
+"""The browser dashboard: a viser page that drives a :class:`server.live.session.LiveSession`.
 
 :class:`Dashboard` fills a viser server (built by the caller, e.g.
-``server.serve``) with:
+``ui.app``) with:
 
 - the 3D scene (:mod:`ui._scene`): the arm, a ghost at the reference, joint
   rings coloured by their margin to the limits, the end-effector marker that
@@ -41,15 +41,16 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import numpy as np
 import viser
 
-from server.baselines import BASELINES
-from server.live import LiveSession, Snapshot
-from server.presets import Preset, PresetError, list_presets, load_preset, preset_from_upload
+from server.live.session import LiveSession, Snapshot
+from server.schema import Preset, PresetError, list_presets, load_preset, preset_from_upload
+from server.schema.baselines import BASELINES
 
 from ._controls import ChoiceControl, NumberControl, field_meta, read_path
 from ._plots import LivePlots
@@ -63,7 +64,13 @@ NUMBER_DEBOUNCE_S = 0.8
 """[s] A typed number is committed when it has not changed for this long."""
 
 SPEEDS: tuple[tuple[str, float], ...] = (
-    ("0.1x", 0.1), ("0.25x", 0.25), ("0.5x", 0.5), ("1x", 1.0), ("2x", 2.0), ("5x", 5.0), ("max", math.inf),
+    ("0.1x", 0.1),
+    ("0.25x", 0.25),
+    ("0.5x", 0.5),
+    ("1x", 1.0),
+    ("2x", 2.0),
+    ("5x", 5.0),
+    ("max", math.inf),
 )
 """Speed choices: label -> target real-time factor (``LiveSession.set_speed``)."""
 
@@ -102,7 +109,6 @@ def _ms(x: float | None) -> str:
     return "–" if x is None or not math.isfinite(x) else f"{1e3 * x:.3g}"
 
 
-
 class Dashboard:
     """The viser page of a live PETC run.
 
@@ -113,7 +119,7 @@ class Dashboard:
         api_url: The REST API's base URL (a link to ``api_url/docs``), or None.
         rrd_bytes: Returns the current run as a rerun ``.rrd`` file, or None
             (the button is then disabled).
-        store: The user presets (``server.preset_store.UserPresets``); None:
+        store: The user presets (``server.schema.store.UserPresets``); None:
             the default folder.
         scene_hz: [Hz] Refresh rate of the scene (and the thread's frame rate).
         plot_hz: [Hz] Refresh rate of the plots (<= scene_hz).
@@ -153,7 +159,7 @@ class Dashboard:
         self._theory_last: dict[str, Any] | None = None
         self._next_theory = 0.0
         if store is None:
-            from server.preset_store import UserPresets
+            from server.schema.store import UserPresets
 
             store = UserPresets()
         self._store = store
@@ -249,15 +255,16 @@ class Dashboard:
             self._status_md = gui.add_markdown("")
             self._pending_md = gui.add_markdown("", visible=False)
             self._pause_btn = gui.add_button("Pause", hint="Pause or resume the simulation")
-            self._step_btn = gui.add_button(
-                "Step", hint="One monitoring period h (pauses first)"
-            )
+            self._step_btn = gui.add_button("Step", hint="One monitoring period h (pauses first)")
             self._reset_btn = gui.add_button(
                 "Reset", hint="Start again from t = 0 with the configured settings (applies the ⟲ ones)"
             )
             labels = [s[0] for s in SPEEDS]
             self._speed = gui.add_dropdown(
-                "speed", labels, initial_value=self._speed_label(snap.speed), hint="Target real-time factor; max: as fast as possible"
+                "speed",
+                labels,
+                initial_value=self._speed_label(snap.speed),
+                hint="Target real-time factor; max: as fast as possible",
             )
 
         with gui.add_folder("Controller"):
@@ -284,13 +291,18 @@ class Dashboard:
             with gui.add_folder("K per joint [1/s]", expand_by_default=False):
                 meta = field_meta("controller.K")
                 section += [NumberControl(gui, meta, conf.controller.K[i], index=i, name=f"K_{i + 1}") for i in range(self._n)]
-            section += [NumberControl(gui, field_meta(f"controller.{k}"), getattr(conf.controller, k)) for k in ("rho", "omega", "gamma1", "gamma2", "T")]
+            section += [
+                NumberControl(gui, field_meta(f"controller.{k}"), getattr(conf.controller, k))
+                for k in ("rho", "omega", "gamma1", "gamma2", "T")
+            ]
             self._exact(gui, section)
 
         with gui.add_folder("Trigger"):
             self._add(ChoiceControl(gui, "trigger.mode", conf.trigger.mode))
             self._h = NumberControl(gui, field_meta("trigger.h"), conf.trigger.h, step=conf.simulation.dt)
-            section = [self._h] + [NumberControl(gui, field_meta(f"trigger.{k}"), getattr(conf.trigger, k)) for k in ("alpha", "beta0")]
+            section = [self._h] + [
+                NumberControl(gui, field_meta(f"trigger.{k}"), getattr(conf.trigger, k)) for k in ("alpha", "beta0")
+            ]
             self._h_star_md = gui.add_markdown("", visible=False)
             self._exact(gui, section)
 
@@ -299,9 +311,7 @@ class Dashboard:
             d = conf.disturbance.d or (0.0,) * self._n
             with gui.add_folder("d per joint [N m]", expand_by_default=False):
                 section = [NumberControl(gui, meta, d[i], index=i, name=f"d_{i + 1}") for i in range(self._n)]
-            self._kick_btn = gui.add_button(
-                "Kick", hint="A 50 ms torque impulse of a quarter of each joint's torque limit"
-            )
+            self._kick_btn = gui.add_button("Kick", hint="A 50 ms torque impulse of a quarter of each joint's torque limit")
             self._exact(gui, section)
 
         with gui.add_folder("Plant ⟲", expand_by_default=False):
@@ -326,14 +336,16 @@ class Dashboard:
             self._load_btn = gui.add_button("Load preset", hint="Replace all settings and reset")
             self._export_btn = gui.add_button("Export YAML", hint="Download the configured settings")
             self._import_btn = gui.add_upload_button(
-                "Import YAML", mime_type=".yaml,.yml,application/x-yaml,text/yaml",
+                "Import YAML",
+                mime_type=".yaml,.yml,application/x-yaml,text/yaml",
                 hint="Load a preset file (checked first; a bad file changes nothing)",
             )
             self._save_name = gui.add_text("save as", "", hint="A name for your user preset (letters, digits, _ . -)")
             self._save_btn = gui.add_button("Save preset", hint="Save the configured settings as a user preset")
             self._npz_btn = gui.add_button("Download run .npz", hint="The run record (format of petc simulate --out)")
             self._rrd_btn = gui.add_button(
-                "Download .rrd", disabled=self._rrd_bytes is None,
+                "Download .rrd",
+                disabled=self._rrd_bytes is None,
                 hint="The run as a rerun recording" if self._rrd_bytes else "rerun telemetry is not running",
             )
             links = []
@@ -509,7 +521,9 @@ class Dashboard:
                 del self._pending[key]
                 self._commit(ctrl, lambda c=ctrl: c.number.value, client, respan=True)  # type: ignore[union-attr]
 
-    def _commit(self, ctrl: NumberControl | ChoiceControl, value_of: Callable[[], Any], client: Any, *, respan: bool = True) -> bool:
+    def _commit(
+        self, ctrl: NumberControl | ChoiceControl, value_of: Callable[[], Any], client: Any, *, respan: bool = True
+    ) -> bool:
         """Patch the one field ``ctrl`` shows; on a refusal show why and put the control back."""
         with self._lock:
             value = value_of()
@@ -736,7 +750,9 @@ class Dashboard:
         if self._scene is not None:
             lim = snap.preset.limits
             try:
-                self._scene.update(snap.q, snap.qpos_ref, np.asarray(lim.q_lo), np.asarray(lim.q_hi), flash=self._flash, rate=self._rate)
+                self._scene.update(
+                    snap.q, snap.qpos_ref, np.asarray(lim.q_lo), np.asarray(lim.q_hi), flash=self._flash, rate=self._rate
+                )
             except Exception:
                 self._failed("scene update")
         if force or now >= self._next_status:
@@ -987,7 +1003,10 @@ def _metrics_markdown(m: dict[str, Any], snap: Snapshot, lim: Any) -> str:
     omega = snap.preset.controller.omega
     rows = [
         ("events", f"{m.get('events', 0)} · {_fmt(m.get('transmission_pct'), '%', 4)} of samples"),
-        ("inter-event time min / mean / max", f"{_ms(m.get('iet_min_s'))} / {_ms(m.get('iet_mean_s'))} / {_ms(m.get('iet_max_s'))} ms"),
+        (
+            "inter-event time min / mean / max",
+            f"{_ms(m.get('iet_min_s'))} / {_ms(m.get('iet_mean_s'))} / {_ms(m.get('iet_max_s'))} ms",
+        ),
         ("steady-state RMSE q (max joint)", rmse_s),
         ("steady-state RMSE dq (max)", rmse_dq_s),
         ("‖xi‖ / omega now · max", f"{snap.xi_norm / omega:.3f} · {_fmt(m.get('max_xi_over_omega'))}"),

@@ -237,10 +237,12 @@ class Chen2023Params:
                 f"chen2023.rho_inf = {format_number(self.rho_inf)} must be below chen2023.rho0 = {format_number(self.rho0)}"
             )
         if self.beta_role == "trigger" and not self.beta < 1.0:
-            raise ParamError(f"chen2023.beta = {format_number(self.beta)} is outside the allowed range [0, 1) (the relative trigger coefficient)")
+            raise ParamError(
+                f"chen2023.beta = {format_number(self.beta)} is outside the allowed range [0, 1) (the relative trigger coefficient)"
+            )
         if self.k_max is not None and (int(self.k_max) != self.k_max or self.k_max < 1):
             raise ParamError(f"chen2023.k_max = {self.k_max!r} must be None or an integer >= 1")
-        self.steps_per_check  # validates h against dt
+        _ = self.steps_per_check  # validates h against dt
 
     @property
     def n(self) -> int:
@@ -456,6 +458,7 @@ def _step1(p: Chen2023Params, obs: Observation) -> dict[str, Any]:
     if p.pst == "B1":
         alpha1 = alpha1 - _pst_term(p, zc, eta1, V1)
     return dict(z1=z1, zc1=zc, k1=k1, dk1=dk1, ddk1=ddk1, D1=D1, eta1=eta1, V1=V1, g=g, alpha1=alpha1, breach=breach)
+
 
 def initial_state(params: Chen2023Params, obs: Observation) -> Chen2023State:
     """State before the first call (t = 0): W = 0, the filter at alpha1(0), tau = 0."""

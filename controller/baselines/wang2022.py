@@ -196,9 +196,7 @@ class Wang2022Params:
             raise ParamError(f"wang2022.delta_T = {self.delta_T:g} s must be < T = {self.T:g} s (allowed (0, T))")
         need = self.eps1 / (1.0 - self.alpha)
         if not self.eps1_bar > need:
-            raise ParamError(
-                f"wang2022.eps1_bar = {self.eps1_bar:g} must be > eps1/(1 - alpha) = {need:g} (BASELINES 1.2(f))"
-            )
+            raise ParamError(f"wang2022.eps1_bar = {self.eps1_bar:g} must be > eps1/(1 - alpha) = {need:g} (BASELINES 1.2(f))")
         if not self.k_c + self.delta_kc > 0:
             raise ParamError(f"wang2022.delta_kc = {self.delta_kc:g} must be > -k_c = {-self.k_c:g}")
 
@@ -423,8 +421,24 @@ def step(params: Wang2022Params, state: Wang2022State, obs: Observation) -> tupl
         started=True,
     )
     out = Wang2022Output(
-        u=u, tau=tau, omega=omega, alpha_bar=abar, event=event, z1=z1, z2=z2, mu=m, dmu=dm,
-        eta1=eta1, alpha1=alpha1, dalpha1=dalpha1, psi=psi, k=k,
-        theta_hat=th, a_hat=ah, dtheta_hat=dth, da_hat=dah, breach=breach,
+        u=u,
+        tau=tau,
+        omega=omega,
+        alpha_bar=abar,
+        event=event,
+        z1=z1,
+        z2=z2,
+        mu=m,
+        dmu=dm,
+        eta1=eta1,
+        alpha1=alpha1,
+        dalpha1=dalpha1,
+        psi=psi,
+        k=k,
+        theta_hat=th,
+        a_hat=ah,
+        dtheta_hat=dth,
+        da_hat=dah,
+        breach=breach,
     )
     return new_state, out

@@ -1,0 +1,1 @@
+"""Robot models (MJCF written by server.engine.robots from the published facts)."""

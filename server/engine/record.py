@@ -1,0 +1,168 @@
+"""The run record: the arrays of one run, saved as ``.npz`` for offline analysis.
+
+Names and shapes (outside tools read them; keep them exactly):
+
+- ``t`` (N,): [s] base sample times k dt.
+- ``q``, ``dq``, ``q_ref``, ``dq_ref``, ``u`` (N, n): the state sampled at t
+  (what the law saw: with measurement noise on, the noisy values), the
+  reference, and the command applied on [t, t + dt). ``u`` is the
+  controller's command, without the FR3's own gravity torque.
+- ``q_true``, ``dq_true`` (N, n): the plant's state; only with noise on.
+- ``mon_idx`` (M,) int: indices into ``t`` of the monitoring instants.
+- ``u_c`` (M, n): the law's output there; ``chi`` (M, 2n): the chi used
+  there; ``event`` (M,) bool; ``xi``, ``psi_lo``, ``psi_hi`` (M, n).
+- ``params``: the fully resolved preset as JSON text (a 0-d string array),
+  the parameters at the start of the run.
+- ``param_changes``: JSON text (a 0-d string array) of a list of
+  ``{"mon_index": j, "params": {...the full resolved preset...}}``, each in
+  force from monitoring instant j (row j of the ``mon_*`` arrays) on; ``[]``
+  for a run that was never retuned.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["RunRecord", "LoadedRun", "load_npz", "load_run", "json_safe"]
+
+SAMPLE_ARRAYS = ("t", "q", "dq", "q_ref", "dq_ref", "u")
+NOISE_ARRAYS = ("q_true", "dq_true")
+MONITOR_ARRAYS = ("mon_idx", "u_c", "chi", "event", "xi", "psi_lo", "psi_hi")
+
+
+@dataclass
+class RunRecord:
+    """Preallocated arrays of one run, filled by the loop in place.
+
+    Attributes:
+        arrays: Name -> array, as listed in the module docstring.
+        params: The fully resolved preset (JSON-serialisable dict) at the start.
+        param_changes: ``{"mon_index": j, "params": resolved preset}`` per
+            retune, in force from monitoring row j on (appended by the loop).
+        n_samples: Samples filled so far (the loop's progress).
+        n_monitor: Monitoring instants filled so far.
+    """
+
+    arrays: dict[str, np.ndarray]
+    params: dict[str, Any]
+    n_samples: int = 0
+    n_monitor: int = 0
+    param_changes: list[dict[str, Any]] = field(default_factory=list)
+
+    @classmethod
+    def allocate(cls, n_samples: int, n_monitor: int, n: int, *, noise: bool, params: dict[str, Any]) -> RunRecord:
+        """Arrays for ``n_samples`` base samples and ``n_monitor`` monitoring instants of an n-joint arm."""
+        a: dict[str, np.ndarray] = {"t": np.zeros(n_samples)}
+        for k in SAMPLE_ARRAYS[1:] + (NOISE_ARRAYS if noise else ()):
+            a[k] = np.zeros((n_samples, n))
+        a["mon_idx"] = np.zeros(n_monitor, dtype=np.int64)
+        a["u_c"] = np.zeros((n_monitor, n))
+        a["chi"] = np.zeros((n_monitor, 2 * n))
+        a["event"] = np.zeros(n_monitor, dtype=np.bool_)
+        for k in ("xi", "psi_lo", "psi_hi"):
+            a[k] = np.zeros((n_monitor, n))
+        return cls(arrays=a, params=params)
+
+    def parameter_sets(self) -> tuple[np.ndarray, list[dict[str, Any]]]:
+        """(first monitoring row of each parameter set, its resolved preset): the start, then each retune."""
+        starts = np.array([0] + [int(c["mon_index"]) for c in self.param_changes], dtype=np.int64)
+        return starts, [self.params] + [c["params"] for c in self.param_changes]
+
+    def set_index(self, mon_rows: np.ndarray) -> np.ndarray:
+        """Index into :meth:`parameter_sets` of the set in force at each monitoring row."""
+        starts, _ = self.parameter_sets()
+        return np.searchsorted(starts, np.asarray(mon_rows), side="right") - 1
+
+    def in_force(self, mon_rows: np.ndarray, *path: str) -> np.ndarray:
+        """The value at ``path`` (e.g. ``"trigger", "alpha"``) in force at each monitoring row.
+
+        Per-joint values give shape (len(mon_rows), n).
+        """
+        starts, sets = self.parameter_sets()  # once: the loop may append a retune meanwhile
+        values = []
+        for p in sets:
+            for key in path:
+                p = p[key]
+            values.append(p)
+        index = np.searchsorted(starts, np.asarray(mon_rows), side="right") - 1
+        return np.asarray(values, dtype=float)[index]
+
+    def view(self) -> dict[str, np.ndarray]:
+        """The filled part of every array (no copy)."""
+        out = {}
+        for k, v in self.arrays.items():
+            out[k] = v[: self.n_monitor] if k in MONITOR_ARRAYS else v[: self.n_samples]
+        return out
+
+    def save_npz(self, path: str | Path) -> Path:
+        """Write the filled part and ``params`` (JSON, 0-d string array) to ``path``."""
+        path = Path(path)
+        if path.parent and not path.parent.exists():
+            path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "wb") as f:
+            self.write_npz(f)
+        return path
+
+    def write_npz(self, file: Any) -> None:
+        """Write the record as ``.npz`` to an open binary file (see :meth:`save_npz`)."""
+        np.savez_compressed(
+            file,
+            params=np.array(json.dumps(self.params)),
+            param_changes=np.array(json.dumps(self.param_changes)),
+            **self.view(),
+        )
+
+    def npz_bytes(self) -> bytes:
+        """The ``.npz`` file as bytes (what ``GET /api/run.npz`` sends)."""
+        buf = io.BytesIO()
+        self.write_npz(buf)
+        return buf.getvalue()
+
+
+def json_safe(x: Any) -> Any:
+    """A JSON-safe copy of metrics or parameters: NaN and inf become null, numpy values plain ones."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {str(k): json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_safe(v) for v in x]
+    if isinstance(x, np.generic):
+        return json_safe(x.item())
+    if isinstance(x, np.ndarray):
+        return json_safe(x.tolist())
+    return x
+
+
+@dataclass
+class LoadedRun:
+    """A record read back from ``.npz``: arrays, start parameters, retunes."""
+
+    arrays: dict[str, np.ndarray]
+    params: dict[str, Any]
+    param_changes: list[dict[str, Any]]
+
+
+_JSON_ENTRIES = ("params", "param_changes")
+
+
+def load_run(file: str | Path | Any) -> LoadedRun:
+    """Read a record written by :meth:`RunRecord.save_npz` (a path or a binary file object)."""
+    with np.load(file, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files if k not in _JSON_ENTRIES}
+        params = json.loads(str(z["params"]))
+        changes = json.loads(str(z["param_changes"])) if "param_changes" in z.files else []
+    return LoadedRun(arrays=arrays, params=params, param_changes=changes)
+
+
+def load_npz(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Read a record written by :meth:`RunRecord.save_npz`: (arrays, params); see :func:`load_run`."""
+    run = load_run(path)
+    return run.arrays, run.params

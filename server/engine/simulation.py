@@ -1,0 +1,452 @@
+"""One closed-loop run: preset -> plant, reference, controller -> record and metrics.
+
+:class:`Simulation` owns a run: it builds the plant (``server.engine.plant``), samples
+the reference at the base rate before the run (``server.engine.trajectories``), and
+advances the loop in segments with one of two engines that produce the same
+record:
+
+- ``"compiled"``: ``server.engine.kernel.run_segment``, law + trigger + recording +
+  ``mj_step`` in one numba kernel (fast; the default when numba is present);
+- ``"python"``: the reference, ``controller.core.step`` at every monitoring
+  instant and ``MujocoPlant.step`` at every base sample.
+
+Parameters may be replaced between segments (at a monitoring instant), which
+is what the dashboard does when a slider moves.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from controller import Observation, PetcParams, PetcState, initial_state, step
+from controller.metrics import summarize
+from server.engine import kernel as _kernel
+from server.engine.plant import MujocoPlant, PlantConfig
+from server.engine.record import RunRecord
+from server.engine.trajectories import sample_reference
+from server.schema import Preset
+from server.schema.baselines import baseline_params
+
+__all__ = ["SimulationError", "Simulation", "RunResult", "simulate", "ENGINES"]
+
+ENGINES = ("auto", "compiled", "python")
+
+
+class SimulationError(RuntimeError):
+    """The physics diverged or a run could not be set up."""
+
+
+@dataclass
+class RunResult:
+    """A finished run.
+
+    Attributes:
+        record: The run record (``record.view()`` for the arrays).
+        metrics: :func:`controller.metrics.summarize` plus ``actuator_clips``,
+            ``wall_s`` (wall time of the loop), ``sim_s`` (simulated time),
+            ``setup_s`` (plant and reference), ``engine``.
+        preset: The preset that was run.
+    """
+
+    record: RunRecord
+    metrics: dict[str, Any]
+    preset: Preset
+
+
+_REFERENCE_CACHE: OrderedDict[tuple[str, float, int, str], tuple[np.ndarray, np.ndarray]] = OrderedDict()
+_REFERENCE_CACHE_SIZE = 4
+
+
+def _reference(spec: dict[str, Any], dt: float, n_samples: int, xml: str) -> tuple[np.ndarray, np.ndarray]:
+    """q_r, dq_r on the grid k dt, read-only; the last few are kept, since the
+    tricuspid's IK takes about a second and the dashboard restarts runs often."""
+    key = (json.dumps(spec, sort_keys=True), float(dt), int(n_samples), hashlib.sha1(xml.encode()).hexdigest())
+    hit = _REFERENCE_CACHE.get(key)
+    if hit is not None:
+        _REFERENCE_CACHE.move_to_end(key)
+        return hit
+    q_ref, dq_ref = sample_reference(spec, np.arange(n_samples) * dt, xml=xml)
+    q_ref = np.ascontiguousarray(q_ref, dtype=float)
+    dq_ref = np.ascontiguousarray(dq_ref, dtype=float)
+    q_ref.setflags(write=False)
+    dq_ref.setflags(write=False)
+    _REFERENCE_CACHE[key] = (q_ref, dq_ref)
+    while len(_REFERENCE_CACHE) > _REFERENCE_CACHE_SIZE:
+        _REFERENCE_CACHE.popitem(last=False)
+    return q_ref, dq_ref
+
+
+def plant_config(preset: Preset) -> PlantConfig:
+    """The plant a preset describes."""
+    p = preset.plant
+    return PlantConfig(
+        model=p.model,
+        dt=preset.simulation.dt,
+        damping=p.damping,
+        armature=p.armature,
+        payload_kg=p.payload_kg,
+        gravity_compensation=p.gravity_compensation,
+        integrator=p.integrator,
+        disturbance=None if preset.disturbance.d is None else list(preset.disturbance.d),  # null: zeros
+    )
+
+
+class Simulation:
+    """A run being simulated; the loop is the only writer of its state.
+
+    Args:
+        preset: A validated preset.
+        duration: [s] Overrides ``simulation.duration``.
+        engine: One of :data:`ENGINES`.
+    """
+
+    def __init__(self, preset: Preset, *, duration: float | None = None, engine: str = "auto") -> None:
+        if engine not in ENGINES:
+            raise ValueError(f"engine = {engine!r} is not one of {', '.join(ENGINES)}")
+        if preset.baseline is not None:
+            # The comparison controllers run in the plain loop (controller.baselines).
+            if engine == "compiled":
+                raise SimulationError(
+                    f"engine 'compiled' runs the paper's law only; baseline {preset.baseline.kind!r} needs 'python'"
+                )
+            engine = "python"
+        if engine == "auto":
+            engine = "compiled" if _kernel.HAVE_NUMBA else "python"
+        if engine == "compiled" and not _kernel.HAVE_NUMBA:
+            raise SimulationError("engine 'compiled' needs numba, which is not installed; use engine 'python'")
+        t0 = time.perf_counter()
+        self.engine = engine
+        self.preset = preset
+        self.params: PetcParams = preset.to_params()
+        self.params0: PetcParams = self.params
+        """The parameters at the start of the run."""
+        self.retunes: list[tuple[int, PetcParams]] = []
+        """(first monitoring row, parameters) of each retune, as in ``record.param_changes``."""
+        sim = preset.simulation
+        self.dt = sim.dt
+        self.duration = sim.duration if duration is None else float(duration)
+        self.n_samples = int(round(self.duration / self.dt))
+        if self.n_samples < 1:
+            raise SimulationError(f"duration = {self.duration:g} s is shorter than one base period dt = {self.dt:g} s")
+        self.plant = MujocoPlant(plant_config(preset))
+        n = self.plant.n
+        if n != self.params.n:
+            raise SimulationError(f"the preset has {self.params.n} joints but plant.model {preset.plant.model!r} has {n}")
+        self.n = n
+        self.t = np.arange(self.n_samples) * self.dt
+        self.q_ref, self.dq_ref = _reference(preset.reference.model_dump(mode="json"), self.dt, self.n_samples, self.plant.xml)
+        q0 = self.q_ref[0] + np.broadcast_to(np.asarray(preset.initial.offset, dtype=float), (n,))
+        dq0 = (
+            np.zeros(n) if preset.initial.dq is None else np.broadcast_to(np.asarray(preset.initial.dq, dtype=float), (n,)).copy()
+        )
+        self.plant.reset(q0, dq0)
+
+        noise = sim.noise
+        self.use_noise = noise.q_std > 0 or noise.dq_std > 0
+        rng = np.random.default_rng(sim.seed)
+        if self.use_noise:
+            self.noise_q = rng.normal(0.0, noise.q_std, (self.n_samples, n)) if noise.q_std > 0 else np.zeros((self.n_samples, n))
+            self.noise_dq = (
+                rng.normal(0.0, noise.dq_std, (self.n_samples, n)) if noise.dq_std > 0 else np.zeros((self.n_samples, n))
+            )
+        else:
+            self.noise_q = self.noise_dq = np.zeros((0, n))
+
+        # Monitoring instants: at most one per base sample (cetc); allocate for the
+        # smallest period a later retune could choose, trimmed by view().
+        self.record = RunRecord.allocate(self.n_samples, self.n_samples, n, noise=self.use_noise, params=preset.resolved())
+        self.record.arrays["t"][:] = self.t
+        self.record.arrays["q_ref"][:] = self.q_ref
+        self.record.arrays["dq_ref"][:] = self.dq_ref
+        # Controller state, shared layout for both engines.
+        self._e0 = np.zeros(n)
+        self._de0 = np.zeros(n)
+        self._chi = np.zeros(2 * n)
+        self._xi = np.zeros(n)
+        self._u = np.zeros(n)
+        self._scal = np.zeros(1)
+        self._counters = np.zeros(2, dtype=np.int64)
+        self._state: PetcState | None = None
+        self.baseline = None if preset.baseline is None else baseline_params(preset, self.q_ref)
+        """(module, parameters) of the comparison controller, or None for the paper's law."""
+        self._bstate: Any = None
+        self.k = 0
+        self.k_phase = 0  # the sample where the current monitoring period began
+        if engine == "compiled":
+            self._advance_compiled(0, 0)  # compile or load the cached kernel now, not in the timed loop
+        self.setup_s = time.perf_counter() - t0
+        self.wall_s = 0.0
+
+    # -- the loop ---------------------------------------------------------
+
+    @property
+    def done(self) -> bool:
+        return self.k >= self.n_samples
+
+    @property
+    def steps_per_monitor(self) -> int:
+        """Base samples per monitoring period of the controller running: h/dt (1 in cetc mode),
+        or a baseline's own check period (chen2023: its h; wang2022: every sample)."""
+        if self.baseline is not None:
+            return getattr(self.baseline[1], "steps_per_check", 1)  # wang2022 checks every sample
+        return self.params.steps_per_monitor
+
+    @property
+    def at_instant(self) -> bool:
+        """Whether the next sample to simulate, k, is a monitoring instant."""
+        return (self.k - self.k_phase) % self.steps_per_monitor == 0
+
+    def steps_to_instant(self, n_steps: int) -> int:
+        """The smallest count >= max(n_steps, 1) of samples that ends on a monitoring instant.
+
+        Call it when :attr:`at_instant` holds; parameters can change there.
+        """
+        spm = self.steps_per_monitor
+        return max(1, -(-int(n_steps) // spm)) * spm
+
+    def set_params(self, params: PetcParams) -> None:
+        """Use ``params`` from the next sample on, which must be a monitoring instant.
+
+        The monitoring grid restarts there: with a new h the next instants
+        are k, k + h'/dt, ... (not the multiples of h'/dt). n and dt apply on
+        reset only.
+
+        Raises:
+            ValueError: n or dt differ, or sample k is not a monitoring instant.
+        """
+        if params.n != self.n or params.dt != self.dt:
+            raise ValueError("n and dt apply on reset only")
+        if not self.at_instant:
+            raise ValueError(
+                f"parameters change only at a monitoring instant; sample {self.k} is not one "
+                f"(advance by steps_to_instant(n) samples)"
+            )
+        self.params = params
+        self.k_phase = self.k
+
+    def retune(self, preset: Preset) -> int:
+        """Run on with ``preset``'s controller, trigger, limits and disturbance from the next instant.
+
+        The change is logged in ``record.param_changes`` with the full
+        resolved preset; the caller decides which sections may change live
+        (``server.live.session``). Returns the monitoring row j the change is in force from.
+        """
+        params = preset.to_params()
+        self.set_params(params)
+        self.preset = preset
+        resolved = preset.resolved()
+        self.plant.set_disturbance(resolved["disturbance"]["d"])
+        j = int(self._counters[0])
+        self.record.param_changes.append({"mon_index": j, "params": resolved})
+        self.retunes.append((j, params))
+        return j
+
+    def advance(self, n_steps: int) -> None:
+        """Simulate up to ``n_steps`` base samples (stopping at the end of the run)."""
+        k0 = self.k
+        k1 = min(self.n_samples, k0 + int(n_steps))
+        if k1 <= k0:
+            return
+        t0 = time.perf_counter()
+        if self.baseline is not None:
+            self._advance_baseline(k0, k1)
+        elif self.engine == "compiled":
+            self._advance_compiled(k0, k1)
+        else:
+            self._advance_python(k0, k1)
+        self.wall_s += time.perf_counter() - t0
+        self.k = k1
+        self.record.n_samples = k1
+        self.record.n_monitor = int(self._counters[0])
+        self._check_physics()
+
+    def _advance_compiled(self, k0: int, k1: int) -> None:
+        p = self.params
+        lp, tp, lim = p.law, p.trigger, p.limits
+        m, d = self.plant.model, self.plant.data
+        a = self.record.arrays
+        _kernel.run_segment(
+            _kernel.mj_step_function(),
+            m._address,
+            d._address,
+            d.qpos,
+            d.qvel,
+            d.ctrl,
+            d.qfrc_gravcomp,
+            k0,
+            k1,
+            self.dt,
+            p.steps_per_monitor,
+            self.k_phase,
+            _kernel.MODE_CODES[tp.mode],
+            np.ascontiguousarray(lp.K),
+            lp.rho,
+            lp.omega,
+            lp.gamma1,
+            lp.gamma2,
+            lp.T,
+            tp.alpha,
+            tp.beta0,
+            lim.q_lo,
+            lim.q_hi,
+            lim.dq_lo,
+            lim.dq_hi,
+            lim.u_lo,
+            lim.u_hi,
+            float(lim.eta),
+            self.plant.torque_lo,
+            self.plant.torque_hi,
+            bool(self.plant.gravity_compensation),
+            self.q_ref,
+            self.dq_ref,
+            self.noise_q,
+            self.noise_dq,
+            self.use_noise,
+            self._e0,
+            self._de0,
+            self._chi,
+            self._xi,
+            self._u,
+            self._scal,
+            a["q"],
+            a["dq"],
+            a.get("q_true", self.noise_q),
+            a.get("dq_true", self.noise_dq),
+            a["u"],
+            a["mon_idx"],
+            a["u_c"],
+            a["chi"],
+            a["event"],
+            a["xi"],
+            a["psi_lo"],
+            a["psi_hi"],
+            self._counters,
+        )
+        self.plant.clips = int(self._counters[1])
+
+    def _measure(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """What the controller sees at sample k (the plant's state, plus noise), recorded."""
+        a = self.record.arrays
+        q, dq = self.plant.q, self.plant.dq
+        if self.use_noise:
+            a["q_true"][k] = q
+            a["dq_true"][k] = dq
+            q = q + self.noise_q[k]
+            dq = dq + self.noise_dq[k]
+        a["q"][k] = q
+        a["dq"][k] = dq
+        return q, dq
+
+    def _advance_python(self, k0: int, k1: int) -> None:
+        p = self.params
+        spm = p.steps_per_monitor
+        a = self.record.arrays
+        plant = self.plant
+        for k in range(k0, k1):
+            q, dq = self._measure(k)
+            if (k - self.k_phase) % spm == 0:
+                obs = Observation(k * self.dt, q, dq, self.q_ref[k], self.dq_ref[k])
+                if k == 0:
+                    self._state = initial_state(p, obs)
+                self._state, out = step(p, self._state, obs)
+                row = int(self._counters[0])
+                a["mon_idx"][row] = k
+                a["u_c"][row] = out.u_c
+                a["chi"][row] = out.chi
+                a["event"][row] = out.event
+                a["xi"][row] = out.xi
+                a["psi_lo"][row] = out.psi_lo
+                a["psi_hi"][row] = out.psi_hi
+                self._counters[0] = row + 1
+                self._u[:] = out.u
+            a["u"][k] = self._u
+            plant.step(self._u)
+        self._counters[1] = plant.clips
+
+    def _advance_baseline(self, k0: int, k1: int) -> None:
+        """The comparison controller at every base sample (it keeps its own check clock).
+
+        Recorded like the paper's law, where meaningful: a monitoring row at
+        each sample the controller evaluated its trigger (every sample for
+        wang2022's continuous ETC, every h for chen2023's PETC), with
+        ``u_c`` = its command omega clipped to the torque limits and ``event``
+        = some joint transmitted. ``chi``, ``xi``, ``psi_lo``, ``psi_hi``
+        belong to the paper's law and stay zero.
+        """
+        mod, bp = self.baseline
+        a = self.record.arrays
+        plant = self.plant
+        lim = self.params.limits
+        for k in range(k0, k1):
+            q, dq = self._measure(k)
+            obs = Observation(k * self.dt, q, dq, self.q_ref[k], self.dq_ref[k])
+            if self._bstate is None:
+                self._bstate = mod.initial_state(bp, obs)
+            self._bstate, out = mod.step(bp, self._bstate, obs)
+            if getattr(out, "monitored", True):
+                row = int(self._counters[0])
+                a["mon_idx"][row] = k
+                a["u_c"][row] = np.clip(out.omega, lim.u_lo, lim.u_hi)
+                a["event"][row] = bool(np.any(out.event))
+                self._counters[0] = row + 1
+            self._u[:] = out.u
+            a["u"][k] = self._u
+            plant.step(self._u)
+        self._counters[1] = plant.clips
+
+    def _check_physics(self) -> None:
+        d = self.plant.data
+        bad = int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+        if bad or not np.all(np.isfinite(d.qpos)):
+            raise SimulationError(
+                f"the physics diverged at t = {d.time:.4f} s (MuJoCo reset the state {bad} times); "
+                "try a smaller simulation.dt, or gains that keep the loop stable"
+            )
+
+    def run(self, *, progress: Callable[[float], None] | None = None, chunk_s: float = 0.25) -> RunResult:
+        """Simulate to the end; ``progress(fraction)`` is called after each chunk."""
+        chunk = max(1, int(round(chunk_s / self.dt)))
+        while not self.done:
+            self.advance(chunk)
+            if progress is not None:
+                progress(self.k / self.n_samples)
+        return self.result()
+
+    def metrics(self) -> dict[str, Any]:
+        """Metrics of what has been simulated so far."""
+        m = summarize(self.record.view(), self.params0, changes=self.retunes)
+        m["actuator_clips"] = int(self.plant.clips)
+        m["wall_s"] = self.wall_s
+        m["sim_s"] = self.k * self.dt
+        m["setup_s"] = self.setup_s
+        m["engine"] = self.engine
+        warn = self.plant.data.warning
+        m["mujoco_warnings"] = {
+            name: int(warn[int(w)].number)
+            for name, w in mujoco.mjtWarning.__members__.items()
+            if int(w) < len(warn) and warn[int(w)].number
+        }
+        return m
+
+    def result(self) -> RunResult:
+        return RunResult(record=self.record, metrics=self.metrics(), preset=self.preset)
+
+
+def simulate(
+    preset: Preset,
+    *,
+    duration: float | None = None,
+    engine: str = "auto",
+    progress: Callable[[float], None] | None = None,
+) -> RunResult:
+    """Run ``preset`` to the end; see :class:`Simulation`."""
+    return Simulation(preset, duration=duration, engine=engine).run(progress=progress)

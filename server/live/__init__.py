@@ -1,0 +1,1 @@
+"""The live backend: one running session, its REST API, the rerun telemetry and the origin rule."""

@@ -1,0 +1,750 @@
+"""The live run behind the dashboard: one simulation thread, paced to the wall clock.
+
+:class:`LiveSession` owns a :class:`server.engine.simulation.Simulation` and the only
+thread that writes it. Everything else (viser callbacks, HTTP routes, the
+rerun pump) talks to it through thread-safe methods that validate and queue:
+
+- :meth:`LiveSession.patch` takes a partial nested body such as
+  ``{"trigger": {"alpha": 0.05}}``, validates the whole resulting preset with
+  the one schema (``server.schema``) plus the checks that depend on the
+  running state (omega above the current ||xi||), and queues it. Fields under
+  :data:`LIVE_PATHS` apply at the next monitoring instant (the loop only stops
+  between instants); every other field is stored as pending and applies on
+  reset (T, robot, reference, initial offset, grid, noise).
+- :meth:`~LiveSession.pause`, :meth:`~LiveSession.resume`,
+  :meth:`~LiveSession.step` (one monitoring period), :meth:`~LiveSession.reset`,
+  :meth:`~LiveSession.set_speed`, :meth:`~LiveSession.kick`.
+- :meth:`LiveSession.snapshot` returns an immutable :class:`Snapshot`; the
+  record's rows below ``n_samples`` / ``n_monitor`` are final (the loop only
+  appends), so readers may use them without a lock.
+
+Each retune is logged in the record's ``param_changes`` with the full
+resolved preset, so ``GET /api/run.npz`` can be checked instant by instant
+against the law with the parameters in force there (``server.engine.record_check``).
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from controller.metrics import summarize
+from server.engine.record import RunRecord
+from server.engine.simulation import Simulation, SimulationError
+from server.schema import Preset, PresetError, check_structure, preset_from_dict
+
+__all__ = [
+    "LIVE_PATHS",
+    "MAX_LIVE_SAMPLES",
+    "check_live_run",
+    "SPEED_MIN",
+    "SPEED_MAX",
+    "STEP_PERIODS_MAX",
+    "KICK_MAX_S",
+    "LiveSession",
+    "Snapshot",
+    "AppliedChange",
+    "is_live_path",
+]
+
+log = logging.getLogger(__name__)
+
+LIVE_PATHS: tuple[str, ...] = (
+    "controller.K",
+    "controller.rho",
+    "controller.omega",
+    "controller.gamma1",
+    "controller.gamma2",
+    "trigger",
+    "limits",
+    "disturbance",
+)
+"""Dotted key paths that apply at the next monitoring instant; all others apply on reset."""
+
+SPEED_MIN = 0.1
+SPEED_MAX = 100.0
+_TICK_S = 0.01  # [s] wall time between loop segments when paced (a change waiting starts one at once)
+_MAX_CHUNK_S = 0.05  # [s] of simulated time per paced loop iteration at most
+_FAST_CHUNK_S = 0.1  # [s] per iteration when unpaced: few GIL hand-overs per simulated second
+_BEHIND_S = 0.25  # [s] of lag after which pacing gives up catching up
+_RTF_WINDOW_S = 0.5  # [s] of wall time per real-time-factor measurement
+_KICK_FRACTION = 0.25  # default kick: this share of each joint's torque limit
+STEP_PERIODS_MAX = 10_000
+"""Most monitoring periods one :meth:`LiveSession.step` advances."""
+KICK_MAX_S = 1.0
+"""[s] Longest kick (:meth:`LiveSession.kick`)."""
+
+MAX_LIVE_SAMPLES = 1_000_000
+"""Most base samples of a live run (simulation.duration / simulation.dt).
+
+A run's record is allocated whole at a reset, about 0.65 KB a sample (plus
+the reference), so this bounds a live run at about 1 GB: 100 s at dt = 0.1 ms,
+1000 s at 1 ms. Without it a REST body within the schema's ranges (3600 s at
+dt = 1 us) asked for terabytes. ``petc simulate`` has no such limit."""
+
+
+def check_live_run(preset: Preset) -> None:
+    """Refuse a preset too long to run live (:data:`MAX_LIVE_SAMPLES`).
+
+    Raises:
+        PresetError: naming ``simulation.duration`` and the longest allowed at its dt.
+    """
+    dt, duration = preset.simulation.dt, preset.simulation.duration
+    samples = int(round(duration / dt))
+    if samples <= MAX_LIVE_SAMPLES:
+        return
+    line = (
+        f"simulation.duration = {duration:g}: with simulation.dt = {dt:g} s the run has {samples:,} samples, "
+        f"and a live run holds at most MAX_LIVE_SAMPLES = {MAX_LIVE_SAMPLES:,} (about 1 GB of record); "
+        f"allowed: (0, {MAX_LIVE_SAMPLES * dt:g}] s at this dt (petc simulate runs longer ones)"
+    )
+    raise PresetError(line, problems=[line])
+
+
+def is_live_path(path: str) -> bool:
+    """Whether the dotted key ``path`` applies live (else on reset)."""
+    return any(path == p or path.startswith(p + ".") for p in LIVE_PATHS)
+
+
+@dataclass(frozen=True)
+class AppliedChange:
+    """A retune as the loop applied it (for the latency benchmark and the API).
+
+    Attributes:
+        version: The settings version it came from.
+        mon_index: The first monitoring row that used it.
+        t: [s] Simulated time of that instant.
+        requested_wall: [s] ``time.perf_counter()`` when it was accepted.
+        applied_wall: [s] ``time.perf_counter()`` after the segment that began
+            with that instant was computed.
+    """
+
+    version: int
+    mon_index: int
+    t: float
+    requested_wall: float
+    applied_wall: float
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The live run at the end of the loop's last segment (immutable; arrays are copies).
+
+    Attributes:
+        run_id: Increments at every reset.
+        version: Increments at every accepted settings change.
+        t: [s] Simulated time of the next sample.
+        q, dq, q_ref, dq_ref: [rad], [rad/s] Latest sample, shape (n,).
+        record: The run's record; rows below ``n_samples`` / ``n_monitor`` are final.
+        n_samples, n_monitor: Filled rows.
+        events: Events (transmissions) so far in this run.
+        last_event_t: [s] Time of the last event (nan before the first).
+        xi_norm: ||xi|| at the last monitoring instant.
+        preset: The settings in force.
+        configured: The settings as the user set them (incl. pending reset-only changes).
+        pending_reset: Dotted paths whose change waits for a reset.
+        paused, speed, rtf, done: Loop state; ``speed`` is the target
+            real-time factor (inf: as fast as possible), ``rtf`` the achieved one.
+        joint_names: Joint names, base to flange.
+        message: The last problem the loop met (empty if none).
+    """
+
+    run_id: int
+    version: int
+    t: float
+    q: np.ndarray
+    dq: np.ndarray
+    q_ref: np.ndarray
+    dq_ref: np.ndarray
+    record: RunRecord
+    n_samples: int
+    n_monitor: int
+    events: int
+    last_event_t: float
+    xi_norm: float
+    preset: Preset
+    configured: Preset
+    pending_reset: tuple[str, ...]
+    paused: bool
+    speed: float
+    rtf: float
+    done: bool
+    joint_names: tuple[str, ...]
+    message: str = ""
+
+    @property
+    def qpos_ref(self) -> np.ndarray:
+        """The reference posture (for the ghost arm); same as ``q_ref``."""
+        return self.q_ref
+
+    def view(self) -> dict[str, np.ndarray]:
+        """The filled part of every record array (no copy)."""
+        a = self.record.arrays
+        out = {}
+        for k, v in a.items():
+            out[k] = v[: self.n_monitor] if k in _MONITOR_KEYS else v[: self.n_samples]
+        return out
+
+
+_MONITOR_KEYS = frozenset(("mon_idx", "u_c", "chi", "event", "xi", "psi_lo", "psi_hi"))
+
+
+def _merge(base: dict[str, Any], body: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` with ``body`` merged in, section by section (a new ``kind`` of reference or baseline replaces the section)."""
+    out = copy.deepcopy(base)
+    for k, v in body.items():
+        cur = out.get(k)
+        if isinstance(v, Mapping) and isinstance(cur, dict):
+            if "kind" in v and v["kind"] != cur.get("kind"):  # another reference or baseline kind: a new section
+                out[k] = dict(v)
+            else:
+                out[k] = _merge(cur, v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def _leaves(d: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(d, Mapping):
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            out.update(_leaves(v, f"{prefix}.{k}" if prefix else str(k)))
+        return out
+    return {prefix: d}
+
+
+def _changed_paths(a: Preset, b: Preset) -> list[str]:
+    la, lb = _leaves(a.resolved()), _leaves(b.resolved())
+    return sorted(k for k in la.keys() | lb.keys() if la.get(k) != lb.get(k))
+
+
+class LiveSession:
+    """A run simulated live, paced to the wall clock, retuned while it runs.
+
+    Args:
+        preset: The settings to start with.
+        engine: The :class:`~server.engine.simulation.Simulation` engine.
+        speed: Target real-time factor, in [:data:`SPEED_MIN`, :data:`SPEED_MAX`] or ``math.inf``.
+        loop_runs: At the end of a run start a new one (True) or pause (False).
+        paused: Start paused.
+
+    The simulation thread (:meth:`start`) is the only writer of the run; all
+    methods are thread-safe and return quickly (a reset is done by the thread).
+    """
+
+    def __init__(
+        self,
+        preset: Preset,
+        *,
+        engine: str = "auto",
+        speed: float = 1.0,
+        loop_runs: bool = True,
+        paused: bool = False,
+    ) -> None:
+        self._check_speed(speed)
+        check_live_run(preset)
+        self.engine = engine
+        self.loop_runs = loop_runs
+        self._lock = threading.RLock()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._listeners: list[Callable[[Snapshot], None]] = []
+        self._sim = Simulation(preset, engine=engine)
+        self._running: Preset = preset
+        self._configured: Preset = preset
+        self._pending_live: Preset | None = None
+        self._pending_since = 0.0
+        self._pending_version = 0
+        self._reset_requested = False
+        self._step_requests = 0
+        self._kick: tuple[np.ndarray, int] | None = None  # (torque, samples left)
+        self._kick_request: tuple[np.ndarray, float] | None = None
+        self._paused = paused
+        self._speed = float(speed)
+        self._rtf = 0.0
+        self._version = 0
+        self._run_id = 0
+        self._message = ""
+        self.changes: list[AppliedChange] = []
+        self._metrics_cache: tuple[tuple[int, int], float, dict[str, Any]] | None = None
+        self._mon_seen = 0
+        self._events = 0
+        self._last_event_t = math.nan
+        self._pending_reset_paths: tuple[str, ...] = ()
+        self._snapshot = self._make_snapshot()
+
+    # -- lifecycle ----------------------------------------------------------
+
+    def start(self) -> None:
+        """Start the simulation thread (idempotent)."""
+        with self._lock:
+            if self._thread is not None:
+                return
+            self._thread = threading.Thread(target=self._loop, name="petc-sim", daemon=True)
+            self._thread.start()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop the simulation thread and wait for it."""
+        self._stop.set()
+        self._wake.set()
+        t = self._thread
+        if t is not None:
+            t.join(timeout)
+        self._thread = None
+
+    def __enter__(self) -> LiveSession:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def add_listener(self, fn: Callable[[Snapshot], None]) -> None:
+        """Call ``fn(snapshot)`` after every reset (in the simulation thread; keep it short)."""
+        with self._lock:
+            self._listeners.append(fn)
+
+    # -- reads --------------------------------------------------------------
+
+    def snapshot(self) -> Snapshot:
+        """The run as of the loop's last segment."""
+        return self._snapshot
+
+    @property
+    def plant_model(self) -> mujoco.MjModel:
+        """The current run's MuJoCo model (a new object after a reset to another plant)."""
+        return self._sim.plant.model
+
+    @property
+    def simulation(self) -> Simulation:
+        """The current run (read it only through :meth:`snapshot` from other threads)."""
+        return self._sim
+
+    def metrics(self, max_age_s: float = 0.25) -> dict[str, Any]:
+        """:func:`controller.metrics.summarize` of the run so far, cached for ``max_age_s``.
+
+        Computed outside the loop's lock from a snapshot (the loop does not
+        wait for it), with the parameters in force now.
+        """
+        snap = self._snapshot
+        now = time.perf_counter()
+        c = self._metrics_cache
+        if c is not None and c[0] == (snap.run_id, snap.n_samples):
+            return c[2]
+        if c is not None and c[0][0] == snap.run_id and now - c[1] < max_age_s:
+            return c[2]
+        sim = self._sim
+        if self._snapshot.run_id != snap.run_id:  # a reset in between: start over
+            return self.metrics(max_age_s)
+        retunes = [(j, p) for j, p in list(sim.retunes) if j <= snap.n_monitor]
+        m = summarize(snap.view(), sim.params0, changes=retunes)
+        m["evaluated_with"] = "the limits and omega in force at each instant"
+        m["actuator_clips"] = int(sim.plant.clips)
+        m["sim_s"] = snap.t
+        m["engine"] = self._sim.engine
+        m["retunes"] = len(snap.record.param_changes)
+        self._metrics_cache = ((snap.run_id, snap.n_samples), now, m)
+        return m
+
+    def export_npz(self) -> bytes:
+        """The current run's record as ``.npz`` bytes (format of ``petc simulate --out``)."""
+        with self._lock:
+            rec = self._sim.record
+            copy_ = RunRecord(
+                arrays={k: v.copy() for k, v in rec.view().items()},
+                params=rec.params,
+                n_samples=rec.n_samples,
+                n_monitor=rec.n_monitor,
+                param_changes=list(rec.param_changes),
+            )
+        return copy_.npz_bytes()
+
+    def export_yaml(self) -> str:
+        """The configured settings as preset YAML (import it to run the same again)."""
+        return self._configured.to_yaml()
+
+    # -- commands -----------------------------------------------------------
+
+    def patch(self, body: Mapping[str, Any]) -> Snapshot:
+        """Change settings with a partial nested body, e.g. ``{"trigger": {"alpha": 0.05}}``.
+
+        The merged settings are validated whole; fields under
+        :data:`LIVE_PATHS` apply at the next monitoring instant, the others
+        on reset. On any problem nothing changes.
+
+        Raises:
+            PresetError: naming each bad field and what is allowed.
+        """
+        if not isinstance(body, Mapping):
+            raise PresetError(
+                f"the body must be a mapping of sections, e.g. {{'trigger': {{'alpha': 0.05}}}}, got {type(body).__name__}"
+            )
+        check_structure(body, "patch")  # before any copy: a hostile body must not exhaust the stack
+        with self._lock:
+            configured = preset_from_dict(_merge(self._configured.model_dump(mode="json"), body), source="patch")
+            check_live_run(configured)
+            self._accept(configured)
+            return self._snapshot
+
+    def load(self, preset: Preset) -> None:
+        """Replace all settings with ``preset`` and reset.
+
+        Raises:
+            PresetError: the run would be too long to hold live (:data:`MAX_LIVE_SAMPLES`).
+        """
+        check_live_run(preset)
+        with self._lock:
+            self._configured = preset
+            self._pending_live = None
+            self._version += 1
+            self._reset_requested = True
+            self._update_pending_reset()
+            self._refresh_snapshot()
+        self._wake.set()
+
+    def reset(self) -> None:
+        """Start the run again from t = 0 with the configured settings (done by the loop)."""
+        with self._lock:
+            self._reset_requested = True
+        self._wake.set()
+
+    def pause(self) -> None:
+        with self._lock:
+            self._paused = True
+            self._version += 1
+            self._refresh_snapshot()
+
+    def resume(self) -> None:
+        with self._lock:
+            self._paused = False
+            self._version += 1
+            self._refresh_snapshot()
+        self._wake.set()
+
+    def step(self, periods: int = 1) -> None:
+        """While paused, advance ``periods`` monitoring periods (pauses if running)."""
+        if not (isinstance(periods, int) and 1 <= periods <= STEP_PERIODS_MAX):
+            raise ValueError(f"periods = {periods!r} must be a whole number in [1, {STEP_PERIODS_MAX}]")
+        with self._lock:
+            self._paused = True
+            self._step_requests += periods
+        self._wake.set()
+
+    def set_speed(self, speed: float) -> None:
+        """Target real-time factor: [0.1, 100], or ``math.inf`` for as fast as possible."""
+        self._check_speed(speed)
+        with self._lock:
+            self._speed = float(speed)
+            self._version += 1
+            self._refresh_snapshot()
+        self._wake.set()
+
+    def kick(self, torque: Sequence[float] | None = None, duration_s: float = 0.05) -> None:
+        """Add a short torque impulse to the disturbance.
+
+        Args:
+            torque: [N m] Per joint; None: a quarter of each joint's torque
+                limit, alternating in sign from joint to joint.
+            duration_s: [s] In (0, 1].
+        """
+        sim = self._sim
+        n = sim.n
+        if torque is None:
+            sign = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
+            tau = _KICK_FRACTION * sim.plant.torque_hi * sign
+        else:
+            tau = np.asarray(torque, dtype=float)
+            if tau.shape != (n,) or not np.all(np.isfinite(tau)):
+                raise ValueError(f"kick torque must be {n} finite numbers [N m], got {list(np.ravel(tau))}")
+            lim = np.maximum(np.abs(sim.plant.torque_lo), np.abs(sim.plant.torque_hi))
+            if np.any(np.abs(tau) > lim):
+                raise ValueError(f"kick torque must stay within the torque limits ±{lim.tolist()} N m")
+        if not (isinstance(duration_s, (int, float)) and 0 < duration_s <= KICK_MAX_S):
+            raise ValueError(f"kick duration_s = {duration_s!r} must be in (0, {KICK_MAX_S:g}] s")
+        with self._lock:
+            self._kick_request = (tau, float(duration_s))
+        self._wake.set()
+
+    # -- internals (lock held) ------------------------------------------------
+
+    @staticmethod
+    def _check_speed(speed: float) -> None:
+        if isinstance(speed, bool) or not isinstance(speed, (int, float)) or math.isnan(speed):
+            raise ValueError(f"speed = {speed!r} must be a number in [{SPEED_MIN}, {SPEED_MAX}] or inf")
+        if not (math.isinf(speed) and speed > 0) and not SPEED_MIN <= speed <= SPEED_MAX:
+            raise ValueError(f"speed = {speed!r} must be in [{SPEED_MIN}, {SPEED_MAX}] (real-time factor) or inf")
+
+    def _accept(self, configured: Preset) -> None:
+        changed = _changed_paths(self._configured, configured)
+        live = [p for p in changed if is_live_path(p)]
+        if live:
+            base = self._pending_live or self._running
+            merged = base.model_dump(mode="json")
+            new = configured.model_dump(mode="json")
+            for path in LIVE_PATHS:  # the live fields from the new settings, the rest as running
+                *parents, leaf = path.split(".")
+                dst, src = merged, new
+                for key in parents:
+                    dst, src = dst[key], src[key]
+                dst[leaf] = src[leaf]
+            running = preset_from_dict(merged, source="patch")
+            xi_norm = self._snapshot.xi_norm
+            omega = running.controller.omega
+            # Only a change of omega is checked: other changes must not be refused
+            # because the run already breached the barrier.
+            omega_changed = omega != base.controller.omega
+            if omega_changed and not self._snapshot.done and self._sim.k > 0 and omega <= xi_norm:
+                raise PresetError(
+                    f"controller.omega = {omega:g} must exceed the current ||xi|| = {xi_norm:.4g} "
+                    f"(the barrier of eq:petc_control_policy); the loop runs on with omega = "
+                    f"{self._running.controller.omega:g}",
+                    problems=[f"controller.omega = {omega:g}: allowed: > current ||xi|| = {xi_norm:.4g}"],
+                )
+            self._pending_live = running
+            self._pending_since = time.perf_counter()
+        self._configured = configured
+        self._version += 1
+        self._pending_version = self._version
+        self._update_pending_reset()
+        self._refresh_snapshot()
+        self._wake.set()
+
+    def _update_pending_reset(self) -> None:
+        base = self._pending_live or self._running
+        self._pending_reset_paths = tuple(p for p in _changed_paths(base, self._configured) if not is_live_path(p))
+
+    def _make_snapshot(self) -> Snapshot:
+        sim = self._sim
+        rec = sim.record
+        ns, nm = rec.n_samples, rec.n_monitor
+        a = rec.arrays
+        k = min(sim.k, sim.n_samples - 1)
+        m0 = self._mon_seen if self._mon_seen <= nm else 0
+        if m0 == 0:
+            self._events, self._last_event_t = 0, math.nan
+        if nm > m0:  # only the new rows: the snapshot is taken after every segment
+            idx = np.flatnonzero(a["event"][m0:nm])
+            self._events += int(idx.size)
+            if idx.size:
+                self._last_event_t = float(a["t"][a["mon_idx"][m0 + idx[-1]]])
+        self._mon_seen = nm
+        events, last_ev = self._events, self._last_event_t
+        xi_norm = float(np.linalg.norm(a["xi"][nm - 1])) if nm else 0.0
+        return Snapshot(
+            run_id=self._run_id,
+            version=self._version,
+            t=sim.k * sim.dt,
+            q=sim.plant.q,
+            dq=sim.plant.dq,
+            q_ref=sim.q_ref[k].copy(),
+            dq_ref=sim.dq_ref[k].copy(),
+            record=rec,
+            n_samples=ns,
+            n_monitor=nm,
+            events=events,
+            last_event_t=last_ev,
+            xi_norm=xi_norm,
+            preset=self._running,
+            configured=self._configured,
+            pending_reset=self._pending_reset_paths,
+            paused=self._paused,
+            speed=self._speed,
+            rtf=self._rtf,
+            done=sim.done,
+            joint_names=tuple(sim.plant.joint_names),
+            message=self._message,
+        )
+
+    def _refresh_snapshot(self) -> None:
+        self._snapshot = self._make_snapshot()
+
+    # -- the loop (simulation thread) ----------------------------------------
+
+    def _do_reset(self) -> None:
+        with self._lock:
+            preset = self._configured
+            self._reset_requested = False
+        try:
+            sim = Simulation(preset, engine=self.engine)
+        except Exception as e:  # a bad run (or a bug) must not end the previous one
+            with self._lock:
+                self._message = f"reset failed, the previous run goes on: {e}"
+                self._paused = True
+                self._refresh_snapshot()
+            if isinstance(e, (SimulationError, ValueError)):
+                log.warning("reset failed: %s", e)
+            else:
+                log.exception("reset failed")
+            return
+        with self._lock:
+            self._sim = sim
+            self._running = preset
+            self._pending_live = None
+            self._kick = None
+            self._run_id += 1
+            self._version += 1
+            self._message = ""
+            self._metrics_cache = None
+            self._mon_seen = 0
+            self._update_pending_reset()
+            self._refresh_snapshot()
+            listeners = list(self._listeners)
+            snap = self._snapshot
+        for fn in listeners:
+            try:
+                fn(snap)
+            except Exception:  # a listener must not stop the loop
+                log.exception("reset listener failed")
+
+    def _loop(self) -> None:
+        """The simulation thread: :meth:`_run`, restarted paused after an unexpected error.
+
+        An error that escaped would end the thread while the page and the API
+        went on showing a run that never moves; instead it is logged, shown
+        in ``message``, and the run pauses (resume or reset goes on).
+        """
+        while not self._stop.is_set():
+            try:
+                self._run()
+            except Exception as e:
+                log.exception("simulation loop: unexpected error; the run is paused")
+                with self._lock:
+                    self._message = f"internal error, the run is paused: {type(e).__name__}: {e}"
+                    self._paused = True
+                    self._step_requests = 0
+                    self._refresh_snapshot()
+                self._stop.wait(0.2)  # an error that repeats does not spin
+
+    def _run(self) -> None:
+        anchor_wall = time.perf_counter()
+        anchor_t = self._sim.k * self._sim.dt
+        # The achieved real-time factor: simulated seconds over wall seconds in a window of
+        # _RTF_WINDOW_S. The window runs on across resets (runs shorter than it would
+        # otherwise never complete one), and restarts at a pause or a change of speed.
+        win_wall, win_sim = anchor_wall, 0.0
+        last_speed = self._speed
+        while not self._stop.is_set():
+            if self._reset_requested:
+                self._do_reset()
+                anchor_wall, anchor_t = time.perf_counter(), 0.0
+                continue
+            sim = self._sim
+            with self._lock:
+                paused, speed, steps = self._paused, self._speed, self._step_requests
+            if sim.done:
+                if self.loop_runs and not paused:
+                    self.reset()
+                    continue
+                with self._lock:
+                    self._paused = True
+                    self._step_requests = 0
+                    self._rtf = 0.0
+                    self._refresh_snapshot()
+                self._wake.wait(0.1)
+                self._wake.clear()
+                continue
+            now = time.perf_counter()
+            if paused and steps == 0:
+                if self._rtf != 0.0:
+                    with self._lock:
+                        self._rtf = 0.0
+                        self._refresh_snapshot()
+                self._wake.wait(0.1)
+                self._wake.clear()
+                anchor_wall, anchor_t = time.perf_counter(), sim.k * sim.dt
+                win_wall, win_sim = anchor_wall, 0.0
+                continue
+            t_sim = sim.k * sim.dt
+            if speed != last_speed:  # pace (and measure) the new speed from here, not from the start
+                anchor_wall, anchor_t, last_speed = now, t_sim, speed
+                win_wall, win_sim = now, 0.0
+            if steps:
+                n = 0  # one monitoring period, below
+            elif math.isinf(speed):
+                n = int(round(_FAST_CHUNK_S / sim.dt))
+            else:
+                due = anchor_t + speed * (now - anchor_wall)
+                lag = due - t_sim
+                if lag > _BEHIND_S * max(speed, 1.0):  # too slow to keep up: stop trying to catch up
+                    anchor_wall, anchor_t = now, t_sim
+                    lag = 0.0
+                # Simulate in chunks of about _TICK_S of wall time (fewer, larger
+                # segments cost less), but at once when a change waits to be applied.
+                urgent = self._pending_live is not None or self._kick_request is not None
+                if lag < sim.dt * sim.steps_per_monitor or (lag < _TICK_S * speed and not urgent):
+                    self._wake.wait(max(_TICK_S - lag / speed, 0.0005))
+                    self._wake.clear()
+                    continue
+                n = int(min(lag, _MAX_CHUNK_S * max(speed, 1.0)) / sim.dt)
+            k0 = sim.k
+            self._segment(n, one_period=bool(steps))
+            win_sim += (sim.k - k0) * sim.dt
+            if steps:
+                with self._lock:
+                    self._step_requests = max(0, self._step_requests - 1)
+            now = time.perf_counter()
+            if now - win_wall >= _RTF_WINDOW_S:
+                with self._lock:
+                    self._rtf = win_sim / (now - win_wall)
+                win_wall, win_sim = now, 0.0
+
+    def _segment(self, n: int, *, one_period: bool) -> None:
+        """Advance one segment: apply what is pending at this instant, then simulate."""
+        sim = self._sim
+        applied: tuple[int, int, float] | None = None
+        with self._lock:
+            pending = self._pending_live
+            if pending is not None and sim.at_instant:
+                try:
+                    j = sim.retune(pending)
+                    applied = (self._pending_version, j, self._pending_since)
+                    self._running = pending
+                except ValueError as e:  # cannot happen with a validated preset; keep running
+                    self._message = f"retune refused: {e}"
+                    log.warning("retune refused: %s", e)
+                self._pending_live = None
+            if self._kick_request is not None:
+                tau, dur = self._kick_request
+                self._kick_request = None
+                self._kick = (tau, max(1, int(round(dur / sim.dt))))
+        n = sim.steps_to_instant(n if not one_period else 1)
+        kick = self._kick
+        if kick is not None:
+            tau, left = kick
+            n = min(n, sim.steps_to_instant(left)) if left > 0 else n
+            sim.plant.set_disturbance(self._running.resolved()["disturbance"]["d"], tau)
+        try:
+            with self._lock:
+                sim.advance(n)
+        except SimulationError as e:
+            with self._lock:
+                self._message = str(e)
+                self._paused = True
+                self._refresh_snapshot()
+            log.warning("%s", e)
+            return
+        with self._lock:
+            if kick is not None:
+                tau, left = kick
+                left -= n
+                if left <= 0:
+                    sim.plant.set_disturbance(self._running.resolved()["disturbance"]["d"])
+                    self._kick = None
+                else:
+                    self._kick = (tau, left)
+            if applied is not None:
+                version, j, since = applied
+                t_j = float(sim.t[sim.record.arrays["mon_idx"][j]])
+                self.changes.append(AppliedChange(version, j, t_j, since, time.perf_counter()))
+                del self.changes[:-1000]
+            self._refresh_snapshot()

@@ -1,1 +1,0 @@
-"""Robot models (MJCF written by server.robots from the published facts)."""

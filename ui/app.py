@@ -1,0 +1,256 @@
+"""``petc serve``: the simulation loop, the viser page, the REST API and rerun in one process.
+
+Ports (all on ``host``, loopback unless the user asks otherwise):
+
+- ``port`` (8080): the viser page the user opens;
+- ``api_port`` (port + 1): the FastAPI app, OpenAPI at ``/docs``;
+- ``rerun_port`` (port + 2): rerun's gRPC server, and its web viewer on rerun_port + 1.
+
+Threads: the simulation loop (``server.live.session``, the only writer of the run),
+viser's own server thread, the dashboard refresh (``ui.dashboard``), uvicorn,
+and the rerun pump (``server.live.telemetry``). :meth:`DashboardServer.stop` stops
+them in reverse order and frees the ports; the main thread waits for Ctrl+C.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from server.live.api import ApiConfig, create_app
+from server.live.origins import OriginPolicy
+from server.live.session import LiveSession
+from server.schema import Preset
+
+__all__ = ["ServeConfig", "DashboardServer", "PortError", "port_problem", "free_port_block"]
+
+log = logging.getLogger(__name__)
+
+
+class PortError(RuntimeError):
+    """A port the server needs is taken or cannot be bound."""
+
+
+@dataclass
+class ServeConfig:
+    """How ``petc serve`` runs.
+
+    Attributes:
+        host: Address every part listens on; ``0.0.0.0`` exposes the dashboard to the network.
+        port: The viser page.
+        api_port: The REST API; None: port + 1.
+        rerun_port: rerun's gRPC server (its web viewer on the next port); None: port + 2.
+        rerun: Stream to rerun at all.
+        ui: Serve the viser page (False: API only, for tests).
+        speed: Target real-time factor (inf: as fast as possible).
+        engine: Simulation engine.
+        presets_dir: The user presets folder; None: the default of ``server.schema.store``.
+        allowed_hosts: Host names the page and the API answer besides IP addresses,
+            localhost and ``host`` (``--allowed-host``; see ``server.live.origins``).
+    """
+
+    host: str = "127.0.0.1"
+    port: int = 8080
+    api_port: int | None = None
+    rerun_port: int | None = None
+    rerun: bool = True
+    ui: bool = True
+    speed: float = 1.0
+    engine: str = "auto"
+    presets_dir: Path | None = None
+    allowed_hosts: tuple[str, ...] = ()
+
+    @property
+    def ports(self) -> dict[str, int]:
+        """Flag name -> port, as they will be used."""
+        out = {"--port": self.port, "--api-port": self.api_port if self.api_port is not None else self.port + 1}
+        if self.rerun:
+            g = self.rerun_port if self.rerun_port is not None else self.port + 2
+            out["--rerun-port"] = g
+            out["--rerun-port (+1, web viewer)"] = g + 1
+        return out
+
+
+def port_problem(host: str, port: int) -> str | None:
+    """Why ``port`` cannot be bound on ``host`` (None if it can)."""
+    if not 1 <= port <= 65535:
+        return f"port {port} is outside 1-65535"
+    fam = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(fam, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError as e:
+            if e.errno == errno.EADDRINUSE:
+                return f"port {port} on {host} is already in use"
+            return f"cannot listen on {host}:{port}: {e.strerror or e}"
+    return None
+
+
+def free_port_block(count: int = 4, host: str = "127.0.0.1") -> int:
+    """A port p such that p, p + 1, ..., p + count - 1 are free on ``host`` now (for tests and benchmarks)."""
+    for _ in range(200):
+        with socket.socket() as s:
+            s.bind((host, 0))
+            p = s.getsockname()[1]
+        if p + count <= 65535 and all(port_problem(host, q) is None for q in range(p, p + count)):
+            return p
+    raise PortError(f"no {count} consecutive free ports on {host}")
+
+
+def _url_host(host: str) -> str:
+    if host in ("0.0.0.0", "::", ""):
+        return "127.0.0.1"
+    return f"[{host}]" if ":" in host else host
+
+
+@dataclass
+class DashboardServer:
+    """Every part of the dashboard, started and stopped together.
+
+    Args:
+        preset: The settings to start with.
+        config: Addresses and options.
+    """
+
+    preset: Preset
+    config: ServeConfig = field(default_factory=ServeConfig)
+
+    def __post_init__(self) -> None:
+        self.session: LiveSession | None = None
+        self.urls: dict[str, str] = {}
+        self._viser: Any = None
+        self._ui: Any = None
+        self._uvicorn: Any = None
+        self._uvicorn_thread: threading.Thread | None = None
+        self._rerun: Any = None
+        self._pump: Any = None
+        self.app = None
+
+    def start(self) -> dict[str, str]:
+        """Start everything; returns name -> URL. Raises :class:`PortError` if a port is taken."""
+        c = self.config
+        rerun_ports = [p for flag, p in c.ports.items() if flag.startswith("--rerun-port")]
+        if any(port_problem(c.host, p) for p in rerun_ports):
+            from server.live.telemetry import reclaim_ports
+
+            reclaim_ports(c.host, rerun_ports)  # a viewer server left by a dashboard that was killed
+        for flag, port in c.ports.items():
+            why = port_problem(c.host, port)
+            if why:
+                raise PortError(f"{flag}: {why}; choose another with {flag.split(' ')[0]} P")
+        h = _url_host(c.host)
+        ports = c.ports
+        self.session = LiveSession(self.preset, engine=c.engine, speed=c.speed)
+        from server.schema.store import UserPresets
+
+        store = UserPresets(c.presets_dir)
+        store.remove_leftovers()  # of saves cut short by a kill
+        api_port = ports["--api-port"]
+        self.urls = {
+            "dashboard": f"http://{h}:{c.port}/",
+            "api": f"http://{h}:{api_port}/api",
+            "docs": f"http://{h}:{api_port}/docs",
+        }
+        rrd = None
+        if c.rerun:
+            from server.live.telemetry import RerunStream, TelemetryPump, rrd_bytes
+
+            self._rerun = RerunStream(host=c.host, grpc_port=ports["--rerun-port"], web_port=ports["--rerun-port"] + 1)
+            self.urls["rerun_viewer"] = self._rerun.viewer_url
+            self.urls["rerun_grpc"] = self._rerun.grpc_url
+            session = self.session
+
+            def rrd() -> bytes:
+                s = session.snapshot()
+                return rrd_bytes(s.record, s.preset, list(s.joint_names), f"run-{s.run_id}")
+
+            self._pump = TelemetryPump(self._rerun, self.session.snapshot)
+        from server.studies.bounds import LiveTheory
+
+        theory = LiveTheory(self.session)
+        policy = OriginPolicy.for_server(c.host, ports.values(), c.allowed_hosts)
+        self.app = create_app(self.session, ApiConfig(urls=self.urls, store=store, rrd=rrd, theory=theory, policy=policy))
+        self.session.start()
+        if self._pump is not None:
+            self._pump.start()
+        if c.ui:
+            from ui._viser_guard import guarded_viser_server
+            from ui.dashboard import Dashboard
+
+            self._viser = guarded_viser_server(c.host, c.port, policy, verbose=False)
+            if self._viser.get_port() != c.port:  # viser moves on silently when a port is busy
+                got = self._viser.get_port()
+                self.stop()
+                raise PortError(f"--port: port {c.port} was taken (viser moved to {got}); choose another with --port P")
+            self._ui = Dashboard(
+                self._viser,
+                self.session,
+                rerun_url=self.urls.get("rerun_viewer"),
+                api_url=f"http://{h}:{api_port}",
+                rrd_bytes=rrd,
+                store=store,
+                theory=theory,
+            )
+            self._ui.start()
+        self._start_uvicorn(c.host, api_port)
+        return self.urls
+
+    def _start_uvicorn(self, host: str, port: int) -> None:
+        import uvicorn
+
+        cfg = uvicorn.Config(self.app, host=host, port=port, log_level="warning", lifespan="off")
+        self._uvicorn = uvicorn.Server(cfg)
+        self._uvicorn_thread = threading.Thread(target=self._uvicorn.run, name="petc-api", daemon=True)
+        self._uvicorn_thread.start()
+        deadline = time.monotonic() + 10.0
+        while not self._uvicorn.started:
+            if not self._uvicorn_thread.is_alive() or time.monotonic() > deadline:
+                self.stop()
+                raise PortError(f"--api-port: the REST API could not start on {host}:{port}")
+            time.sleep(0.02)
+
+    def stop(self) -> None:
+        """Stop everything (idempotent) and free the ports."""
+        if self._uvicorn is not None:
+            self._uvicorn.should_exit = True
+            if self._uvicorn_thread is not None:
+                self._uvicorn_thread.join(5.0)
+            self._uvicorn = None
+        if self._ui is not None:
+            self._ui.stop()
+            self._ui = None
+        if self._viser is not None:
+            self._viser.stop()
+            self._viser = None
+        if self._pump is not None:
+            self._pump.stop()
+            self._pump = None
+        if self.session is not None:
+            self.session.stop()
+        if self._rerun is not None:
+            self._rerun.close()
+            self._rerun = None
+
+    def serve_forever(self) -> None:
+        """Block until Ctrl+C (KeyboardInterrupt in the main thread), then stop."""
+        try:
+            while True:
+                time.sleep(0.5)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.stop()
+
+    def __enter__(self) -> DashboardServer:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
