@@ -1,7 +1,7 @@
 """The reproduction tables of the README: the paper's cases and their sensitivities.
 
 Runs, in parallel across the cores, the five paper presets, the iiwa case at
-joint damping 0.5 (the authors' model), 5 and 20 N m s/rad (SPEC section 7),
+joint damping 0.5 (the authors' model), 5 and 20 N m s/rad (docs/paper-map.md §7),
 the Menagerie inertial set with and without a reflected rotor inertia, and the
 four FR3 cases under seeded velocity-measurement noise; prints Markdown
 tables with the paper's figures beside ours.

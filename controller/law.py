@@ -35,7 +35,7 @@ SQRT2 = math.sqrt(2.0)
 
 BARRIER_FLOOR = 1e-3
 """The barrier's denominator is max(omega - ||xi||, BARRIER_FLOOR * omega):
-the law stays finite if a real run reaches ||xi|| >= omega (SPEC section 2);
+the law stays finite if a real run reaches ||xi|| >= omega (``docs/paper-map.md`` §2);
 such instants are counted as barrier breaches."""
 
 
@@ -117,8 +117,8 @@ def chi_update(chi: np.ndarray, xi_prev: np.ndarray, delta: float, law: LawParam
     """Exact solution of chi' = -gamma1 chi + gamma1 gamma2 J xi over ``delta`` with xi held.
 
     chi(t + delta) = exp(-gamma1 delta) chi(t) + (1 - exp(-gamma1 delta)) gamma2 J xi
-    (eq:petc_control_policy, integrated between monitoring instants as SPEC
-    section 2 prescribes).
+    (eq:petc_control_policy, integrated exactly between monitoring instants with
+    xi held; ``docs/paper-map.md`` §2).
 
     Args:
         chi: Adaptive state at the previous monitoring instant, shape (2n,).
@@ -138,7 +138,7 @@ def constraint_box(
     x_lo = q_lo - q_r, x_hi = q_hi - q_r, y_lo = dq_lo - dq_r, y_hi = dq_hi - dq_r,
     e1_lo = max(y_lo, eta (x_lo - e)), e1_hi = min(y_hi, eta (x_hi - e)),
     psi = e1 - (p1' e0 + p2' de0) + K eps (paper, section "Adaptive PETC Design").
-    The law does not use the box; it is a diagnostic (SPEC section 2).
+    The law does not use the box; it is a diagnostic (``docs/paper-map.md`` §2).
 
     Returns:
         psi_lo, psi_hi [rad/s], shape (n,) each.

@@ -1,4 +1,4 @@
-"""Metrics of a run, as the paper's tables report them (SPEC section 4).
+"""Metrics of a run, as the paper's tables report them (``docs/paper-map.md`` §4).
 
 Pure functions of the run record's arrays (see ``server.engine.record``):
 

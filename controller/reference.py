@@ -6,12 +6,12 @@ returns arrays sampled on it: joint references ``(q, dq, ddq)`` of shape
 
 - :func:`minjerk`: piecewise rest-to-rest minimum-jerk (degree 7) joint
   motion through waypoints. A single segment is the septic the paper's
-  authors log (BASELINES.md 4.2): q_0 + (q_f - q_0) s(t/T_f) with
+  authors log (paper-map §10.2): q_0 + (q_f - q_0) s(t/T_f) with
   s(tau) = 35 tau^4 - 84 tau^5 + 70 tau^6 - 20 tau^7, whose velocity,
   acceleration and jerk vanish at both ends.
 - :func:`sine`, :func:`hold`: simple joint references.
 - :func:`deltoid`: the "tricuspid" (three-cusped hypocycloid) of the paper's
-  iiwa scenario, in Cartesian space (BASELINES.md 4.1). ``server.engine.trajectories``
+  iiwa scenario, in Cartesian space (paper-map §10.1). ``server.engine.trajectories``
   turns it into joint references by inverse kinematics.
 """
 
@@ -168,7 +168,7 @@ def hold(q, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def deltoid(center, e1, e2, radius, period, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Deltoid ("tricuspid", Steiner's three-cusped hypocycloid) path.
 
-    With theta = 2 pi t / period (BASELINES.md 4.1):
+    With theta = 2 pi t / period (paper-map §10.1):
     p = c + r (2 cos theta + cos 2 theta) e1 + r (2 sin theta - sin 2 theta) e2.
     It starts at the cusp c + 3 r e1 with zero speed; the speed is
     |dp| = 4 r omega |sin(3 theta / 2)|, zero at the three cusps (radius 3 r)

@@ -1,7 +1,7 @@
 """The paper's theoretical bounds, as small pure functions (numpy + stdlib only).
 
 What the theory says about a parameter set, next to what a run measures
-(SPEC section 5):
+(``docs/paper-map.md`` §5):
 
 - prescribed bound ``eps_bar`` (Theorem thm:petc_stab),
 - the lumped-uncertainty bound ``delta_bar`` (eq "bound on uncer" in the proof
@@ -23,7 +23,7 @@ bounds are a-posteriori figures, not a-priori guarantees.
 The paper's derivation takes several shortcuts; each function's docstring
 says which one it reproduces, and :func:`bounds` lists the choices made in
 ``TheoryBounds.notes``. The bounds are expected to be very conservative
-(SPEC section 5).
+(``docs/paper-map.md`` §5).
 
 Units: SI, angles in rad. Norms are Euclidean (the paper's notation section).
 """
@@ -192,10 +192,10 @@ def eps_bar(K_min: float, K_max: float, omega: float) -> float:
 
     eps_bar = ((omega/K_min)^2 + (omega (K_max/K_min + 1))^2)^(1/2)
 
-    SPEC section 5's form. The paper's theorem statement has unbalanced
-    parentheses, ``((omega/K)^2+omega(K̄/K+1))^2)^{1/2}``, and its proof a
-    p-norm with p left open; SPEC fixes p = 2 and the parentheses as above,
-    and we follow SPEC. Mixed units: a norm of [e [rad]; e' [rad/s]].
+    The project's reading (``docs/paper-map.md`` §5 and §13). The paper's theorem
+    statement has unbalanced parentheses, ``((omega/K)^2+omega(K̄/K+1))^2)^{1/2}``,
+    and its proof a p-norm with p left open; the project takes p = 2 and the
+    parentheses as above. Mixed units: a norm of [e [rad]; e' [rad/s]].
 
     Args:
         K_min, K_max: [1/s] Smallest and largest filter gain (eq:petc_filter).
@@ -422,9 +422,9 @@ def l_M(l_2: float, l_3: float, l_4: float, rho: float, a: float, omega: float) 
 
 
 def nu(alpha: float, u_bar: float, beta0: float, T: float, l_M: float) -> float:
-    """[s] MIET lower bound nu = (alpha u_bar + beta0 T) / l_M (eq:petc_MIET; SPEC section 5).
+    """[s] MIET lower bound nu = (alpha u_bar + beta0 T) / l_M (eq:petc_MIET; ``docs/paper-map.md`` §5).
 
-    As the paper and SPEC write it. Caveat: the threshold alpha ||u|| + beta(t)
+    As the paper writes it. Caveat: the threshold alpha ||u|| + beta(t)
     is bounded *above* by alpha u_bar + beta0 T, whereas a lower bound on the
     IET needs a lower bound of the threshold (which is 0 at u = 0, t >= T).
     In PETC the IET is at least h anyway. 0 when l_M is inf.
@@ -481,7 +481,7 @@ class TheoryBounds:
     """[s] The monitoring period in force (``PetcParams.h_eff``)."""
     # Theorem thm:petc_stab, Remark rm2
     eps_bar: float
-    """[rad, rad/s (norm of [e; e'])] Prescribed bound (thm:petc_stab, SPEC form)."""
+    """[rad, rad/s (norm of [e; e'])] Prescribed bound (thm:petc_stab, p = 2 reading)."""
     e_r1_bar: float
     """[rad/s] max_t ||p1' e(0) + p2' e'(0)|| (triangle-inequality bound)."""
     e_r2_bar: float
@@ -617,7 +617,7 @@ def bounds(
     L4 = l_4(law.omega, L1, K_min, K_max)
     notes.append("l_M as the paper writes it: Upsilon taken as 4 in l_2 (4 + sqrt2 omega), though Upsilon >= 4.")
     notes.append(
-        "nu = (alpha u_bar + beta0 T)/l_M as the paper and SPEC write it; the threshold's upper bound stands "
+        "nu = (alpha u_bar + beta0 T)/l_M as the paper writes it; the threshold's upper bound stands "
         "where a lower bound is needed, so nu is the paper's figure, not a proven MIET (PETC's IET >= h anyway)."
     )
 

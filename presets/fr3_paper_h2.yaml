@@ -1,4 +1,4 @@
-# SPEC 6B: the paper's Franka Research 3 experiment, here in simulation
+# Paper case B (docs/paper-map.md §6B): the paper's Franka Research 3 experiment, here in simulation
 # (Results, Experimental Studies; Tables tab:petc_monitoring_period and
 # tab:petc_trackingError, row h = 2 ms, no payload).
 # Controller, trigger, limits, the 1 kHz loop and the initial state are the

@@ -1,5 +1,5 @@
 # Paper case A with the comparison controller chen2023 (chen2023adaptive): re-implemented,
-# structure reconstructed (shared BASELINES.md). Same plant, reference, disturbance,
+# structure reconstructed (docs/paper-map.md §8-9). Same plant, reference, disturbance,
 # limits, base period and T as iiwa14_paper; only the controller differs.
 name: iiwa14_chen2023
 description: "Paper case A with chen2023 (re-implemented, structure reconstructed) on the same iiwa 14 and tricuspid"
@@ -64,7 +64,7 @@ simulation:
 
 baseline:
   # Every constant of controller/baselines/chen2023.py; each value's source (the paper's
-  # comparison list, mapped per shared BASELINES.md, or our choice) is commented in its
+  # comparison list, mapped as docs/paper-map.md §8-9 says, or our choice) is commented in its
   # default_params(). Torque limits, dt and T (= T_s) come from the sections above.
   kind: chen2023
   d: [0.0241, 0.0241, 0.0241, 0.0241, 0.0241, 0.0241, 0.0241]   # [N m] paper: d = [0.0241, 0.0241, 0.0241] for a 7-joint arm: broadcast

@@ -1,4 +1,4 @@
-# SPEC 6A: the paper's KUKA LBR iiwa 14 R820 simulation (Results, Tables
+# Paper case A (docs/paper-map.md §6A): the paper's KUKA LBR iiwa 14 R820 simulation (Results, Tables
 # tab:petc_iiwa14_comparison_steady_State_metrics and Tab:petc_comparison_petc_metrics).
 # Controller, trigger, limits, disturbance and the 0.1 ms step are the paper's,
 # exactly. Values marked "not in the paper: our choice" are ours.

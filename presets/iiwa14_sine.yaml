@@ -12,7 +12,7 @@ plant:
   gravity_compensation: null   # false for the iiwa
   integrator: implicitfast
 
-controller:                    # the paper's iiwa gains (SPEC 6A)
+controller:                    # the paper's iiwa gains (docs/paper-map.md §6A)
   K: [1600, 8000, 2200, 4000, 800, 1200, 128]   # [1/s]
   rho: 12.5        # [N m]
   omega: 25.0      # [rad/s]

@@ -1,5 +1,5 @@
 # Paper case A with the comparison controller wang2022 (wang2022adaptive): re-implemented,
-# structure reconstructed (shared BASELINES.md). Same plant, reference, disturbance,
+# structure reconstructed (docs/paper-map.md §8-9). Same plant, reference, disturbance,
 # limits, base period and T as iiwa14_paper; only the controller differs.
 name: iiwa14_wang2022
 description: "Paper case A with wang2022 (re-implemented, structure reconstructed) on the same iiwa 14 and tricuspid"
@@ -64,7 +64,7 @@ simulation:
 
 baseline:
   # Every constant of controller/baselines/wang2022.py; each value's source (the paper's
-  # comparison list, mapped per shared BASELINES.md, or our choice) is commented in its
+  # comparison list, mapped as docs/paper-map.md §8-9 says, or our choice) is commented in its
   # default_params(). Torque limits, dt and T (= T_s) come from the sections above.
   kind: wang2022
   t0: 0.0

@@ -1,7 +1,7 @@
 """The two comparison controllers of the paper's Results, re-implemented with a reconstructed structure.
 
 Their original texts were not available: each module follows the structural
-reconstruction of ``shared/BASELINES.md`` (sections 1 and 2), with every
+reconstruction of ``docs/paper-map.md`` (§8 and §9), with every
 constant a parameter and a switch wherever a parameter's role is a guess.
 Label them "re-implemented, structure reconstructed" wherever they are shown.
 

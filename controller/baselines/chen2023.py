@@ -1,34 +1,34 @@
-"""Baseline B: a Chen-class controller, re-implemented (``shared/BASELINES.md`` section 2).
+"""Baseline B: a Chen-class controller, re-implemented (``docs/paper-map.md`` §9).
 
 Chen, Zhang, Liu, Wang, Wang, "Adaptive prescribed settling time periodic
 event-triggered control for uncertain robotic manipulators with state
 constraints", Neural Networks 166:1-10, 2023 (the paper's
 ``[chen2023adaptive]``). Its text was not available: this module implements
-the *structural reconstruction* of BASELINES.md section 2.2 [RECON] with the
-parameter mapping of section 2.3 [GUESS]; label it :data:`LABEL` wherever it
+the *structural reconstruction* of paper-map §9.1 [RECON] with the
+parameter mapping of §9.2 [GUESS]; label it :data:`LABEL` wherever it
 is shown. Every constant is a field of :class:`Chen2023Params`, and every
-role that BASELINES 2.3 marks as a guess has a switch.
+role that paper-map §9.2 marks as a guess has a switch.
 
-The law (per joint i; BASELINES 2.2, with 1.2(e) for step 2)
+The law (per joint i; paper-map §9.1, with §8.1(e) for step 2)
 -----------------------------------------------------------
-Step 1, position (BASELINES 2.2(a), (b)):
+Step 1, position (paper-map §9.1(a), (b)):
 
     z1 = q - q_d
     pst in {"B2", "B2+B1"} (option B2, shrinking barrier):
         rho(t) = (rho0 - rho_inf)(1 - t/T_s)^nu + rho_inf  (t < T_s),  rho_inf after
-        k1(t)  = min(k_c1 - q_d_sup, rho(t))      (the hard min of 2.2(b); k1' = rho' on the rho branch)
+        k1(t)  = min(k_c1 - q_d_sup, rho(t))      (the hard min of §9.1(b); k1' = rho' on the rho branch)
     pst = "B1": k1 = k_c1 - q_d_sup (constant)
     D1 = k1^2 - z1^2,  eta1 = z1/D1,  V1 = 1/2 ln(k1^2/D1)
     alpha1 = dq_d + (k1'/k1) z1 - c1 z1  [ - (pi/(chi T_s)) (V1^(1-chi/2) + V1^(1+chi/2))/eta1   if pst = "B1" ]
 
-Step 2, velocity (BASELINES 2.2(a), (c); inertia-weighted as in 1.2(e), so M^-1 is never used):
+Step 2, velocity (paper-map §9.1(a), (c); inertia-weighted as in §8.1(e), so M^-1 is never used):
 
     z2 = dq - alpha1
     velocity barrier (``kb2_mode``):
         "asymmetric" (default): z2 in (-(k_c2 + alpha1), k_c2 - alpha1), i.e. exactly |dq| < k_c2,
-            the asymmetric log-BLF of 1.2(c) with k2 = k_c2 - alpha1 if z2 > 0 else k_c2 + alpha1;
-            feasible iff |alpha1| < k_c2 (the feasibility condition of 2.2(a), checked every step)
-        "constant": k2 = k_b2 (BASELINES 2.2(a) literally: k_b2 = k_c2 - sup|alpha1|, a constant)
+            the asymmetric log-BLF of §8.1(c) with k2 = k_c2 - alpha1 if z2 > 0 else k_c2 + alpha1;
+            feasible iff |alpha1| < k_c2 (the feasibility condition of §9.1(a), checked every step)
+        "constant": k2 = k_b2 (paper-map §9.1(a) literally: k_b2 = k_c2 - sup|alpha1|, a constant)
     D2 = k2^2 - z2^2,  eta2 = z2/D2,  V2 = 1/2 ln(k2^2/D2)
     kappa = (pi/(chi T_s)) (V2^(1-chi/2) + V2^(1+chi/2))/eta2     (pst "B1" or "B2+B1"; 0 for "B2";
                                                                   0 when |z2| < 1e-12)
@@ -39,7 +39,7 @@ Step 2, velocity (BASELINES 2.2(a), (c); inertia-weighted as in 1.2(e), so M^-1 
     sits behind M in the inertia-weighted step); its arguments (dq, alpha1,
     alpha1') are all in the NN input, so it is left to the NN.
 
-RBF network (BASELINES 2.2(c), 2.4 item 1): per-joint inputs
+RBF network (paper-map §9.1(c), §9.3 item 1): per-joint inputs
 ``Z_i = [q_i, dq_i, alpha1_i, alpha1'_i]``, ``S_j(Z_i) = exp(-||Z_i - c_j||^2 / b_w^2)``,
 one weight vector W_i (N nodes) per joint, the same centres for every joint.
 The weights are integrated with explicit Euler at every base step dt, after
@@ -51,7 +51,7 @@ variable started at alpha1(0) (so alpha1'(0) = 0), advanced with exact
 discretisation over dt; "analytic": the derivative of the step-1 law with
 q_d'' from the backward difference of dq_r over dt (0 at the first step).
 
-Periodic event trigger (BASELINES 2.2(d), 6.3(b)): ``step`` is called at every
+Periodic event trigger (paper-map §9.1(d), §12.3(b)): ``step`` is called at every
 base step dt; the controller (omega, NN, filter) runs at every call, and the
 controller->actuator channel is checked only at s_j = j h (every h/dt calls,
 counted by the state). At s_0 = 0 there is always an event. At s_j > 0:
@@ -65,17 +65,17 @@ counted by the state). At s_0 = 0 there is always an event. At s_j > 0:
 Between events tau is held; the applied input is u = clip(tau, u_lo, u_hi)
 (the actuator limits; the design itself has no input constraint). The test
 compares omega with the held *unsaturated* tau. ``trigger = "off"``: tau =
-omega at every base step (the continuous design, BASELINES 6.3(a)).
+omega at every base step (the continuous design, paper-map §12.3(a)).
 MIET >= h by construction.
 
-Parameter roles that are guesses (BASELINES 2.3), with switches:
+Parameter roles that are guesses (paper-map §9.2), with switches:
 
 - ``beta_role``: "trigger" (default): the paper's beta is the relative trigger
   coefficient and Gamma is ours; "learning_rate": Gamma = beta and the
   relative coefficient is ``beta_alt``.
 - ``sigma_role``: "rbf_width" (default): b_w = sigma, sigma_W is ours;
   "sigma_modification": sigma_W = sigma, b_w is ours.
-- ``pst``: "B2+B1" (default): the combination of 2.3's consistency rule that
+- ``pst``: "B2+B1" (default): the combination of §9.2's consistency rule that
   gives all of chi, nu, rho a role (B2 barrier at step 1 with nu, rho0; B1's
   chi term at step 2); "B2" (nu, rho only); "B1" (chi only, both steps).
 
@@ -156,7 +156,7 @@ def _vec(name: str, x: Any, n: int | None) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Chen2023Params:
-    """Every constant of the re-implemented Chen et al. controller (BASELINES 2.2, 2.3).
+    """Every constant of the re-implemented Chen et al. controller (paper-map §9.1, §9.2).
 
     Vectors are per joint, shape (n,); n is set by ``u_lo``. A scalar given for
     a per-joint field (``d``, ``q_d_sup``, ``k_b2``) is broadcast.
@@ -171,7 +171,7 @@ class Chen2023Params:
     d: np.ndarray
     """[N m] Absolute trigger thresholds d_i, (n,), each > 0."""
     q_d_sup: np.ndarray
-    """[rad] sup_t |q_d,i(t)| (BASELINES 2.2(a): k_b1,i = k_c1 - sup|q_d,i|), (n,), each in [0, k_c1)."""
+    """[rad] sup_t |q_d,i(t)| (paper-map §9.1(a): k_b1,i = k_c1 - sup|q_d,i|), (n,), each in [0, k_c1)."""
     k_b2: np.ndarray
     """[rad/s] Constant velocity barrier k_b2,i, used only with ``kb2_mode = "constant"``, (n,)."""
     c1: float = _r(0.0, 1e4, lo_open=True, unit="1/s", doc="step-1 gain c1")
@@ -260,22 +260,22 @@ class Chen2023Params:
 
     @property
     def beta_trigger(self) -> float:
-        """Relative trigger coefficient in force (BASELINES 2.3, beta_role)."""
+        """Relative trigger coefficient in force (paper-map §9.2, beta_role)."""
         return self.beta if self.beta_role == "trigger" else self.beta_alt
 
     @property
     def learning_gain(self) -> float:
-        """NN learning gain Gamma in force (BASELINES 2.3, beta_role)."""
+        """NN learning gain Gamma in force (paper-map §9.2, beta_role)."""
         return self.Gamma if self.beta_role == "trigger" else self.beta
 
     @property
     def rbf_width(self) -> float:
-        """RBF width b_w in force (BASELINES 2.3, sigma_role)."""
+        """RBF width b_w in force (paper-map §9.2, sigma_role)."""
         return self.sigma if self.sigma_role == "rbf_width" else self.b_w
 
     @property
     def leakage(self) -> float:
-        """sigma-modification sigma_W in force (BASELINES 2.3, sigma_role)."""
+        """sigma-modification sigma_W in force (paper-map §9.2, sigma_role)."""
         return self.sigma_W if self.sigma_role == "rbf_width" else self.sigma
 
 
@@ -285,47 +285,47 @@ def grid_centres(*axes: Any) -> np.ndarray:
 
 
 def default_params(n: int, u_lo: Any, u_hi: Any, dt: float, T: float, **overrides: Any) -> Chen2023Params:
-    """The paper's comparison values (Results, ``[chen2023adaptive]``) mapped per BASELINES 2.3.
+    """The paper's comparison values (Results, ``[chen2023adaptive]``) mapped per paper-map §9.2.
 
     Args:
         n: Joints.
         u_lo, u_hi: [N m] Torque limits (scalar or (n,)).
         dt: [s] Base period.
-        T: [s] The proposed controller's prescribed time; T_s = T (BASELINES 2.3).
+        T: [s] The proposed controller's prescribed time; T_s = T (paper-map §9.2).
         overrides: Any field of :class:`Chen2023Params`, e.g. ``q_d_sup=...``
             (the reference's sup |q_d,i|, which the caller knows; default 0).
     """
-    k_c1 = 2 * math.pi / 3  # paper: k_c1 = 2 pi/3 * 1_7 (BASELINES 2.3: position bound)
-    k_c2 = math.pi / 3  # paper: k_c2 = pi/3 * 1_7 (BASELINES 2.3: velocity bound)
-    c1 = 10.0  # paper: c_1 = 10 (BASELINES 2.3: step-1 gain)
+    k_c1 = 2 * math.pi / 3  # paper: k_c1 = 2 pi/3 * 1_7 (paper-map §9.2: position bound)
+    k_c2 = math.pi / 3  # paper: k_c2 = pi/3 * 1_7 (paper-map §9.2: velocity bound)
+    c1 = 10.0  # paper: c_1 = 10 (paper-map §9.2: step-1 gain)
     kw: dict[str, Any] = dict(
         u_lo=np.broadcast_to(np.asarray(u_lo, dtype=float), (n,)),
         u_hi=np.broadcast_to(np.asarray(u_hi, dtype=float), (n,)),
-        # not in the paper: our choice. 3 centres per input dimension (BASELINES 2.4 item 1),
+        # not in the paper: our choice. 3 centres per input dimension (paper-map §9.3 item 1),
         # spanning q in +-k_c1, dq and alpha1 in +-k_c2, alpha1' in +-c1 k_c2 (alpha1' ~ -c1 dz1).
         centres=grid_centres((-k_c1, 0.0, k_c1), (-k_c2, 0.0, k_c2), (-k_c2, 0.0, k_c2), (-c1 * k_c2, 0.0, c1 * k_c2)),
         d=np.full(n, 0.0241),  # paper: d = [0.0241, 0.0241, 0.0241]^T (three entries for a 7-DOF arm: broadcast)
-        q_d_sup=np.zeros(n),  # the reference's; the caller should pass it (BASELINES 2.2(a))
+        q_d_sup=np.zeros(n),  # the reference's; the caller should pass it (paper-map §9.1(a))
         k_b2=np.full(n, 0.5 * k_c2),  # not in the paper: our choice; only for kb2_mode = "constant"
         c1=c1,
-        c2=26.0,  # paper: c_2 = 26 (BASELINES 2.3: step-2 gain)
+        c2=26.0,  # paper: c_2 = 26 (paper-map §9.2: step-2 gain)
         k_c1=k_c1,
         k_c2=k_c2,
-        chi=0.2,  # paper: chi = 0.2 (BASELINES 2.3: B1 exponent)
-        nu=2.6,  # paper: nu = 2.6 (BASELINES 2.3: B2 exponent)
-        rho0=0.8,  # paper: rho = 0.8 (BASELINES 2.3: rho0 of B2) [rad]
+        chi=0.2,  # paper: chi = 0.2 (paper-map §9.2: B1 exponent)
+        nu=2.6,  # paper: nu = 2.6 (paper-map §9.2: B2 exponent)
+        rho0=0.8,  # paper: rho = 0.8 (paper-map §9.2: rho0 of B2) [rad]
         rho_inf=0.05,  # not in the paper: our choice [rad] (about 2.9 deg, 1/16 of rho0)
-        T_s=float(T),  # BASELINES 2.3: T_s = the proposed controller's T
-        beta=0.01,  # paper: beta = 0.01 (BASELINES 2.3: relative trigger coefficient)
+        T_s=float(T),  # paper-map §9.2: T_s = the proposed controller's T
+        beta=0.01,  # paper: beta = 0.01 (paper-map §9.2: relative trigger coefficient)
         beta_alt=0.0,  # not in the paper: relative coefficient if beta is read as the learning rate
         Gamma=200.0,  # not in the paper: our choice (NN learning gain)
-        sigma=1.0,  # paper: sigma = 1 (BASELINES 2.3: RBF width b_w)
+        sigma=1.0,  # paper: sigma = 1 (paper-map §9.2: RBF width b_w)
         b_w=1.0,  # not in the paper: RBF width if sigma is read as the sigma-modification
         sigma_W=1e-3,  # not in the paper: our choice (sigma-modification leakage) [1/s]
         eps_hat=0.1,  # not in the paper: our choice [N m] (~ the paper's largest disturbance entry)
         eps=0.01,  # not in the paper: our choice [rad/s]
         tau_f=0.002,  # not in the paper: our choice [s] (alpha1 command filter)
-        h=0.0029,  # paper: mu = 0.0029 (BASELINES 2.3: PETC monitoring period h) = 29 dt at dt = 1e-4
+        h=0.0029,  # paper: mu = 0.0029 (paper-map §9.2: PETC monitoring period h) = 29 dt at dt = 1e-4
         k_max=None,  # not in the paper: no heartbeat
         dt=float(dt),
     )
@@ -384,7 +384,7 @@ class Chen2023Output(NamedTuple):
     breach: bool
     """some |z| reached its barrier (clipped numerically)"""
     feasible: bool
-    """|alpha1_i| < k_c2 and |q_d,i| <= q_d_sup_i for all i (BASELINES 2.2(a))"""
+    """|alpha1_i| < k_c2 and |q_d,i| <= q_d_sup_i for all i (paper-map §9.1(a))"""
 
 
 def rbf(Z: np.ndarray, centres: np.ndarray, b_w: float) -> np.ndarray:
@@ -394,7 +394,7 @@ def rbf(Z: np.ndarray, centres: np.ndarray, b_w: float) -> np.ndarray:
 
 
 def _rho(p: Chen2023Params, t: float) -> tuple[float, float, float]:
-    """rho(t), rho'(t), rho''(t) of option B2 (BASELINES 2.2(b))."""
+    """rho(t), rho'(t), rho''(t) of option B2 (paper-map §9.1(b))."""
     if t >= p.T_s:
         return p.rho_inf, 0.0, 0.0
     s = 1.0 - t / p.T_s
@@ -441,7 +441,7 @@ def _pst_term_dz(p: Chen2023Params, z: np.ndarray, k: np.ndarray) -> np.ndarray:
 
 
 def _step1(p: Chen2023Params, obs: Observation) -> dict[str, Any]:
-    """z1, the position barrier and alpha1 (BASELINES 2.2(a), (b); 1.2(d))."""
+    """z1, the position barrier and alpha1 (paper-map §9.1(a), (b); §8.1(d))."""
     z1 = np.asarray(obs.q, dtype=float) - np.asarray(obs.q_r, dtype=float)
     k_static = p.k_c1 - p.q_d_sup
     if p.pst == "B1":
@@ -491,7 +491,7 @@ def step(params: Chen2023Params, state: Chen2023State, obs: Observation) -> tupl
     s1 = _step1(p, obs)
     alpha1, eta1 = s1["alpha1"], s1["eta1"]
 
-    # alpha1' (filtered or analytic), BASELINES 1.2(e) / 6.4
+    # alpha1' (filtered or analytic), paper-map §8.1(e) / §12.4
     if p.alpha_dot == "filtered":
         dalpha1 = (alpha1 - state.a_f) / p.tau_f
         a_f_new = alpha1 + (state.a_f - alpha1) * math.exp(-p.dt / p.tau_f)
@@ -504,7 +504,7 @@ def step(params: Chen2023Params, state: Chen2023State, obs: Observation) -> tupl
             dalpha1 = dalpha1 - _pst_term_dz(p, s1["zc1"], s1["k1"]) * dz1
         a_f_new = state.a_f
 
-    # step 2: velocity barrier, RBF network, control (BASELINES 2.2(c))
+    # step 2: velocity barrier, RBF network, control (paper-map §9.1(c))
     z2 = dq - alpha1
     if p.kb2_mode == "asymmetric":
         k2 = np.where(z2 > 0, p.k_c2 - alpha1, p.k_c2 + alpha1)
@@ -521,7 +521,7 @@ def step(params: Chen2023Params, state: Chen2023State, obs: Observation) -> tupl
     omega = -p.c2 * zc2 - kappa - D2 * eta1 - nn - p.eps_hat * np.tanh(zc2 / p.eps)
     W_new = state.W + p.dt * p.learning_gain * (S * eta2[:, None] - p.leakage * state.W)
 
-    # periodic event trigger (BASELINES 2.2(d))
+    # periodic event trigger (paper-map §9.1(d))
     spc = p.steps_per_check
     if p.trigger == "off":
         monitored = True

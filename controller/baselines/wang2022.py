@@ -4,12 +4,12 @@ Wang, Lam, Guo, Xiao, Li, Su, Yeatman, Burdet, "Adaptive event-triggered
 control for nonlinear systems with asymmetric state constraints: a
 prescribed-time approach", IEEE TAC 68(6):3625-3632 (the paper's
 ``\\cite{wang2022adaptive}``). The original text was not available, so this is
-the structural reconstruction of ``shared/BASELINES.md`` section 1.2, with the
-parameter mapping of section 1.3, **not** a transcription of Wang et al.
+the structural reconstruction of ``docs/paper-map.md`` §8.1, with the
+parameter mapping of §8.2, **not** a transcription of Wang et al.
 Every constant is a field of :class:`Wang2022Params`; every role that
-BASELINES tags [GUESS] has a switch or a named slot.
+the paper map tags [GUESS] has a switch or a named slot.
 
-Per joint i (BASELINES 1.2; y_d = q_r, x1 = q, x2 = dq):
+Per joint i (paper-map §8.1; y_d = q_r, x1 = q, x2 = dq):
 
 (a) prescribed-time scaling with a guard interval delta_T::
 
@@ -26,7 +26,7 @@ Per joint i (BASELINES 1.2; y_d = q_r, x1 = q, x2 = dq):
 
 (d) ``alpha1 = dy_d + (dk/k) z1 - (c1 + beta1' mu) z1``, ``z2 = x2 - alpha1``
     (an EL plant's step 1 is exact, so the step-1 adaptive terms are dropped,
-    as 1.2(d) allows; sigma_a1, sigma_theta1 then have no role);
+    as §8.1(d) allows; sigma_a1, sigma_theta1 then have no role);
 
 (e) ``psi = 1 + ||x2||^2 + ||alpha1||^2 + ||dalpha1||`` (the same for every
     joint), ideal control
@@ -41,11 +41,11 @@ Per joint i (BASELINES 1.2; y_d = q_r, x1 = q, x2 = dq):
         tau   = omega(t_k) on [t_k, t_k+1);  event when |omega - tau| >= alpha |tau| + eps1
 
 and the applied torque is ``u = clip(tau, u_lo, u_hi)`` (saturation at the
-physical limits, as for every method; BASELINES 6.1). The trigger compares
-omega with the *unsaturated* held tau, as in 1.2(f).
+physical limits, as for every method; paper-map §12.1). The trigger compares
+omega with the *unsaturated* held tau, as in §8.1(f).
 
 Evaluation: :func:`step` is called at every base step dt, i.e. the continuous
-ETC is checked at the simulation rate (BASELINES 1.4 item 3), so dt is a
+ETC is checked at the simulation rate (paper-map §8.3 item 3), so dt is a
 hidden lower bound of the observed inter-event time. The adaptive states and
 the command filter advance by explicit Euler (filter: exact) over ``dt``
 after each evaluation.
@@ -59,10 +59,10 @@ dalpha1 (needed only inside psi), switch ``alpha_dot``:
   exact and ``ddy_d`` (not in :class:`controller.core.Observation`) by a
   backward difference of dy_d over one call (0 at the first call).
 
-The unresolved ``a = 1e-5, b = 1e-4`` of the comparison (BASELINES 1.3,
+The unresolved ``a = 1e-5, b = 1e-4`` of the comparison (paper-map §8.2,
 confidence low), switch ``reading_a_b``:
 
-- ``"initial_estimates"`` (default, BASELINES 1.4 item 1): a_hat(0) = a,
+- ``"initial_estimates"`` (default, paper-map §8.3 item 1): a_hat(0) = a,
   theta_hat(0) = b;
 - ``"regularisers"``: a_hat(0) = theta_hat(0) = 0, ``a`` is a singularity
   offset in mu, ``mu = (T/(T + t0 - t + a))**h_mu``, and ``b`` a floor of the
@@ -101,11 +101,11 @@ __all__ = [
 ]
 
 LABEL = "wang2022 (re-implemented, structure reconstructed)"
-"""The name to show in every table and plot (BASELINES 1.4 item 4)."""
+"""The name to show in every table and plot (paper-map §8.3 item 4)."""
 
 READINGS_A_B = ("initial_estimates", "regularisers")
 TRIGGERS = ("per_joint", "off")
-"""``per_joint``: BASELINES 1.2(f), one channel per joint; ``off``: tau = omega at every step (1.4 item 2)."""
+"""``per_joint``: paper-map §8.1(f), one channel per joint; ``off``: tau = omega at every step (§8.3 item 2)."""
 ALPHA_DOTS = ("filtered", "analytic")
 
 
@@ -121,25 +121,25 @@ def _vec(x: Any) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Wang2022Params:
-    """Every constant of BASELINES 1.2, for one run (frozen; n = len(u_lo)).
+    """Every constant of paper-map §8.1, for one run (frozen; n = len(u_lo)).
 
-    Attributes (BASELINES section in brackets):
-        u_lo, u_hi: [N m] Torque saturation at the physical limits, (n,) (6.1).
-        dt: [s] Base period; step() is evaluated at every dt (1.4 item 3).
-        T: [s] Prescribed time (1.2(a)); the proposed controller's T.
-        t0: [s] Start of the prescribed-time interval (1.2(a)).
-        h_mu: [-] Exponent h >= 1 of mu(t) (1.2(a)).
-        delta_T: [s] Guard interval: mu is held from t0 + T - delta_T on (1.2(a)).
-        c1, c2: [1/s], [N m s/rad] Backstepping gains of steps 1, 2 (1.2(d), (e)).
+    Attributes (section of ``docs/paper-map.md`` in brackets):
+        u_lo, u_hi: [N m] Torque saturation at the physical limits, (n,) (§12.1).
+        dt: [s] Base period; step() is evaluated at every dt (§8.3 item 3).
+        T: [s] Prescribed time (§8.1(a)); the proposed controller's T.
+        t0: [s] Start of the prescribed-time interval (§8.1(a)).
+        h_mu: [-] Exponent h >= 1 of mu(t) (§8.1(a)).
+        delta_T: [s] Guard interval: mu is held from t0 + T - delta_T on (§8.1(a)).
+        c1, c2: [1/s], [N m s/rad] Backstepping gains of steps 1, 2 (§8.1(d), (e)).
         beta1p, beta2p: [-] Multipliers beta1', beta2' of mu in those gains.
-        gamma: [-] Adaptation gain of theta_hat (1.2(e); the paper's gamma1 = gamma2).
-        beta: [-] Adaptation gain of a_hat (1.2(e); the paper's beta1 = beta2, primary reading of 1.3).
-        sigma_theta, sigma_a: [1/s] sigma-modification leakages (1.2(e)).
-        eps1: [N m] Absolute trigger threshold (1.2(f)).
-        eps1_bar: [N m] eps1_bar > eps1/(1 - alpha) in omega (1.2(f)).
-        eps2: [-] tanh smoothing constant (1.2(e), (f)).
-        alpha: [-] Relative trigger threshold, 0 < alpha < 1 (1.2(f)).
-        k_c: [rad] State bound: -k_c < q < k_c + delta_kc (1.2(b)).
+        gamma: [-] Adaptation gain of theta_hat (§8.1(e); the paper's gamma1 = gamma2).
+        beta: [-] Adaptation gain of a_hat (§8.1(e); the paper's beta1 = beta2, primary reading of §8.2).
+        sigma_theta, sigma_a: [1/s] sigma-modification leakages (§8.1(e)).
+        eps1: [N m] Absolute trigger threshold (§8.1(f)).
+        eps1_bar: [N m] eps1_bar > eps1/(1 - alpha) in omega (§8.1(f)).
+        eps2: [-] tanh smoothing constant (§8.1(e), (f)).
+        alpha: [-] Relative trigger threshold, 0 < alpha < 1 (§8.1(f)).
+        k_c: [rad] State bound: -k_c < q < k_c + delta_kc (§8.1(b)).
         delta_kc: [rad] Asymmetry of the bound (the paper's Delta k_c = 0).
         a, b: The paper's unresolved a = 1e-5, b = 1e-4; role by ``reading_a_b``.
         reading_a_b: One of :data:`READINGS_A_B`.
@@ -196,7 +196,7 @@ class Wang2022Params:
             raise ParamError(f"wang2022.delta_T = {self.delta_T:g} s must be < T = {self.T:g} s (allowed (0, T))")
         need = self.eps1 / (1.0 - self.alpha)
         if not self.eps1_bar > need:
-            raise ParamError(f"wang2022.eps1_bar = {self.eps1_bar:g} must be > eps1/(1 - alpha) = {need:g} (BASELINES 1.2(f))")
+            raise ParamError(f"wang2022.eps1_bar = {self.eps1_bar:g} must be > eps1/(1 - alpha) = {need:g} (paper-map §8.1(f))")
         if not self.k_c + self.delta_kc > 0:
             raise ParamError(f"wang2022.delta_kc = {self.delta_kc:g} must be > -k_c = {-self.k_c:g}")
 
@@ -234,41 +234,41 @@ def default_params(
     **overrides: Any,
 ) -> Wang2022Params:
     """The comparison's values (paper, Results, eq. list after "The control parameters for
-    \\cite{wang2022adaptive}") mapped per BASELINES 1.3; ``overrides`` replace fields.
+    \\cite{wang2022adaptive}") mapped per paper-map §8.2; ``overrides`` replace fields.
 
     Args:
         n: Number of joints.
         u_lo, u_hi: [N m] Physical torque limits, scalar or (n,) (paper: +-100 N m for the iiwa).
         dt: [s] Base period (paper: 0.1 ms for all experiments).
-        T: [s] Prescribed time: the proposed controller's T (paper: 4 s; BASELINES 1.3 last row).
+        T: [s] Prescribed time: the proposed controller's T (paper: 4 s; paper-map §8.2 last row).
     """
     vals: dict[str, Any] = dict(
         u_lo=np.broadcast_to(np.asarray(u_lo, dtype=float), (n,)).copy(),  # paper: u in +-100 N m (all methods)
         u_hi=np.broadcast_to(np.asarray(u_hi, dtype=float), (n,)).copy(),
-        dt=dt,  # paper: "simulation step size is 0.1 ms"; continuous ETC checked every dt (BASELINES 1.4.3)
-        T=T,  # not in the list: the proposed controller's T (BASELINES 1.3, 1.2(a))
+        dt=dt,  # paper: "simulation step size is 0.1 ms"; continuous ETC checked every dt (paper-map §8.3 item 3)
+        T=T,  # not in the list: the proposed controller's T (paper-map §8.2, §8.1(a))
         t0=0.0,  # our choice: the PT interval starts with the run
-        h_mu=2.0,  # not in the list: "often h = 2" (BASELINES 1.2(a)); our choice
-        delta_T=0.02 * T,  # our choice: 2 % of T, the top of BASELINES 1.2(a)'s "1-2 %" (mu_max = 50^h = 2500)
+        h_mu=2.0,  # not in the list: "often h = 2" (paper-map §8.1(a)); our choice
+        delta_T=0.02 * T,  # our choice: 2 % of T, the top of paper-map §8.1(a)'s "1-2 %" (mu_max = 50^h = 2500)
         c1=2.0,  # not in the list: our choice (trigger-off validation, tests/test_baseline_wang2022.py)
         c2=20.0,  # not in the list: our choice (idem)
-        beta1p=1.0,  # not in the list (mu-gain multiplier; 1.3 reads the paper's beta1 as the a_hat gain): our choice
+        beta1p=1.0,  # not in the list (mu-gain multiplier; §8.2 reads the paper's beta1 as the a_hat gain): our choice
         beta2p=1.0,  # idem
-        gamma=0.25,  # paper: gamma1 = gamma2 = beta, and beta1 = beta2 = alpha = 0.25 (1.3, low-medium)
-        beta=0.25,  # paper: beta1 = beta2 = alpha = 0.25, read as the a_hat gain (1.3 primary reading, low)
-        sigma_theta=3.0,  # paper: sigma_theta1 = sigma_theta2 = 3 (1.3, medium)
-        sigma_a=0.5,  # paper: sigma_a1 = sigma_a2 = 0.5 (1.3, medium)
-        eps1=0.3,  # paper: epsilon_1 = 0.3 -> absolute threshold (1.3, medium)
-        eps1_bar=0.45,  # not in the list: eps1/(1 - alpha) = 0.4 plus margin, BASELINES 1.3's example 0.45
-        eps2=1e-3,  # paper: epsilon_2 = 1e-3 -> tanh smoothing (1.3, medium)
-        alpha=0.25,  # paper: alpha = 0.25 -> relative threshold (1.3, medium-high)
-        k_c=2.0 * math.pi / 3.0,  # paper: k_c = 2 pi/3 (1.3, medium-high)
+        gamma=0.25,  # paper: gamma1 = gamma2 = beta, and beta1 = beta2 = alpha = 0.25 (§8.2, low-medium)
+        beta=0.25,  # paper: beta1 = beta2 = alpha = 0.25, read as the a_hat gain (§8.2 primary reading, low)
+        sigma_theta=3.0,  # paper: sigma_theta1 = sigma_theta2 = 3 (§8.2, medium)
+        sigma_a=0.5,  # paper: sigma_a1 = sigma_a2 = 0.5 (§8.2, medium)
+        eps1=0.3,  # paper: epsilon_1 = 0.3 -> absolute threshold (§8.2, medium)
+        eps1_bar=0.45,  # not in the list: eps1/(1 - alpha) = 0.4 plus margin, paper-map §8.2's example 0.45
+        eps2=1e-3,  # paper: epsilon_2 = 1e-3 -> tanh smoothing (§8.2, medium)
+        alpha=0.25,  # paper: alpha = 0.25 -> relative threshold (§8.2, medium-high)
+        k_c=2.0 * math.pi / 3.0,  # paper: k_c = 2 pi/3 (§8.2, medium-high)
         delta_kc=0.0,  # paper: Delta k_c = 0 -> symmetric bound (our reading of Delta k_c)
-        a=1e-5,  # paper: a = 1e-5, unresolved (1.3, low); default reading: a_hat(0)
-        b=1e-4,  # paper: b = 1e-4, unresolved (1.3, low); default reading: theta_hat(0)
-        reading_a_b="initial_estimates",  # BASELINES 1.4 item 1
-        trigger="per_joint",  # BASELINES 1.2(f): per-joint channels
-        alpha_dot="filtered",  # BASELINES 1.2(e) allows a command filter; see the module docstring
+        a=1e-5,  # paper: a = 1e-5, unresolved (§8.2, low); default reading: a_hat(0)
+        b=1e-4,  # paper: b = 1e-4, unresolved (§8.2, low); default reading: theta_hat(0)
+        reading_a_b="initial_estimates",  # paper-map §8.3 item 1
+        trigger="per_joint",  # paper-map §8.1(f): per-joint channels
+        alpha_dot="filtered",  # paper-map §8.1(e) allows a command filter; see the module docstring
         tau_f=0.005,  # our choice: 50 dt, well below the reference's time scale (seconds)
     )
     vals.update(overrides)
@@ -306,9 +306,9 @@ class Wang2022Output(NamedTuple):
     tau: np.ndarray
     """[N m] held unsaturated torque after this call's events"""
     omega: np.ndarray
-    """[N m] triggering-law signal omega (1.2(f))"""
+    """[N m] triggering-law signal omega (§8.1(f))"""
     alpha_bar: np.ndarray
-    """[N m] ideal control (1.2(e))"""
+    """[N m] ideal control (§8.1(e))"""
     event: np.ndarray
     """bool per joint: transmitted at this call"""
     z1: np.ndarray
@@ -331,7 +331,7 @@ class Wang2022Output(NamedTuple):
 
 
 def mu(params: Wang2022Params, t: float) -> tuple[float, float]:
-    """mu(t) and dmu(t) of BASELINES 1.2(a), held from t0 + T - delta_T on."""
+    """mu(t) and dmu(t) of paper-map §8.1(a), held from t0 + T - delta_T on."""
     p = params
     s = min(max(t, p.t0), p.t0 + p.T - p.delta_T)
     m = (p.T / (p.T + p.t0 - s + p.mu_offset)) ** p.h_mu
@@ -354,7 +354,7 @@ def initial_state(params: Wang2022Params, obs: Observation) -> Wang2022State:
 
 
 def step(params: Wang2022Params, state: Wang2022State, obs: Observation) -> tuple[Wang2022State, Wang2022Output]:
-    """One evaluation at a base step: law (1.2(a)-(e)), trigger (1.2(f)), saturation, state update.
+    """One evaluation at a base step: law (§8.1(a)-(e)), trigger (§8.1(f)), saturation, state update.
 
     Returns:
         The state for the next call (at obs.t + dt) and this call's output.

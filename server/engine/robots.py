@@ -155,7 +155,7 @@ def load_facts(path: str | Path | None = None) -> dict[str, Any]:
     """The raw facts file as a dict (cached; do not mutate).
 
     Args:
-        path: Facts YAML; default :data:`FACTS_PATH` (the project copy).
+        path: Facts YAML; default :data:`FACTS_PATH` (the project's facts file).
     """
     return _load_facts_cached(str(Path(path or FACTS_PATH).resolve()))
 

@@ -4,7 +4,7 @@ A preset's ``reference`` section (already validated, as a plain dict) names
 one of four kinds:
 
 - ``tricuspid``: the paper's iiwa scenario. A deltoid ("tricuspid",
-  BASELINES.md 4.1) of the end effector (the ``ee`` site) in a Cartesian
+  paper-map §10.1) of the end effector (the ``ee`` site) in a Cartesian
   plane, turned into joint references by closed-loop inverse kinematics
   (CLIK) on the robot's MJCF, loaded with pinocchio:
 

@@ -15,7 +15,7 @@ Three parts:
   the monitoring period h (against h*).
 
 A sampled constant is an estimate, not a guaranteed bound; and the proofs'
-bounds are expected to be very conservative (SPEC 5). Both are said in the
+bounds are expected to be very conservative (docs/paper-map.md §5). Both are said in the
 output.
 """
 

@@ -1,6 +1,6 @@
 """Model constants of the paper's Properties prope2-prope3, from the plant's own MJCF.
 
-The PETC law does not know M, C, G or F, but its guarantees (SPEC 5:
+The PETC law does not know M, C, G or F, but its guarantees (docs/paper-map.md §5:
 prescribed bound, MIET lower bound nu, monitoring bound h*) are stated in
 terms of the constants of
 

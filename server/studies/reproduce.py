@@ -1,16 +1,16 @@
 """``petc reproduce``: the paper's tables and figures rebuilt, its claims checked.
 
 One command runs, in parallel worker processes, the iiwa comparison
-(SPEC 6A: the proposed law ``iiwa14_paper`` against the re-implemented
+(``docs/paper-map.md`` §6A: the proposed law ``iiwa14_paper`` against the re-implemented
 baselines ``iiwa14_chen2023`` and ``iiwa14_wang2022``) and the four FR3 cases
-(SPEC 6B: ``fr3_paper_h1``, ``fr3_paper_h2``, ``fr3_paper_h1_payload``,
+(§6B: ``fr3_paper_h1``, ``fr3_paper_h2``, ``fr3_paper_h1_payload``,
 ``fr3_paper_h2_payload``), each as ``simulate(load_preset(name),
 duration=...)``, and writes into one folder:
 
 - ``report.md``: per method the steady-state RMSE per joint (deg, deg/s),
   the transmission % and the mean / min / max inter-event time, each with
   the paper's figure beside ours, a sentence on every difference of more than
-  a factor 2 (pointing to SPEC section 7 where it explains it), the FR3
+  a factor 2 (pointing to ``docs/paper-map.md`` §7 where it explains it), the FR3
   tables likewise, and the paper's four claims checked one by one
   (:func:`check_claims`);
 - ``iiwa_comparison.csv`` (:data:`IIWA_COLUMNS`, one row per method that
@@ -69,7 +69,7 @@ IIWA_CASES: tuple[tuple[str, str, str | None], ...] = (
     ("chen2023", "iiwa14_chen2023", "chen2023"),
     ("wang2022", "iiwa14_wang2022", "wang2022"),
 )
-#: The FR3 cases (SPEC 6B), all with the proposed law.
+#: The FR3 cases (paper-map §6B), all with the proposed law.
 FR3_CASES: tuple[str, ...] = ("fr3_paper_h1", "fr3_paper_h2", "fr3_paper_h1_payload", "fr3_paper_h2_payload")
 #: [s] Run length of ``--quick`` per family (T = 4 s: both leave a steady-state window).
 QUICK_DURATION_S = {"iiwa": 5.0, "fr3": 6.0}
@@ -633,7 +633,7 @@ def _claim_miet(cases: Sequence[Case]) -> Claim:
         )
     if noise_free:
         fails.append(
-            "the robot's MIET = h on the FR3 comes with its sensor noise, which these runs do not model (SPEC 7, last item)"
+            "the robot's MIET = h on the FR3 comes with its sensor noise, which these runs do not model (paper-map §7, item 6)"
         )
     claim.why = "; ".join(fails)
     return claim
@@ -685,17 +685,17 @@ def _half_unit(values: Sequence[float]) -> float:
 
 
 def _explain(c: Case, key: str, larger: bool) -> str:
-    """Where SPEC 7 (or BASELINES.md) explains a difference, or that it does not."""
+    """Where ``docs/paper-map.md`` (§7, or §8-9 for the baselines) explains a difference, or that it does not."""
     if c.role == "baseline":
         return (
-            "SPEC 7 does not cover the baselines: they are re-implemented with a reconstructed structure and a "
-            "guessed parameter mapping (BASELINES.md 1.2-1.3, 2.2-2.3) on our plant, the same plant on which "
-            "the proposed law already differs from the paper (SPEC 7, items 3-5)"
+            "paper-map §7 does not cover the baselines: they are re-implemented with a reconstructed structure and a "
+            "guessed parameter mapping (paper-map §8.1-8.2, §9.1-9.2) on our plant, the same plant on which "
+            "the proposed law already differs from the paper (paper-map §7, items 3-5)"
         )
     if c.family == "iiwa":
         if key in ("transmission_pct",) and larger or key in ("iet_mean_s", "iet_max_s") and not larger:
             return (
-                "SPEC 7 (items 3-5): joint 2's lightly damped mode (K_2 = 8000) re-triggers within a few monitoring "
+                "paper-map §7 (items 3-5): joint 2's lightly damped mode (K_2 = 8000) re-triggers within a few monitoring "
                 "periods of each event; neither the inertial set, the start-up offset, the reference nor the "
                 "integrator explains the gap, plant dissipation does (joint damping 20 N m s/rad gives about 8 % "
                 "and a mean / max IET of 1.2 / 9.6 ms): the paper's plant was most likely more dissipative than MuJoCo's"
@@ -703,13 +703,13 @@ def _explain(c: Case, key: str, larger: bool) -> str:
         if key == "rmse_q_deg":
             return (
                 "the paper's figures come from the authors' own model and tricuspid, whose size, period and plane "
-                "it does not give (SPEC 6A and its closing note); SPEC 7 (item 4) found the same pattern: about "
+                "it does not give (paper-map §6A and its closing note); paper-map §7 (item 4) found the same pattern: about "
                 "0.036 deg on joints 2 and 4 (gravity bias), <= 0.004 deg on the others"
             )
         if key == "rmse_dq_deg_s":
             return (
                 "the velocity error depends on the plant's dissipation and the reference's speed, neither given in "
-                "the paper (SPEC 7, items 3 and 5: <= 0.4 deg/s here, lower still with more damping)"
+                "the paper (paper-map §7, items 3 and 5: <= 0.4 deg/s here, lower still with more damping)"
             )
         if key == "iet_min_s":
             return "see claim 4"
@@ -721,17 +721,17 @@ def _explain(c: Case, key: str, larger: bool) -> str:
         ):
             if not c.noise:
                 return (
-                    "SPEC 7 (last item): the robot's transmission, its MIET = h and its velocity RMSE of 1-5 deg/s "
+                    "paper-map §7 (item 6): the robot's transmission, its MIET = h and its velocity RMSE of 1-5 deg/s "
                     "are a property of real sensor noise, which this run does not model (simulation.noise is 0); "
                     "a velocity noise of 0.0075-0.02 rad/s (`--set simulation.noise.dq_std=...`) brings the "
                     "simulation to the robot's figures (README, Reproduction)"
                 )
         if key == "rmse_q_deg":
             return (
-                "SPEC 7 (last item): the noise-free simulated FR3 tracks to 0.04-0.11 deg (<= 0.20 deg with the "
+                "paper-map §7 (item 6): the noise-free simulated FR3 tracks to 0.04-0.11 deg (<= 0.20 deg with the "
                 "unmodelled payload); the paper's minimum-jerk waypoints and durations are not given"
             )
-    return "SPEC 7 does not explain this difference"
+    return "paper-map §7 does not explain this difference"
 
 
 def _differences(c: Case, factor: float = 2.0) -> list[tuple[str, str]]:
@@ -787,7 +787,7 @@ def _differences(c: Case, factor: float = 2.0) -> list[tuple[str, str]]:
 
 def differences(c: Case, factor: float = 2.0) -> list[str]:
     """A sentence per figure where ours and the paper's differ by more than ``factor`` (either way),
-    with where SPEC 7 explains it (or that it does not)."""
+    with where ``docs/paper-map.md`` §7 explains it (or that it does not)."""
     return [f"{c.method}: {clause}. Why: {why}." for clause, why in _differences(c, factor)]
 
 
@@ -849,7 +849,7 @@ def _combined_figures(cases: Sequence[Case], out: Path) -> list[Path]:
     from matplotlib.figure import Figure
 
     paths = []
-    for family, title in (("iiwa", "iiwa 14 (SPEC 6A): proposed and baselines"), ("fr3", "FR3 (SPEC 6B), simulated")):
+    for family, title in (("iiwa", "iiwa 14 (paper case A): proposed and baselines"), ("fr3", "FR3 (paper case B), simulated")):
         ran = [c for c in cases if c.family == family and c.ok]
         absent = [c for c in cases if c.family == family and not c.ok]
         note = ("; not shown: " + ", ".join(f"{c.method} ({c.status})" for c in absent)) if absent else ""
@@ -1012,7 +1012,7 @@ def write_report(result: ReproduceResult, path: str | os.PathLike[str]) -> Path:
         f"`petc reproduce`: {mode}. {len([c for c in cases if c.ok])} runs on {result.jobs} worker(s), "
         f"{result.wall_s:.1f} s. Every run is the shipped preset, untuned. Steady state: t >= T (4 s); "
         "RMSE from what the controller measured; transmission % = events / base samples x 100 "
-        "(BASELINES.md 5.3; the same base period dt for every iiwa method).",
+        "(paper-map §11.3; the same base period dt for every iiwa method).",
         "",
     ]
     L += [
@@ -1037,8 +1037,8 @@ def write_report(result: ReproduceResult, path: str | os.PathLike[str]) -> Path:
         L.append("")
 
     for family, title in (
-        ("iiwa", "## iiwa 14 (SPEC 6A): the proposed law against the baselines"),
-        ("fr3", "## FR3 (SPEC 6B): the paper's experiment, in simulation"),
+        ("iiwa", "## iiwa 14 (paper case A, docs/paper-map.md §6A): the proposed law against the baselines"),
+        ("fr3", "## FR3 (paper case B, docs/paper-map.md §6B): the paper's experiment, in simulation"),
     ):
         fc = [c for c in cases if c.family == family]
         L += [title, ""]

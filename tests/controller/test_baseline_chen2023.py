@@ -1,8 +1,8 @@
-"""Baseline B, chen2023 (controller/baselines/chen2023.py; shared/BASELINES.md section 2).
+"""Baseline B, chen2023 (controller/baselines/chen2023.py; docs/paper-map.md §9).
 
 (1) the law against arithmetic written out by hand (n = 2); (2) the PETC
-invariant of BASELINES 6.3(b) and the zero-order hold; (3) MIET >= h;
-(4) the trigger-off validation of BASELINES 6.3(a) on the project's iiwa plant.
+invariant of paper-map §12.3(b) and the zero-order hold; (3) MIET >= h;
+(4) the trigger-off validation of paper-map §12.3(a) on the project's iiwa plant.
 """
 
 from __future__ import annotations
@@ -271,7 +271,7 @@ def test_miet_at_least_h_and_heartbeat():
     np.testing.assert_array_equal(np.diff(ks), 4 * 5)
 
 
-# -- (4) validation with the trigger off on the project's iiwa plant (BASELINES 6.3(a)) --------
+# -- (4) validation with the trigger off on the project's iiwa plant (paper-map §12.3(a)) --------
 
 VAL_DT = 5e-5
 """[s] The continuous design is validated at dt = 5e-5 s. At the project's 1e-4 s
@@ -341,7 +341,7 @@ def test_trigger_off_validation_iiwa(iiwa_trigger_off):
     assert np.abs(E[after]).max() < 0.01
     rmse_deg = np.degrees(np.sqrt(np.mean(E[after] ** 2, axis=0)))
     assert rmse_deg.max() < 0.5
-    # feasibility condition sup|alpha1| < k_c2 (BASELINES 2.2(a)): it holds from t = 1 s on; in the
+    # feasibility condition sup|alpha1| < k_c2 (paper-map §9.1(a)): it holds from t = 1 s on; in the
     # gravity transient of joint 2 (t ~ 0.33 s, z1 ~ 0.12 rad) |alpha1_2| reaches ~1.3 rad/s > k_c2,
     # and only the asymmetric velocity barrier (kb2_mode "asymmetric") keeps |dq| < k_c2 there
     late = t >= 1.0

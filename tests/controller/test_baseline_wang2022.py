@@ -1,9 +1,9 @@
 """Baseline A, wang2022 (re-implemented, structure reconstructed): controller/baselines/wang2022.py.
 
-(1) the law against values worked out by hand (BASELINES 1.2(a)-(f)) for n = 2;
-(2) the trigger invariant of BASELINES 6.3(b) over a closed-loop run;
-(3) no Zeno below dt (6.3(c)), with the count of inter-event times equal to dt;
-(4) the continuous design with the trigger off (6.3(a), 1.4 item 2) on the
+(1) the law against values worked out by hand (paper-map §8.1(a)-(f)) for n = 2;
+(2) the trigger invariant of paper-map §12.3(b) over a closed-loop run;
+(3) no Zeno below dt (paper-map §12.3(c)), with the count of inter-event times equal to dt;
+(4) the continuous design with the trigger off (paper-map §12.3(a), §8.3 item 2) on the
     project's iiwa14_paper plant and reference.
 """
 
@@ -290,7 +290,7 @@ def test_trigger_off_reaches_a_small_band_by_T(run_off):
 
 
 def test_trigger_invariant_in_closed_loop(run_on):
-    """BASELINES 6.3(b): between events |omega_i - tau_i| < alpha |tau_i| + eps1; an event exactly when violated."""
+    """paper-map §12.3(b): between events |omega_i - tau_i| < alpha |tau_i| + eps1; an event exactly when violated."""
     r = run_on
     p = r["p"]
     assert np.all(np.isfinite(r["q"])) and np.all(np.isfinite(r["u"]))
@@ -310,7 +310,7 @@ def test_trigger_invariant_in_closed_loop(run_on):
 
 
 def test_no_zeno_below_dt(run_on):
-    """BASELINES 6.3(c): every inter-event time is a whole number >= 1 of dt; report how many equal dt."""
+    """paper-map §12.3(c): every inter-event time is a whole number >= 1 of dt; report how many equal dt."""
     r = run_on
     p = r["p"]
     ev = r["event"]

@@ -1,5 +1,5 @@
 """The PETC code path against the linear example of Heemels, Donkers, Teel (2013),
-BASELINES.md section 5.1 (issue 5, item 6).
+paper-map §11.1 (issue 5, item 6).
 
 Plant and controller of the example::
 
@@ -26,10 +26,10 @@ Two conventions are simulated:
   ||x_hat - x|| >= sigma ||x_hat|| (relative to the *held* value). As a
   quadratic form in xi = [x; x_hat] this is xi^T Q_P xi >= 0 with
   Q_P = [[I, -I], [-I, (1 - sigma^2) I]]. That is the mirror image of the form
-  in BASELINES 5.1, which lists neither it nor any other relative-to-held form.
+  in paper-map §11.1, which lists neither it nor any other relative-to-held form.
 * ``heemels``: ||x_hat - x|| > sigma ||x|| (relative to the *current* state),
   i.e. xi^T Q_H xi > 0 with Q_H = [[(1 - sigma^2) I, -I], [-I, I]], the
-  (1 - sigma^2) form of BASELINES 5.1 (basboot/WIS-sim). ETCetera's
+  (1 - sigma^2) form of paper-map §11.1 (basboot/WIS-sim). ETCetera's
   (1 - sigma) form is this rule with sigma replaced by sqrt(sigma). The project's
   code expresses it when ``u_c`` and ``u`` are swapped
   (``is_event(trig, T, t, u_c=x_hat, u=x)``: >= instead of >). The simulation
@@ -230,7 +230,7 @@ def test_beta_never_enters_a_decision():
 
 
 def test_quadratic_forms_of_the_two_conventions():
-    """Which Q of BASELINES 5.1 (xi^T Q xi > 0, xi = [x; x_hat]) each rule is."""
+    """Which Q of paper-map §11.1 (xi^T Q xi > 0, xi = [x; x_hat]) each rule is."""
     I2 = np.eye(2)
     s2 = SIGMA**2
     Q_H = np.block([[(1 - s2) * I2, -I2], [-I2, I2]])  # Heemels / WIS-sim form

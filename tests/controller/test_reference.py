@@ -1,6 +1,6 @@
 """Reference trajectories: min-jerk, sine, hold, deltoid, and the tricuspid IK.
 
-Expected values are computed by hand from the formulas (BASELINES.md 4), not
+Expected values are computed by hand from the formulas (docs/paper-map.md §10), not
 from the code under test.
 """
 
@@ -88,7 +88,7 @@ def test_minjerk_single_segment_boundaries():
 
 
 def test_minjerk_reproduces_authors_log():
-    """BASELINES.md 4.2: q_0 = 0 -> q_f over T_f = 10 s, first samples."""
+    """paper-map §10.2: q_0 = 0 -> q_f over T_f = 10 s, first samples."""
     qf = np.array([1.3919, 0.5751, -2.5289, -1.5896, 2.8579, -0.0134, -2.9174])
     t = np.array([0.01, 0.02, 0.1])
     # s(tau) by hand at tau = 0.001, 0.002, 0.01:

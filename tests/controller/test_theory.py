@@ -42,7 +42,7 @@ def iiwa():
     return load_preset("iiwa14_paper").to_params()
 
 
-# -- eps_bar (thm:petc_stab, SPEC form) ------------------------------------------------
+# -- eps_bar (thm:petc_stab, p = 2 reading) ---------------------------------------------
 
 
 @pytest.mark.parametrize(
@@ -431,7 +431,7 @@ def test_bounds_equals_composition_iiwa14_paper(iiwa, run_e0):
     assert b.Pi_bound == pytest.approx(12.5 * b.a / (1 - b.a))
     assert b.h == pytest.approx(0.0002) and b.h_below_h_star is (0.0002 < b.h_star)
     assert not b.a_ge_1
-    # the paper's parameters with these constants: bounds far below h (SPEC: very conservative)
+    # the paper's parameters with these constants: bounds far below h (expected: very conservative)
     assert 0 < b.h_star < b.h and 0 < b.nu < b.h
     joined = " ".join(b.notes)
     for word in ("u_bar", "nu_bar", "kappa", "r = 0.5", "a_0 = 0.7", "e_r2_bar", "K deps"):

@@ -1,7 +1,7 @@
 """The paper's scenarios, full length, with the paper's parameters: what the core must show.
 
 The bounds are the acceptance criteria of the core (the paper's own figures
-are printed beside ours by ``petc simulate``; SPEC section 7 explains why
+are printed beside ours by ``petc simulate``; docs/paper-map.md §7 explains why
 transmission differs): no q-limit violation, no limit violation or barrier
 breach after the start-up transient, MIET >= h, steady-state RMSE within a
 small multiple of the paper's.

@@ -6,8 +6,6 @@ The expected values are read straight from the facts YAML here (not through
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import mujoco
 import numpy as np
 import pytest
@@ -15,16 +13,8 @@ import yaml
 
 from server.engine import robots
 
-SHARED_FACTS = Path("/work/shared/robot_facts.yaml")
-
-FACT_FILES = [
-    pytest.param(robots.FACTS_PATH, id="project"),
-    pytest.param(
-        SHARED_FACTS,
-        id="shared",
-        marks=pytest.mark.skipif(not SHARED_FACTS.exists(), reason="no /work/shared/robot_facts.yaml here"),
-    ),
-]
+FACT_FILES = [pytest.param(robots.FACTS_PATH, id="project")]
+"""The project's facts file is the source of truth; nothing outside the repository is read."""
 
 TORQUE_LIMIT = {
     "iiwa14": [320, 320, 176, 176, 110, 40, 40],
@@ -148,12 +138,12 @@ def test_committed_xml_equals_generator(name):
     )
 
 
-def test_project_facts_equal_shared():
-    if not SHARED_FACTS.exists():
-        pytest.skip("no /work/shared/robot_facts.yaml here")
-    with open(SHARED_FACTS, encoding="utf-8") as f:
-        shared = yaml.safe_load(f)
-    assert robots.load_facts() == shared
+def test_writer_reads_the_project_facts():
+    """The generator reads exactly the committed facts file, parsed as plain YAML."""
+    with open(robots.FACTS_PATH, encoding="utf-8") as f:
+        raw = yaml.safe_load(f)
+    assert robots.load_facts() == raw
+    assert set(robots.MODELS) <= set(raw)
 
 
 def test_authors_set_shares_iiwa_kinematics():

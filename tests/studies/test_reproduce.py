@@ -173,7 +173,7 @@ def test_differences_flag_factor_two_either_way():
     m["iet_mean_s"], m["iet_max_s"] = 0.0012, 0.0098
     d = R.differences(case("proposed", m, paper=paper))
     text = "\n".join(d)
-    assert any("transmission" in s and "larger" in s and "SPEC 7" in s for s in d)
+    assert any("transmission" in s and "larger" in s and "paper-map §7" in s for s in d)
     assert not any(s.startswith(("proposed: mean IET", "proposed: max IET")) for s in d)  # x0.75, x1: within 2
     assert "j3" in text and "j2" not in text  # 0.001 against 0.007; 0.04 against 0.026 is x1.5
     assert "j7" not in text  # 0.0004 against 0.000 (< 0.0005): consistent with the paper's rounding

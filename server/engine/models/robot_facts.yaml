@@ -1,6 +1,6 @@
-# Project copy of /work/shared/robot_facts.yaml, read at run time by server.engine.robots
-# (the package must not depend on ../shared). Keep the two in sync: tests/test_robots.py
-# compares them when the shared file exists.
+# The project's robot facts: the one source that server.engine.robots turns into the committed
+# MJCF models (server/engine/models/*.xml); tests/engine/test_robots.py checks that the committed
+# files are what the generator writes from these numbers, and the models against them.
 #
 # Plain numeric robot facts (no XML copied). Units: m, kg, kg*m^2, rad, rad/s, Nm.
 # Quaternions are (w x y z), un-normalised exactly as written in the source (normalise before use).
