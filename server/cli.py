@@ -55,12 +55,6 @@ class _Progress:
             self.stream.flush()
 
 
-def _fmt(x: Any, spec: str = ".3g") -> str:
-    if x is None or (isinstance(x, float) and not math.isfinite(x)):
-        return "-"
-    return format(x, spec)
-
-
 def _times(info: dict[str, Any]) -> str:
     if not info["count"]:
         return "0"
@@ -69,6 +63,8 @@ def _times(info: dict[str, Any]) -> str:
 
 def format_table(name: str, m: dict[str, Any], paper: dict[str, Any] | None) -> str:
     """The readable summary of a run, with the paper's figures beside ours."""
+    from server.schema.units import fmt
+
     n = len(m["rmse_q_deg"])
     lines = [
         f"{name}: {m['sim_s']:g} s simulated in {m['wall_s']:.2f} s ({m['engine']} loop, setup {m['setup_s']:.2f} s)",
@@ -76,12 +72,12 @@ def format_table(name: str, m: dict[str, Any], paper: dict[str, Any] | None) -> 
     ]
     p = paper or {}
     rows = [
-        ("transmission [%]", _fmt(m["transmission_pct"], ".2f"), _fmt(p.get("transmission_pct"), ".2f")),
+        ("transmission [%]", fmt(m["transmission_pct"], ".2f"), fmt(p.get("transmission_pct"), ".2f")),
         ("events / samples / monitoring instants", f"{m['events']} / {m['samples']} / {m['monitoring_instants']}", "-"),
         ("events before T / after T", f"{m['events_transient']} / {m['events_steady']}", "-"),
-        ("inter-event time min [s]", _fmt(m["iet_min_s"], ".4g"), _fmt(p.get("iet_min_s"), ".4g")),
-        ("inter-event time mean [s]", _fmt(m["iet_mean_s"], ".4g"), _fmt(p.get("iet_mean_s"), ".4g")),
-        ("inter-event time max [s]", _fmt(m["iet_max_s"], ".4g"), _fmt(p.get("iet_max_s"), ".4g")),
+        ("inter-event time min [s]", fmt(m["iet_min_s"], ".4g"), fmt(p.get("iet_min_s"), ".4g")),
+        ("inter-event time mean [s]", fmt(m["iet_mean_s"], ".4g"), fmt(p.get("iet_mean_s"), ".4g")),
+        ("inter-event time max [s]", fmt(m["iet_max_s"], ".4g"), fmt(p.get("iet_max_s"), ".4g")),
     ]
     w = max(len(r[0]) for r in rows) + 2
     lines.append(f"{'':{w}}{'ours':>22}  {'paper' if paper else '':>10}")
@@ -99,11 +95,11 @@ def format_table(name: str, m: dict[str, Any], paper: dict[str, Any] | None) -> 
     lines.append(f"{'':36}dq {_times(m['violation_times']['dq'])}")
     lines.append(f"{'':36}u {_times(m['violation_times']['u'])}")
     lines.append(f"barrier breaches ||xi|| >= omega:    {_times(m['barrier_breach_times'])}")
-    lines.append(f"max ||xi|| / omega:                  {_fmt(m['max_xi_over_omega'], '.3f')}")
+    lines.append(f"max ||xi|| / omega:                  {fmt(m['max_xi_over_omega'], '.3f')}")
     lines.append(f"saturated monitoring instants:       {_times(m['saturated_instants'])}")
     lines.append(f"actuator clips (plant):              {m['actuator_clips']}")
     settle = m.get("settle_s")
-    lines.append(f"||e|| < {math.degrees(m['settle_bound_rad']):g} deg from:               {_fmt(settle, '.3f')} s")
+    lines.append(f"||e|| < {math.degrees(m['settle_bound_rad']):g} deg from:               {fmt(settle, '.3f')} s")
     if m.get("mujoco_warnings"):
         lines.append(f"MuJoCo warnings: {m['mujoco_warnings']}")
     return "\n".join(lines)

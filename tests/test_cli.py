@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 
@@ -188,3 +189,14 @@ def test_serve_names_the_flag_of_a_port_in_use(tmp_path):
         r = run_cli("serve", "--port", str(base), "--presets-dir", str(tmp_path))
     assert r.returncode == 2
     assert f"--api-port: port {base + 1} on 127.0.0.1 is already in use" in r.stderr
+
+
+def test_shared_formatters_print_missing_and_undefined_alike():
+    """The CLI and the studies print through server.schema.units: absent, nan and inf read '-'."""
+    from server.schema.units import as_float, fmt, fmt_list, fmt_ms, format_number
+
+    assert [fmt(None), fmt(float("nan")), fmt(float("inf")), fmt(0.06204, ".2f"), fmt(3)] == ["-", "-", "-", "0.06", "3"]
+    assert fmt_ms(0.0016) == "1.6" and fmt_ms(None) == "-"
+    assert fmt_list([0.0041, None, 2.0]) == "0.0041, -, 2"
+    assert math.isnan(as_float(None)) and as_float(2) == 2.0
+    assert format_number(float("-inf")) == "-inf" and format_number(0.5) == "0.5"

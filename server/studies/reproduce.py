@@ -47,6 +47,8 @@ from typing import Any
 
 import numpy as np
 
+from server.schema.units import as_float, fmt, fmt_list, fmt_ms, is_finite
+
 __all__ = [
     "IIWA_CASES",
     "FR3_CASES",
@@ -177,28 +179,12 @@ class ReproduceResult:
 # Small helpers
 
 
-def _f(v: Any) -> float:
-    return math.nan if v is None else float(v)
-
-
-def _finite(v: Any) -> bool:
-    return v is not None and math.isfinite(float(v))
-
-
 def _rms(values: Sequence[Any]) -> float:
     """RMS over joints of per-joint RMSEs = the RMSE over every joint and sample."""
-    vals = [_f(v) for v in values]
+    vals = [as_float(v) for v in values]
     if not vals or not all(math.isfinite(v) for v in vals):
         return math.nan
     return math.sqrt(sum(v * v for v in vals) / len(vals))
-
-
-def _g(v: Any, spec: str = ".3g") -> str:
-    return "-" if not _finite(v) else format(float(v), spec)
-
-
-def _ms(v: Any) -> str:
-    return "-" if not _finite(v) else f"{1e3 * float(v):.3g}"
 
 
 def _violations(m: Mapping[str, Any]) -> int:
@@ -439,13 +425,9 @@ def reproduce(
 # The claims
 
 
-def _fmt_list(vals: Sequence[Any], spec: str = ".3g") -> str:
-    return ", ".join(_g(v, spec) for v in vals)
-
-
 def _joint_compare(ours: Sequence[Any], theirs: Sequence[Any]) -> tuple[bool | None, list[int]]:
     """(ours lower on every joint, joints where not); None when a value is undefined."""
-    a, b = [_f(v) for v in ours], [_f(v) for v in theirs]
+    a, b = [as_float(v) for v in ours], [as_float(v) for v in theirs]
     if not a or len(a) != len(b) or not all(math.isfinite(v) for v in a + b):
         return None, []
     worse = [j for j in range(len(a)) if not a[j] < b[j]]
@@ -472,11 +454,11 @@ def _claim_rmse(prop: Case | None, bases: list[Case], missing: list[Case]) -> Cl
                 claim.why = "an RMSE is undefined: a run ends before T = 4 s"
                 return claim
             n = len(pm[key])
-            line = f"against {b.method}, {what} per joint [{unit}]: ours [{_fmt_list(pm[key])}] vs [{_fmt_list(bm[key])}]: "
+            line = f"against {b.method}, {what} per joint [{unit}]: ours [{fmt_list(pm[key])}] vs [{fmt_list(bm[key])}]: "
             if ok:
                 line += f"lower on all {n} joints: true"
             else:
-                w = ", ".join(f"j{j + 1} ({_g(pm[key][j])} vs {_g(bm[key][j])})" for j in worse)
+                w = ", ".join(f"j{j + 1} ({fmt(pm[key][j])} vs {fmt(bm[key][j])})" for j in worse)
                 line += f"lower on {n - len(worse)} of {n}; not on {w}: false"
                 fails.append(f"{what} RMSE not lower than {b.method} on {len(worse)} joint(s) ({w})")
             claim.lines.append(line)
@@ -485,11 +467,11 @@ def _claim_rmse(prop: Case | None, bases: list[Case], missing: list[Case]) -> Cl
             low = ra < rb
             claim.lines.append(
                 f"against {b.method}, {what} overall (RMS over the joints) [{unit}]: "
-                f"ours {_g(ra)} vs {_g(rb)}: {'true' if low else 'false'}"
+                f"ours {fmt(ra)} vs {fmt(rb)}: {'true' if low else 'false'}"
             )
             results.append(low)
             if not low:
-                fails.append(f"overall {what} RMSE {_g(ra)} {unit} is not below {b.method}'s {_g(rb)}")
+                fails.append(f"overall {what} RMSE {fmt(ra)} {unit} is not below {b.method}'s {fmt(rb)}")
     return _conclude(claim, results, fails, prop, bases, missing)
 
 
@@ -519,11 +501,11 @@ def _context(prop: Case, winners: list[Case]) -> list[str]:
     out = []
     for b in winners:
         m = b.metrics
-        tx = _f(m["transmission_pct"])
+        tx = as_float(m["transmission_pct"])
         if tx >= 99.0:
             out.append(
                 f"{b.method} updates its command at {tx:.1f} % of the base samples: in effect a "
-                f"continuously updated controller, against the proposed law's {_f(prop.metrics['transmission_pct']):.2f} %"
+                f"continuously updated controller, against the proposed law's {as_float(prop.metrics['transmission_pct']):.2f} %"
             )
         viol = _violations(m)
         if viol:
@@ -538,10 +520,10 @@ def _claim_transmission(prop: Case | None, bases: list[Case], missing: list[Case
     )
     if not _comparable(claim, prop, bases, missing):
         return claim
-    pt = _f(prop.metrics["transmission_pct"])
+    pt = as_float(prop.metrics["transmission_pct"])
     results, fails = [], []
     for b in bases:
-        bt = _f(b.metrics["transmission_pct"])
+        bt = as_float(b.metrics["transmission_pct"])
         low = pt < bt
         base = "" if b.dt_s == prop.dt_s else f" (base samples differ: dt {b.dt_s:g} s vs {prop.dt_s:g} s)"
         claim.lines.append(f"against {b.method}: ours {pt:.2f} % vs {bt:.2f} %{base}: {'true' if low else 'false'}")
@@ -606,26 +588,26 @@ def _claim_miet(cases: Sequence[Case]) -> Claim:
     for c in ran:
         miet = c.metrics.get("iet_min_s")
         tol = 0.5 * c.dt_s if math.isfinite(c.dt_s) else 1e-9
-        if not _finite(miet):
+        if not is_finite(miet):
             claim.lines.append(f"{c.method}: fewer than two events, no inter-event time: false")
             fails.append(f"{c.method} has fewer than two events")
             continue
         eq = abs(float(miet) - c.h_s) <= tol
-        claim.lines.append(f"{c.method}: min IET {_ms(miet)} ms, h = {_ms(c.h_s)} ms: {'true' if eq else 'false'}")
+        claim.lines.append(f"{c.method}: min IET {fmt_ms(miet)} ms, h = {fmt_ms(c.h_s)} ms: {'true' if eq else 'false'}")
         if not eq:
             if float(miet) > c.h_s:
-                why = f"{c.method}: min IET {_ms(miet)} ms = {float(miet) / c.h_s:.3g} h > h"
+                why = f"{c.method}: min IET {fmt_ms(miet)} ms = {float(miet) / c.h_s:.3g} h > h"
                 if c.family == "fr3" and not c.noise:
                     noise_free = True
             else:
-                why = f"{c.method}: min IET {_ms(miet)} ms < h = {_ms(c.h_s)} ms: events closer than h (a fault of the trigger)"
+                why = f"{c.method}: min IET {fmt_ms(miet)} ms < h = {fmt_ms(c.h_s)} ms: events closer than h (a fault of the trigger)"
             fails.append(why)
     missing = [c for c in runs if not c.ok]
     if missing:
         claim.lines.append("not checked: " + "; ".join(f"{c.preset} ({c.status})" for c in missing))
     claim.verdict = FALSE if fails else TRUE
-    above = [c for c in ran if _finite(c.metrics.get("iet_min_s")) and float(c.metrics["iet_min_s"]) > c.h_s + 0.5 * c.dt_s]
-    below = [c for c in ran if _finite(c.metrics.get("iet_min_s")) and float(c.metrics["iet_min_s"]) < c.h_s - 0.5 * c.dt_s]
+    above = [c for c in ran if is_finite(c.metrics.get("iet_min_s")) and float(c.metrics["iet_min_s"]) > c.h_s + 0.5 * c.dt_s]
+    below = [c for c in ran if is_finite(c.metrics.get("iet_min_s")) and float(c.metrics["iet_min_s"]) < c.h_s - 0.5 * c.dt_s]
     if above:
         fails.append(
             "where MIET > h the trigger never fired at two consecutive monitoring instants"
@@ -742,7 +724,7 @@ def _differences(c: Case, factor: float = 2.0) -> list[tuple[str, str]]:
     out = []
     for key, what, unit, scale in _SCALARS:
         ours, theirs = m.get(key), p.get(key)
-        if not (_finite(ours) and _finite(theirs)) or float(theirs) <= 0 or float(ours) <= 0:
+        if not (is_finite(ours) and is_finite(theirs)) or float(theirs) <= 0 or float(ours) <= 0:
             continue
         r = float(ours) / float(theirs)
         if r > factor or r < 1 / factor:
@@ -761,7 +743,7 @@ def _differences(c: Case, factor: float = 2.0) -> list[tuple[str, str]]:
         half = _half_unit(theirs)
         bigger, smaller = [], []
         for j, (a, b) in enumerate(zip(ours, theirs)):
-            if not (_finite(a) and _finite(b)):
+            if not (is_finite(a) and is_finite(b)):
                 continue
             a, b = float(a), float(b)
             if b <= 0:  # the paper printed 0.000: its value is below half the last digit
@@ -809,15 +791,15 @@ def _csv_row(c: Case) -> dict[str, Any]:
         "method": c.method,
         "h_s": c.h_s,
         "payload_kg": c.payload_kg,
-        "transmission_pct": _f(m["transmission_pct"]),
-        "iet_mean_s": _f(m["iet_mean_s"]),
-        "iet_min_s": _f(m["iet_min_s"]),
-        "iet_max_s": _f(m["iet_max_s"]),
+        "transmission_pct": as_float(m["transmission_pct"]),
+        "iet_mean_s": as_float(m["iet_mean_s"]),
+        "iet_min_s": as_float(m["iet_min_s"]),
+        "iet_max_s": as_float(m["iet_max_s"]),
         "violations": _violations(m),
     }
     for i in range(N_JOINTS):
-        row[f"rmse_q_deg_{i + 1}"] = _f(m["rmse_q_deg"][i]) if i < len(m["rmse_q_deg"]) else math.nan
-        row[f"rmse_dq_deg_s_{i + 1}"] = _f(m["rmse_dq_deg_s"][i]) if i < len(m["rmse_dq_deg_s"]) else math.nan
+        row[f"rmse_q_deg_{i + 1}"] = as_float(m["rmse_q_deg"][i]) if i < len(m["rmse_q_deg"]) else math.nan
+        row[f"rmse_dq_deg_s_{i + 1}"] = as_float(m["rmse_dq_deg_s"][i]) if i < len(m["rmse_dq_deg_s"]) else math.nan
     return row
 
 
@@ -965,8 +947,8 @@ def _rmse_table(cases: Sequence[Case]) -> list[str]:
         first = True
         for key, unit in (("rmse_q_deg", "q [deg]"), ("rmse_dq_deg_s", "dq [deg/s]")):
             for src, vals in (("ours", c.metrics[key]), ("paper", p.get(key))):
-                cells = [_g(v) for v in vals] if vals else ["-"] * N_JOINTS
-                rms = _g(_rms(vals)) if vals else "-"
+                cells = [fmt(v) for v in vals] if vals else ["-"] * N_JOINTS
+                rms = fmt(_rms(vals)) if vals else "-"
                 who = f"**{c.method}**" if first else ""
                 first = False
                 lines.append(f"| {who} | {unit}, {src} | " + " | ".join(cells) + f" | {rms} |")
@@ -987,9 +969,9 @@ def _events_table(cases: Sequence[Case], fr3: bool) -> list[str]:
         v = m["violations"]
         ex = f" {1e3 * c.h_s:g} | {c.payload_kg:g} |" if fr3 else ""
         lines.append(
-            f"| {c.method} |{ex} {_g(m['transmission_pct'], '.2f')} / {_g(p.get('transmission_pct'), '.2f')} "
-            f"| {_ms(m['iet_mean_s'])} / {_ms(p.get('iet_mean_s'))} | {_ms(m['iet_min_s'])} / {_ms(p.get('iet_min_s'))} "
-            f"| {_ms(m['iet_max_s'])} / {_ms(p.get('iet_max_s'))} | {v['q']} / {v['dq']} / {v['u']} "
+            f"| {c.method} |{ex} {fmt(m['transmission_pct'], '.2f')} / {fmt(p.get('transmission_pct'), '.2f')} "
+            f"| {fmt_ms(m['iet_mean_s'])} / {fmt_ms(p.get('iet_mean_s'))} | {fmt_ms(m['iet_min_s'])} / {fmt_ms(p.get('iet_min_s'))} "
+            f"| {fmt_ms(m['iet_max_s'])} / {fmt_ms(p.get('iet_max_s'))} | {v['q']} / {v['dq']} / {v['u']} "
             f"| {m['barrier_breaches']} |"
         )
     return lines
@@ -1024,7 +1006,7 @@ def write_report(result: ReproduceResult, path: str | os.PathLike[str]) -> Path:
     for c in cases:
         eng = c.metrics.get("engine", "-") if c.metrics else "-"
         L.append(
-            f"| {c.method} | {c.preset} | {c.label} | {_g(c.duration_s, 'g')} | {eng} | {_g(c.wall_s, '.1f')} "
+            f"| {c.method} | {c.preset} | {c.label} | {fmt(c.duration_s, 'g')} | {eng} | {fmt(c.wall_s, '.1f')} "
             f"| {c.status}{': ' + c.note if c.note else ''} |"
         )
     L.append("")

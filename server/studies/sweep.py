@@ -30,6 +30,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from server.schema.units import as_float
+
 __all__ = [
     "COLUMNS",
     "MAX_VALUES",
@@ -165,10 +167,6 @@ def _max(values: Sequence[float]) -> float:
     return max(finite) if finite else math.nan
 
 
-def _f(v: Any) -> float:
-    return math.nan if v is None else float(v)
-
-
 def _row(h: float, m: dict[str, Any] | None, error: str = "") -> dict[str, Any]:
     if m is None:
         row = {k: math.nan for k in COLUMNS}
@@ -178,15 +176,15 @@ def _row(h: float, m: dict[str, Any] | None, error: str = "") -> dict[str, Any]:
         "h_s": h,
         "transmission_pct": float(m["transmission_pct"]),
         "events": int(m["events"]),
-        "iet_min_s": _f(m["iet_min_s"]),
-        "iet_mean_s": _f(m["iet_mean_s"]),
+        "iet_min_s": as_float(m["iet_min_s"]),
+        "iet_mean_s": as_float(m["iet_mean_s"]),
         "rmse_q_deg_max": _max(m["rmse_q_deg"]),
         "rmse_dq_deg_s_max": _max(m["rmse_dq_deg_s"]),
         "barrier_breaches": int(m["barrier_breaches"]),
         "violations_q": int(m["violations"]["q"]),
         "violations_dq": int(m["violations"]["dq"]),
         "violations_u": int(m["violations"]["u"]),
-        "max_xi_over_omega": _f(m["max_xi_over_omega"]),
+        "max_xi_over_omega": as_float(m["max_xi_over_omega"]),
         "error": error,
     }
 
