@@ -16,7 +16,8 @@ COPY controller ./controller
 COPY server ./server
 COPY ui ./ui
 COPY presets ./presets
-RUN pip install . && rm -rf /root/.cache
+# PIP_NO_CACHE_DIR above: pip leaves no cache in the image.
+RUN pip install .
 
 # 8080 dashboard page, 8081 REST API (/docs), 8082 rerun gRPC, 8083 rerun web viewer
 EXPOSE 8080 8081 8082 8083

@@ -44,7 +44,7 @@ reference:
   # A minimum-jerk joint trajectory (the paper's); its waypoints and
   # durations are not in the paper: our choice. Out from Franka's "ready"
   # pose and back; q_r keeps >= 0.50 rad from the limits, |dq_r| <= 0.22
-  # rad/s, and q(0) = q_r(0) + 30 deg keeps >= 0.78 rad (tests/test_reference.py).
+  # rad/s, and q(0) = q_r(0) + 30 deg keeps >= 0.78 rad (tests/engine/test_trajectories.py).
   kind: minjerk
   waypoints:
     - [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]

@@ -42,7 +42,7 @@ disturbance:
 
 reference:
   # The paper gives no size, centre, period or plane of the tricuspid. Ours
-  # (checked by tests/test_reference.py): a vertical plane in front of the
+  # (checked by tests/engine/test_trajectories.py): a vertical plane in front of the
   # arm, one lap in the 10 s run; q_r keeps >= 0.61 rad from +-2pi/3 (joint 4)
   # and |dq_r| <= 0.17 rad/s (16 % of pi/3); joint 7 stays at 0 (the flange
   # lies on its axis).

@@ -250,7 +250,7 @@ def default_params(
         t0=0.0,  # our choice: the PT interval starts with the run
         h_mu=2.0,  # not in the list: "often h = 2" (paper-map §8.1(a)); our choice
         delta_T=0.02 * T,  # our choice: 2 % of T, the top of paper-map §8.1(a)'s "1-2 %" (mu_max = 50^h = 2500)
-        c1=2.0,  # not in the list: our choice (trigger-off validation, tests/test_baseline_wang2022.py)
+        c1=2.0,  # not in the list: our choice (trigger-off validation, tests/controller/test_baseline_wang2022.py)
         c2=20.0,  # not in the list: our choice (idem)
         beta1p=1.0,  # not in the list (mu-gain multiplier; §8.2 reads the paper's beta1 as the a_hat gain): our choice
         beta2p=1.0,  # idem

@@ -10,7 +10,7 @@ The arrays ``qpos``, ``qvel``, ``ctrl``, ``qfrc_gravcomp`` passed in are the
 bindings' numpy views of that same ``mjData``.
 
 The kernel is a transcription of ``controller.core.step`` (the reference,
-in numpy); ``tests/test_simulate.py`` holds the two together on whole runs.
+in numpy); ``tests/engine/test_simulate.py`` holds the two together on whole runs.
 Everything MuJoCo- or numba-specific stays in this module.
 """
 

@@ -237,8 +237,8 @@ class Simulation:
         """Run on with ``preset``'s controller, trigger, limits and disturbance from the next instant.
 
         The change is logged in ``record.param_changes`` with the full
-        resolved preset; the caller decides which sections may change live
-        (``server.live.session``). Returns the monitoring row j the change is in force from.
+        resolved preset; which fields may change live is the schema's field
+        metadata (``docs/design.md``, "A new live gain"), applied by the live session. Returns the monitoring row j the change is in force from.
         """
         params = preset.to_params()
         self.set_params(params)
