@@ -46,7 +46,10 @@ _NOTES = "SP" + "EC"
 _BASE = "BASE" + "LINES"
 FORBIDDEN = {
     "interpretation notes by name or section": re.compile(rf"\b{_NOTES}\b(?:\.md)?|\b{_NOTES}(?=\s*(?:§|\d|section))"),
-    "comparison notes by name or section": re.compile(rf"\b{_BASE}\b(?:\.md)?"),
+    # the name as a document or with a section; not the schema's ``BASELINES`` dict of comparison controllers
+    "comparison notes by name or section": re.compile(
+        rf"\b{_BASE}\.md\b|\bshared {_BASE}\b|\b{_BASE}\s+(?:§|sections?\b|\d|tags?\b|says?\b|marks?\b)"
+    ),
     "a sibling shared folder": re.compile(
         r"\.\./" + "shared\\b|(?<![\\w.-])shared/(?:" + _BASE + "|" + _NOTES + r"|NOTES|STYLE|paper/)"
     ),
@@ -63,6 +66,8 @@ def test_patterns_flag_citations_and_spare_ordinary_words():
         f"{_NOTES}.md",
         f"{_BASE}.md 4.1",
         f"{_BASE} 2.2(a)",
+        f"shared {_BASE}.md",
+        f"(what {_BASE} tags [GUESS])",
         "../" + "shared/robot_facts.yaml",
         "/" + "work/shared/paper",
         "/" + "home/alice/x",
@@ -70,13 +75,18 @@ def test_patterns_flag_citations_and_spare_ordinary_words():
         "/" + "root/.cache",
     ]
     spared = [
-        "SPECIFIC",
+        _NOTES + "IFIC",
         "a spec: Mapping",
         "baselines/chen2023.py",
         "BASELINE_KINDS",
+        f"{_BASE}[kind]",
+        f"{_BASE} = {{",
+        f"from server.schema import {_BASE}, label_of",
+        f'"{_BASE}",',
+        f"{_BASE}.items()",
         "https://example.org/home/index",
         "shared by all joints",
-        "~/work/x",
+        "~/" + "work/x",
         "server/engine/models",
     ]
     for s in hits:
