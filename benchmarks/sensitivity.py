@@ -15,6 +15,8 @@ import argparse
 import os
 from concurrent.futures import ProcessPoolExecutor
 
+from server.schema.units import fmt_ms
+
 IIWA = [
     ("iiwa14_authors, damping 0.5 (preset)", ()),
     ("iiwa14_authors, damping 5", ("plant.damping=5",)),
@@ -26,6 +28,10 @@ FR3 = ["fr3_paper_h1", "fr3_paper_h2", "fr3_paper_h1_payload", "fr3_paper_h2_pay
 NOISE = [0.0, 0.005, 0.0075, 0.01, 0.02]
 
 
+def _ms(x) -> str:
+    return fmt_ms(x, ".2f")
+
+
 def _run(job):
     name, overrides = job
     from server.engine.simulation import simulate
@@ -33,10 +39,6 @@ def _run(job):
 
     res = simulate(load_preset(name, overrides))
     return job, res.metrics, (res.preset.paper.model_dump() if res.preset.paper else None)
-
-
-def _ms(x):
-    return "-" if x is None else f"{1e3 * x:.2f}"
 
 
 def main() -> None:

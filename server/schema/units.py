@@ -31,14 +31,17 @@ def is_finite(v: Any) -> bool:
     return v is not None and math.isfinite(float(v))
 
 
-def fmt(v: Any, spec: str = ".3g") -> str:
-    """``v`` with the format ``spec``, or :data:`MISSING` when absent or not finite."""
-    return format(float(v), spec) if is_finite(v) else MISSING
+def fmt(v: Any, spec: str = ".3g", *, unit: str = "", missing: str = MISSING) -> str:
+    """``v`` with the format ``spec`` (and `` unit`` after it), or ``missing`` when absent or not finite."""
+    if not is_finite(v):
+        return missing
+    text = format(float(v), spec)
+    return f"{text} {unit}" if unit else text
 
 
-def fmt_ms(v: Any) -> str:
-    """[s] -> milliseconds, 3 significant digits, or :data:`MISSING`."""
-    return f"{1e3 * float(v):.3g}" if is_finite(v) else MISSING
+def fmt_ms(v: Any, spec: str = ".3g", *, missing: str = MISSING) -> str:
+    """[s] shown in milliseconds (3 significant digits by default), or ``missing``."""
+    return format(1e3 * float(v), spec) if is_finite(v) else missing
 
 
 def fmt_list(vals: Iterable[Any], spec: str = ".3g") -> str:
