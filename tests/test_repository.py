@@ -196,7 +196,8 @@ def test_controller_imports_no_simulator_gui_web_or_robotics_library():
 
 
 def test_server_top_holds_only_the_package_file_and_the_cli():
-    top = sorted(p.name for p in (ROOT / "server").iterdir() if p.is_file() and not p.name.endswith(".pyc"))
+    entries = [p for p in (ROOT / "server").iterdir() if not p.name.startswith(".") and p.name != "__pycache__"]
+    top = sorted(p.name for p in entries if p.is_file() and p.suffix != ".pyc")
     assert top == ["__init__.py", "cli.py"]
-    subs = sorted(p.name for p in (ROOT / "server").iterdir() if p.is_dir() and p.name != "__pycache__")
+    subs = sorted(p.name for p in entries if p.is_dir())
     assert subs == ["engine", "live", "schema", "studies"]

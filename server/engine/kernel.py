@@ -1,7 +1,7 @@
 """The compiled closed loop: law, trigger, recording and ``mj_step`` in one kernel.
 
 At n = 7 the law is a few hundred flops, so calling numpy (or even plain
-Python) at 5-10 kHz costs more than MuJoCo's physics (measured on the development machine: 19-38 us
+Python) at 5-10 kHz costs more than MuJoCo's physics (measured: 19-38 us
 per evaluation against 5 us per ``mj_step``). This module runs the whole
 loop in one numba-compiled function that calls MuJoCo's C ``mj_step``
 directly, through its address in the very ``libmujoco`` the Python bindings

@@ -21,7 +21,7 @@ TORQUE_LIMIT = {
     "iiwa14_authors": [320, 320, 176, 176, 110, 40, 40],
     "fr3": [87, 87, 87, 87, 12, 12, 12],
 }
-"""[N m] As in the brief, independent of either facts file."""
+"""[N m] The manufacturers' published torque limits, typed here independently of the facts file."""
 
 
 def _unit(q) -> np.ndarray:
