@@ -1,0 +1,63 @@
+"""The FastAPI app: the guard, the exception handlers, the routers and the ``OPTIONS`` answer."""
+
+from __future__ import annotations
+
+from fastapi import FastAPI
+from fastapi.responses import Response
+from starlette.routing import Route, compile_path
+
+from server.live.api.deps import ApiConfig
+from server.live.api.errors import ApiError, install_handlers
+from server.live.api.guard import RequestGuard
+from server.live.api.routes import api_router
+from server.live.session import LIVE_PATHS, LiveSession
+
+__all__ = ["create_app"]
+
+
+def create_app(session: LiveSession, config: ApiConfig | None = None) -> FastAPI:
+    """The FastAPI app over a running (or not yet started) session.
+
+    The caller owns the session's thread (``ui.app`` starts and stops
+    it with the rest); the app only talks to it. Routes get the session and
+    ``config`` from ``app.state`` (:mod:`server.live.api.deps`).
+    """
+    config = config or ApiConfig()
+    app = FastAPI(
+        title="PETC tuning dashboard",
+        description="Live PETC simulation: state, parameters, run control, presets and run records. "
+        f"Fields under {', '.join(LIVE_PATHS)} apply at the next monitoring instant; the others on reset. "
+        'Every error answers {"detail": {"message": ..., "problems": [...]}}.',
+        version="0.2",
+    )
+    app.state.session = session
+    app.state.config = config
+    app.add_middleware(RequestGuard, policy=config.policy)
+    install_handlers(app)
+    app.include_router(api_router)
+
+    @app.options("/{path:path}", include_in_schema=False)
+    def options(path: str) -> Response:
+        """The methods a path answers (``Allow``); a preflight from another site was refused by the guard."""
+        methods = _methods_of(app, "/" + path)
+        if not methods:
+            raise ApiError(404, f"no such path: /{path[:100]}")
+        return Response(status_code=204, headers={"Allow": ", ".join(sorted(methods | {"OPTIONS"}))})
+
+    return app
+
+
+def _methods_of(app: FastAPI, path: str) -> set[str]:
+    """The HTTP methods the app answers at ``path``, from its OpenAPI paths and its plain routes (docs, schema)."""
+    methods: set[str] = set()
+    for template, ops in app.openapi()["paths"].items():
+        regex, _, _ = compile_path(template)
+        if regex.match(path):
+            methods |= {m.upper() for m in ops}
+    for route in app.router.routes:
+        if isinstance(route, Route) and route.include_in_schema is False and route.methods and "OPTIONS" not in route.methods:
+            if route.path_regex.match(path):
+                methods |= route.methods
+    if "GET" in methods:
+        methods.add("HEAD")
+    return methods

@@ -1,0 +1,64 @@
+"""Run commands: reset, pause, resume, step, speed, kick."""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Query
+
+from server.live.api.bodies import KickBody, SpeedBody
+from server.live.api.deps import SessionDep
+from server.live.api.errors import refused_as
+from server.live.api.guard import WITH_BODY
+from server.live.session import STEP_PERIODS_MAX
+
+router = APIRouter(tags=["run"])
+
+_OK = {"ok": True}
+
+
+@router.post("/reset")
+def reset(session: SessionDep) -> dict[str, Any]:
+    """Start the run again from t = 0 with the configured settings."""
+    session.reset()
+    return dict(_OK)
+
+
+@router.post("/pause")
+def pause(session: SessionDep) -> dict[str, Any]:
+    """Hold the run where it is."""
+    session.pause()
+    return dict(_OK)
+
+
+@router.post("/resume")
+def resume(session: SessionDep) -> dict[str, Any]:
+    """Run on, paced at the target speed."""
+    session.resume()
+    return dict(_OK)
+
+
+@router.post("/step", responses=WITH_BODY)
+def step(
+    session: SessionDep,
+    periods: Annotated[int, Query(ge=1, le=STEP_PERIODS_MAX, description=f"monitoring periods, 1-{STEP_PERIODS_MAX}")] = 1,
+) -> dict[str, Any]:
+    """Advance ``periods`` monitoring periods (pauses the run)."""
+    session.step(periods)
+    return dict(_OK)
+
+
+@router.put("/speed", responses=WITH_BODY)
+def speed(body: SpeedBody, session: SessionDep) -> dict[str, Any]:
+    """Target real-time factor."""
+    session.set_speed(math.inf if body.speed is None else body.speed)
+    return dict(_OK)
+
+
+@router.post("/kick", responses=WITH_BODY)
+def kick(body: KickBody, session: SessionDep) -> dict[str, Any]:
+    """A short torque impulse on the arm."""
+    with refused_as("torque"):  # a torque beyond a joint's limit, which the schema cannot say per joint
+        session.kick(body.torque, body.duration_s)
+    return dict(_OK)
