@@ -14,7 +14,7 @@ decimation. The charts:
 3. The trigger test of eq:petc_mechanism at the monitoring instants:
    ||u_c - u|| against the threshold alpha ||u|| + beta(t), where u is the
    input held before the instant (the record's u one sample earlier) and
-   beta(t) = beta0 (T - t) before T (``controller.trigger.beta``). Per bin
+   beta(t) = beta0 (T - t) before T (``controller.trigger.gap_and_threshold``). Per bin
    both series are taken at the instant with the largest ratio of the two,
    so a bin with an event shows the test crossing its threshold. alpha and
    beta0 are those in force at each instant (``RunRecord.in_force``).
@@ -24,19 +24,34 @@ Threading: not thread-safe; the dashboard's refresh thread calls it.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Protocol
 
 import numpy as np
 import viser
 import viser.uplot as uplot
 
-from controller.trigger import beta
+from controller.trigger import gap_and_threshold
+from server.engine.record import RunRecord
 
-__all__ = ["LivePlots", "bins", "bin_max"]
+__all__ = ["LivePlots", "PlotSnapshot", "bins", "bin_max"]
 
 _LOG_FLOOR = 1e-9  # values a log axis cannot show (<= 0) are drawn here
 _E_COLOR, _DE_COLOR, _U_COLOR, _EV_COLOR = "#d9480f", "#1c7ed6", "#2b8a3e", "#e03131"
 _LHS_COLOR, _RHS_COLOR = "#7048e8", "#868e96"
+
+
+class PlotSnapshot(Protocol):
+    """What :meth:`LivePlots.update` reads of a snapshot (``server.live.session.Snapshot`` has it).
+
+    Attributes:
+        record: The run record being filled.
+        n_samples: Base rows filled (rows below never change).
+        n_monitor: Monitoring rows filled.
+    """
+
+    record: RunRecord
+    n_samples: int
+    n_monitor: int
 
 
 def bins(i0: int, i1: int, max_points: int) -> np.ndarray:
@@ -94,7 +109,7 @@ class LivePlots:
         self.max_points = int(max_points)
         self._log = False
         self._cache: _Cache | None = None
-        self._run: Any = None
+        self._run: RunRecord | None = None
         self._sets: tuple[int, np.ndarray, np.ndarray] | None = None  # (retunes, alpha, beta0 per parameter set)
         z = np.zeros(2)
         x_axis = uplot.Axis(label="t [s]")
@@ -182,7 +197,7 @@ class LivePlots:
         self._run = None
         self._sets = None
 
-    def update(self, snap: Any) -> None:
+    def update(self, snap: PlotSnapshot) -> None:
         """Recompute the norms of the new rows of ``snap.record`` and send the windowed bins."""
         rec = snap.record
         a = rec.arrays
@@ -242,7 +257,7 @@ class LivePlots:
         c.u[sl] = np.linalg.norm(a["u"][sl], axis=1)
         c.ns = ns
 
-    def _trigger_params(self, rec: Any, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _trigger_params(self, rec: RunRecord, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """alpha and beta0 in force at each monitoring row (``RunRecord.in_force``).
 
         The values per parameter set are kept until the next retune: a long
@@ -257,7 +272,7 @@ class LivePlots:
         i = rec.set_index(rows)
         return alpha[i], beta0[i]
 
-    def _extend_monitor(self, rec: Any, a: dict[str, np.ndarray], c: _Cache, nm: int) -> None:
+    def _extend_monitor(self, rec: RunRecord, a: dict[str, np.ndarray], c: _Cache, nm: int) -> None:
         j0 = c.nm
         if nm <= j0:
             return
@@ -265,10 +280,9 @@ class LivePlots:
         k = a["mon_idx"][j0:nm]
         # The input held before the instant: u one sample earlier (0 before the first event).
         u_prev = np.where((k > 0)[:, None], a["u"][np.maximum(k - 1, 0)], 0.0)
-        c.lhs[j0:nm] = np.linalg.norm(a["u_c"][j0:nm] - u_prev, axis=1)
         alpha, beta0 = self._trigger_params(rec, rows)
         T = float(rec.params["controller"]["T"])  # reset-only: the run's own
-        c.rhs[j0:nm] = alpha * np.linalg.norm(u_prev, axis=1) + beta(a["t"][k], beta0, T)
+        c.lhs[j0:nm], c.rhs[j0:nm] = gap_and_threshold(a["u_c"][j0:nm], u_prev, a["t"][k], alpha=alpha, beta0=beta0, T=T)
         c.ratio[j0:nm] = c.lhs[j0:nm] / np.maximum(c.rhs[j0:nm], 1e-300)
         c.ev_cum[j0 + 1 : nm + 1] = c.ev_cum[j0] + np.cumsum(a["event"][j0:nm])
         c.nm = nm

@@ -59,7 +59,7 @@ import time
 import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Protocol
 from urllib.parse import quote
 
 import numpy as np
@@ -67,8 +67,11 @@ import rerun as rr
 import rerun.blueprint as rrb
 import rerun_bindings  # flush_and_cleanup_orphaned_recordings: see _release_dropped_recordings
 
-from controller.trigger import beta
+from controller.trigger import gap_and_threshold, held_input
 from server.engine.record import RunRecord
+
+if TYPE_CHECKING:
+    from server.schema import Preset
 
 __all__ = [
     "APPLICATION_ID",
@@ -215,10 +218,11 @@ def trigger_rows(
     At a monitoring instant lh the loop transmits u_c(lh) iff
     ||u_c(lh) - u|| >= alpha ||u|| + beta(lh), with u the last transmitted
     input and beta(t) = beta0 (T - t) for t < T, 0 after
-    (:func:`controller.trigger.beta`). The record keeps u_c and the event
-    flags; this rebuilds both sides of the test, carrying u and the last
-    event time across blocks, so that splitting the rows into pushes does not
-    change the result.
+    (:func:`controller.trigger.held_input` and
+    :func:`controller.trigger.gap_and_threshold` compute both sides). The
+    record keeps u_c and the event flags; this carries u and the last event
+    time across blocks, so that splitting the rows into pushes does not
+    change the result, and adds the events and inter-event times.
 
     Args:
         t: [s] (M,) Monitoring instants, increasing.
@@ -240,11 +244,8 @@ def trigger_rows(
         raise ValueError(f"t {t.shape}, u_c {u_c.shape} and event {event.shape} must have the same number of rows")
     ev = np.flatnonzero(event)
     # The input held at row j is u_c at the last event strictly before j, or the carried one.
-    last = np.searchsorted(ev, np.arange(m), side="left") - 1
-    u_held = np.where((last >= 0)[:, None], u_c[ev[np.maximum(last, 0)]] if ev.size else carry.u_held, carry.u_held)
-    gap = np.linalg.norm(u_c - u_held, axis=1) if m else np.zeros(0)
-    b = beta(t, np.broadcast_to(np.asarray(beta0, dtype=float), (m,)), T)
-    threshold = alpha * np.linalg.norm(u_held, axis=1) + b if m else np.zeros(0)
+    u_held = held_input(u_c, event, carry.u_held)
+    gap, threshold = gap_and_threshold(u_c, u_held, t, alpha=alpha, beta0=beta0, T=T)
 
     event_t = t[ev]
     if ev.size:
@@ -318,7 +319,7 @@ _layout_lock = threading.Lock()
 _layout_streams: dict[int, rr.RecordingStream] = {}
 
 
-def _layout(n: int) -> Any:
+def _layout(n: int) -> rerun_bindings.PyMemorySinkStorage:
     """The viewer layout of an n-joint arm, ready to send once (a rerun memory-sink storage).
 
     ``rec.send_blueprint(bp)`` and ``rec.connect_grpc(url, default_blueprint=bp)``
@@ -358,7 +359,7 @@ class _RunWriter:
     entities with the same rows.
     """
 
-    def __init__(self, rec: rr.RecordingStream, preset: Any, joint_names: Sequence[str]) -> None:
+    def __init__(self, rec: rr.RecordingStream, preset: Preset, joint_names: Sequence[str]) -> None:
         lim = preset.limits
         n = len(joint_names)
         for name in ("q_lo", "q_hi", "u_lo", "u_hi"):
@@ -372,9 +373,9 @@ class _RunWriter:
         self.stride = decimation_stride(self.dt)
         self.carry = TriggerCarry.initial(n)
 
-    def _styles(self) -> list[tuple[str, Any]]:
+    def _styles(self) -> list[tuple[str, rr.AsComponents]]:
         """(entity path, its style): the names and colours of the series."""
-        out: list[tuple[str, Any]] = [
+        out: list[tuple[str, rr.AsComponents]] = [
             ("errors/e_norm", rr.SeriesLines(colors=[_BLUE], names=["||e|| [rad]"])),
             ("errors/de_norm", rr.SeriesLines(colors=[_ORANGE], names=["||de|| [rad/s]"])),
         ]
@@ -490,7 +491,7 @@ def _release_dropped_recordings() -> None:
         log.exception("telemetry: releasing finished recordings failed")
 
 
-def _new_recording(run_id: str, preset: Any) -> rr.RecordingStream:
+def _new_recording(run_id: str, preset: Preset) -> rr.RecordingStream:
     # An explicit stream, never the global one: several runs and tests must not interfere.
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=run_id, make_default=False, make_thread_default=False)
     name = getattr(preset, "name", None)
@@ -498,7 +499,7 @@ def _new_recording(run_id: str, preset: Any) -> rr.RecordingStream:
     return rec
 
 
-def rrd_bytes(record: RunRecord, preset: Any, joint_names: Sequence[str], run_id: str) -> bytes:
+def rrd_bytes(record: RunRecord, preset: Preset, joint_names: Sequence[str], run_id: str) -> bytes:
     """The whole filled record as a standalone ``.rrd`` file, built in memory.
 
     Same entities, rows and blueprint as the live stream (a fresh recording
@@ -532,7 +533,7 @@ def rrd_bytes(record: RunRecord, preset: Any, joint_names: Sequence[str], run_id
         _release_dropped_recordings()
 
 
-def _whole_run(rec: rr.RecordingStream, record: RunRecord, preset: Any, joint_names: Sequence[str]) -> bytes:
+def _whole_run(rec: rr.RecordingStream, record: RunRecord, preset: Preset, joint_names: Sequence[str]) -> bytes:
     mem = rec.memory_recording()
     writer = _RunWriter(rec, preset, joint_names)
     _send_layout(rec, len(joint_names))
@@ -769,7 +770,7 @@ class RerunStream:
         self._closed = False
         self._proc: subprocess.Popen[bytes] | None = None
         self._rec: rr.RecordingStream | None = None
-        self._mem: Any = None  # rr.MemoryRecording when serve is False
+        self._mem: rr.MemoryRecording | None = None  # when serve is False
         self._writer: _RunWriter | None = None
         self._run_id: str | None = None
         self._last_n: int | None = None  # joints of the previous run: a new n needs a new active layout
@@ -846,7 +847,7 @@ class RerunStream:
         """The recording id of the current run (None before :meth:`start_run`)."""
         return self._run_id
 
-    def start_run(self, run_id: str, preset: Any, joint_names: Sequence[str]) -> bool:
+    def start_run(self, run_id: str, preset: Preset, joint_names: Sequence[str]) -> bool:
         """Start a new recording for a run (recording id ``run_id``) and send its layout.
 
         The previous run's recording is flushed and disconnected; what it sent
@@ -1009,7 +1010,7 @@ class TelemetrySnapshot(Protocol):
     record: RunRecord
     n_samples: int
     n_monitor: int
-    preset: Any
+    preset: Preset
     joint_names: Sequence[str]
 
 
