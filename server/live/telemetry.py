@@ -1,9 +1,10 @@
 """Live telemetry of a run to a rerun viewer, and the run as a standalone ``.rrd``.
 
-Every rerun call of the project lives in this module: rerun renames its API
+Every rerun call of the package lives in this module: rerun renames its API
 often (``Scalar`` became ``Scalars``), so the rest of the code talks to
 :class:`RerunStream`, :class:`TelemetryPump` and :func:`rrd_bytes` only.
-Written against rerun-sdk 0.41.
+Written against rerun-sdk 0.41. (Reading an ``.rrd`` back is the tests'
+business: ``tests/live/conftest.py``.)
 
 What is sent (timeline ``sim_time``, a duration in seconds; ``jX`` is the
 joint's position in the arm, ``j1`` at the base, and the joint's own name is
@@ -87,8 +88,6 @@ __all__ = [
     "trigger_rows",
     "entity_paths",
     "rrd_bytes",
-    "read_rrd",
-    "RrdContents",
     "stale_viewers",
     "reclaim_ports",
 ]
@@ -540,75 +539,6 @@ def _whole_run(rec: rr.RecordingStream, record: RunRecord, preset: Preset, joint
     writer.send_styles()
     writer.write(record, 0, record.n_samples, 0, record.n_monitor)
     return mem.drain_as_bytes()
-
-
-@dataclass(frozen=True)
-class RrdContents:
-    """What an .rrd holds, as plain arrays (see :func:`read_rrd`).
-
-    Attributes:
-        application_id: Of the (first) recording in the file.
-        recording_id: Of the (first) recording in the file.
-        n_blueprints: How many blueprint stores the file holds.
-        series: Entity path (no leading slash) -> (t [s], values), the
-            non-static scalar rows on :data:`TIMELINE`, in time order.
-        static_paths: Entity paths with static data only or as well (styles).
-    """
-
-    application_id: str
-    recording_id: str
-    n_blueprints: int
-    series: dict[str, tuple[np.ndarray, np.ndarray]]
-    static_paths: frozenset[str]
-
-
-def read_rrd(data: bytes) -> RrdContents:
-    """Read back an .rrd built by :func:`rrd_bytes` or :meth:`RerunStream.drain_rrd`.
-
-    For tests and checks of a downloaded file; reads the first recording.
-
-    Args:
-        data: The .rrd bytes.
-    """
-    import tempfile
-    from pathlib import Path
-
-    from rerun.chunk import RrdReader
-
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "run.rrd"
-        path.write_bytes(data)
-        reader = RrdReader(path)
-        recs = reader.recordings()
-        if not recs:
-            raise ValueError("the .rrd holds no recording")
-        times: dict[str, list[np.ndarray]] = {}
-        values: dict[str, list[np.ndarray]] = {}
-        static: set[str] = set()
-        for chunk in reader.stream(store=recs[0]).to_chunks():
-            entity = chunk.entity_path.lstrip("/")
-            if chunk.is_static:
-                static.add(entity)
-                continue
-            rb = chunk.to_record_batch()
-            if TIMELINE not in rb.schema.names or "Scalars:scalars" not in rb.schema.names:
-                continue
-            t_ns = rb.column(TIMELINE).cast("int64").to_numpy()
-            v = np.array([x[0] for x in rb.column("Scalars:scalars").to_pylist()], dtype=float)
-            times.setdefault(entity, []).append(t_ns)
-            values.setdefault(entity, []).append(v)
-        series = {}
-        for entity, ts in times.items():
-            t_ns = np.concatenate(ts)
-            order = np.argsort(t_ns, kind="stable")
-            series[entity] = (t_ns[order] * 1e-9, np.concatenate(values[entity])[order])
-        return RrdContents(
-            application_id=recs[0].application_id,
-            recording_id=recs[0].recording_id,
-            n_blueprints=len(reader.blueprints()),
-            series=series,
-            static_paths=frozenset(static),
-        )
 
 
 # -- the live stream -----------------------------------------------------------

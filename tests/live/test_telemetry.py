@@ -108,11 +108,11 @@ def test_trigger_rows_split_into_pushes_equal_one_block(run, cuts):
 # -- through rerun ---------------------------------------------------------------------
 
 
-def test_rrd_bytes_is_a_complete_rrd_of_the_run(run):
+def test_rrd_bytes_is_a_complete_rrd_of_the_run(run, read_rrd):
     record, preset, names = run
     data = tm.rrd_bytes(record, preset, names, "run-test-1")
     assert data.startswith(tm.RRD_MAGIC)
-    c = tm.read_rrd(data)
+    c = read_rrd(data)
     assert (c.application_id, c.recording_id) == (tm.APPLICATION_ID, "run-test-1")
     assert c.n_blueprints == 1
     paths = tm.entity_paths(len(names))
@@ -135,15 +135,15 @@ def test_rrd_bytes_is_a_complete_rrd_of_the_run(run):
     np.testing.assert_array_equal(c.series["joints/j2/q_hi"][1], [preset.limits.q_hi[1]] * 2)
 
 
-def test_pushes_in_pieces_send_what_one_push_sends(run):
+def test_pushes_in_pieces_send_what_one_push_sends(run, read_rrd):
     record, preset, names = run
-    whole = tm.read_rrd(tm.rrd_bytes(record, preset, names, "run-whole"))
+    whole = read_rrd(tm.rrd_bytes(record, preset, names, "run-whole"))
     stream = tm.RerunStream(grpc_port=0, web_port=0, serve=False)
     try:
         assert stream.start_run("run-pieces", preset, names)
         for (k0, k1), (m0, m1) in [((0, 1003), (0, 501)), ((1003, 1004), (501, 501)), ((1004, N_STEPS), (501, 1000))]:
             assert stream.push(record, k0, k1, m0, m1)
-        pieces = tm.read_rrd(stream.drain_rrd())
+        pieces = read_rrd(stream.drain_rrd())
     finally:
         stream.close()
     assert pieces.recording_id == "run-pieces"
@@ -206,7 +206,7 @@ def _wait_for(cond, timeout=5.0):
     return cond()
 
 
-def test_pump_starts_a_new_recording_on_a_new_run_id_and_pushes_only_new_rows(run):
+def test_pump_starts_a_new_recording_on_a_new_run_id_and_pushes_only_new_rows(run, read_rrd):
     record, preset, names = run
     stream = tm.RerunStream(grpc_port=0, web_port=0, serve=False)
     lock = threading.Lock()
@@ -242,7 +242,7 @@ def test_pump_starts_a_new_recording_on_a_new_run_id_and_pushes_only_new_rows(ru
         assert _wait_for(lambda: pushes[-1][2] == N_STEPS)
         assert stream.run_id == first_run
         assert [p[1:] for p in pushes] == [(0, 1000, 0, 500), (1000, N_STEPS, 500, 1000)]
-        got = tm.read_rrd(stream.drain_rrd())
+        got = read_rrd(stream.drain_rrd())
         assert got.recording_id == first_run
         assert got.series["trigger/events"][0].size == int(record.arrays["event"][:1000].sum())
 
@@ -304,7 +304,7 @@ def test_serving_answers_http_on_loopback_only_and_close_frees_both_ports(run):
     assert _wait_for(lambda: _port_is_free(grpc_port) and _port_is_free(web_port), timeout=5.0)
 
 
-def test_the_threshold_drawn_follows_retunes_of_alpha_and_beta0():
+def test_the_threshold_drawn_follows_retunes_of_alpha_and_beta0(read_rrd):
     """After a retune the trigger/threshold series uses the alpha and beta0 in force (param_changes)."""
     from server.engine.simulation import Simulation
     from server.schema import load_preset
@@ -323,7 +323,7 @@ def test_the_threshold_drawn_follows_retunes_of_alpha_and_beta0():
     a = record.view()
     names = [f"j{i + 1}" for i in range(7)]
     # As the dashboard does: the preset passed is the one in force at the end.
-    got = tm.read_rrd(tm.rrd_bytes(record, retuned, names, "retuned"))
+    got = read_rrd(tm.rrd_bytes(record, retuned, names, "retuned"))
     t_lim, lim = got.series["torques/j1/u_hi"]
     t_j = a["t"][a["mon_idx"][j]]
     assert set(lim[t_lim < t_j]) == {u_hi[0]} and set(lim[t_lim >= t_j]) == {u_hi[0] + 10}
@@ -366,31 +366,31 @@ def _native_threads() -> int:
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="counts threads in /proc")
 @pytest.mark.parametrize("serve", [False, True], ids=["memory-sink", "grpc-server"])
-def test_a_run_after_a_run_keeps_no_thread_and_no_layout_behind(run, serve):
+def test_a_run_after_a_run_keeps_no_thread_and_no_layout_behind(run, serve, read_rrd):
     """Issue 9, finding 1: each run's recording (and each .rrd built) used to leave two native threads behind."""
     record, preset, names = run
     grpc_port, web_port = _free_port(), _free_port()
     stream = tm.RerunStream(grpc_port=grpc_port, web_port=web_port, serve=serve)
     try:
         assert stream.start_run("run-0", preset, names)
-        assert tm.read_rrd(tm.rrd_bytes(record, preset, names, "dl-0")).n_blueprints == 1
+        assert read_rrd(tm.rrd_bytes(record, preset, names, "dl-0")).n_blueprints == 1
         time.sleep(0.2)
         before = _native_threads()
         for i in range(1, 21):
             assert stream.start_run(f"run-{i}", preset, names)
             assert stream.push(record, 0, 200, 0, 100)
             if i % 4 == 0:  # a download now and then: a full .rrd with its one layout
-                contents = tm.read_rrd(tm.rrd_bytes(record, preset, names, f"dl-{i}"))
+                contents = read_rrd(tm.rrd_bytes(record, preset, names, f"dl-{i}"))
                 assert contents.n_blueprints == 1 and "trigger/events" in contents.series
         time.sleep(0.2)
         assert _native_threads() <= before + 2, "recordings of finished runs keep their threads"
         if not serve:
-            assert tm.read_rrd(stream.drain_rrd()).n_blueprints == 1  # the live run still has its layout
+            assert read_rrd(stream.drain_rrd()).n_blueprints == 1  # the live run still has its layout
     finally:
         stream.close()
 
 
-def test_the_live_stream_leaves_no_static_data_per_run(run, monkeypatch):
+def test_the_live_stream_leaves_no_static_data_per_run(run, monkeypatch, read_rrd):
     """Issue 9, finding 1 (the rerun child): rerun's server never drops static data, and every run sent its
     styles and its layout as static data, so the viewer server grew by ~0.3 MB a run past its memory limit."""
     record, preset, names = run
@@ -399,13 +399,13 @@ def test_the_live_stream_leaves_no_static_data_per_run(run, monkeypatch):
         for i in range(2):
             assert stream.start_run(f"run-{i}", preset, names)
             assert stream.push(record, 0, 500, 0, 250)
-        live = tm.read_rrd(stream.drain_rrd())
+        live = read_rrd(stream.drain_rrd())
     finally:
         stream.close()
     # Only the recording's name and start (rerun's own, a few kB): styles are data at t = 0, dropped with the run.
     assert live.static_paths == frozenset({"__properties"}), live.static_paths
     assert "errors/e_norm" in live.series and live.n_blueprints == 1
-    assert set(tm.entity_paths(len(names))) <= tm.read_rrd(tm.rrd_bytes(record, preset, names, "file")).static_paths
+    assert set(tm.entity_paths(len(names))) <= read_rrd(tm.rrd_bytes(record, preset, names, "file")).static_paths
 
     sent = []
     real = tm.rerun_bindings.connect_grpc
