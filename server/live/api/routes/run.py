@@ -15,28 +15,26 @@ from server.live.session import STEP_PERIODS_MAX
 
 router = APIRouter(tags=["run"])
 
-_OK = {"ok": True}
-
 
 @router.post("/reset")
 def reset(session: SessionDep) -> dict[str, Any]:
     """Start the run again from t = 0 with the configured settings."""
     session.reset()
-    return dict(_OK)
+    return {"ok": True}
 
 
 @router.post("/pause")
 def pause(session: SessionDep) -> dict[str, Any]:
     """Hold the run where it is."""
     session.pause()
-    return dict(_OK)
+    return {"ok": True}
 
 
 @router.post("/resume")
 def resume(session: SessionDep) -> dict[str, Any]:
     """Run on, paced at the target speed."""
     session.resume()
-    return dict(_OK)
+    return {"ok": True}
 
 
 @router.post("/step", responses=WITH_BODY)
@@ -46,14 +44,14 @@ def step(
 ) -> dict[str, Any]:
     """Advance ``periods`` monitoring periods (pauses the run)."""
     session.step(periods)
-    return dict(_OK)
+    return {"ok": True}
 
 
 @router.put("/speed", responses=WITH_BODY)
 def speed(body: SpeedBody, session: SessionDep) -> dict[str, Any]:
     """Target real-time factor."""
     session.set_speed(math.inf if body.speed is None else body.speed)
-    return dict(_OK)
+    return {"ok": True}
 
 
 @router.post("/kick", responses=WITH_BODY)
@@ -61,4 +59,4 @@ def kick(body: KickBody, session: SessionDep) -> dict[str, Any]:
     """A short torque impulse on the arm."""
     with refused_as("torque"):  # a torque beyond a joint's limit, which the schema cannot say per joint
         session.kick(body.torque, body.duration_s)
-    return dict(_OK)
+    return {"ok": True}
