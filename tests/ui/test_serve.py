@@ -12,7 +12,7 @@ import time
 import httpx
 import pytest
 
-from server.live.telemetry import RRD_MAGIC, read_rrd
+from server.live.telemetry import RRD_MAGIC
 from server.schema import load_preset
 from ui.app import DashboardServer, PortError, ServeConfig, free_port_block, port_problem
 
@@ -36,7 +36,7 @@ def _listeners(port: int) -> set[str]:
 
 
 @pytest.mark.skipif(not os.path.exists("/proc/net/tcp"), reason="reads /proc/net/tcp")
-def test_every_part_listens_on_loopback_and_stop_frees_every_port(tmp_path):
+def test_every_part_listens_on_loopback_and_stop_frees_every_port(tmp_path, read_rrd):
     base = free_port_block(4)
     server = DashboardServer(load_preset("iiwa14_hold"), ServeConfig(port=base, presets_dir=tmp_path))
     urls = server.start()
