@@ -137,7 +137,7 @@ def check_record(
                 fail("no event, but the first instant and time-triggered mode always transmit")
         else:
             gap = float(np.linalg.norm(u_c[l] - held))
-            thr = tp.alpha * float(np.linalg.norm(held)) + trigger.beta(tk, tp.beta0, lp.T)
+            thr = trigger.threshold(tp, lp.T, tk, held)
             if abs(gap - thr) <= 1e-9 * max(1.0, thr):
                 ties += 1
             elif bool(ev[l]) != (gap >= thr):
