@@ -49,8 +49,7 @@ import numpy as np
 import viser
 
 from server.live.session import LiveSession, Snapshot
-from server.schema import Preset, PresetError, list_presets, load_preset, preset_from_upload
-from server.schema.baselines import BASELINES
+from server.schema import BASELINES, Preset, PresetError, list_presets, load_preset, preset_from_upload
 
 from ._controls import ChoiceControl, NumberControl, field_meta, read_path
 from ._plots import LivePlots

@@ -33,8 +33,7 @@ from server.engine import kernel as _kernel
 from server.engine.plant import MujocoPlant, PlantConfig
 from server.engine.record import RunRecord
 from server.engine.trajectories import sample_reference
-from server.schema import Preset
-from server.schema.baselines import baseline_params
+from server.schema import Preset, baseline_params
 
 __all__ = ["SimulationError", "Simulation", "RunResult", "simulate", "ENGINES"]
 

@@ -74,7 +74,7 @@ from controller.params import (
     monitor_steps,
 )
 from controller.reference import minjerk_profile
-from server.schema.baselines import BaselineSection, baseline_params
+from server.schema.comparisons import BaselineSection, baseline_params
 
 __all__ = [
     "MODEL_DOF",

@@ -31,7 +31,7 @@ import numpy as np
 
 from controller import law
 from controller.params import PetcParams
-from server.schema.baselines import label_of
+from server.schema import label_of
 
 __all__ = [
     "Measured",

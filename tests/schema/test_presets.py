@@ -395,7 +395,7 @@ def test_json_schema_has_units_everywhere():
 
 
 def test_every_baseline_label_says_re_implemented_structure_reconstructed():
-    from server.schema.baselines import BASELINES, label_of
+    from server.schema import BASELINES, label_of
 
     for kind, mod in BASELINES.items():
         assert "re-implemented, structure reconstructed" in mod.LABEL, kind
