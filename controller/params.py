@@ -29,6 +29,7 @@ __all__ = [
     "LawParams",
     "TriggerParams",
     "Limits",
+    "box_faults",
     "PetcParams",
     "TRIGGER_MODES",
     "ParamError",
@@ -114,6 +115,22 @@ def field_range(cls: type, name: str) -> Range | None:
         if f.name == name:
             return f.metadata.get("range")
     raise KeyError(f"{cls.__name__} has no field {name!r}")
+
+
+def box_faults(lo: Any, hi: Any, point: Any = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where a per-joint box [lo, hi] fails: (empty, below, above), boolean arrays per joint.
+
+    ``empty``: not lo < hi. ``below`` / ``above``: ``point`` (a number or one
+    per joint; None: no point) is below lo / above hi. The one limit-box rule,
+    used by :class:`Limits` and by the preset schema's checks.
+    """
+    a, b = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    empty = ~(a < b)
+    if point is None:
+        none = np.zeros(a.shape, dtype=bool)
+        return empty, none, none
+    x = np.asarray(point, dtype=float)
+    return empty, ~(x >= a), ~(x <= b)
 
 
 def _vec(x: Any, n: int | None = None) -> np.ndarray:
@@ -215,13 +232,14 @@ class Limits:
             object.__setattr__(self, k, v)
         for lo, hi in (("q_lo", "q_hi"), ("dq_lo", "dq_hi"), ("u_lo", "u_hi")):
             a, b = getattr(self, lo), getattr(self, hi)
-            bad = np.nonzero(~(a < b))[0]
+            bad = np.nonzero(box_faults(a, b)[0])[0]
             if bad.size:
                 i = int(bad[0])
                 raise ParamError(f"limits.{lo}[{i}] = {a[i]:g} must be below limits.{hi}[{i}] = {b[i]:g}")
         for k in ("dq_lo", "u_lo"):
             hi = k.replace("_lo", "_hi")
-            if np.any(getattr(self, k) > 0) or np.any(getattr(self, hi) < 0):
+            _, below, above = box_faults(getattr(self, k), getattr(self, hi), 0.0)
+            if np.any(below) or np.any(above):
                 raise ParamError(f"limits.{k}..limits.{hi} must contain 0")
         eta_min = self.eta_min
         if self.eta is None:

@@ -1,10 +1,13 @@
 """GUI controls generated from the preset schema's metadata.
 
-Every numeric control reads its label, unit, hint and allowed range from the
-pydantic schema in :mod:`server.schema` (whose controller and trigger ranges
-are :class:`controller.params.Range` objects of :mod:`controller.params`), so
-a slider, a YAML field and a REST body cannot disagree. Nothing here
-hard-codes a range or a unit.
+Every control reads its label, unit, hint, allowed range, choices and
+live/reset class from the field's metadata in :mod:`server.schema`
+(:func:`~server.schema.field_meta`; the controller and trigger ranges are
+:class:`controller.params.Range` objects of :mod:`controller.params`), so a
+slider, a YAML field and a REST body cannot disagree. Nothing here
+hard-codes a range, a unit or a key path walk: ``FieldMeta``, ``field_meta``,
+``field_choices``, ``read_path`` and ``nested_body`` are the schema's, and
+importable from here too.
 
 A numeric setting gets two widgets:
 
@@ -20,17 +23,12 @@ sets values from whichever thread holds the dashboard's commit lock.
 from __future__ import annotations
 
 import math
-import typing
-from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import viser
-from pydantic import BaseModel
-from pydantic.fields import FieldInfo
 
 from controller.params import Range
-from server.live.session import is_live_path
-from server.schema import Preset
+from server.schema import FieldMeta, Preset, field_choices, field_meta, nested_body, read_path
 
 __all__ = [
     "FieldMeta",
@@ -52,122 +50,6 @@ _SLIDER_STEPS = 1000
 """About this many steps across a slider."""
 _NUMBER_PRECISION = 10
 """Decimals a number box accepts: the schema, not the widget, decides what is allowed."""
-
-
-@dataclass(frozen=True)
-class FieldMeta:
-    """What the schema says about one preset field.
-
-    Attributes:
-        path: Dotted key path, e.g. ``"trigger.alpha"``.
-        name: The last key, e.g. ``"alpha"``.
-        doc: The schema's description, without the trailing unit.
-        unit: Unit ("" for dimensionless).
-        range: Allowed interval (of each element, for per-joint fields);
-            None for non-numeric fields.
-        allowed: The schema's text of what is allowed, e.g. ``"(0, 1)"``.
-        per_joint: Whether the field takes one value per joint.
-        live: Whether a change applies at the next monitoring instant
-            (``server.live.session.LIVE_PATHS``); else on reset.
-    """
-
-    path: str
-    name: str
-    doc: str
-    unit: str
-    range: Range | None
-    allowed: str
-    per_joint: bool
-    live: bool
-
-    def label(self, name: str | None = None) -> str:
-        """``name [unit]``, e.g. ``"h [s]"``; reset-only fields get a trailing ``⟲``."""
-        text = name or self.name
-        if self.unit:
-            text = f"{text} [{self.unit}]"
-        return text if self.live else f"{text} ⟲"
-
-    def hint(self) -> str:
-        """The schema's description, what is allowed and when a change applies."""
-        when = "Applies at the next monitoring instant." if self.live else "Applies on reset (⟲): press Reset."
-        allowed = f" Allowed: {self.allowed}." if self.allowed else ""
-        if "applies on reset" in self.doc:
-            when = "Press Reset to apply (⟲)."
-        return f"{self.doc[:1].upper()}{self.doc[1:]} ({self.path}).{allowed} {when}"
-
-
-def _sub_model(annotation: Any) -> type[BaseModel] | None:
-    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
-        return annotation
-    models = [a for a in typing.get_args(annotation) if isinstance(a, type) and issubclass(a, BaseModel)]
-    return models[0] if len(models) == 1 else None
-
-
-def _field_info(path: str) -> FieldInfo:
-    cls: type[BaseModel] | None = Preset
-    fi: FieldInfo | None = None
-    for key in path.split("."):
-        if cls is None or key not in cls.model_fields:
-            raise KeyError(f"{path}: not a field of the preset schema (at {key!r})")
-        fi = cls.model_fields[key]
-        cls = _sub_model(fi.annotation)
-    assert fi is not None
-    return fi
-
-
-def field_meta(path: str) -> FieldMeta:
-    """The schema's metadata of the field at dotted ``path``.
-
-    Raises:
-        KeyError: ``path`` is not a field of :class:`server.schema.Preset`.
-    """
-    fi = _field_info(path)
-    extra = fi.json_schema_extra if isinstance(fi.json_schema_extra, dict) else {}
-    unit = str(extra.get("unit", ""))
-    doc = fi.description or ""
-    if unit and doc.endswith(f" [{unit}]"):
-        doc = doc[: -len(f" [{unit}]")]
-    rng = None
-    if isinstance(extra.get("range"), dict):
-        r = extra["range"]
-        rng = Range(float(r["lo"]), float(r["hi"]), bool(r["lo_open"]), bool(r["hi_open"]), unit=unit, doc=doc)
-    allowed = str(extra.get("allowed", ""))
-    if not allowed and field_choices(path):
-        allowed = ", ".join(field_choices(path))
-    return FieldMeta(
-        path=path,
-        name=path.rsplit(".", 1)[-1],
-        doc=doc,
-        unit=unit,
-        range=rng,
-        allowed=allowed,
-        per_joint=bool(extra.get("per_joint", False)),
-        live=is_live_path(path),
-    )
-
-
-def field_choices(path: str) -> tuple[str, ...]:
-    """The allowed values of a ``Literal`` field (e.g. ``trigger.mode``), else ``()``."""
-    ann = _field_info(path).annotation
-    if typing.get_origin(ann) is Literal:
-        return tuple(str(a) for a in typing.get_args(ann))
-    return ()
-
-
-def read_path(preset: Preset, path: str) -> Any:
-    """The value at dotted ``path`` of ``preset`` (attribute access, no copy)."""
-    x: Any = preset
-    for key in path.split("."):
-        x = getattr(x, key)
-    return x
-
-
-def nested_body(path: str, value: Any) -> dict[str, Any]:
-    """``"trigger.alpha", 0.05`` -> ``{"trigger": {"alpha": 0.05}}`` (a patch body)."""
-    body: Any = value
-    for key in reversed(path.split(".")):
-        body = {key: body}
-    return body
 
 
 def nice_up(x: float) -> float:
@@ -357,7 +239,7 @@ class ChoiceControl:
     def __init__(self, gui: viser.GuiApi, path: str, value: str, *, name: str | None = None) -> None:
         self.meta = field_meta(path)
         self.key = path
-        options = field_choices(path)
+        options = self.meta.choices or field_choices(path)
         self.dropdown = gui.add_dropdown(self.meta.label(name), options, initial_value=value, hint=self.meta.hint())
 
     def read(self, preset: Preset) -> str:

@@ -2,14 +2,15 @@
 
 A preset with a ``baseline`` section (``kind: wang2022`` or ``kind: chen2023``)
 is run with that controller instead of the paper's law, on the same plant,
-reference, disturbance, limits, base period and saturation (BASELINES.md
-section 6, item 1). The section lists every constant of the controller's
+reference, disturbance, limits, base period and saturation, so that the
+comparison differs in the controller only. The section lists every constant of the controller's
 parameter dataclass (``controller.baselines.*``) except those the preset
 already fixes elsewhere: the torque limits (``limits.u_lo/u_hi``), the base
 period (``simulation.dt``) and the prescribed time (``controller.T``, the same
 T for every method). The defaults are the module's ``default_params``:
-the paper's comparison values mapped per BASELINES.md 1.3 and 2.3, and our
-documented choices where the paper gives none.
+the paper's comparison values mapped onto each controller's constants, and
+our documented choices where the paper gives none (each module's docstring
+in ``controller/baselines/`` says which is which).
 
 Both controllers are re-implementations with a reconstructed structure; their
 ``LABEL`` says so, and every table, figure and GUI label uses it.
@@ -35,8 +36,8 @@ BASELINES = {"wang2022": wang2022, "chen2023": chen2023}
 # Fixed by other sections of the preset, or derived from its reference.
 _FROM_PRESET = {"u_lo", "u_hi", "dt", "T", "T_s", "q_d_sup", "centres", "k_b2"}
 _DOCS = {
-    "wang2022": "BASELINES.md 1.2-1.3",
-    "chen2023": "BASELINES.md 2.2-2.3",
+    "wang2022": "controller/baselines/wang2022.py",
+    "chen2023": "controller/baselines/chen2023.py",
 }
 
 
@@ -71,7 +72,7 @@ def _section(kind: str) -> type[BaseModel]:
     # The defaults for a 7-joint arm; per-joint fields are given per joint.
     ref = mod.default_params(7, -100.0, 100.0, 1e-4, 4.0)
     fields: dict[str, Any] = {
-        "kind": (Literal[kind], Field(description=f"{mod.LABEL} ({_DOCS[kind]})")),  # type: ignore[valid-type]
+        "kind": (Literal[kind], Field(description=f"{mod.LABEL} ({_DOCS[kind]})")),  # type: ignore[valid-type] (built per kind)
     }
     docs = _attribute_docs(type(ref))
     for f in dataclasses.fields(ref):

@@ -40,16 +40,11 @@ import unicodedata
 from collections.abc import Sequence
 from pathlib import Path
 
-from server.schema.preset import (
-    MAX_YAML_BYTES,
-    Preset,
-    PresetError,
-    _looks_like_path,
-    load_preset,
-    preset_from_dict,
-    preset_from_file,
-    shipped_dir,
-)
+from server.schema.errors import PresetError
+from server.schema.fields import NAME_CHAR, NAME_START, name_ok
+from server.schema.loading import _looks_like_path, load_preset, preset_from_dict, preset_from_file, shipped_dir
+from server.schema.preset import Preset
+from server.schema.yaml_io import MAX_YAML_BYTES
 
 __all__ = [
     "NAME_PATTERN",
@@ -63,7 +58,7 @@ __all__ = [
 
 _log = logging.getLogger(__name__)
 
-NAME_PATTERN = r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}"
+NAME_PATTERN = NAME_START + NAME_CHAR + "{0,63}"
 """A user preset's name (the file stem): 1 to 64 ASCII letters, digits, ``_``, ``.``, ``-``,
 starting with a letter or digit; also no ``..`` and not ending in ``.yaml`` / ``.yml``."""
 
@@ -131,7 +126,7 @@ def _name_problem(name: object) -> str | None:
         return f"name = '': must not be empty; {_RULE}"
     if len(name) > 64:
         return f"name = {shown}: is {len(name)} characters long, at most 64; {_RULE}"
-    if not _NAME_RE.fullmatch(name):
+    if not name_ok(name, _NAME_RE):
         if not ("A" <= name[0] <= "Z" or "a" <= name[0] <= "z" or "0" <= name[0] <= "9"):
             i = 0
         else:

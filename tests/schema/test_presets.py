@@ -1,6 +1,6 @@
-"""Presets as validated data (server/schema/preset.py, presets/*.yaml). Fast: no MuJoCo.
+"""Presets as validated data (server/schema/, presets/*.yaml). Fast: no MuJoCo.
 
-The paper's numbers below are typed from SPEC.md section 6 and the paper's
+The paper's numbers below are typed from the paper's case descriptions and its
 Tables (tab:petc_iiwa14_comparison_steady_State_metrics,
 Tab:petc_comparison_petc_metrics, tab:petc_monitoring_period,
 tab:petc_trackingError), not read from the preset files.
@@ -93,7 +93,7 @@ def test_paper_presets_say_what_is_ours(name):
 
 
 # --------------------------------------------------------------------------
-# The paper's numbers (SPEC 6A, 6B)
+# The paper's numbers (the iiwa14 and FR3 cases)
 
 
 def test_iiwa14_paper_numbers():
