@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import difflib
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, TypeVar
 
 from pydantic import BaseModel, ValidationError
 from pydantic.fields import FieldInfo
@@ -26,6 +26,9 @@ from server.schema.fields import show_value
 from server.schema.paths import allowed_text, extra_of, locate, sub_schema
 
 __all__ = ["PresetError", "Problems", "describe_error", "problem_lines", "show_value"]
+
+
+_E = TypeVar("_E", bound="PresetError")
 
 
 class PresetError(ValueError):
@@ -42,7 +45,7 @@ class PresetError(ValueError):
         self.problems = list(problems)
 
     @classmethod
-    def one(cls, line: str, *, source: str | None = None) -> PresetError:
+    def one(cls: type[_E], line: str, *, source: str | None = None) -> _E:
         """The error of one problem: ``line`` is both the message and the only problem."""
         return cls(line, source=source, problems=[line])
 

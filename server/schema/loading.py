@@ -35,6 +35,7 @@ __all__ = [
     "preset_from_yaml",
     "preset_from_upload",
     "preset_from_file",
+    "looks_like_path",
 ]
 
 
@@ -187,7 +188,8 @@ def preset_from_file(path: str | os.PathLike[str], *, overrides: Sequence[str] =
     return preset_from_yaml(_decode(data, source), source=source, overrides=overrides)
 
 
-def _looks_like_path(s: str) -> bool:
+def looks_like_path(s: str) -> bool:
+    """Whether a preset argument names a file (a .yaml suffix or a folder) rather than a shipped preset."""
     return s.endswith((".yaml", ".yml")) or "/" in s or os.sep in s
 
 
@@ -207,11 +209,11 @@ def load_preset(name_or_path: str | os.PathLike[str], overrides: Sequence[str] =
     """
     shipped = _shipped()
     s = os.fspath(name_or_path)
-    if isinstance(name_or_path, os.PathLike) or _looks_like_path(s) or s not in shipped:
+    if isinstance(name_or_path, os.PathLike) or looks_like_path(s) or s not in shipped:
         path = Path(s)
         if path.is_file():
             return preset_from_file(path, overrides=overrides)
-        if _looks_like_path(s) or isinstance(name_or_path, os.PathLike):
+        if looks_like_path(s) or isinstance(name_or_path, os.PathLike):
             msg = f"{s}: no such preset file"
             raise PresetError.one(msg, source=s)
         names = sorted(shipped)

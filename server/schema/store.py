@@ -42,7 +42,7 @@ from pathlib import Path
 
 from server.schema.errors import PresetError
 from server.schema.fields import NAME_CHAR, NAME_START, name_ok
-from server.schema.loading import _looks_like_path, load_preset, preset_from_dict, preset_from_file, shipped_dir
+from server.schema.loading import load_preset, looks_like_path, preset_from_dict, preset_from_file, shipped_dir
 from server.schema.preset import Preset
 from server.schema.yaml_io import MAX_YAML_BYTES
 
@@ -85,10 +85,6 @@ class PresetNotFoundError(PresetError):
 
 class PresetExistsError(PresetError):
     """Saving over an existing user preset without ``overwrite=True``: HTTP 409."""
-
-
-def _err(cls: type[PresetError], msg: str, source: str | None = None) -> PresetError:
-    return cls(msg, source=source, problems=[msg])
 
 
 def default_root() -> Path:
@@ -166,10 +162,9 @@ class UserPresets:
         shipped = _shipped_path()
         real = self._real_root()
         if shipped is not None and (real == shipped or real.is_relative_to(shipped)):
-            raise _err(
-                PresetError,
+            raise PresetError.one(
                 f"{self._root}: is the shipped presets folder; user presets need their own folder "
-                "(set PETC_PRESETS_DIR or pass root)",
+                "(set PETC_PRESETS_DIR or pass root)"
             )
 
     @property
@@ -184,7 +179,7 @@ class UserPresets:
         try:
             return self._root.resolve()
         except (OSError, RuntimeError) as e:
-            raise _err(PresetError, f"{self._root}: cannot resolve the user presets folder: {e}") from None
+            raise PresetError.one(f"{self._root}: cannot resolve the user presets folder: {e}") from None
 
     # ---- names and paths
 
@@ -197,14 +192,12 @@ class UserPresets:
         """
         problem = _name_problem(name)
         if problem:
-            raise _err(PresetNameError, problem, str(self._root))
+            raise PresetNameError.one(problem, source=str(self._root))
         folded = name.casefold()
         clash = [s for s in _shipped_names() if s.casefold() == folded]
         if clash:
-            raise _err(
-                PresetNameError,
-                f"name = {name!r}: {clash[0]!r} is a shipped preset; choose another name",
-                str(self._root),
+            raise PresetNameError.one(
+                f"name = {name!r}: {clash[0]!r} is a shipped preset; choose another name", source=str(self._root)
             )
         return name
 
@@ -223,16 +216,15 @@ class UserPresets:
             try:
                 real = p.resolve(strict=True)
             except (OSError, RuntimeError) as e:
-                raise _err(
-                    PresetNameError, f"name = {name!r}: {p} cannot be resolved ({e}); remove it or choose another name"
+                raise PresetNameError.one(
+                    f"name = {name!r}: {p} cannot be resolved ({e}); remove it or choose another name"
                 ) from None
             if not real.is_relative_to(real_root):
-                raise _err(
-                    PresetNameError,
-                    f"name = {name!r}: {p} is a symlink to {real}, outside the user presets folder {real_root}; refused",
+                raise PresetNameError.one(
+                    f"name = {name!r}: {p} is a symlink to {real}, outside the user presets folder {real_root}; refused"
                 )
             if not real.is_file():
-                raise _err(PresetNameError, f"name = {name!r}: {p} is not a regular file; refused")
+                raise PresetNameError.one(f"name = {name!r}: {p} is not a regular file; refused")
         return p
 
     def _valid(self, name: str) -> bool:
@@ -348,7 +340,7 @@ class UserPresets:
         msg = f"no user preset {name!r} in {self._root}; user presets: {', '.join(names) or 'none'}" + (
             f"; did you mean {hint[0]}?" if hint else ""
         )
-        return _err(PresetNotFoundError, msg, str(self._root))  # type: ignore[return-value]
+        return PresetNotFoundError.one(msg, source=str(self._root))
 
     def save(self, preset: Preset, name: str | None = None, *, overwrite: bool = False) -> Path:
         """Write ``preset`` as user preset ``name`` (default: ``preset.name``), atomically.
@@ -373,7 +365,7 @@ class UserPresets:
                 ``MAX_YAML_BYTES``, or the folder cannot be written.
         """
         if not isinstance(preset, Preset):
-            raise _err(PresetError, f"save: expected a Preset, got {type(preset).__name__}")
+            raise PresetError.one(f"save: expected a Preset, got {type(preset).__name__}")
         stem = preset.name if name is None else name
         target = self.path(stem)
         # Re-validate rather than model_copy (which skips validation): the saved file must load.
@@ -382,22 +374,21 @@ class UserPresets:
         text = preset_from_dict(data, source=str(target)).to_yaml()
         size = len(text.encode("utf-8"))
         if size > MAX_YAML_BYTES:
-            raise _err(
-                PresetError,
+            raise PresetError.one(
                 f"{target}: the preset's YAML is {size} bytes, over MAX_YAML_BYTES = {MAX_YAML_BYTES}; "
-                "it could not be loaded back",
+                "it could not be loaded back"
             )
         if not overwrite and os.path.lexists(target):
             raise self._exists(stem, target)
         root = self._real_root()
         shipped = _shipped_path()
         if shipped is not None and (root == shipped or root.is_relative_to(shipped)):  # pragma: no cover - refused in __init__
-            raise _err(PresetError, f"{root}: is the shipped presets folder; refusing to write")
+            raise PresetError.one(f"{root}: is the shipped presets folder; refusing to write")
         try:
             root.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(dir=root, prefix=f".{stem}.{os.getpid()}.", suffix=_TMP_SUFFIX)
         except OSError as e:
-            raise _err(PresetError, f"{root}: cannot create the user presets folder or write in it: {e}") from None
+            raise PresetError.one(f"{root}: cannot create the user presets folder or write in it: {e}") from None
         try:
             with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
                 f.write(text)
@@ -411,7 +402,7 @@ class UserPresets:
         except PresetError:
             raise
         except OSError as e:
-            raise _err(PresetError, f"{target}: cannot write the user preset: {e}") from None
+            raise PresetError.one(f"{target}: cannot write the user preset: {e}") from None
         finally:
             if os.path.lexists(tmp):
                 os.unlink(tmp)
@@ -431,10 +422,9 @@ class UserPresets:
             os.replace(tmp, target)
 
     def _exists(self, stem: str, target: Path) -> PresetExistsError:
-        return _err(  # type: ignore[return-value]
-            PresetExistsError,
+        return PresetExistsError.one(
             f"name = {stem!r}: a user preset of that name exists ({target}); pass overwrite=True to replace it",
-            str(self._root),
+            source=str(self._root),
         )
 
     def delete(self, name: str) -> None:
@@ -453,7 +443,7 @@ class UserPresets:
         except FileNotFoundError:
             raise self._not_found(name) from None
         except OSError as e:
-            raise _err(PresetError, f"{p}: cannot delete the user preset: {e}") from None
+            raise PresetError.one(f"{p}: cannot delete the user preset: {e}") from None
         _fsync_dir(self._real_root())
 
 
@@ -507,13 +497,13 @@ def load_any(name_or_path: str | os.PathLike[str], store: UserPresets | None = N
         s = os.fspath(name_or_path)
         if s in shipped:
             return load_preset(s, overrides)
-        if store is not None and not _looks_like_path(s) and s in store:
+        if store is not None and not looks_like_path(s) and s in store:
             return store.load(s, overrides)
     s = os.fspath(name_or_path)
     path = Path(s)
-    if isinstance(name_or_path, os.PathLike) or _looks_like_path(s) or path.is_file():
+    if isinstance(name_or_path, os.PathLike) or looks_like_path(s) or path.is_file():
         if not os.path.lexists(path):
-            raise _err(PresetNotFoundError, f"{s}: no such preset file", s)
+            raise PresetNotFoundError.one(f"{s}: no such preset file", source=s)
         return preset_from_file(path, overrides=overrides)
     user = store.names() if store is not None else []
     hint = difflib.get_close_matches(s, shipped + user, n=1)
@@ -522,4 +512,4 @@ def load_any(name_or_path: str | os.PathLike[str], store: UserPresets | None = N
         f"unknown preset {s!r}; shipped: {', '.join(shipped)}; user{where}: {', '.join(user) or 'none'}; "
         "or a path to a .yaml file" + (f"; did you mean {hint[0]}?" if hint else "")
     )
-    raise _err(PresetNotFoundError, msg, s)
+    raise PresetNotFoundError.one(msg, source=s)
