@@ -15,6 +15,7 @@ Typical use::
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -112,20 +113,16 @@ class Preset(BaseModel):
         return _GRAVITY_COMPENSATION_DEFAULT[self.plant.model] if g is None else g
 
     def to_params(self) -> PetcParams:
-        """The controller's parameters (``controller.params.PetcParams``)."""
-        c, t, lim = self.controller, self.trigger, self.limits
+        """The controller's parameters (``controller.params.PetcParams``).
+
+        Each of ``LawParams``, ``TriggerParams`` and ``Limits`` is filled from the
+        section whose fields bear its field names (lists become arrays), so a
+        gain added to both is passed on with no edit here.
+        """
         return PetcParams(
-            law=LawParams(K=np.array(c.K), rho=c.rho, omega=c.omega, gamma1=c.gamma1, gamma2=c.gamma2, T=c.T),
-            trigger=TriggerParams(mode=t.mode, h=t.h, alpha=t.alpha, beta0=t.beta0),
-            limits=Limits(
-                q_lo=np.array(lim.q_lo),
-                q_hi=np.array(lim.q_hi),
-                dq_lo=np.array(lim.dq_lo),
-                dq_hi=np.array(lim.dq_hi),
-                u_lo=np.array(lim.u_lo),
-                u_hi=np.array(lim.u_hi),
-                eta=lim.eta,
-            ),
+            law=_from_section(LawParams, self.controller),
+            trigger=_from_section(TriggerParams, self.trigger),
+            limits=_from_section(Limits, self.limits),
             dt=self.simulation.dt,
         )
 
@@ -161,6 +158,16 @@ class Preset(BaseModel):
         """YAML text of this preset; ``preset_from_yaml(p.to_yaml()) == p``."""
         body = dump_yaml(self.model_dump(mode="json"))  # the schema's field order
         return f"# preset {self.name}, written by server.schema.Preset.to_yaml\n{body}"
+
+
+def _from_section(cls: Any, section: BaseModel) -> Any:
+    """``cls(**fields)`` from the section's fields of the same names (tuples as arrays)."""
+    args = {}
+    for f in dataclasses.fields(cls):
+        if f.init:
+            v = getattr(section, f.name)
+            args[f.name] = np.array(v) if isinstance(v, tuple) else v
+    return cls(**args)
 
 
 LIVE_PATHS: tuple[str, ...] = live_paths(Preset)

@@ -318,3 +318,15 @@ def test_problem_lines_come_from_pydantic_error_details():
 def test_preset_error_one():
     e = S.PresetError.one("x: bad", source="y")
     assert (str(e), e.problems, e.source) == ("x: bad", ["x: bad"], "y")
+
+
+def test_sections_and_the_controllers_dataclasses_have_the_same_fields():
+    # Preset.to_params fills each dataclass from the section of the same field names: a gain added to both needs no other edit.
+    import dataclasses
+
+    from controller.params import LawParams, Limits, TriggerParams
+
+    for cls, section in ((LawParams, S.ControllerSection), (TriggerParams, S.TriggerSection), (Limits, S.LimitsSection)):
+        assert [f.name for f in dataclasses.fields(cls) if f.init] == list(section.model_fields), cls.__name__
+    p = S.load_preset("iiwa14_paper").to_params()
+    assert p.law.rho == S.load_preset("iiwa14_paper").controller.rho and p.law.K.shape == (7,)
