@@ -27,6 +27,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt, Strict
 
 from controller.baselines import chen2023, wang2022
 from controller.params import field_range
+from server.schema.fields import constraints
 
 __all__ = ["BASELINES", "BaselineSection", "baseline_params", "label_of"]
 
@@ -84,7 +85,7 @@ def _section(kind: str) -> type[BaseModel]:
         bounds: dict[str, float] = {}
         if rng is not None:  # the dataclass declares its range: the schema enforces it too
             unit, text = rng.unit or "-", rng.doc or text
-            bounds = {("gt" if rng.lo_open else "ge"): rng.lo, ("lt" if rng.hi_open else "le"): rng.hi}
+            bounds = constraints(rng)
             allowed = rng.describe()
         else:
             allowed = f"checked by {type(ref).__name__} (controller/baselines/{kind}.py)"

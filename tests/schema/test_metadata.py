@@ -330,3 +330,14 @@ def test_sections_and_the_controllers_dataclasses_have_the_same_fields():
         assert [f.name for f in dataclasses.fields(cls) if f.init] == list(section.model_fields), cls.__name__
     p = S.load_preset("iiwa14_paper").to_params()
     assert p.law.rho == S.load_preset("iiwa14_paper").controller.rho and p.law.K.shape == (7,)
+
+
+def test_the_yaml_export_is_in_schema_field_order():
+    import yaml
+
+    p = S.load_preset("fr3_paper_h2_payload")
+    d = yaml.safe_load(p.to_yaml())
+    assert list(d) == list(S.Preset.model_fields)
+    for section in ("plant", "controller", "trigger", "limits", "simulation"):
+        assert list(d[section]) == list(type(getattr(p, section)).model_fields), section
+    assert S.preset_from_yaml(p.to_yaml()) == p
