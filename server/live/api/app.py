@@ -10,7 +10,8 @@ from server.live.api.deps import ApiConfig
 from server.live.api.errors import ApiError, install_handlers
 from server.live.api.guard import RequestGuard
 from server.live.api.routes import api_router
-from server.live.session import LIVE_PATHS, LiveSession
+from server.live.session import LiveSession
+from server.schema import LIVE_PATHS
 
 __all__ = ["create_app"]
 
