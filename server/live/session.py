@@ -14,6 +14,13 @@ rerun pump) talks to it through thread-safe methods that validate and queue:
 - :meth:`~LiveSession.pause`, :meth:`~LiveSession.resume`,
   :meth:`~LiveSession.step` (one monitoring period), :meth:`~LiveSession.reset`,
   :meth:`~LiveSession.set_speed`, :meth:`~LiveSession.kick`.
+
+What the loop must do travels to it as a queue of typed commands
+(:class:`Reset`, :class:`Step`, :class:`Kick`, :class:`ApplyLive`): the
+methods above validate and append one; the loop drains the queue at the
+monitoring instant it next simulates from (a reset at once) and applies the
+commands in the order they came. Pause, resume and the speed are settings
+the loop reads, not commands.
 - :meth:`LiveSession.snapshot` returns an immutable :class:`Snapshot`; the
   record's rows below ``n_samples`` / ``n_monitor`` are final (the loop only
   appends), so readers may use them without a lock.
@@ -30,7 +37,8 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections import deque
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -53,6 +61,11 @@ __all__ = [
     "LiveSession",
     "Snapshot",
     "AppliedChange",
+    "Command",
+    "Reset",
+    "Step",
+    "Kick",
+    "ApplyLive",
     "is_live_path",
 ]
 
@@ -133,6 +146,54 @@ class AppliedChange:
     t: float
     requested_wall: float
     applied_wall: float
+
+
+@dataclass(frozen=True)
+class Reset:
+    """Start the run again from t = 0 with the configured settings.
+
+    It supersedes the commands queued before it: their steps and kick belong
+    to the run it ends, and the configured settings include their live changes.
+    """
+
+
+@dataclass(frozen=True)
+class Step:
+    """Advance ``periods`` monitoring periods while paused (steps queued one after another add up)."""
+
+    periods: int
+
+
+@dataclass(frozen=True)
+class Kick:
+    """A torque impulse added to the disturbance.
+
+    Attributes:
+        tau: [N m] Per joint.
+        duration_s: [s] How long it lasts (rounded to whole samples, at least one).
+    """
+
+    tau: tuple[float, ...]
+    duration_s: float
+
+
+@dataclass(frozen=True)
+class ApplyLive:
+    """Run on with ``preset``'s live sections from the instant the loop next simulates from.
+
+    Attributes:
+        preset: The settings in force after it (the running ones with the live fields changed).
+        version: The settings version it came from.
+        requested_wall: [s] ``time.perf_counter()`` when it was accepted.
+    """
+
+    preset: Preset
+    version: int
+    requested_wall: float
+
+
+Command = Reset | Step | Kick | ApplyLive
+"""A request to the simulation loop (:meth:`LiveSession.queued_commands`)."""
 
 
 @dataclass(frozen=True)
@@ -258,17 +319,14 @@ class LiveSession:
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._listeners: list[Callable[[Snapshot], None]] = []
         self._sim = Simulation(preset, engine=engine)
         self._running: Preset = preset
         self._configured: Preset = preset
-        self._pending_live: Preset | None = None
-        self._pending_since = 0.0
-        self._pending_version = 0
-        self._reset_requested = False
-        self._step_requests = 0
+        self._commands: deque[Command] = deque()  # to the loop, oldest first (lock held)
+        # The loop's own state (only the simulation thread touches it):
+        self._steps = 0  # monitoring periods still to step
         self._kick: tuple[np.ndarray, int] | None = None  # (torque, samples left)
-        self._kick_request: tuple[np.ndarray, float] | None = None
+        self._applied: tuple[ApplyLive, int] | None = None  # retuned at monitoring row j, logged after the segment
         self._paused = paused
         self._speed = float(speed)
         self._rtf = 0.0
@@ -309,16 +367,16 @@ class LiveSession:
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
-    def add_listener(self, fn: Callable[[Snapshot], None]) -> None:
-        """Call ``fn(snapshot)`` after every reset (in the simulation thread; keep it short)."""
-        with self._lock:
-            self._listeners.append(fn)
-
     # -- reads --------------------------------------------------------------
 
     def snapshot(self) -> Snapshot:
         """The run as of the loop's last segment."""
         return self._snapshot
+
+    def queued_commands(self) -> tuple[Command, ...]:
+        """The commands waiting for the loop, oldest first."""
+        with self._lock:
+            return tuple(self._commands)
 
     @property
     def plant_model(self) -> mujoco.MjModel:
@@ -405,9 +463,9 @@ class LiveSession:
         check_live_run(preset)
         with self._lock:
             self._configured = preset
-            self._pending_live = None
+            self._drop(ApplyLive)  # the reset runs the new settings whole
             self._version += 1
-            self._reset_requested = True
+            self._commands.append(Reset())
             self._update_pending_reset()
             self._refresh_snapshot()
         self._wake.set()
@@ -415,7 +473,7 @@ class LiveSession:
     def reset(self) -> None:
         """Start the run again from t = 0 with the configured settings (done by the loop)."""
         with self._lock:
-            self._reset_requested = True
+            self._commands.append(Reset())
         self._wake.set()
 
     def pause(self) -> None:
@@ -437,7 +495,7 @@ class LiveSession:
             raise ValueError(f"periods = {periods!r} must be a whole number in [1, {STEP_PERIODS_MAX}]")
         with self._lock:
             self._paused = True
-            self._step_requests += periods
+            self._commands.append(Step(periods))
         self._wake.set()
 
     def set_speed(self, speed: float) -> None:
@@ -472,7 +530,7 @@ class LiveSession:
         if not (isinstance(duration_s, (int, float)) and 0 < duration_s <= KICK_MAX_S):
             raise ValueError(f"kick duration_s = {duration_s!r} must be in (0, {KICK_MAX_S:g}] s")
         with self._lock:
-            self._kick_request = (tau, float(duration_s))
+            self._commands.append(Kick(tuple(float(x) for x in tau), float(duration_s)))
         self._wake.set()
 
     # -- internals (lock held) ------------------------------------------------
@@ -510,14 +568,25 @@ class LiveSession:
                     f"{self._running.controller.omega:g}",
                     problems=[f"controller.omega = {omega:g}: allowed: > current ||xi|| = {xi_norm:.4g}"],
                 )
-            self._pending_live = running
-            self._pending_since = time.perf_counter()
+            since = time.perf_counter()
         self._configured = configured
         self._version += 1
-        self._pending_version = self._version
+        if live:
+            self._drop(ApplyLive)  # the new one holds its changes too (it was built on it)
+            self._commands.append(ApplyLive(running, self._version, since))
         self._update_pending_reset()
         self._refresh_snapshot()
         self._wake.set()
+
+    @property
+    def _pending_live(self) -> Preset | None:
+        """The settings the queued :class:`ApplyLive` puts in force (None if none): the base of the next live change."""
+        return next((c.preset for c in reversed(self._commands) if isinstance(c, ApplyLive)), None)
+
+    def _drop(self, kind: type) -> None:
+        """Take the queued commands of ``kind`` out of the queue."""
+        if any(isinstance(c, kind) for c in self._commands):
+            self._commands = deque(c for c in self._commands if not isinstance(c, kind))
 
     def _update_pending_reset(self) -> None:
         base = self._pending_live or self._running
@@ -570,10 +639,64 @@ class LiveSession:
 
     # -- the loop (simulation thread) ----------------------------------------
 
-    def _do_reset(self) -> None:
+    def _apply_commands(self) -> bool:
+        """Take the queued commands and apply them in order, at the instant the loop is at.
+
+        A :class:`Step` adds to the periods still to step, a :class:`Kick`
+        starts (replacing one under way), an :class:`ApplyLive` retunes the
+        run from this instant (it waits for the next one if the run is not at
+        an instant), a :class:`Reset` builds the new run. Commands that come
+        in meanwhile wait for the next instant. Returns whether a reset was
+        among them (the caller then begins its iteration again).
+        """
+        with self._lock:
+            batch, self._commands = list(self._commands), deque()
+        met_reset = False
+        kept: ApplyLive | None = None
+        for cmd in batch:
+            if isinstance(cmd, Reset):  # outside the lock: building a run takes a while
+                met_reset = True
+                if self._do_reset():
+                    kept = None
+                continue
+            with self._lock:
+                if isinstance(cmd, Step):
+                    self._steps += cmd.periods
+                elif isinstance(cmd, Kick):
+                    self._kick = (np.asarray(cmd.tau, dtype=float), max(1, int(round(cmd.duration_s / self._sim.dt))))
+                else:
+                    kept = self._retune(cmd)
+        if kept is not None:
+            with self._lock:
+                if self._pending_live is None:  # else a newer one, built on it, came in
+                    self._commands.appendleft(kept)
+        return met_reset
+
+    def _retune(self, cmd: ApplyLive) -> ApplyLive | None:
+        """Put ``cmd`` in force from this instant (lock held); returns it back if the run is not at an instant."""
+        sim = self._sim
+        if not sim.at_instant:
+            return cmd
+        try:
+            j = sim.retune(cmd.preset)
+        except ValueError as e:  # cannot happen with a validated preset; keep running
+            self._message = f"retune refused: {e}"
+            log.warning("retune refused: %s", e)
+            return None
+        self._running = cmd.preset
+        self._applied = (cmd, j)
+        return None
+
+    def _drop_steps(self) -> None:
+        """Forget the periods still to step, queued ones included."""
+        with self._lock:
+            self._steps = 0
+            self._drop(Step)
+
+    def _do_reset(self) -> bool:
+        """Start a new run with the configured settings; returns whether it was built."""
         with self._lock:
             preset = self._configured
-            self._reset_requested = False
         try:
             sim = Simulation(preset, engine=self.engine)
         except Exception as e:  # a bad run (or a bug) must not end the previous one
@@ -585,12 +708,19 @@ class LiveSession:
                 log.warning("reset failed: %s", e)
             else:
                 log.exception("reset failed")
-            return
+            return False
         with self._lock:
             self._sim = sim
             self._running = preset
-            self._pending_live = None
+            # A queued live change was built on the previous run's settings; the new run has the
+            # configured ones. One accepted while the run was built is not in it: build again.
+            self._drop(ApplyLive)
+            rebuild = self._configured is not preset and not any(isinstance(c, Reset) for c in self._commands)
+            if rebuild and any(is_live_path(p) for p in _changed_paths(preset, self._configured)):
+                self._commands.appendleft(Reset())
+            self._steps = 0
             self._kick = None
+            self._applied = None
             self._run_id += 1
             self._version += 1
             self._message = ""
@@ -598,13 +728,7 @@ class LiveSession:
             self._mon_seen = 0
             self._update_pending_reset()
             self._refresh_snapshot()
-            listeners = list(self._listeners)
-            snap = self._snapshot
-        for fn in listeners:
-            try:
-                fn(snap)
-            except Exception:  # a listener must not stop the loop
-                log.exception("reset listener failed")
+        return True
 
     def _loop(self) -> None:
         """The simulation thread: :meth:`_run`, restarted paused after an unexpected error.
@@ -621,7 +745,7 @@ class LiveSession:
                 with self._lock:
                     self._message = f"internal error, the run is paused: {type(e).__name__}: {e}"
                     self._paused = True
-                    self._step_requests = 0
+                    self._drop_steps()
                     self._refresh_snapshot()
                 self._stop.wait(0.2)  # an error that repeats does not spin
 
@@ -634,27 +758,29 @@ class LiveSession:
         win_wall, win_sim = anchor_wall, 0.0
         last_speed = self._speed
         while not self._stop.is_set():
-            if self._reset_requested:
-                self._do_reset()
-                anchor_wall, anchor_t = time.perf_counter(), 0.0
+            with self._lock:
+                queued = tuple(self._commands)
+                paused, speed = self._paused, self._speed
+            if any(isinstance(c, Reset) for c in queued):
+                self._apply_commands()
+                anchor_wall, anchor_t = time.perf_counter(), self._sim.k * self._sim.dt
                 continue
             sim = self._sim
-            with self._lock:
-                paused, speed, steps = self._paused, self._speed, self._step_requests
+            steps = self._steps + sum(c.periods for c in queued if isinstance(c, Step))
             if sim.done:
                 if self.loop_runs and not paused:
                     self.reset()
                     continue
                 with self._lock:
                     self._paused = True
-                    self._step_requests = 0
+                    self._drop_steps()
                     self._rtf = 0.0
                     self._refresh_snapshot()
                 self._wake.wait(0.1)
                 self._wake.clear()
                 continue
             now = time.perf_counter()
-            if paused and steps == 0:
+            if paused and steps == 0:  # the queued commands wait for the next step or the resume
                 if self._rtf != 0.0:
                     with self._lock:
                         self._rtf = 0.0
@@ -679,19 +805,22 @@ class LiveSession:
                     anchor_wall, anchor_t = now, t_sim
                     lag = 0.0
                 # Simulate in chunks of about _TICK_S of wall time (fewer, larger
-                # segments cost less), but at once when a change waits to be applied.
-                urgent = self._pending_live is not None or self._kick_request is not None
+                # segments cost less), but at once when a command waits (a retune, a kick).
+                urgent = bool(queued)
                 if lag < sim.dt * sim.steps_per_monitor or (lag < _TICK_S * speed and not urgent):
                     self._wake.wait(max(_TICK_S - lag / speed, 0.0005))
                     self._wake.clear()
                     continue
                 n = int(min(lag, _MAX_CHUNK_S * max(speed, 1.0)) / sim.dt)
+            if self._apply_commands():  # a reset came in meanwhile: begin again with the new run
+                anchor_wall, anchor_t = time.perf_counter(), self._sim.k * self._sim.dt
+                continue
+            one_period = self._steps > 0
             k0 = sim.k
-            self._segment(n, one_period=bool(steps))
+            self._segment(n, one_period=one_period)
             win_sim += (sim.k - k0) * sim.dt
-            if steps:
-                with self._lock:
-                    self._step_requests = max(0, self._step_requests - 1)
+            if one_period:
+                self._steps = max(0, self._steps - 1)
             now = time.perf_counter()
             if now - win_wall >= _RTF_WINDOW_S:
                 with self._lock:
@@ -699,24 +828,8 @@ class LiveSession:
                 win_wall, win_sim = now, 0.0
 
     def _segment(self, n: int, *, one_period: bool) -> None:
-        """Advance one segment: apply what is pending at this instant, then simulate."""
+        """Simulate one segment from the instant the loop is at (its commands already applied)."""
         sim = self._sim
-        applied: tuple[int, int, float] | None = None
-        with self._lock:
-            pending = self._pending_live
-            if pending is not None and sim.at_instant:
-                try:
-                    j = sim.retune(pending)
-                    applied = (self._pending_version, j, self._pending_since)
-                    self._running = pending
-                except ValueError as e:  # cannot happen with a validated preset; keep running
-                    self._message = f"retune refused: {e}"
-                    log.warning("retune refused: %s", e)
-                self._pending_live = None
-            if self._kick_request is not None:
-                tau, dur = self._kick_request
-                self._kick_request = None
-                self._kick = (tau, max(1, int(round(dur / sim.dt))))
         n = sim.steps_to_instant(n if not one_period else 1)
         kick = self._kick
         if kick is not None:
@@ -730,6 +843,7 @@ class LiveSession:
             with self._lock:
                 self._message = str(e)
                 self._paused = True
+                self._applied = None
                 self._refresh_snapshot()
             log.warning("%s", e)
             return
@@ -742,9 +856,10 @@ class LiveSession:
                     self._kick = None
                 else:
                     self._kick = (tau, left)
-            if applied is not None:
-                version, j, since = applied
+            if self._applied is not None:
+                cmd, j = self._applied
+                self._applied = None
                 t_j = float(sim.t[sim.record.arrays["mon_idx"][j]])
-                self.changes.append(AppliedChange(version, j, t_j, since, time.perf_counter()))
+                self.changes.append(AppliedChange(cmd.version, j, t_j, cmd.requested_wall, time.perf_counter()))
                 del self.changes[:-1000]
             self._refresh_snapshot()

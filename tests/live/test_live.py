@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import math
 import threading
@@ -12,7 +13,7 @@ import pytest
 
 from server.engine.record import load_run
 from server.engine.record_check import RecordMismatch, check_record
-from server.live.session import LiveSession, is_live_path
+from server.live.session import ApplyLive, Kick, LiveSession, Reset, Step, is_live_path
 from server.schema import PresetError, load_preset
 
 
@@ -390,3 +391,79 @@ def test_an_unexpected_error_pauses_the_run_and_the_loop_goes_on(monkeypatch, wa
         s.reset()
         wait_for(lambda: "reset failed" in s.snapshot().message, what="the refused reset")
         assert s.snapshot().run_id == run and "another bug" in s.snapshot().message and s._thread.is_alive()
+
+
+# -- commands to the loop: a queue of typed requests ------------------------------------------
+
+
+def test_commands_travel_as_typed_requests_in_the_order_they_came():
+    s = LiveSession(load_preset("iiwa14_hold"), paused=True)  # the loop is not started: everything waits
+    s.step(2)
+    s.step(3)
+    s.kick(duration_s=0.02)
+    s.patch({"trigger": {"alpha": 0.01}})
+    s.patch({"trigger": {"beta0": 0.2}})
+    s.reset()
+    q = s.queued_commands()
+    assert [type(c) for c in q] == [Step, Step, Kick, ApplyLive, Reset]
+    assert q[:2] == (Step(2), Step(3))
+    assert q[2].duration_s == 0.02 and len(q[2].tau) == 7
+    # One live change waits, holding both patches (the second was built on the first).
+    live = q[3]
+    assert live.preset.trigger.alpha == 0.01 and live.preset.trigger.beta0 == 0.2 and live.version == s.snapshot().version
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        live.version = 0  # type: ignore[misc]
+    # Not yet in force: the loop applies them.
+    assert s.snapshot().preset.trigger.alpha != 0.01
+
+
+def test_a_burst_of_steps_then_a_reset_leaves_no_steps(wait_for):
+    s = LiveSession(load_preset("iiwa14_hold"), paused=True)
+    for _ in range(10):
+        s.step(50)
+    s.reset()
+    with s:
+        wait_for(lambda: s.snapshot().run_id == 1, what="the reset")
+        time.sleep(0.2)
+        assert s.snapshot().n_monitor == 0 and s.queued_commands() == ()
+        s.step(2)  # a step after the reset counts
+        wait_for(lambda: s.snapshot().n_monitor == 2, what="two periods")
+        time.sleep(0.1)
+        assert s.snapshot().n_monitor == 2
+
+
+def test_commands_apply_in_order_at_one_instant(wait_for):
+    """Queued together, a reset supersedes the kick before it and not the one after it."""
+
+    def run(*commands: str) -> np.ndarray:
+        s = LiveSession(load_preset("iiwa14_hold"), paused=True)
+        for c in commands:
+            {"kick": lambda: s.kick(duration_s=0.02), "reset": s.reset, "step": lambda: s.step(100)}[c]()
+        with s:
+            wait_for(lambda: s.snapshot().n_monitor == 100, what="100 periods")
+            return s.snapshot().q
+
+    plain = run("step")
+    np.testing.assert_array_equal(run("kick", "reset", "step"), plain)  # the kick belonged to the run the reset ended
+    kicked = run("reset", "kick", "step")
+    assert np.max(np.abs(kicked - plain)) > 1e-4
+    np.testing.assert_array_equal(run("kick", "step"), kicked)
+
+
+def test_live_changes_queued_while_paused_apply_once_at_the_next_step(wait_for):
+    s = LiveSession(load_preset("iiwa14_hold"), paused=True)
+    with s:
+        s.step(10)
+        wait_for(lambda: s.snapshot().n_monitor == 10)
+        s.patch({"trigger": {"alpha": 0.01}})
+        s.patch({"controller": {"rho": 3.0}})
+        time.sleep(0.15)
+        assert s.snapshot().preset.trigger.alpha != 0.01  # paused: the change waits for the instant the loop goes on from
+        version = s.snapshot().version
+        s.step()
+        wait_for(lambda: s.snapshot().n_monitor == 11)
+        changes = s.snapshot().record.param_changes
+        assert len(changes) == 1 and changes[0]["mon_index"] == 10
+        assert changes[0]["params"]["trigger"]["alpha"] == 0.01 and changes[0]["params"]["controller"]["rho"] == 3.0
+        assert [(c.version, c.mon_index) for c in s.changes] == [(version, 10)]
+        assert s.snapshot().preset.controller.rho == 3.0 and s.queued_commands() == ()
