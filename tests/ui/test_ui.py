@@ -20,7 +20,8 @@ import numpy as np
 import pytest
 import viser
 
-import ui.dashboard
+import ui.panels.controls
+import ui.panels.scene
 from controller.params import TRIGGER_MODES, LawParams, TriggerParams, field_range
 from controller.trigger import beta
 from server.engine.simulation import Simulation
@@ -214,7 +215,7 @@ def test_a_commit_during_the_refresh_is_not_reverted(dash, session):
 
 def test_k_scale_multiplies_every_gain(dash, session):
     K0 = np.array(session.snapshot().configured.controller.K)
-    dash._k_scale.value = 2.0
+    dash.panels.controls.k_scale.value = 2.0
     np.testing.assert_allclose(session.snapshot().configured.controller.K, 2.0 * K0)
     dash.update_once()
     assert dash.controls["controller.K[1]"].slider.value == pytest.approx(2.0 * K0[1])
@@ -252,8 +253,8 @@ def test_reset_only_changes_show_a_pending_note(dash, session):
     dash.controls["controller.T"].slider.value = 5.0
     dash.update_once()
     assert session.snapshot().pending_reset == ("controller.T",)
-    assert dash._pending_md.visible
-    assert "controller.T" in dash._pending_md.content and "Reset" in dash._pending_md.content
+    assert dash.panels.run.pending_md.visible
+    assert "controller.T" in dash.panels.run.pending_md.content and "Reset" in dash.panels.run.pending_md.content
     assert "⟲" in dash.controls["plant.model"].dropdown.label
 
 
@@ -261,8 +262,8 @@ def test_payload_checkbox_toggles_the_papers_payload(server, tmp_path):
     s = LiveSession(load_preset("fr3_paper_h1"))
     d = Dashboard(server, s, store=UserPresets(tmp_path))
     spy = PatchSpy(s)
-    assert not d._payload.disabled and not d._payload.value
-    d._payload.value = True
+    assert not d.panels.controls.payload.disabled and not d.panels.controls.payload.value
+    d.panels.controls.payload.value = True
     paper_kg = load_preset("fr3_paper_h1_payload").plant.payload_kg
     assert spy.bodies == [{"plant": {"payload_kg": paper_kg}}]
     assert s.snapshot().pending_reset == ("plant.payload_kg",)
@@ -294,9 +295,9 @@ def test_speed_and_pause_follow_the_session(dash, session):
     session.set_speed(math.inf)
     session.pause()
     dash.update_once()
-    assert dash._speed.value == "max"
-    assert dash._pause_btn.label == "Resume"
-    dash._speed.value = "0.5x"
+    assert dash.panels.run.speed.value == "max"
+    assert dash.panels.run.pause_btn.label == "Resume"
+    dash.panels.run.speed.value = "0.5x"
     assert session.snapshot().speed == 0.5
 
 
@@ -338,7 +339,7 @@ def test_load_preset_takes_only_the_listed_presets(dash, session, tmp_path):
 
 
 def test_the_preset_dropdown_keeps_the_users_choice_until_a_load(dash, session):
-    dd = dash._preset_dd
+    dd = dash.panels.presets.dropdown
     assert dd.value == "iiwa14_hold"
     dd.value = "fr3_paper_h1"  # chosen, not loaded yet
     session.pause()
@@ -361,7 +362,7 @@ def test_export_and_save_as(dash, session, tmp_path):
     assert "name" in dash.error_text
     assert dash.save_preset("my_case")
     assert (tmp_path / "my_case.yaml").is_file()
-    assert "user: my_case" in dash._preset_dd.options
+    assert "user: my_case" in dash.panels.presets.dropdown.options
     assert dash.load_preset("user: my_case")
     assert session.snapshot().configured.name == "my_case"
 
@@ -413,10 +414,10 @@ def test_plotted_threshold_follows_retunes_of_alpha_and_beta0(server):
 
 
 def test_the_log_scale_is_applied_by_the_refresh_thread(dash):
-    dash._log_cb.value = True  # a browser's click: on_update runs in viser's pool
-    assert not dash._plots.log_scale  # LivePlots is the refresh thread's only
+    dash.panels.plots.log_cb.value = True  # a browser's click: on_update runs in viser's pool
+    assert not dash.panels.plots.live.log_scale  # LivePlots is the refresh thread's only
     dash.update_once(force=True)
-    assert dash._plots.log_scale
+    assert dash.panels.plots.live.log_scale
 
 
 class _Snap:
@@ -437,7 +438,7 @@ def test_margin_colours():
 
 
 def test_rings_recolour_after_a_limits_retune_while_paused(dash, session):
-    scene, snap = dash._scene, session.snapshot()
+    scene, snap = dash.panels.scene.arm, session.snapshot()
     q, q_ref = snap.q, snap.q_ref
     lo, hi = np.asarray(snap.preset.limits.q_lo), np.asarray(snap.preset.limits.q_hi)
     scene.update(q, q_ref, lo, hi)
@@ -455,25 +456,25 @@ def test_metrics_note_what_they_were_evaluated_with(dash, session, monkeypatch):
     real = session.metrics
     said: dict = {}
     monkeypatch.setattr(session, "metrics", lambda: {**{k: v for k, v in real().items() if k != "evaluated_with"}, **said})
-    dash._update_metrics(session.snapshot())
-    assert "evaluated with" not in dash._metrics_md.content  # the session need not say
-    assert "barrier breaches" in dash._metrics_md.content
+    dash.panels.metrics.update(session.snapshot())
+    assert "evaluated with" not in dash.panels.metrics.md.content  # the session need not say
+    assert "barrier breaches" in dash.panels.metrics.md.content
     said["evaluated_with"] = "the parameters in force now (set 2 of 2)"
-    dash._update_metrics(session.snapshot())
-    assert dash._metrics_md.content.endswith(
+    dash.panels.metrics.update(session.snapshot())
+    assert dash.panels.metrics.md.content.endswith(
         "*Violations and barrier breaches evaluated with: the parameters in force now (set 2 of 2)*"
     )
     said["evaluated_with"] = {"trigger.alpha": 0.01, "limits": "in force now"}
-    dash._update_metrics(session.snapshot())
-    assert "evaluated with: trigger.alpha = 0.01, limits = in force now*" in dash._metrics_md.content
+    dash.panels.metrics.update(session.snapshot())
+    assert "evaluated with: trigger.alpha = 0.01, limits = in force now*" in dash.panels.metrics.md.content
 
 
 def test_a_failing_scene_rebuild_does_not_stop_the_controls(dash, session, monkeypatch, caplog):
     def broken(*args, **kwargs):
         raise RuntimeError("cannot draw this model")
 
-    monkeypatch.setattr(ui.dashboard, "ArmScene", broken)
-    monkeypatch.setattr(ui.dashboard, "NUMBER_DEBOUNCE_S", 0.0)  # typed numbers due at once
+    monkeypatch.setattr(ui.panels.scene, "ArmScene", broken)
+    monkeypatch.setattr(ui.panels.controls, "NUMBER_DEBOUNCE_S", 0.0)  # typed numbers due at once
     run0 = session.snapshot().run_id
     session.start()
     session.load(load_preset("fr3_paper_h1"))  # another robot: a new scene
@@ -495,7 +496,7 @@ def test_a_failing_scene_rebuild_does_not_stop_the_controls(dash, session, monke
     session.reset()
     _wait(lambda: session.snapshot().run_id != run1)
     dash.update_once(force=True)
-    assert dash._scene is not None and dash._scene.fingerprint == model_fingerprint(session.plant_model)
+    assert dash.panels.scene.arm is not None and dash.panels.scene.arm.fingerprint == model_fingerprint(session.plant_model)
 
 
 def test_live_run_end_to_end_and_another_robot(server, tmp_path):
@@ -506,10 +507,10 @@ def test_live_run_end_to_end_and_another_robot(server, tmp_path):
     d.start()
     try:
         _wait(lambda: s.snapshot().t > 0.3 and d.frame_stats()["frames"] > 5)
-        assert d._plots.errors.data[0].size > 2
-        _wait(lambda: "events" in d._metrics_md.content)  # metrics refresh at 2 Hz
+        assert d.panels.plots.live.errors.data[0].size > 2
+        _wait(lambda: "events" in d.panels.metrics.md.content)  # metrics refresh at 2 Hz
         s.load(load_preset("fr3_paper_h1"))
-        _wait(lambda: d._scene.fingerprint == model_fingerprint(s.plant_model) and s.snapshot().configured.plant.model == "fr3")
+        _wait(lambda: d.panels.scene.arm.fingerprint == model_fingerprint(s.plant_model) and s.snapshot().configured.plant.model == "fr3")
         _wait(lambda: any(n.startswith("/bodies/fr3_link") for n in server.scene._handle_from_node_name))
         assert not any(n.startswith("/bodies/link") for n in server.scene._handle_from_node_name)
         stats = d.frame_stats()
@@ -552,35 +553,35 @@ def test_theory_tab_h_star_note_and_the_bound_a_in_the_status(server, session, t
     d = Dashboard(server, session, store=UserPresets(tmp_path), theory=_fake_theory(h_star))
     try:
         d.update_once(force=True)
-        assert fragment in d._h_star_md.content and d._h_star_md.visible
-        tab = d._theory_md.content
+        assert fragment in d.panels.controls.h_star_md.content and d.panels.controls.h_star_md.visible
+        tab = d.panels.theory.md.content
         assert "Remark rm2" in tab and "0.9" in tab and "1338" in tab and "not a guaranteed bound" in tab
-        assert "theory: < a = 0.9 omega" in d._status_md.content
+        assert "theory: < a = 0.9 omega" in d.panels.run.status_md.content
     finally:
         d.stop()
 
 
 def test_no_theory_tab_without_a_theory_source(dash):
-    assert not hasattr(dash, "_theory_md") and not dash._h_star_md.visible
+    assert dash.panels.theory is None and not dash.panels.controls.h_star_md.visible
 
 
 def test_the_controller_choice_applies_on_reset_and_follows_rest(dash, session):
     from ui.dashboard import CONTROLLERS
 
     labels = list(CONTROLLERS)
-    assert dash._controller_dd.value == labels[0] and CONTROLLERS[labels[0]] is None
+    assert dash.panels.controls.controller_dd.value == labels[0] and CONTROLLERS[labels[0]] is None
     wang = next(l for l, k in CONTROLLERS.items() if k == "wang2022")
     assert "re-implemented, structure reconstructed" in wang
-    dash._controller_dd.value = wang
+    dash.panels.controls.controller_dd.value = wang
     snap = session.snapshot()
     assert snap.configured.baseline.kind == "wang2022" and snap.preset.baseline is None  # pending
     assert any(p.startswith("baseline") for p in snap.pending_reset)
     session.patch({"baseline": {"kind": "chen2023"}})  # REST, another kind: a new section
     dash.update_once(force=True)
-    assert CONTROLLERS[dash._controller_dd.value] == "chen2023"
+    assert CONTROLLERS[dash.panels.controls.controller_dd.value] == "chen2023"
     session.patch({"baseline": None})
     dash.update_once(force=True)
-    assert dash._controller_dd.value == labels[0]
+    assert dash.panels.controls.controller_dd.value == labels[0]
 
 
 def test_the_trigger_plot_is_not_drawn_for_a_comparison_controller(server, tmp_path):
@@ -593,9 +594,9 @@ def test_the_trigger_plot_is_not_drawn_for_a_comparison_controller(server, tmp_p
             while s.snapshot().n_samples < 200 and time.monotonic() - t0 < 20:
                 time.sleep(0.01)
             d.update_once(force=True)
-            assert "wang2022" in d._plots.trigger.title
-            _, lhs, rhs = d._plots.trigger.data
+            assert "wang2022" in d.panels.plots.live.trigger.title
+            _, lhs, rhs = d.panels.plots.live.trigger.data
             assert np.all(np.isnan(lhs)) and np.all(np.isnan(rhs))
-            assert np.any(np.isfinite(d._plots.errors.data[1]))  # the other plots are drawn
+            assert np.any(np.isfinite(d.panels.plots.live.errors.data[1]))  # the other plots are drawn
         finally:
             d.stop()

@@ -1,0 +1,393 @@
+"""The setting controls: the folders Controller, Trigger, Disturbance and Plant, generated from the schema.
+
+Which fields a folder shows, and in which order, comes from the schema
+(:func:`_gui_fields`); each field's label, unit, hint and range come from
+its metadata (:mod:`ui._controls`). A per-joint field gets one slider per
+joint in a collapsed sub-folder, a choice field a dropdown, any other
+number a slider; every number also gets an exact-entry box in the folder's
+collapsed "exact values". A folder whose fields all apply on reset is
+marked ⟲ and starts collapsed. A few widgets are not one field each and
+stay special cases, keyed by path: the controller dropdown (the
+``baseline`` section), the K scale (all of ``controller.K`` at once), the
+payload checkbox (``plant.payload_kg``), the slider step of ``trigger.h``
+(the base period dt) with the note on h* below it, and the Kick button
+(after ``disturbance.d``).
+
+GUI and session stay in sync both ways without feedback loops: a control's
+``on_update`` patches the one field it shows; :meth:`ControlsPanel.sync`
+sets every control whose *configured* value changed since it last showed
+it, under the quiet guard that makes the resulting ``on_update`` calls
+no-ops. A refused value (``PresetError``) is shown on the error line and in
+a notification, and the control returns to the configured value. Typed
+numbers are committed after :data:`NUMBER_DEBOUNCE_S` of no further
+typing, so a half-typed "0." is never sent.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import viser
+
+from server.live.session import Snapshot
+from server.schema import Preset, PresetError, load_preset
+from server.schema.baselines import BASELINES
+
+from .._controls import ChoiceControl, FieldMeta, NumberControl, field_meta, nested_body, read_path
+from .base import Panel, PanelContext, same
+from .theory import h_star_note
+
+__all__ = ["ControlsPanel", "CONTROLLERS", "NUMBER_DEBOUNCE_S", "FOLDERS", "controller_option"]
+
+NUMBER_DEBOUNCE_S = 0.8
+"""[s] A typed number is committed when it has not changed for this long."""
+
+FOLDERS = ("Controller", "Trigger", "Disturbance", "Plant")
+"""The folders of setting controls, in page order."""
+
+CONTROLLERS: dict[str, str | None] = {
+    "proposed (the paper's law)": None,
+    **{mod.LABEL: kind for kind, mod in BASELINES.items()},
+}
+"""Controller dropdown label -> ``baseline.kind`` (None: the paper's law)."""
+
+_K_SCALE_SPAN = (0.1, 10.0, 0.01)
+"""min, max, step of the K scale slider: a dimensionless multiplier, not a schema field (K itself is checked by the schema)."""
+_PAYLOAD_PRESET = "fr3_paper_h1_payload"
+"""The shipped preset whose ``plant.payload_kg`` is the paper's payload (the checkbox's "on")."""
+_NAMES = {"plant.model": "robot"}
+"""Labels other than the field's name."""
+
+
+def _gui_fields(folder: str) -> list[FieldMeta]:
+    """The fields ``folder`` shows, in display order.
+
+    A stand-in for ``server.schema.gui_fields(folder)`` until the schema
+    says it itself; it will be replaced by that call.
+    """
+    paths = {
+        "Controller": (
+            "controller.K",
+            "controller.rho",
+            "controller.omega",
+            "controller.gamma1",
+            "controller.gamma2",
+            "controller.T",
+        ),
+        "Trigger": ("trigger.mode", "trigger.h", "trigger.alpha", "trigger.beta0"),
+        "Disturbance": ("disturbance.d",),
+        "Plant": (
+            "plant.model",
+            "plant.payload_kg",
+            "simulation.noise.q_std",
+            "simulation.noise.dq_std",
+            "simulation.duration",
+        ),
+    }[folder]
+    return [field_meta(p) for p in paths]
+
+
+def controller_option(conf: Preset) -> str:
+    """The controller dropdown's option for the configured settings."""
+    kind = conf.baseline.kind if conf.baseline is not None else None
+    return next(label for label, k in CONTROLLERS.items() if k == kind)
+
+
+def _joint_values(value: Any, n: int) -> list[float]:
+    """A per-joint field's value as n numbers (None: zeros; one number: the same for every joint)."""
+    if value is None:
+        return [0.0] * n
+    if isinstance(value, (tuple, list)):
+        return [float(x) for x in value]
+    return [float(value)] * n
+
+
+class ControlsPanel(Panel):
+    """The Controller, Trigger, Disturbance and Plant folders.
+
+    Attributes:
+        controls: Setting controls by key (``"trigger.alpha"``, ``"controller.K[2]"``,
+            ``"trigger.mode"``, ``"plant.model"``, ...).
+        controller_dd: The controller dropdown.
+        k_scale: The K scale slider.
+        payload: The payload checkbox.
+        kick_btn: The Kick button.
+        h_star_md: The note on h and the theory's h* under the trigger's sliders.
+    """
+
+    name = "controls"
+
+    def __init__(self, ctx: PanelContext) -> None:
+        super().__init__(ctx)
+        self.controls: dict[str, NumberControl | ChoiceControl] = {}
+        self._shown: dict[str, Any] = {}  # the configured value each control last showed
+        self._pending: dict[str, tuple[NumberControl, viser.ClientHandle | None, float]] = {}  # typed, not yet committed
+        self._h: NumberControl | None = None
+        self._k_base = np.zeros(0)
+        try:
+            self._payload_kg = float(load_preset(_PAYLOAD_PRESET).plant.payload_kg)
+        except PresetError:
+            self._payload_kg = 0.0
+
+    # -- building ------------------------------------------------------------------
+
+    def setup(self, gui: viser.GuiApi, snap: Snapshot) -> None:
+        conf = snap.configured
+        for folder in FOLDERS:
+            fields = _gui_fields(folder)
+            reset_only = not any(m.live for m in fields)
+            with self._keep(gui.add_folder(f"{folder} ⟲" if reset_only else folder, expand_by_default=not reset_only)):
+                if folder == "Controller":
+                    self._add_controller_choice(gui, conf)
+                section: list[NumberControl] = []
+                for meta in fields:
+                    section += self._add_field(gui, meta, conf)
+                if any(m.path == "trigger.h" for m in fields):
+                    self.h_star_md = gui.add_markdown("", visible=False)
+                with gui.add_folder("exact values", expand_by_default=False):
+                    for ctrl in section:
+                        ctrl.add_number(gui)
+                        self._register(ctrl)
+
+    def _add_field(self, gui: viser.GuiApi, meta: FieldMeta, conf: Preset) -> list[NumberControl]:
+        """The widgets of one field; returns its number controls (their exact boxes come later)."""
+        path = meta.path
+        if path == "plant.payload_kg":
+            self._add_payload(gui, meta, conf)
+            return []
+        if meta.range is None:  # a choice
+            self._register(ChoiceControl(gui, path, str(read_path(conf, path)), name=_NAMES.get(path)))
+            return []
+        if not meta.per_joint:
+            step = conf.simulation.dt if path == "trigger.h" else None  # every slider position a whole multiple of dt
+            ctrl = NumberControl(gui, meta, float(read_path(conf, path)), step=step, name=_NAMES.get(path))
+            if path == "trigger.h":
+                self._h = ctrl
+            return [ctrl]
+        if path == "controller.K":
+            self._add_k_scale(gui, meta, conf)
+        values = _joint_values(read_path(conf, path), conf.n)
+        unit = f" [{meta.unit}]" if meta.unit else ""
+        with gui.add_folder(f"{meta.name} per joint{unit}", expand_by_default=False):
+            ctrls = [NumberControl(gui, meta, values[i], index=i, name=f"{meta.name}_{i + 1}") for i in range(conf.n)]
+        if path == "disturbance.d":
+            self._add_kick(gui)
+        return ctrls
+
+    def _register(self, ctrl: NumberControl | ChoiceControl) -> None:
+        self.controls[ctrl.key] = ctrl
+        ctx = self.ctx
+        if isinstance(ctrl, ChoiceControl):
+
+            @ctrl.dropdown.on_update
+            def _(ev: viser.GuiEvent) -> None:
+                if not ctx.is_quiet():
+                    self._commit(ctrl, lambda: ctrl.dropdown.value, ev.client)
+
+            return
+
+        @ctrl.slider.on_update
+        def _(ev: viser.GuiEvent) -> None:
+            if not ctx.is_quiet():
+                # Read the slider at commit time, not the event's value: callbacks run in a
+                # pool and may overtake each other; the latest value always wins.
+                self._commit(ctrl, lambda: ctrl.slider.value, ev.client, respan=False)
+
+        assert ctrl.number is not None
+
+        @ctrl.number.on_update
+        def _(ev: viser.GuiEvent) -> None:
+            if not ctx.is_quiet():
+                with ctx.lock:
+                    self._pending[ctrl.key] = (ctrl, ev.client, time.monotonic())
+
+    def _add_controller_choice(self, gui: viser.GuiApi, conf: Preset) -> None:
+        ctx = self.ctx
+        self.controller_dd = dd = gui.add_dropdown(
+            "controller ⟲",
+            tuple(CONTROLLERS),
+            initial_value=controller_option(conf),
+            hint="The paper's law, or a comparison controller of the paper's Results re-implemented with a structure "
+            "reconstructed without its original text, on the same arm, reference and limits; applies on reset. "
+            "The gains below belong to the paper's law.",
+        )
+
+        @dd.on_update
+        def _(ev: viser.GuiEvent) -> None:
+            if ctx.is_quiet():
+                return
+            kind = CONTROLLERS[dd.value]
+            with ctx.lock:
+                try:
+                    ctx.session.patch({"baseline": None if kind is None else {"kind": kind}})
+                except PresetError as e:
+                    ctx.refuse(e, ev.client)
+                    with ctx.quiet():
+                        dd.value = controller_option(ctx.session.snapshot().configured)
+
+    def _add_k_scale(self, gui: viser.GuiApi, meta: FieldMeta, conf: Preset) -> None:
+        self._k_base = np.array(read_path(conf, meta.path), dtype=float)
+        lo, hi, st = _K_SCALE_SPAN
+        self.k_scale = gui.add_slider(
+            "K scale",
+            min=lo,
+            max=hi,
+            step=st,
+            initial_value=1.0,
+            hint="Multiplies every K_i at once (1 = K as it was when it last changed otherwise: "
+            "a preset, a joint's own slider or the REST API). " + meta.hint(),
+        )
+
+        @self.k_scale.on_update
+        def _(ev: viser.GuiEvent) -> None:
+            if not self.ctx.is_quiet():
+                self._commit_k_scale(ev.client)
+
+    def _add_payload(self, gui: viser.GuiApi, meta: FieldMeta, conf: Preset) -> None:
+        self.payload = gui.add_checkbox(
+            f"FR3 payload {self._payload_kg:g} {meta.unit} ⟲",
+            conf.plant.payload_kg > 0,
+            hint=f"The paper's payload ({_PAYLOAD_PRESET}); off: 0. {meta.hint()}",
+            disabled=conf.plant.model != "fr3",
+        )
+
+        @self.payload.on_update
+        def _(ev: viser.GuiEvent) -> None:
+            if not self.ctx.is_quiet():
+                self._commit_payload(ev.client)
+
+    def _add_kick(self, gui: viser.GuiApi) -> None:
+        ctx = self.ctx
+        self.kick_btn = gui.add_button("Kick", hint="A 50 ms torque impulse of a quarter of each joint's torque limit")
+        self.kick_btn.on_click(lambda ev: ctx.call(ctx.session.kick, ev.client))
+
+    # -- session -> GUI ----------------------------------------------------------------
+
+    def sync(self, snap: Snapshot) -> None:
+        """Show the configured settings where they changed since last shown (REST, load, reset)."""
+        conf = snap.configured
+        if self._h is not None and not same(self._h._step, conf.simulation.dt):
+            self._h.set_step(conf.simulation.dt)
+        for key, ctrl in self.controls.items():
+            if key in self._pending:  # the user is typing there
+                continue
+            v = ctrl.read(conf)
+            if key not in self._shown or not same(v, self._shown[key]):
+                self._shown[key] = v
+                ctrl.show(v)
+        K = np.array(conf.controller.K, dtype=float)
+        if not np.allclose(K, self.k_scale.value * self._k_base, rtol=1e-9, atol=0):
+            self.k_scale.value = self._k_scale_of(K)
+        self.payload.value = conf.plant.payload_kg > 0
+        self.payload.disabled = conf.plant.model != "fr3"
+        option = controller_option(conf)
+        if self.controller_dd.value != option:
+            self.controller_dd.value = option
+
+    def frame(self, snap: Snapshot) -> None:
+        if self._pending:
+            self.flush_edits(older_than_s=NUMBER_DEBOUNCE_S)
+
+    def update(self, snap: Snapshot) -> None:
+        """The note on h against the theory's h* (hidden without theory figures)."""
+        th = self.ctx.theory
+        if th is None:
+            if self.h_star_md.visible:
+                self.h_star_md.visible = False
+            return
+        note = h_star_note(th.get("h_star_s"), snap.preset.trigger.h)
+        if note != self.h_star_md.content:
+            self.h_star_md.content = note
+        if not self.h_star_md.visible:
+            self.h_star_md.visible = True
+
+    # -- GUI -> session ----------------------------------------------------------------
+
+    def flush_edits(self, *, older_than_s: float = 0.0) -> None:
+        """Commit the typed numbers not yet committed (all, or those unchanged for ``older_than_s``)."""
+        now = time.monotonic()
+        with self.ctx.lock:
+            due = [(k, v) for k, v in self._pending.items() if now - v[2] >= older_than_s]
+            for key, (ctrl, client, _) in due:
+                del self._pending[key]
+                self._commit(ctrl, lambda c=ctrl: c.number.value, client, respan=True)  # type: ignore[union-attr]
+
+    def _commit(
+        self,
+        ctrl: NumberControl | ChoiceControl,
+        value_of: Callable[[], Any],
+        client: viser.ClientHandle | None,
+        *,
+        respan: bool = True,
+    ) -> bool:
+        """Patch the one field ``ctrl`` shows; on a refusal show why and put the control back."""
+        ctx = self.ctx
+        with ctx.lock:
+            value = value_of()
+            conf = ctx.session.snapshot().configured
+            current = ctrl.read(conf)
+            if same(value, current):
+                # Already configured (e.g. by REST while this number was being typed, so the
+                # sync skipped it): the other widget may still show an older value.
+                self._shown[ctrl.key] = current
+                with ctx.quiet():
+                    ctrl.show(current, respan=respan)
+                return True
+            try:
+                ctx.session.patch(ctrl.body(value, conf))
+            except ValueError as e:  # PresetError is a ValueError
+                ctx.refuse(e, client)
+                with ctx.quiet():
+                    ctrl.show(current)
+                return False
+            self._shown[ctrl.key] = value
+            with ctx.quiet():
+                ctrl.show(value, respan=respan)
+            ctx.clear_error()
+            return True
+
+    def _commit_k_scale(self, client: viser.ClientHandle | None) -> None:
+        ctx = self.ctx
+        with ctx.lock:
+            s = float(self.k_scale.value)
+            conf = ctx.session.snapshot().configured
+            K = [float(s * b) for b in self._k_base]
+            if np.allclose(K, conf.controller.K, rtol=1e-12, atol=0):
+                return
+            try:
+                ctx.session.patch(nested_body("controller.K", K))
+            except ValueError as e:
+                ctx.refuse(e, client)
+                with ctx.quiet():
+                    self.k_scale.value = self._k_scale_of(np.array(conf.controller.K))
+                return
+            ctx.clear_error()
+            # The per-joint controls follow at the next sync (version changed).
+
+    def _k_scale_of(self, K: np.ndarray) -> float:
+        """The scale showing ``K``: K / base if that is one number in the slider's span, else 1 (and K is the new base)."""
+        r = K / self._k_base
+        lo, hi, _ = _K_SCALE_SPAN
+        if np.allclose(r, r[0], rtol=1e-9, atol=0) and lo <= r[0] <= hi:
+            return float(r[0])
+        self._k_base = K.copy()
+        return 1.0
+
+    def _commit_payload(self, client: viser.ClientHandle | None) -> None:
+        ctx = self.ctx
+        with ctx.lock:
+            kg = self._payload_kg if self.payload.value else 0.0
+            conf = ctx.session.snapshot().configured
+            if same(kg, float(conf.plant.payload_kg)):
+                return
+            try:
+                ctx.session.patch(nested_body("plant.payload_kg", kg))
+            except ValueError as e:
+                ctx.refuse(e, client)
+                with ctx.quiet():
+                    self.payload.value = conf.plant.payload_kg > 0
+                return
+            ctx.clear_error()

@@ -1,0 +1,130 @@
+"""The Run panel: the error line at the top, then the status, pause / step / reset and the speed."""
+
+from __future__ import annotations
+
+import math
+
+import viser
+
+from server.live.session import Snapshot
+
+from ._format import fmt
+from .base import Panel
+
+__all__ = ["RunPanel", "SPEEDS", "speed_label", "speed_value"]
+
+SPEEDS: tuple[tuple[str, float], ...] = (
+    ("0.1x", 0.1),
+    ("0.25x", 0.25),
+    ("0.5x", 0.5),
+    ("1x", 1.0),
+    ("2x", 2.0),
+    ("5x", 5.0),
+    ("max", math.inf),
+)
+"""Speed choices: label -> target real-time factor (``LiveSession.set_speed``)."""
+
+_STATUS_HZ = 5.0
+
+
+def speed_label(speed: float) -> str:
+    """The speed dropdown's label of a real-time factor (``"3x"`` for one set over REST that is not a choice)."""
+    for label, v in SPEEDS:
+        if v == speed:
+            return label
+    return "max" if math.isinf(speed) else f"{speed:g}x"
+
+
+def speed_value(label: str) -> float:
+    """The real-time factor of a speed label ("0.5x", "max", or "3x" added for a speed set over REST)."""
+    return dict(SPEEDS).get(label) or float(label.rstrip("x"))
+
+
+class RunPanel(Panel):
+    """The error line and the Run folder.
+
+    Attributes:
+        status_md: The status line (time, state, speed, events, ||xi||).
+        pending_md: The note of reset-only changes waiting for Reset.
+        pause_btn, step_btn, reset_btn: The run's buttons.
+        speed: The speed dropdown.
+    """
+
+    name = "status"
+    period_s = 1.0 / _STATUS_HZ
+
+    def setup(self, gui: viser.GuiApi, snap: Snapshot) -> None:
+        ctx, session = self.ctx, self.ctx.session
+        ctx.error_md = self._keep(gui.add_markdown("", visible=False))
+        with self._keep(gui.add_folder("Run")):
+            self.status_md = gui.add_markdown("")
+            self.pending_md = gui.add_markdown("", visible=False)
+            self.pause_btn = gui.add_button("Pause", hint="Pause or resume the simulation")
+            self.step_btn = gui.add_button("Step", hint="One monitoring period h (pauses first)")
+            self.reset_btn = gui.add_button(
+                "Reset", hint="Start again from t = 0 with the configured settings (applies the ⟲ ones)"
+            )
+            self.speed = gui.add_dropdown(
+                "speed",
+                [s[0] for s in SPEEDS],
+                initial_value=speed_label(snap.speed),
+                hint="Target real-time factor; max: as fast as possible",
+            )
+
+        @self.pause_btn.on_click
+        def _(ev: viser.GuiEvent) -> None:
+            if session.snapshot().paused:
+                session.resume()
+            else:
+                session.pause()
+
+        self.step_btn.on_click(lambda ev: ctx.call(session.step, ev.client))
+        self.reset_btn.on_click(lambda ev: session.reset())
+
+        @self.speed.on_update
+        def _(ev: viser.GuiEvent) -> None:
+            if ctx.is_quiet():
+                return
+            with ctx.lock:  # as a commit: the refresh's sync must not re-show the old speed meanwhile
+                value = speed_value(self.speed.value)
+                ctx.call(lambda: session.set_speed(value), ev.client)
+
+    def teardown(self) -> None:
+        self.ctx.error_md = None
+        super().teardown()
+
+    def sync(self, snap: Snapshot) -> None:
+        label = speed_label(snap.speed)
+        if label not in self.speed.options:
+            self.speed.options = tuple(s[0] for s in SPEEDS) + (label,)
+        self.speed.value = label
+        self.pause_btn.label = "Resume" if snap.paused or snap.done else "Pause"
+        if snap.pending_reset:
+            self.pending_md.content = (
+                "**Pending:** " + ", ".join(f"`{p}`" for p in snap.pending_reset) + " — press **Reset** to apply."
+            )
+        self.pending_md.visible = bool(snap.pending_reset)
+
+    def update(self, snap: Snapshot) -> None:
+        md = status_markdown(snap, (self.ctx.theory or {}).get("a"))
+        if md != self.status_md.content:
+            self.status_md.content = md
+
+
+def status_markdown(snap: Snapshot, a: float | None) -> str:
+    """The status line; ``a``: the theory's bound on ||xi|| / omega, or None."""
+    duration = snap.preset.simulation.duration
+    state = "done" if snap.done else ("paused" if snap.paused else "running")
+    speed = "max" if math.isinf(snap.speed) else f"{snap.speed:g}x"
+    rtf = f" (achieved {snap.rtf:.2f}x)" if state == "running" else ""
+    omega = snap.preset.controller.omega
+    md = (
+        f"**t = {snap.t:.2f} s** of {duration:g} s · run {snap.run_id} · **{state}** at {speed}{rtf}  \n"
+        f"**events: {snap.events}** · last at {fmt(snap.last_event_t, 's', 5)} · "
+        f"‖xi‖ = {snap.xi_norm:.3g} ({snap.xi_norm / omega:.2f} omega"
+        + (f"; theory: < a = {a:.4g} omega" if a is not None else "")
+        + ")"
+    )
+    if snap.message:
+        md += f"  \n⚠ {snap.message}"
+    return md

@@ -1,0 +1,104 @@
+"""The 3D scene: the arm, its ghost, joint rings, the end-effector marker that flashes with events (:class:`ui._scene.ArmScene`)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import viser
+
+from server.live.session import Snapshot
+
+from .._scene import ArmScene, model_fingerprint
+from .base import Panel, PanelContext
+
+__all__ = ["ScenePanel"]
+
+_PULSE_LEVELS = 20
+_LABEL_HZ = 5.0  # the event counter above the arm
+
+
+class ScenePanel(Panel):
+    """The arm scene, rebuilt for a new robot; the event flash and rate drive the end-effector marker.
+
+    Attributes:
+        arm: The scene, or None while none could be built (a failed rebuild; the next run tries again).
+    """
+
+    name = "scene"
+
+    def __init__(self, ctx: PanelContext) -> None:
+        super().__init__(ctx)
+        self.arm: ArmScene | None = None
+        self._run_id = -1
+        self._mon_seen = self._events_seen = 0
+        self._flash = 0.0
+        self._rate = 0.0
+        self._next_label = 0.0
+
+    def setup(self, gui: viser.GuiApi, snap: Snapshot) -> None:
+        server = self.ctx.server
+        # A three-quarter view of a 1.3 m arm standing at the origin, aimed a little to its
+        # side so that the arm sits in the part of the canvas the control panel leaves free.
+        server.initial_camera.position = (1.6, -1.0, 1.05)
+        server.initial_camera.look_at = (0.25, 0.25, 0.5)
+        self.arm = ArmScene(server, self.ctx.session.plant_model)
+        self._run_id = snap.run_id
+        self._mon_seen, self._events_seen = snap.n_monitor, snap.events
+
+    def teardown(self) -> None:
+        arm, self.arm = self.arm, None
+        if arm is not None:
+            arm.remove()
+        super().teardown()
+
+    def frame(self, snap: Snapshot) -> None:
+        if snap.run_id != self._run_id:
+            # Marked seen first: a scene that fails to build must not make every later frame retry and fail.
+            self._run_id = snap.run_id
+            self._mon_seen = self._events_seen = 0
+            try:
+                self._renew()
+            except Exception:
+                self.ctx.failed("scene rebuild")
+        self._pulse(snap)
+
+    def update(self, snap: Snapshot) -> None:
+        arm = self.arm
+        if arm is None:
+            return
+        lim = snap.preset.limits
+        arm.update(snap.q, snap.qpos_ref, np.asarray(lim.q_lo), np.asarray(lim.q_hi), flash=self._flash, rate=self._rate)
+        now = time.perf_counter()
+        if now >= self._next_label:
+            self._next_label = now + 1.0 / _LABEL_HZ
+            arm.set_event_text(f"events {snap.events} · {100.0 * self._rate:.0f} % of instants")
+
+    def _renew(self) -> None:
+        model = self.ctx.session.plant_model
+        if self.arm is not None and model_fingerprint(model) == self.arm.fingerprint:
+            self.arm.clear_trails()
+            return
+        # Another robot (or the payload body on/off), or the last build failed: draw the new model.
+        old, self.arm = self.arm, None  # no scene drawn until one is built
+        if old is not None:
+            old.remove()
+        self.arm = ArmScene(self.ctx.server, model)
+
+    def _pulse(self, snap: Snapshot) -> None:
+        """Event flash (1 on a frame with a new event, halving after) and rate (events per instant).
+
+        Both are rounded to 1/20 so that a steady event rate sends no new colour every frame.
+        """
+        m0, m1 = self._mon_seen, snap.n_monitor
+        ev = snap.events - self._events_seen
+        if m1 < m0 or ev < 0:  # cannot happen within one run; start counting again
+            m0, ev = m1, 0
+        if m1 > m0:
+            rate = ev / (m1 - m0)
+            flash = 1.0 if ev else self._flash * 0.5
+        else:  # paused, or no instant in this frame: fade out
+            rate, flash = self._rate * 0.5, self._flash * 0.5
+        self._rate = round(rate * _PULSE_LEVELS) / _PULSE_LEVELS
+        self._flash = round(flash * _PULSE_LEVELS) / _PULSE_LEVELS
+        self._mon_seen, self._events_seen = m1, snap.events
