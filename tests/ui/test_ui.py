@@ -510,7 +510,12 @@ def test_live_run_end_to_end_and_another_robot(server, tmp_path):
         assert d.panels.plots.live.errors.data[0].size > 2
         _wait(lambda: "events" in d.panels.metrics.md.content)  # metrics refresh at 2 Hz
         s.load(load_preset("fr3_paper_h1"))
-        _wait(lambda: d.panels.scene.arm.fingerprint == model_fingerprint(s.plant_model) and s.snapshot().configured.plant.model == "fr3")
+        _wait(
+            lambda: (
+                d.panels.scene.arm.fingerprint == model_fingerprint(s.plant_model)
+                and s.snapshot().configured.plant.model == "fr3"
+            )
+        )
         _wait(lambda: any(n.startswith("/bodies/fr3_link") for n in server.scene._handle_from_node_name))
         assert not any(n.startswith("/bodies/link") for n in server.scene._handle_from_node_name)
         stats = d.frame_stats()
