@@ -169,7 +169,7 @@ class Dashboard:
         self.panels = Panels(run, controls, presets, plots, metrics, theory_panel, scene)
         self.controls = controls.controls
         self._version = -1
-        self._due: dict[str, float] = {}  # panel name -> perf_counter() of its next update
+        self._due: dict[Panel, float] = {}  # perf_counter() of each panel's next update
         self.update_once(force=True)
 
     # -- lifecycle --------------------------------------------------------------
@@ -283,8 +283,8 @@ class Dashboard:
         if not (force or not self._idle or self.server.get_clients()):
             return  # nobody is looking: keep the controls in sync, draw nothing
         for p in self.panels:
-            if force or now >= self._due.get(p.name, 0.0):
-                self._due[p.name] = now + p.period_s
+            if force or now >= self._due.get(p, 0.0):
+                self._due[p] = now + p.period_s
                 try:
                     p.update(snap)
                 except Exception:

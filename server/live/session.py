@@ -746,6 +746,7 @@ class LiveSession:
                     self._message = f"internal error, the run is paused: {type(e).__name__}: {e}"
                     self._paused = True
                     self._drop_steps()
+                    self._applied = None
                     self._refresh_snapshot()
                 self._stop.wait(0.2)  # an error that repeats does not spin
 
