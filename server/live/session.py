@@ -465,7 +465,7 @@ class LiveSession:
             self._configured = preset
             self._drop(ApplyLive)  # the reset runs the new settings whole
             self._version += 1
-            self._commands.append(Reset())
+            self._queue_reset()
             self._update_pending_reset()
             self._refresh_snapshot()
         self._wake.set()
@@ -473,7 +473,7 @@ class LiveSession:
     def reset(self) -> None:
         """Start the run again from t = 0 with the configured settings (done by the loop)."""
         with self._lock:
-            self._commands.append(Reset())
+            self._queue_reset()
         self._wake.set()
 
     def pause(self) -> None:
@@ -582,6 +582,11 @@ class LiveSession:
     def _pending_live(self) -> Preset | None:
         """The settings the queued :class:`ApplyLive` puts in force (None if none): the base of the next live change."""
         return next((c.preset for c in reversed(self._commands) if isinstance(c, ApplyLive)), None)
+
+    def _queue_reset(self) -> None:
+        """Queue a :class:`Reset` (one right after another would build the same run again: not queued)."""
+        if not (self._commands and isinstance(self._commands[-1], Reset)):
+            self._commands.append(Reset())
 
     def _drop(self, kind: type) -> None:
         """Take the queued commands of ``kind`` out of the queue."""

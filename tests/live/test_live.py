@@ -404,6 +404,7 @@ def test_commands_travel_as_typed_requests_in_the_order_they_came():
     s.patch({"trigger": {"alpha": 0.01}})
     s.patch({"trigger": {"beta0": 0.2}})
     s.reset()
+    s.reset()  # right after another: the same run, queued once
     q = s.queued_commands()
     assert [type(c) for c in q] == [Step, Step, Kick, ApplyLive, Reset]
     assert q[:2] == (Step(2), Step(3))
