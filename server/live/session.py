@@ -650,26 +650,28 @@ class LiveSession:
         A :class:`Step` adds to the periods still to step, a :class:`Kick`
         starts (replacing one under way), an :class:`ApplyLive` retunes the
         run from this instant (it waits for the next one if the run is not at
-        an instant), a :class:`Reset` builds the new run. Commands that come
+        an instant), a :class:`Reset` builds the new run. A live change
+        queued after a reset that was built is in the new run's settings
+        already (the reset reads the configured ones). Commands that come
         in meanwhile wait for the next instant. Returns whether a reset was
         among them (the caller then begins its iteration again).
         """
         with self._lock:
             batch, self._commands = list(self._commands), deque()
-        met_reset = False
+        met_reset = built = False
         kept: ApplyLive | None = None
         for cmd in batch:
             if isinstance(cmd, Reset):  # outside the lock: building a run takes a while
                 met_reset = True
                 if self._do_reset():
-                    kept = None
+                    built, kept = True, None
                 continue
             with self._lock:
                 if isinstance(cmd, Step):
                     self._steps += cmd.periods
                 elif isinstance(cmd, Kick):
                     self._kick = (np.asarray(cmd.tau, dtype=float), max(1, int(round(cmd.duration_s / self._sim.dt))))
-                else:
+                elif not built:
                     kept = self._retune(cmd)
         if kept is not None:
             with self._lock:

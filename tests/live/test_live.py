@@ -468,3 +468,18 @@ def test_live_changes_queued_while_paused_apply_once_at_the_next_step(wait_for):
         assert changes[0]["params"]["trigger"]["alpha"] == 0.01 and changes[0]["params"]["controller"]["rho"] == 3.0
         assert [(c.version, c.mon_index) for c in s.changes] == [(version, 10)]
         assert s.snapshot().preset.controller.rho == 3.0 and s.queued_commands() == ()
+
+
+def test_a_live_change_queued_after_a_load_is_in_the_new_run_not_a_retune(wait_for):
+    s = LiveSession(load_preset("iiwa14_hold"), paused=True)
+    s.load(load_preset("iiwa14_paper"))
+    s.patch({"trigger": {"alpha": 0.01}})  # built on the run still in force
+    assert [type(c) for c in s.queued_commands()] == [Reset, ApplyLive]
+    with s:
+        wait_for(lambda: s.snapshot().run_id == 1, what="the reset")
+        s.step(5)
+        wait_for(lambda: s.snapshot().n_monitor == 5, what="five periods")
+        snap = s.snapshot()
+        assert snap.preset.name == "iiwa14_paper" and snap.preset.trigger.alpha == 0.01
+        assert snap.preset == snap.configured and snap.record.param_changes == [] and snap.pending_reset == ()
+        assert snap.message == ""
