@@ -212,7 +212,8 @@ def test_the_scene_panel_rebuilds_for_another_robot(server, session, ctx, wait_f
     scene.frame(session.snapshot())
     assert scene.arm is not first and scene.arm.fingerprint != first.fingerprint
     assert any(n.startswith("/bodies/fr3_link") for n in server.scene._handle_from_node_name)
-    scene.update(session.snapshot())
-    np.testing.assert_array_equal(scene.arm._last_q, session.snapshot().q)
+    snap = session.snapshot()  # the loop runs on: one snapshot for both
+    scene.update(snap)
+    np.testing.assert_array_equal(scene.arm._last_q, snap.q)
     scene.teardown()
     assert scene.arm is None and not any(n.startswith("/petc") for n in server.scene._handle_from_node_name)
