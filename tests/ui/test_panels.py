@@ -217,3 +217,19 @@ def test_the_scene_panel_rebuilds_for_another_robot(server, session, ctx, wait_f
     np.testing.assert_array_equal(scene.arm._last_q, snap.q)
     scene.teardown()
     assert scene.arm is None and not any(n.startswith("/petc") for n in server.scene._handle_from_node_name)
+
+
+def test_a_special_widget_is_left_out_with_its_field(server, session, ctx, monkeypatch):
+    real = controls_module._gui_fields
+    monkeypatch.setattr(
+        controls_module, "_gui_fields", lambda folder: [m for m in real(folder) if m.path not in ("controller.K", "trigger.h")]
+    )
+    panel = ControlsPanel(ctx)
+    panel.setup(server.gui, session.snapshot())
+    assert panel.k_scale is None and panel.h_star_md is None and "controller.K[0]" not in panel.controls
+    session.patch({"controller": {"K": [900.0] * 7, "rho": 20.0}})
+    with ctx.lock, ctx.quiet():
+        panel.sync(session.snapshot())
+    ctx.theory = _fake_theory()
+    panel.update(session.snapshot())
+    assert panel.controls["controller.rho"].slider.value == 20.0

@@ -112,10 +112,12 @@ class ControlsPanel(Panel):
         controls: Setting controls by key (``"trigger.alpha"``, ``"controller.K[2]"``,
             ``"trigger.mode"``, ``"plant.model"``, ...).
         controller_dd: The controller dropdown.
-        k_scale: The K scale slider.
-        payload: The payload checkbox.
-        kick_btn: The Kick button.
-        h_star_md: The note on h and the theory's h* under the trigger's sliders.
+        k_scale: The K scale slider (with ``controller.K``).
+        payload: The payload checkbox (``plant.payload_kg``).
+        kick_btn: The Kick button (after ``disturbance.d``).
+        h_star_md: The note on h and the theory's h* under the trigger's sliders (with ``trigger.h``).
+
+    A special widget whose field is not listed is not built (None).
     """
 
     name = "controls"
@@ -127,6 +129,11 @@ class ControlsPanel(Panel):
         self._pending: dict[str, tuple[NumberControl, viser.ClientHandle | None, float]] = {}  # typed, not yet committed
         self._h: NumberControl | None = None
         self._k_base = np.zeros(0)
+        self.controller_dd: viser.GuiDropdownHandle[str] | None = None
+        self.k_scale: viser.GuiSliderHandle[float] | None = None
+        self.payload: viser.GuiCheckboxHandle | None = None
+        self.kick_btn: viser.GuiButtonHandle | None = None
+        self.h_star_md: viser.GuiMarkdownHandle | None = None
         try:
             self._payload_kg = float(load_preset(_PAYLOAD_PRESET).plant.payload_kg)
         except PresetError:
@@ -231,7 +238,7 @@ class ControlsPanel(Panel):
     def _add_k_scale(self, gui: viser.GuiApi, meta: FieldMeta, conf: Preset) -> None:
         self._k_base = np.array(read_path(conf, meta.path), dtype=float)
         lo, hi, st = _K_SCALE_SPAN
-        self.k_scale = gui.add_slider(
+        self.k_scale = slider = gui.add_slider(
             "K scale",
             min=lo,
             max=hi,
@@ -241,28 +248,28 @@ class ControlsPanel(Panel):
             "a preset, a joint's own slider or the REST API). " + meta.hint(),
         )
 
-        @self.k_scale.on_update
+        @slider.on_update
         def _(ev: viser.GuiEvent) -> None:
             if not self.ctx.is_quiet():
-                self._commit_k_scale(ev.client)
+                self._commit_k_scale(slider, ev.client)
 
     def _add_payload(self, gui: viser.GuiApi, meta: FieldMeta, conf: Preset) -> None:
-        self.payload = gui.add_checkbox(
+        self.payload = checkbox = gui.add_checkbox(
             f"FR3 payload {self._payload_kg:g} {meta.unit} ⟲",
             conf.plant.payload_kg > 0,
             hint=f"The paper's payload ({_PAYLOAD_PRESET}); off: 0. {meta.hint()}",
             disabled=conf.plant.model != "fr3",
         )
 
-        @self.payload.on_update
+        @checkbox.on_update
         def _(ev: viser.GuiEvent) -> None:
             if not self.ctx.is_quiet():
-                self._commit_payload(ev.client)
+                self._commit_payload(checkbox, ev.client)
 
     def _add_kick(self, gui: viser.GuiApi) -> None:
         ctx = self.ctx
-        self.kick_btn = gui.add_button("Kick", hint="A 50 ms torque impulse of a quarter of each joint's torque limit")
-        self.kick_btn.on_click(lambda ev: ctx.call(ctx.session.kick, ev.client))
+        self.kick_btn = button = gui.add_button("Kick", hint="A 50 ms torque impulse of a quarter of each joint's torque limit")
+        button.on_click(lambda ev: ctx.call(ctx.session.kick, ev.client))
 
     # -- session -> GUI ----------------------------------------------------------------
 
@@ -278,13 +285,15 @@ class ControlsPanel(Panel):
             if key not in self._shown or not same(v, self._shown[key]):
                 self._shown[key] = v
                 ctrl.show(v)
-        K = np.array(conf.controller.K, dtype=float)
-        if not np.allclose(K, self.k_scale.value * self._k_base, rtol=1e-9, atol=0):
-            self.k_scale.value = self._k_scale_of(K)
-        self.payload.value = conf.plant.payload_kg > 0
-        self.payload.disabled = conf.plant.model != "fr3"
+        if self.k_scale is not None:
+            K = np.array(conf.controller.K, dtype=float)
+            if not np.allclose(K, self.k_scale.value * self._k_base, rtol=1e-9, atol=0):
+                self.k_scale.value = self._k_scale_of(K)
+        if self.payload is not None:
+            self.payload.value = conf.plant.payload_kg > 0
+            self.payload.disabled = conf.plant.model != "fr3"
         option = controller_option(conf)
-        if self.controller_dd.value != option:
+        if self.controller_dd is not None and self.controller_dd.value != option:
             self.controller_dd.value = option
 
     def frame(self, snap: Snapshot) -> None:
@@ -293,16 +302,18 @@ class ControlsPanel(Panel):
 
     def update(self, snap: Snapshot) -> None:
         """The note on h against the theory's h* (hidden without theory figures)."""
-        th = self.ctx.theory
+        md, th = self.h_star_md, self.ctx.theory
+        if md is None:
+            return
         if th is None:
-            if self.h_star_md.visible:
-                self.h_star_md.visible = False
+            if md.visible:
+                md.visible = False
             return
         note = h_star_note(th.get("h_star_s"), snap.preset.trigger.h)
-        if note != self.h_star_md.content:
-            self.h_star_md.content = note
-        if not self.h_star_md.visible:
-            self.h_star_md.visible = True
+        if note != md.content:
+            md.content = note
+        if not md.visible:
+            md.visible = True
 
     # -- GUI -> session ----------------------------------------------------------------
 
@@ -349,10 +360,10 @@ class ControlsPanel(Panel):
             ctx.clear_error()
             return True
 
-    def _commit_k_scale(self, client: viser.ClientHandle | None) -> None:
+    def _commit_k_scale(self, slider: viser.GuiSliderHandle[float], client: viser.ClientHandle | None) -> None:
         ctx = self.ctx
         with ctx.lock:
-            s = float(self.k_scale.value)
+            s = float(slider.value)
             conf = ctx.session.snapshot().configured
             K = [float(s * b) for b in self._k_base]
             if np.allclose(K, conf.controller.K, rtol=1e-12, atol=0):
@@ -362,7 +373,7 @@ class ControlsPanel(Panel):
             except ValueError as e:
                 ctx.refuse(e, client)
                 with ctx.quiet():
-                    self.k_scale.value = self._k_scale_of(np.array(conf.controller.K))
+                    slider.value = self._k_scale_of(np.array(conf.controller.K))
                 return
             ctx.clear_error()
             # The per-joint controls follow at the next sync (version changed).
@@ -376,10 +387,10 @@ class ControlsPanel(Panel):
         self._k_base = K.copy()
         return 1.0
 
-    def _commit_payload(self, client: viser.ClientHandle | None) -> None:
+    def _commit_payload(self, checkbox: viser.GuiCheckboxHandle, client: viser.ClientHandle | None) -> None:
         ctx = self.ctx
         with ctx.lock:
-            kg = self._payload_kg if self.payload.value else 0.0
+            kg = self._payload_kg if checkbox.value else 0.0
             conf = ctx.session.snapshot().configured
             if same(kg, float(conf.plant.payload_kg)):
                 return
@@ -388,6 +399,6 @@ class ControlsPanel(Panel):
             except ValueError as e:
                 ctx.refuse(e, client)
                 with ctx.quiet():
-                    self.payload.value = conf.plant.payload_kg > 0
+                    checkbox.value = conf.plant.payload_kg > 0
                 return
             ctx.clear_error()
