@@ -95,7 +95,6 @@ def test_patterns_flag_citations_and_spare_ordinary_words():
         assert not any(p.search(s) for p in FORBIDDEN.values()), s
 
 
-@pytest.mark.xfail(strict=False, reason="until the reshaping branches merge")
 def test_no_file_refers_outside_the_repository():
     found = []
     for path in _tracked():

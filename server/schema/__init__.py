@@ -19,9 +19,9 @@ Everything above it (the engine, the studies, the live backend, the UI and the
 CLI) reads parameter paths, ranges, units and the live/reset split from here.
 """
 
-from server.schema.comparisons import BASELINES, BaselineSection, baseline_params, label_of
+from server.schema.comparisons import COMPARISONS, BaselineSection, baseline_params, label_of
 from server.schema.errors import PresetError, describe_error
-from server.schema.fields import TEXT_CHECK, Text, show_value, text_problem
+from server.schema.fields import GUI_FOLDERS, TEXT_CHECK, Text, show_value, text_problem
 from server.schema.loading import (
     list_presets,
     load_preset,
@@ -101,7 +101,7 @@ __all__ = [
     "describe_error",
     "show_value",
     # the comparison controllers
-    "BASELINES",
+    "COMPARISONS",
     "BaselineSection",
     "baseline_params",
     "label_of",
@@ -115,6 +115,7 @@ __all__ = [
     "LIVE_PATHS",
     "is_live_path",
     "gui_fields",
+    "GUI_FOLDERS",
     "read_path",
     "set_path",
     "nested_body",

@@ -29,9 +29,9 @@ from controller.baselines import chen2023, wang2022
 from controller.params import field_range
 from server.schema.fields import constraints
 
-__all__ = ["BASELINES", "BaselineSection", "baseline_params", "label_of"]
+__all__ = ["COMPARISONS", "BaselineSection", "baseline_params", "label_of"]
 
-BASELINES = {"wang2022": wang2022, "chen2023": chen2023}
+COMPARISONS = {"wang2022": wang2022, "chen2023": chen2023}
 """kind -> module (``default_params``, ``initial_state``, ``step``, ``LABEL``)."""
 
 # Fixed by other sections of the preset, or derived from its reference.
@@ -69,7 +69,7 @@ _Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 
 
 def _section(kind: str) -> type[BaseModel]:
-    mod = BASELINES[kind]
+    mod = COMPARISONS[kind]
     # The defaults for a 7-joint arm; per-joint fields are given per joint.
     ref = mod.default_params(7, -100.0, 100.0, 1e-4, 4.0)
     fields: dict[str, Any] = {
@@ -126,7 +126,7 @@ BaselineSection = Annotated[
 def label_of(preset: Any) -> str:
     """The controller's label: the paper's law, or a baseline's "re-implemented" label."""
     b = getattr(preset, "baseline", None)
-    return "proposed (the paper's law)" if b is None else BASELINES[b.kind].LABEL
+    return "proposed (the paper's law)" if b is None else COMPARISONS[b.kind].LABEL
 
 
 def baseline_params(preset: Any, q_ref: np.ndarray | None = None) -> tuple[Any, Any]:
@@ -141,7 +141,7 @@ def baseline_params(preset: Any, q_ref: np.ndarray | None = None) -> tuple[Any, 
         ValueError: a constant outside its allowed range (the dataclass's message).
     """
     b = preset.baseline
-    mod = BASELINES[b.kind]
+    mod = COMPARISONS[b.kind]
     n = preset.n
     values = {k: v for k, v in b.model_dump().items() if k != "kind" and v is not None}
     for k, v in list(values.items()):

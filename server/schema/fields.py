@@ -44,7 +44,11 @@ __all__ = [
     "PRESET_NAME_PATTERN",
     "PRESET_NAME_RULE",
     "name_ok",
+    "GUI_FOLDERS",
 ]
+
+GUI_FOLDERS: tuple[str, ...] = ("Controller", "Trigger", "Disturbance", "Plant")
+"""The dashboard's folders of controls, in display order; a field's ``gui`` names one of them."""
 
 
 def constraints(rng: Range) -> dict[str, float]:
@@ -129,6 +133,8 @@ class JointsOrScalar:
 def _when(live: bool, gui: str | None, gui_order: int | None) -> dict[str, Any]:
     extra: dict[str, Any] = {"live": live}
     if gui is not None:
+        if gui not in GUI_FOLDERS:
+            raise ValueError(f"gui = {gui!r}: not a dashboard folder; allowed: {', '.join(GUI_FOLDERS)}")
         extra["gui"] = gui
         if gui_order is not None:
             extra["gui_order"] = gui_order

@@ -215,10 +215,6 @@ _ALLOWED_SPLITS = {
     "server/schema/paths.py": "the one walk (split_path)",
     "server/studies/reproduce.py": "counts the decimals of a number written as text, not a key path",
     "server/schema/store.py": "splits file names (a .yaml suffix, a device name, a temporary file's parts), not key paths",
-    "server/live/session.py": (
-        "the live merge walks LIVE_PATHS by hand; to be replaced by server.schema.set_path/read_path "
-        "by the session rewrite (issue 10, item 3); remove this entry then"
-    ),
 }
 
 

@@ -395,9 +395,9 @@ def test_json_schema_has_units_everywhere():
 
 
 def test_every_baseline_label_says_re_implemented_structure_reconstructed():
-    from server.schema import BASELINES, label_of
+    from server.schema import COMPARISONS, label_of
 
-    for kind, mod in BASELINES.items():
+    for kind, mod in COMPARISONS.items():
         assert "re-implemented, structure reconstructed" in mod.LABEL, kind
         assert label_of(P.load_preset(f"iiwa14_{kind}")) == mod.LABEL
     assert "re-implemented" not in label_of(P.load_preset("iiwa14_paper"))
