@@ -200,8 +200,6 @@ def test_live_paths_is_not_a_hand_list_anywhere_in_the_schema_or_the_ui():
     offenders = []
     for f in _schema_sources():
         rel = f.relative_to(ROOT).as_posix()
-        if rel == "server/live/session.py":
-            continue  # checked by value in test_the_live_session_uses_the_same_live_set
         if two.search(f.read_text(encoding="utf-8")):
             offenders.append(rel)
     assert offenders == []
