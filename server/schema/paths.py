@@ -83,6 +83,8 @@ def sub_schema(annotation: Any) -> Model | dict[str, Model] | None:
     args = [a for a in typing.get_args(annotation) if a is not type(None)]
     if typing.get_origin(annotation) is Annotated:
         return sub_schema(args[0])
+    if len(args) == 1 and typing.get_origin(args[0]) is Annotated:  # Optional[Annotated[...]] (the baseline's union)
+        return sub_schema(args[0])
     models = [a for a in args if isinstance(a, type) and issubclass(a, BaseModel)]
     if len(models) == 1 and len(args) == 1:
         return models[0]
@@ -187,7 +189,7 @@ def set_path(data: dict[str, Any], path: str, value: Any, model: Model | None = 
             if kind not in sub:
                 raise PathError(
                     f"{here}.kind = {show_value(kind)} is not a known kind ({', '.join(sub)}); "
-                    f"set the whole section, e.g. {here}={{kind: hold, q: [...]}}"
+                    f"set the whole section, e.g. {here}={{kind: {next(iter(sub))}, ...}}"
                 )
             cls = sub[kind]
         else:

@@ -446,7 +446,7 @@ def test_wrong_types_in_a_dict_body():
         ({"description": 5}, "description = 5: must be a string"),
         ({"description": "\ud800"}, "lone UTF-16 surrogate"),
         ({"paper": {"source": "Table \udfff"}}, "lone UTF-16 surrogate"),
-        ({"baseline": {"kind": "wang2022", "c1": "2.0"}}, "baseline.wang2022.c1 = '2.0'"),
+        ({"baseline": {"kind": "wang2022", "c1": "2.0"}}, "baseline.c1 = '2.0'"),
         ({"baseline": {"kind": "wang2022", "c1": float("inf")}}, "must be finite"),
         ({"baseline": {"kind": "wang2022", "trigger": 1}}, "must be a string"),
     ],
@@ -467,3 +467,18 @@ def test_quoted_numbers_in_yaml_are_refused_and_plain_ones_still_load():
     text = _with("  rho: 12.5 ", '  rho: "12.5" ')
     _refused(lambda: P.preset_from_yaml(text), "controller.rho = '12.5'", "not a string", one_line=False)
     assert P.preset_from_yaml(_with("  rho: 12.5 ", "  rho: 12 ")).controller.rho == 12.0  # an int is a number
+
+
+def test_an_unknown_baseline_kind_names_the_comparison_controllers():
+    data = P.load_preset("iiwa14_hold").model_dump(mode="json")
+    data["baseline"] = {"kind": "pid"}
+    with pytest.raises(P.PresetError) as e:
+        P.preset_from_dict(data)
+    assert e.value.problems == ["baseline.kind = 'pid': unknown kind; allowed: wang2022, chen2023"]
+
+
+def test_set_reaches_into_the_baseline_section():
+    p = P.load_preset("iiwa14_wang2022", ["baseline.c1=2.5"])
+    assert p.baseline is not None and p.baseline.c1 == 2.5
+    with pytest.raises(P.PresetError, match=r"baseline\.k1: unknown key; valid keys here: kind, t0"):
+        P.load_preset("iiwa14_wang2022", ["baseline.k1=1"])

@@ -161,7 +161,7 @@ class PresetsPanel(Panel):
             else:
                 # Not echoed: the error line is shown to every browser.
                 msg = "that preset is not in the list; choose a shipped preset or a 'user: ' one"
-                raise PresetError(msg, source="preset", problems=[msg])
+                raise PresetError.one(msg, source="preset")
             ctx.session.load(preset)  # refuses a run too long to hold live
         except PresetError as e:
             ctx.refuse(e, client)
