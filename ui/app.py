@@ -21,12 +21,20 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 from server.live.api import ApiConfig, create_app
 from server.live.origins import OriginPolicy
 from server.live.session import LiveSession
 from server.schema import Preset
+
+if TYPE_CHECKING:  # imported where they start: rerun and viser load only when asked for
+    import uvicorn
+    import viser
+    from fastapi import FastAPI
+
+    from server.live.telemetry import RerunStream, TelemetryPump
+    from ui.dashboard import Dashboard
 
 __all__ = ["ServeConfig", "DashboardServer", "PortError", "port_problem", "free_port_block"]
 
@@ -125,13 +133,13 @@ class DashboardServer:
     def __post_init__(self) -> None:
         self.session: LiveSession | None = None
         self.urls: dict[str, str] = {}
-        self._viser: Any = None
-        self._ui: Any = None
-        self._uvicorn: Any = None
+        self._viser: viser.ViserServer | None = None
+        self._ui: Dashboard | None = None
+        self._uvicorn: uvicorn.Server | None = None
         self._uvicorn_thread: threading.Thread | None = None
-        self._rerun: Any = None
-        self._pump: Any = None
-        self.app = None
+        self._rerun: RerunStream | None = None
+        self._pump: TelemetryPump | None = None
+        self.app: FastAPI | None = None
 
     def start(self) -> dict[str, str]:
         """Start everything; returns name -> URL. Raises :class:`PortError` if a port is taken."""
