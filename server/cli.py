@@ -5,7 +5,8 @@
                   [--duration S] [--out run.npz] [--json] [--engine E]
     petc bounds --preset NAME_OR_PATH [--json] [--samples N] [--seed S] [--duration S]
     petc serve [--preset NAME] [--host 127.0.0.1] [--port 8080]
-               [--api-port P] [--rerun-port P] [--speed X] [--no-rerun]
+               [--api-port P] [--rerun-port P] [--speed X] [--no-rerun] [--loop]
+    petc compare a.npz b.npz [--out DIR]
 
 Bad input (an unknown preset, a value out of range, a malformed file) ends
 with a one-paragraph message on stderr and exit status 2, never a traceback.
@@ -213,6 +214,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         rerun_port=args.rerun_port,
         rerun=not args.no_rerun,
         speed=args.speed,
+        loop_runs=args.loop,
         presets_dir=args.presets_dir,
         allowed_hosts=tuple(args.allowed_host or ()),
     )
@@ -425,6 +427,11 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--rerun-port", type=_port, metavar="P", help="rerun gRPC (default: port + 2; its web viewer on P + 1)")
     sv.add_argument("--speed", type=_speed, default=1.0, metavar="X", help="target real-time factor 0.1-100, or max (default 1)")
     sv.add_argument("--no-rerun", action="store_true", help="do not stream to rerun")
+    sv.add_argument(
+        "--loop",
+        action="store_true",
+        help="start a run again when it ends (default: a run holds at its end with its metrics; POST /api/loop changes it live)",
+    )
     sv.add_argument(
         "--allowed-host",
         action="append",

@@ -57,6 +57,7 @@ class ServeConfig:
         rerun: Stream to rerun at all.
         ui: Serve the viser page (False: API only, for tests).
         speed: Target real-time factor (inf: as fast as possible).
+        loop_runs: A finished run starts again (``--loop``); False: it holds at its end, metrics kept.
         engine: Simulation engine.
         presets_dir: The user presets folder; None: the default of ``server.schema.store``.
         allowed_hosts: Host names the page and the API answer besides IP addresses,
@@ -70,6 +71,7 @@ class ServeConfig:
     rerun: bool = True
     ui: bool = True
     speed: float = 1.0
+    loop_runs: bool = False
     engine: str = "auto"
     presets_dir: Path | None = None
     allowed_hosts: tuple[str, ...] = ()
@@ -155,7 +157,7 @@ class DashboardServer:
                 raise PortError(f"{flag}: {why}; choose another with {flag.split(' ')[0]} P")
         h = _url_host(c.host)
         ports = c.ports
-        self.session = LiveSession(self.preset, engine=c.engine, speed=c.speed)
+        self.session = LiveSession(self.preset, engine=c.engine, speed=c.speed, loop_runs=c.loop_runs)
         from server.schema.store import UserPresets
 
         store = UserPresets(c.presets_dir)

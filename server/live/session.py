@@ -201,6 +201,7 @@ class Snapshot:
             real-time factor (inf: as fast as possible), ``rtf`` the achieved one.
         joint_names: Joint names, base to flange.
         message: The last problem the loop met (empty if none).
+        loop_runs: A finished run starts again (True) or holds at its end (False).
     """
 
     run_id: int
@@ -225,6 +226,7 @@ class Snapshot:
     done: bool
     joint_names: tuple[str, ...]
     message: str = ""
+    loop_runs: bool = False
 
     @property
     def qpos_ref(self) -> np.ndarray:
@@ -279,7 +281,8 @@ class LiveSession:
         preset: The settings to start with.
         engine: The :class:`~server.engine.simulation.Simulation` engine.
         speed: Target real-time factor, in [:data:`SPEED_MIN`, :data:`SPEED_MAX`] or ``math.inf``.
-        loop_runs: At the end of a run start a new one (True) or pause (False).
+        loop_runs: At the end of a run start a new one (True) or hold it, paused
+            at its end with its metrics (False, the default); :meth:`set_loop_runs` changes it live.
         paused: Start paused.
 
     The simulation thread (:meth:`start`) is the only writer of the run; all
@@ -292,13 +295,13 @@ class LiveSession:
         *,
         engine: str = "auto",
         speed: float = 1.0,
-        loop_runs: bool = True,
+        loop_runs: bool = False,
         paused: bool = False,
     ) -> None:
         self._check_speed(speed)
         check_live_run(preset)
         self.engine = engine
-        self.loop_runs = loop_runs
+        self._loop_runs = bool(loop_runs)
         self._lock = threading.RLock()
         self._wake = threading.Event()
         self._stop = threading.Event()
@@ -415,7 +418,34 @@ class LiveSession:
         """The configured settings as preset YAML (import it to run the same again)."""
         return self._configured.to_yaml()
 
+    @property
+    def loop_runs(self) -> bool:
+        """A finished run starts again (True) or holds at its end, paused, metrics kept (False)."""
+        return self._loop_runs
+
+    @loop_runs.setter
+    def loop_runs(self, on: bool) -> None:
+        self.set_loop_runs(on)
+
     # -- commands -----------------------------------------------------------
+
+    def set_loop_runs(self, on: bool) -> None:
+        """Loop runs (a finished run starts again) or hold each at its end (paused, metrics kept).
+
+        Turned on while a run holds at its end, the next run starts at once.
+
+        Raises:
+            ValueError: ``on`` is not a bool.
+        """
+        if not isinstance(on, bool):
+            raise ValueError(f"loop = {on!r} must be true or false")
+        with self._lock:
+            self._loop_runs = on
+            if on and self._sim.done:
+                self._paused = False  # the loop starts the next run
+            self._version += 1
+            self._refresh_snapshot()
+        self._wake.set()
 
     def patch(self, body: Mapping[str, Any]) -> Snapshot:
         """Change settings with a partial nested body, e.g. ``{"trigger": {"alpha": 0.05}}``.
@@ -617,6 +647,7 @@ class LiveSession:
             done=sim.done,
             joint_names=tuple(sim.plant.joint_names),
             message=self._message,
+            loop_runs=self._loop_runs,
         )
 
     def _refresh_snapshot(self) -> None:
@@ -756,7 +787,7 @@ class LiveSession:
             sim = self._sim
             steps = self._steps + sum(c.periods for c in queued if isinstance(c, Step))
             if sim.done:
-                if self.loop_runs and not paused:
+                if self._loop_runs and not paused:
                     self.reset()
                     continue
                 with self._lock:

@@ -30,6 +30,8 @@ ROUTES = [
     ("GET", "/api/theory", ["status"], ["200", "403", "409", "503"]),
     ("GET", "/api/run.npz", ["records"], ["200", "403"]),
     ("GET", "/api/run.rrd", ["records"], ["200", "403", "503"]),
+    ("GET", "/api/loop", ["runs"], ["200", "403"]),
+    ("POST", "/api/loop", ["runs"], ["200", "400", "403", "413", "422"]),
 ]
 
 PLAIN = {("GET", "/openapi.json"), ("GET", "/docs"), ("GET", "/docs/oauth2-redirect"), ("GET", "/redoc")}

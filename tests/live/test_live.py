@@ -284,7 +284,7 @@ def test_kick_refuses_bad_input():
 
 
 def test_a_finished_run_starts_again_when_looping(wait_for):
-    s = LiveSession(load_preset("iiwa14_hold", ["simulation.duration=0.05"]), speed=math.inf)
+    s = LiveSession(load_preset("iiwa14_hold", ["simulation.duration=0.05"]), speed=math.inf, loop_runs=True)
     with s:
         wait_for(lambda: s.snapshot().run_id >= 2, what="two restarts")
     s = LiveSession(load_preset("iiwa14_hold", ["simulation.duration=0.05"]), speed=math.inf, loop_runs=False)

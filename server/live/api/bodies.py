@@ -14,7 +14,7 @@ from server.live.session import KICK_MAX_S, SPEED_MAX, SPEED_MIN, STEP_PERIODS_M
 from server.schema import MAX_YAML_BYTES, MODEL_DOF, TEXT_CHECK, Preset, Text
 from server.schema.store import NAME_PATTERN
 
-__all__ = ["SpeedBody", "KickBody", "SaveBody", "LoadBody", "ALLOWED", "NAME_PATH", "patch_schema"]
+__all__ = ["SpeedBody", "KickBody", "SaveBody", "LoadBody", "LoopBody", "PinBody", "ALLOWED", "NAME_PATH", "patch_schema"]
 
 _Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 _JOINTS = sorted(set(MODEL_DOF.values()))
@@ -79,9 +79,23 @@ class LoadBody(_Body):
         return self
 
 
+class LoopBody(_Body):
+    loop: StrictBool = Field(
+        description="true: a finished run starts again; false: it holds at its end, paused, with its metrics",
+        json_schema_extra={"allowed": "true, false"},
+    )
+
+
+class PinBody(_Body):
+    run_id: Annotated[int, Field(strict=True, ge=0)] = Field(
+        description="a kept run's id (GET /api/runs) to pin as A",
+        json_schema_extra={"allowed": "the run_id of a kept run (GET /api/runs), a whole number >= 0"},
+    )
+
+
 def _allowed_by_field() -> dict[str, str]:
     out = {"periods": f"a whole number in [1, {STEP_PERIODS_MAX}]", "overwrite": "true, false"}
-    for model in (SpeedBody, KickBody, SaveBody, LoadBody):
+    for model in (SpeedBody, KickBody, SaveBody, LoadBody, LoopBody, PinBody):
         for name, fi in model.model_fields.items():
             extra = fi.json_schema_extra if isinstance(fi.json_schema_extra, dict) else {}
             if "allowed" in extra:

@@ -8,7 +8,7 @@ from __future__ import annotations
 from fastapi import APIRouter
 
 from server.live.api.guard import GUARDED
-from server.live.api.routes import downloads, params, presets, run, status, theory
+from server.live.api.routes import downloads, params, presets, run, runs, status, theory
 
 __all__ = ["api_router"]
 
@@ -19,3 +19,4 @@ api_router.include_router(run.router)
 api_router.include_router(presets.router)
 api_router.include_router(theory.router)
 api_router.include_router(downloads.router)
+api_router.include_router(runs.router)
