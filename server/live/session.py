@@ -48,7 +48,9 @@ import numpy as np
 from controller.metrics import summarize
 from server.engine.record import RunRecord
 from server.engine.simulation import Simulation, SimulationError
+from server.live.runs import NothingPinned, RunHistory, RunNotKept, RunSummary, settings_summary, trimmed_record
 from server.schema import LIVE_PATHS, Preset, PresetError, check_structure, is_live_path, preset_from_dict, read_path, set_path
+from server.studies.compare import compare_metrics
 
 __all__ = [
     "LIVE_PATHS",
@@ -67,6 +69,9 @@ __all__ = [
     "Kick",
     "ApplyLive",
     "is_live_path",
+    "RunNotKept",
+    "RunSummary",
+    "NothingPinned",
 ]
 
 log = logging.getLogger(__name__)
@@ -245,6 +250,18 @@ class Snapshot:
 _MONITOR_KEYS = frozenset(("mon_idx", "u_c", "chi", "event", "xi", "psi_lo", "psi_hi"))
 
 
+def _metrics_of(sim: Simulation, view: Mapping[str, np.ndarray], n_monitor: int, t: float) -> dict[str, Any]:
+    """The metrics of ``sim``'s run over ``view`` (its first ``n_monitor`` instants), as :meth:`LiveSession.metrics` gives them."""
+    retunes = [(j, p) for j, p in list(sim.retunes) if j <= n_monitor]
+    m = summarize(view, sim.params0, changes=retunes)
+    m["evaluated_with"] = "the limits and omega in force at each instant"
+    m["actuator_clips"] = int(sim.plant.clips)
+    m["sim_s"] = t
+    m["engine"] = sim.engine
+    m["retunes"] = len(sim.record.param_changes)
+    return m
+
+
 def _merge(base: dict[str, Any], body: Mapping[str, Any]) -> dict[str, Any]:
     """``base`` with ``body`` merged in, section by section (a new ``kind`` of reference or baseline replaces the section)."""
     out = copy.deepcopy(base)
@@ -326,6 +343,10 @@ class LiveSession:
         self._events = 0
         self._last_event_t = math.nan
         self._pending_reset_paths: tuple[str, ...] = ()
+        self.runs = RunHistory()
+        """The last finished runs (:mod:`server.live.runs`) and the one pinned as A."""
+        self._archived = -1  # the run id last put in :attr:`runs`
+        self._held = False  # the run ended and holds (paused by its end, not by the user)
         self._snapshot = self._make_snapshot()
 
     # -- lifecycle ----------------------------------------------------------
@@ -391,15 +412,106 @@ class LiveSession:
         sim = self._sim
         if self._snapshot.run_id != snap.run_id:  # a reset in between: start over
             return self.metrics(max_age_s)
-        retunes = [(j, p) for j, p in list(sim.retunes) if j <= snap.n_monitor]
-        m = summarize(snap.view(), sim.params0, changes=retunes)
-        m["evaluated_with"] = "the limits and omega in force at each instant"
-        m["actuator_clips"] = int(sim.plant.clips)
-        m["sim_s"] = snap.t
-        m["engine"] = self._sim.engine
-        m["retunes"] = len(snap.record.param_changes)
+        m = _metrics_of(sim, snap.view(), snap.n_monitor, snap.t)
         self._metrics_cache = ((snap.run_id, snap.n_samples), now, m)
         return m
+
+    # -- finished runs (A/B) ---------------------------------------------------
+
+    def pin(self, run_id: int) -> RunSummary:
+        """Pin the kept run ``run_id`` as A (:attr:`runs`).
+
+        Raises:
+            RunNotKept: no kept run has that id (the message lists the kept ones).
+        """
+        if isinstance(run_id, bool) or not isinstance(run_id, int):
+            raise RunNotKept(f"run_id = {run_id!r} must be a whole number (a run_id of GET /api/runs)")
+        run = self.runs.pin(run_id)
+        self._bump()
+        return run
+
+    def unpin(self) -> None:
+        """Pin no run as A."""
+        self.runs.unpin()
+        self._bump()
+
+    def pinned(self) -> RunSummary | None:
+        """The run pinned as A (its summary, metrics and record), or None."""
+        return self.runs.pinned
+
+    def pinned_record(self) -> RunRecord | None:
+        """The record of the run pinned as A (filled part only: ``arrays["t"]``, ``q``, ...), or None.
+
+        For A's ghost arm and traces: the row of A at sim time t is
+        ``min(round(t / dt), n_samples - 1)``; the arrays are never written again.
+        """
+        run = self.runs.pinned
+        return run.record if run is not None else None
+
+    def run_b(self) -> tuple[dict[str, Any], str, int, str] | None:
+        """(metrics, preset name, run id, which) of B: the running run if it has samples, else the last finished.
+
+        ``which`` is ``"running"`` or ``"last finished"``; None when there is neither.
+        """
+        snap = self._snapshot
+        if snap.n_samples > 0 and snap.run_id != self._archived:
+            return self.metrics(), snap.preset.name, snap.run_id, "running"
+        last = self.runs.latest()
+        if last is None:
+            return None
+        return last.metrics, last.preset, last.run_id, "last finished"
+
+    def compare(self) -> dict[str, Any]:
+        """The A/B table: the pinned run (A) against B (:meth:`run_b`), one row per metric (``compare_metrics``).
+
+        Raises:
+            NothingPinned: no run is pinned as A (pin one with :meth:`pin`).
+        """
+        a = self.runs.pinned
+        if a is None:
+            raise NothingPinned(
+                "no run is pinned as A: pin a kept run first (POST /api/runs/{run_id}/pin, or the Runs tab's Pin as A); "
+                "GET /api/runs lists them"
+            )
+        b = self.run_b()
+        if b is None:  # A is a kept run, so there is always a last finished one
+            b = (a.metrics, a.preset, a.run_id, "last finished")
+        m_b, preset_b, id_b, which = b
+        return {
+            "a": {"run_id": a.run_id, "preset": a.preset, "settings": a.settings},
+            "b": {"run_id": id_b, "preset": preset_b, "which": which},
+            "same_run": id_b == a.run_id,
+            "rows": compare_metrics(a.metrics, m_b),
+        }
+
+    def _bump(self) -> None:
+        with self._lock:
+            self._version += 1
+            self._refresh_snapshot()
+
+    def _archive(self, sim: Simulation, preset: Preset, ended: str) -> None:
+        """Keep ``sim``'s run in :attr:`runs` (once per run id; not a run without samples). Simulation thread."""
+        run_id = self._run_id
+        rec = sim.record
+        if run_id == self._archived or rec.n_samples == 0:
+            return
+        try:
+            m = _metrics_of(sim, rec.view(), rec.n_monitor, sim.k * sim.dt)
+            summary = RunSummary(
+                run_id=run_id,
+                preset=preset.name,
+                settings=settings_summary(preset),
+                ended=ended,
+                end_time=time.time(),
+                sim_s=sim.k * sim.dt,
+                metrics=m,
+                record=trimmed_record(rec),
+            )
+        except Exception:  # keeping a finished run must never stop the loop
+            log.exception("keeping run %d in the run list failed", run_id)
+            return
+        self._archived = run_id
+        self.runs.add(summary)
 
     def export_npz(self) -> bytes:
         """The current run's record as ``.npz`` bytes (format of ``petc simulate --out``)."""
@@ -432,7 +544,7 @@ class LiveSession:
     def set_loop_runs(self, on: bool) -> None:
         """Loop runs (a finished run starts again) or hold each at its end (paused, metrics kept).
 
-        Turned on while a run holds at its end, the next run starts at once.
+        Turned on while a run holds at its end (paused by its end, not by the user), the next run starts at once.
 
         Raises:
             ValueError: ``on`` is not a bool.
@@ -441,7 +553,7 @@ class LiveSession:
             raise ValueError(f"loop = {on!r} must be true or false")
         with self._lock:
             self._loop_runs = on
-            if on and self._sim.done:
+            if on and self._sim.done and self._held:
                 self._paused = False  # the loop starts the next run
             self._version += 1
             self._refresh_snapshot()
@@ -485,19 +597,27 @@ class LiveSession:
         self._wake.set()
 
     def reset(self) -> None:
-        """Start the run again from t = 0 with the configured settings (done by the loop)."""
+        """Start the run again from t = 0 with the configured settings (done by the loop).
+
+        The run it ends enters :attr:`runs` if it has samples. A run that held
+        at its end runs on after the reset; one the user paused stays paused.
+        """
         with self._lock:
             self._queue_reset()
         self._wake.set()
 
     def pause(self) -> None:
         with self._lock:
+            self._held = False
             self._paused = True
             self._version += 1
             self._refresh_snapshot()
 
     def resume(self) -> None:
+        """Run on, paced at the target speed; a run that ended and holds starts again (a reset)."""
         with self._lock:
+            if self._sim.done:
+                self._queue_reset()
             self._paused = False
             self._version += 1
             self._refresh_snapshot()
@@ -727,6 +847,8 @@ class LiveSession:
             else:
                 log.exception("reset failed")
             return False
+        old = self._sim
+        self._archive(old, self._running, "end" if old.done else ("replaced" if preset.name != self._running.name else "reset"))
         with self._lock:
             self._sim = sim
             self._running = preset
@@ -739,6 +861,8 @@ class LiveSession:
             self._steps = 0
             self._kick = None
             self._applied = None
+            if self._held:  # the run held at its end: the new one runs
+                self._held, self._paused = False, False
             self._run_id += 1
             self._version += 1
             self._message = ""
@@ -788,8 +912,20 @@ class LiveSession:
             steps = self._steps + sum(c.periods for c in queued if isinstance(c, Step))
             if sim.done:
                 if self._loop_runs and not paused:
+                    self._archive(sim, self._running, "end")
                     self.reset()
                     continue
+                if self._archived != self._run_id:  # just ended: hold first, then keep it in the list
+                    with self._lock:
+                        if not self._paused:
+                            self._held = True  # paused by the end, not by the user: a reset or resume runs on
+                        self._paused = True
+                        self._drop_steps()
+                        self._rtf = 0.0
+                        self._refresh_snapshot()
+                    self._archive(sim, self._running, "end")
+                    if self._archived != self._run_id:  # keeping it failed (logged): do not try every 0.1 s
+                        self._archived = self._run_id
                 with self._lock:
                     self._paused = True
                     self._drop_steps()

@@ -32,6 +32,13 @@ ROUTES = [
     ("GET", "/api/run.rrd", ["records"], ["200", "403", "503"]),
     ("GET", "/api/loop", ["runs"], ["200", "403"]),
     ("POST", "/api/loop", ["runs"], ["200", "400", "403", "413", "422"]),
+    ("GET", "/api/runs", ["runs"], ["200", "403"]),
+    ("GET", "/api/runs/{run_id}/run.npz", ["runs"], ["200", "403", "404", "422"]),
+    ("POST", "/api/runs/{run_id}/pin", ["runs"], ["200", "400", "403", "404", "413", "422"]),
+    ("GET", "/api/pin", ["runs"], ["200", "403"]),
+    ("POST", "/api/pin", ["runs"], ["200", "400", "403", "404", "413", "422"]),
+    ("DELETE", "/api/pin", ["runs"], ["200", "403"]),
+    ("GET", "/api/compare", ["runs"], ["200", "403", "409"]),
 ]
 
 PLAIN = {("GET", "/openapi.json"), ("GET", "/docs"), ("GET", "/docs/oauth2-redirect"), ("GET", "/redoc")}

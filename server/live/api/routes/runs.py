@@ -2,13 +2,19 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Path
+from fastapi.responses import Response
 
-from server.live.api.bodies import LoopBody
+from server.engine.record import json_safe
+from server.live.api.bodies import LoopBody, PinBody
 from server.live.api.deps import SessionDep
+from server.live.api.errors import ApiError, error_doc
 from server.live.api.guard import WITH_BODY
+from server.live.api.routes.downloads import _OCTETS
+from server.live.runs import NothingPinned, RunNotKept, RunSummary
+from server.live.session import LiveSession
 
 router = APIRouter(tags=["runs"])
 
@@ -24,3 +30,87 @@ def set_loop(body: LoopBody, session: SessionDep) -> dict[str, Any]:
     """Loop runs, or hold each at its end (paused, metrics kept); ``{"loop": true}`` while a run holds starts the next."""
     session.set_loop_runs(body.loop)
     return {"ok": True, "loop": body.loop}
+
+
+@router.get("/runs")
+def runs(session: SessionDep) -> dict[str, Any]:
+    """The last finished runs (oldest first): id, preset, settings summary, end time, metrics; and the pinned one."""
+    pinned = session.pinned()
+    return {
+        "runs": [r.to_json() for r in session.runs.list()],
+        "pinned": pinned.run_id if pinned is not None else None,
+        "max_runs": session.runs.max_runs,
+    }
+
+
+def _kept(session: LiveSession, run_id: int) -> RunSummary:
+    try:
+        return session.runs.get(run_id)
+    except RunNotKept as e:
+        raise ApiError(404, str(e)) from None
+
+
+@router.get(
+    "/runs/{run_id}/run.npz",
+    response_class=Response,
+    responses={
+        **_OCTETS,
+        404: error_doc("no kept run has that id, or its record was dropped to bound memory"),
+        422: error_doc("run_id is not a whole number >= 0"),
+    },
+)
+def run_npz(run_id: Annotated[int, Path(ge=0)], session: SessionDep) -> Response:
+    """A kept run's record (format of ``petc simulate --out``)."""
+    run = _kept(session, run_id)
+    try:
+        data = run.npz_bytes()
+    except RunNotKept as e:
+        raise ApiError(404, str(e)) from None
+    return Response(
+        data,
+        media_type="application/octet-stream",
+        headers={"Content-Disposition": f'attachment; filename="{run.preset}_run{run.run_id}.npz"'},
+    )
+
+
+def _pin(session: LiveSession, run_id: int) -> dict[str, Any]:
+    try:
+        run = session.pin(run_id)
+    except RunNotKept as e:
+        raise ApiError(404, str(e)) from None
+    return {"ok": True, "pinned": run.run_id, "preset": run.preset}
+
+
+@router.post("/runs/{run_id}/pin", responses={**WITH_BODY, 404: error_doc("no kept run has that id")})
+def pin_run(run_id: Annotated[int, Path(ge=0)], session: SessionDep) -> dict[str, Any]:
+    """Pin a kept run as A (replaces the pinned one)."""
+    return _pin(session, run_id)
+
+
+@router.get("/pin")
+def get_pin(session: SessionDep) -> dict[str, Any]:
+    """The run pinned as A (null when none), with its settings summary and metrics."""
+    pinned = session.pinned()
+    return {"pinned": pinned.to_json() if pinned is not None else None}
+
+
+@router.post("/pin", responses={**WITH_BODY, 404: error_doc("no kept run has that id")})
+def pin(body: PinBody, session: SessionDep) -> dict[str, Any]:
+    """Pin a kept run as A: ``{"run_id": 3}``."""
+    return _pin(session, body.run_id)
+
+
+@router.delete("/pin")
+def unpin(session: SessionDep) -> dict[str, Any]:
+    """Pin no run as A."""
+    session.unpin()
+    return {"ok": True, "pinned": None}
+
+
+@router.get("/compare", responses={409: error_doc("no run is pinned as A")})
+def compare(session: SessionDep) -> dict[str, Any]:
+    """A (the pinned run) against B (the running run, or the last finished): per metric A, B, B - A, relative change [%]."""
+    try:
+        return json_safe(session.compare())
+    except NothingPinned as e:
+        raise ApiError(409, str(e)) from None
