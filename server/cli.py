@@ -373,6 +373,30 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return EXIT_FAILED if result.failed else 0
 
 
+def _cmd_compare(args: argparse.Namespace) -> int:
+    """petc compare a.npz b.npz: A against B, metric by metric; with --out the Markdown, CSV and figures."""
+    from server.studies.compare import CompareError, compare_metrics, format_table, load_compare_run, write_outputs
+
+    try:
+        a = load_compare_run(args.a)
+        b = load_compare_run(args.b)
+    except CompareError as e:
+        print(f"petc compare: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    rows = compare_metrics(a.metrics, b.metrics)
+    print(f"A: {a.name}")
+    print(f"B: {b.name}")
+    print(format_table(rows, "A", "B"))
+    if args.out is not None:
+        try:
+            paths = write_outputs(a, b, rows, args.out)
+        except OSError as e:
+            print(f"petc compare: cannot write into --out {args.out}: {e.strerror or e}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        print(f"wrote {', '.join(p.name for p in paths)} into {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from server.engine.simulation import ENGINES
 
@@ -470,6 +494,11 @@ def build_parser() -> argparse.ArgumentParser:
     sr.add_argument("--quick", action="store_true", help="short runs (iiwa 5 s, FR3 6 s) instead of the presets' durations")
     sr.add_argument("--jobs", type=int, metavar="N", help="worker processes (default: the number of cores)")
     sr.set_defaults(func=_cmd_reproduce)
+    sc = sub.add_parser("compare", help="two run records side by side: metrics, B - A, and with --out Markdown, CSV, figures")
+    sc.add_argument("a", metavar="A.npz", help="record A (petc simulate --out, GET /api/run.npz or /api/runs/{id}/run.npz)")
+    sc.add_argument("b", metavar="B.npz", help="record B")
+    sc.add_argument("--out", metavar="DIR", help="write compare.md, compare.csv, compare_norms.png and compare_iet.png into DIR")
+    sc.set_defaults(func=_cmd_compare)
     return ap
 
 

@@ -94,9 +94,12 @@ METRICS: tuple[tuple[str, str, str, Callable[[Mapping[str, Any]], Any]], ...] = 
 """(key, label, unit, how to read it from a metrics dict), in the table's order."""
 
 
-def _num(v: Any) -> float | None:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
+def _num(v: Any) -> float | int | None:
+    """A finite number as it is (counts stay whole), else None."""
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
         return None
+    if isinstance(v, (int, np.integer)):
+        return int(v)
     return float(v) if math.isfinite(v) else None
 
 
@@ -115,7 +118,7 @@ def compare_metrics(a: Mapping[str, Any], b: Mapping[str, Any]) -> list[dict[str
     return rows
 
 
-def _fmt(v: float | None, signed: bool = False) -> str:
+def _fmt(v: float | int | None, signed: bool = False) -> str:
     if v is None:
         return "-"
     if float(v).is_integer() and abs(v) < 1e12:
@@ -249,13 +252,16 @@ def _figure_norms(a: CompareRun, b: CompareRun, path: Path) -> Path:
         ax_u.vlines(tev, y0, y1, transform=ax_u.get_xaxis_transform(), color=colour, lw=0.4, alpha=0.6)
         ax_u.plot([], [], "|", color=colour, label=f"{tag} events ({tev.size}, {side.metrics['transmission_pct']:.2f} %)")
     ax_e.set_ylabel("||e|| = ||q - q_ref|| [deg]")
-    ax_e.set_yscale("log")
+    e_all = np.concatenate([np.linalg.norm(x.run.arrays["q"] - x.run.arrays["q_ref"], axis=1) for x in (a, b)])
+    pos = e_all[e_all > 0]
+    if pos.size and pos.max() > 30 * pos.min():  # the error falls by decades: a log axis
+        ax_e.set_yscale("log")
     ax_e.grid(True, alpha=0.3)
     ax_e.legend(loc="upper right", fontsize="small")
     ax_u.set_ylabel("||u|| [N m]")
     ax_u.set_xlabel("t [s]")
     ax_u.grid(True, alpha=0.3)
-    ax_u.legend(loc="upper right", fontsize="small")
+    ax_u.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncols=4, fontsize="small", frameon=False)
     fig.suptitle("A against B: tracking error and applied torque, events as ticks at the bottom", fontsize="medium")
     FigureCanvasAgg(fig).print_png(str(path))
     return path
@@ -267,28 +273,39 @@ def _figure_iet(a: CompareRun, b: CompareRun, path: Path) -> Path:
 
     fig = Figure(figsize=(8.0, 4.4), dpi=120, layout="constrained")
     ax = fig.subplots()
-    iets = []
+    iets, hs = [], []
     for side in (a, b):
         arr = side.run.arrays
         dt = float(side.run.params["simulation"]["dt"])
+        hs.append(float(side.run.params["trigger"].get("h") or dt) * 1e3)
         iets.append(np.diff(arr["mon_idx"][arr["event"].astype(bool)]) * dt * 1e3)
-    allv = np.concatenate(iets) if any(x.size for x in iets) else np.zeros(0)
+    allv = np.concatenate(iets)
     if allv.size:
-        lo, hi = max(allv.min(), 1e-3), max(allv.max(), 1e-3)
-        bins = np.geomspace(lo, hi * 1.0001, 40) if hi > 1.5 * lo else 20
-        for side, colour, x in ((a, "tab:blue", iets[0]), (b, "tab:orange", iets[1])):
+        # Inter-event times are whole multiples of h: bins of whole multiples, at most 60 of them.
+        step = min(hs) * max(1, math.ceil(allv.max() / min(hs) / 60))
+        bins = np.arange(0.5 * step, allv.max() + step, step)
+        for side, colour, x, kind in ((a, "tab:blue", iets[0], "stepfilled"), (b, "tab:orange", iets[1], "step")):
             tag = "A" if side is a else "B"
             mean = f", mean {x.mean():.3g} ms" if x.size else ""
-            ax.hist(x, bins=bins, color=colour, alpha=0.5, label=f"{tag}: {side.name} ({x.size} intervals{mean})")
-        if isinstance(bins, np.ndarray):
-            ax.set_xscale("log")
+            ax.hist(
+                x,
+                bins=bins,
+                color=colour,
+                alpha=0.45 if kind == "stepfilled" else 1.0,
+                histtype=kind,
+                lw=1.6,
+                label=f"{tag}: {side.name} ({x.size} intervals{mean})",
+            )
+        for x, colour in ((iets[0], "tab:blue"), (iets[1], "tab:orange")):
+            if x.size:
+                ax.axvline(float(x.mean()), color=colour, ls="--", lw=1.0)
         ax.legend(fontsize="small")
     else:
         ax.text(0.5, 0.5, "no two events in either run", transform=ax.transAxes, ha="center", color="grey")
     ax.set_xlabel("inter-event time [ms]")
     ax.set_ylabel("intervals")
     ax.grid(True, alpha=0.3)
-    ax.set_title("Inter-event times of A and B", fontsize="medium")
+    ax.set_title("Inter-event times of A and B (dashed: the means)", fontsize="medium")
     FigureCanvasAgg(fig).print_png(str(path))
     return path
 

@@ -1,0 +1,80 @@
+"""A against B: the metrics table (shared by GET /api/compare and petc compare), the CLI and its files."""
+
+from __future__ import annotations
+
+import csv
+import math
+
+import pytest
+
+from server.cli import main
+from server.studies.compare import METRICS, compare_metrics, format_markdown, format_table
+
+
+def test_the_table_has_a_b_the_difference_and_the_relative_change():
+    a = {"transmission_pct": 4.0, "events": 40, "rmse_q_deg": [0.1, 0.3], "violations": {"q": 0, "dq": 2, "u": 0}}
+    b = {"transmission_pct": 3.0, "events": 30, "rmse_q_deg": [0.2, float("nan")], "violations": {"q": 0, "dq": 1, "u": 0}}
+    rows = {r["metric"]: r for r in compare_metrics(a, b)}
+    assert [r for r in rows] == [m[0] for m in METRICS]
+    tx = rows["transmission_pct"]
+    assert (tx["a"], tx["b"], tx["diff"], tx["rel_pct"]) == (4.0, 3.0, -1.0, -25.0)
+    assert rows["rmse_q_deg_max"]["a"] == 0.3 and rows["rmse_q_deg_max"]["b"] == 0.2  # NaN joints are left out
+    assert rows["violations_dq"]["diff"] == -1 and rows["violations_q"]["rel_pct"] is None  # A = 0: no relative change
+    assert rows["iet_mean_ms"]["a"] is None and rows["iet_mean_ms"]["diff"] is None  # missing: no value
+    md = format_markdown(list(rows.values()), "a.npz", "b.npz")
+    assert "| transmission [%] | 4 | 3 | -1 | -25.0 % |" in md
+    assert "transmission [%]" in format_table(list(rows.values()))
+
+
+@pytest.fixture(scope="module")
+def records(tmp_path_factory):
+    d = tmp_path_factory.mktemp("records")
+    for name, alpha in (("a", 0.005), ("b", 0.05)):
+        args = ["simulate", "--preset", "fr3_paper_h1", "--set", "simulation.duration=2", "--set", f"trigger.alpha={alpha}"]
+        assert main([*args, "--out", str(d / f"{name}.npz")]) == 0
+    return d
+
+
+def test_petc_compare_prints_the_table_and_writes_the_files(records, tmp_path, capsys):
+    capsys.readouterr()
+    out = tmp_path / "cmp"
+    assert main(["compare", str(records / "a.npz"), str(records / "b.npz"), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "A: fr3_paper_h1 (a.npz)" in text and "transmission [%]" in text and "compare.md" in text
+    with (out / "compare.csv").open() as f:
+        rows = {r["metric"]: r for r in csv.DictReader(f)}
+    tx = rows["transmission_pct"]
+    a, b = float(tx["a"]), float(tx["b"])
+    assert b < a, "a larger alpha transmits less (eq:petc_mechanism)"
+    assert float(tx["diff"]) == pytest.approx(b - a) and float(tx["rel_pct"]) < 0
+    assert int(rows["events"]["a"]) > int(rows["events"]["b"]) > 0
+    md = (out / "compare.md").read_text()
+    assert "| transmission [%] |" in md and "compare_norms.png" in md
+    for png in ("compare_norms.png", "compare_iet.png"):
+        data = (out / png).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000, png
+    assert math.isfinite(float(rows["iet_mean_ms"]["a"]))
+
+
+@pytest.mark.parametrize(
+    "make, needle",
+    [
+        (lambda d: d / "missing.npz", "no such file"),
+        (lambda d: (d / "junk.npz").write_bytes(b"not a zip") and d / "junk.npz", "not a run record"),
+        (lambda d: (d / "x.txt").write_text("hello") and d / "x.txt", "not a run record"),
+    ],
+)
+def test_bad_files_get_a_message_and_exit_2(records, tmp_path, make, needle, capsys):
+    bad = make(tmp_path)
+    capsys.readouterr()
+    assert main(["compare", str(records / "a.npz"), str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("petc compare: ") and needle in err and str(bad) in err and "Traceback" not in err
+
+
+def test_an_npz_without_the_record_arrays_is_refused(records, tmp_path, capsys):
+    import numpy as np
+
+    np.savez(tmp_path / "other.npz", params=np.array('{"name": "x"}'), t=np.zeros(3))
+    assert main(["compare", str(tmp_path / "other.npz"), str(records / "b.npz")]) == 2
+    assert "missing arrays q, dq" in capsys.readouterr().err
