@@ -919,6 +919,7 @@ class LiveSession:
                     with self._lock:
                         if not self._paused:
                             self._held = True  # paused by the end, not by the user: a reset or resume runs on
+                            self._version += 1  # the page shows the new state (Resume)
                         self._paused = True
                         self._drop_steps()
                         self._rtf = 0.0

@@ -123,7 +123,7 @@ def _fmt(v: float | int | None, signed: bool = False) -> str:
         return "-"
     if float(v).is_integer() and abs(v) < 1e12:
         return f"{int(v):+d}" if signed else f"{int(v)}"
-    return f"{v:+.4g}" if signed else f"{v:.4g}"
+    return f"{v:+.3g}" if signed else f"{v:.4g}"
 
 
 def _rel(v: float | None) -> str:

@@ -195,7 +195,7 @@ def test_every_listed_field_has_a_control(server, session, ctx):
 def test_the_dashboard_tears_down_to_an_empty_page(server, session, tmp_path):
     before = _gui_state(server)
     d = Dashboard(server, session, store=UserPresets(tmp_path), theory=_fake_theory)
-    assert [p.name for p in d.panels] == ["status", "controls", "presets", "plot", "metrics", "theory", "scene"]
+    assert [p.name for p in d.panels] == ["status", "controls", "presets", "plot", "metrics", "theory", "runs", "scene"]
     d.teardown()
     assert _gui_state(server) == before
 

@@ -1,0 +1,179 @@
+"""The Runs tab: the last finished runs, "Pin as A", a kept run's record, and the A/B table while A is pinned.
+
+The list is ``session.runs`` (:mod:`server.live.runs`): a run enters it when
+it ends at its duration or is reset after it produced samples. The A/B table
+is ``session.compare()`` (``server.studies.compare.compare_metrics``, the
+table of ``GET /api/compare`` and ``petc compare``): A is the pinned run, B
+the running run (or the last finished one while none runs).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import viser
+
+from server.live.runs import RunNotKept, RunSummary
+from server.live.session import Snapshot
+from server.studies.compare import format_markdown
+
+from ._format import fmt
+from .base import Panel, PanelContext
+
+__all__ = ["RunsPanel", "LATEST", "runs_markdown", "compare_markdown"]
+
+LATEST = "latest finished run"
+"""The run selector's first choice: the newest kept run, whichever it is."""
+
+_LIST_ROWS = 20
+
+
+def _max_finite(xs: Any) -> float | None:
+    vals = [x for x in (xs or []) if isinstance(x, (int, float)) and math.isfinite(x)]
+    return max(vals) if vals else None
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|").replace("\n", " ")
+
+
+def runs_markdown(runs: list[RunSummary], pinned: int | None) -> str:
+    """The run list, newest first: id, preset, settings summary, transmission, max RMSE, breaches (A marked).
+
+    The limit violations and the other metrics of a run are in ``GET /api/runs`` and in the A/B table.
+    """
+    if not runs:
+        return "_No finished run yet: a run enters the list when it ends at its duration, or when it is reset after it ran._"
+    head = "| run | preset | settings | transmission | max RMSE q | breaches |\n|---:|---|---|---:|---:|---:|"
+    lines = [head]
+    for r in reversed(runs[-_LIST_ROWS:]):
+        m = r.metrics
+        rmse = _max_finite(m.get("rmse_q_deg"))
+        tag = f"**{r.run_id} (A)**" if r.run_id == pinned else str(r.run_id)
+        ended = "" if r.ended == "end" else f" ({r.ended} at {r.sim_s:.2f} s)"
+        lines.append(
+            f"| {tag} | {_cell(r.preset)}{ended} | {_cell(str(r.settings.get('text', '')))[:120]} | "
+            f"{fmt(m.get('transmission_pct'), '%', 4)} | {'–' if rmse is None else f'{rmse:.3g} deg'} | "
+            f"{m.get('barrier_breaches', 0)} |"
+        )
+    return "\n".join(lines)
+
+
+def compare_markdown(table: dict[str, Any]) -> str:
+    """The A/B table of ``session.compare()`` as Markdown, with which runs A and B are."""
+    a, b = table["a"], table["b"]
+    head = (
+        f"**A**: run {a['run_id']} ({a['preset']}; {a['settings'].get('text', '')})  \n"
+        f"**B**: run {b['run_id']} ({b['preset']}, {b['which']})"
+    )
+    if table.get("same_run"):
+        head += "  \n_B is A itself: change a setting and reset (or let the next run go) to compare._"
+    return head + "\n\n" + format_markdown(table["rows"], f"run {a['run_id']}", f"run {b['run_id']}")
+
+
+class RunsPanel(Panel):
+    """The "Runs" tab of the side panel.
+
+    Attributes:
+        list_md: The run list.
+        select: Which kept run the buttons act on (:data:`LATEST` or ``"run N"``).
+        pin_btn, unpin_btn, download_btn: Pin the selected run as A, unpin, download its ``.npz``.
+        compare_md: The A/B table (hidden while no run is pinned).
+    """
+
+    name = "runs"
+
+    def __init__(self, ctx: PanelContext, side: viser.PanelHandle, *, period_s: float = 0.5) -> None:
+        super().__init__(ctx)
+        self._side = side
+        self.period_s = period_s
+        self._shown: tuple[Any, ...] = ()
+
+    def setup(self, gui: viser.GuiApi, snap: Snapshot) -> None:
+        with self._keep(self._side.add_tab("Runs")):
+            self.select = gui.add_dropdown("run", (LATEST,), initial_value=LATEST, hint="The kept run the buttons below act on")
+            self.pin_btn = gui.add_button(
+                "Pin as A", hint="Keep this run as A: the table below compares it with B, the running (or last) run"
+            )
+            self.unpin_btn = gui.add_button("Unpin A", hint="Compare with no run", disabled=True)
+            self.download_btn = gui.add_button("Download run .npz", hint="The selected run's record (petc compare reads it)")
+            self.compare_md = gui.add_markdown("", visible=False)
+            self.list_md = gui.add_markdown(runs_markdown([], None))
+
+        self.pin_btn.on_click(lambda ev: self.pin_selected(client=ev.client))
+        self.unpin_btn.on_click(lambda ev: self.unpin())
+        self.download_btn.on_click(lambda ev: self.download_selected(client=ev.client))
+
+    # -- actions (tests call them too) -----------------------------------------------------
+
+    def selected(self) -> RunSummary | None:
+        """The kept run the selector names (the newest for :data:`LATEST`), or None."""
+        runs = self.ctx.session.runs
+        value = self.select.value
+        if value == LATEST or not value.startswith("run "):
+            return runs.latest()
+        try:
+            return runs.get(int(value.split()[1]))
+        except (RunNotKept, ValueError, IndexError):
+            return None
+
+    def pin_selected(self, *, client: viser.ClientHandle | None = None) -> int | None:
+        """Pin the selected run as A; returns its id (None: no run kept yet, said in a notification)."""
+        run = self.selected()
+        if run is None:
+            self.ctx.notify("Pin as A", "No finished run yet: let a run end, or reset one that ran.", client, color="yellow")
+            return None
+        self.ctx.session.pin(run.run_id)
+        self.ctx.notify("Pinned as A", f"run {run.run_id} ({run.preset}): change a setting and reset to compare.", client)
+        self._refresh()
+        return run.run_id
+
+    def unpin(self) -> None:
+        self.ctx.session.unpin()
+        self._refresh()
+
+    def download_selected(self, *, client: viser.ClientHandle | None = None) -> str | None:
+        """Send the selected run's ``.npz``; returns its file name (None: nothing to send, said in a notification)."""
+        run = self.selected()
+        if run is None:
+            self.ctx.notify("Download", "No finished run yet.", client, color="yellow")
+            return None
+        try:
+            data = run.npz_bytes()
+        except RunNotKept as e:
+            self.ctx.notify("Download", str(e), client, color="yellow")
+            return None
+        name = f"{run.preset}_run{run.run_id}.npz"
+        self.ctx.send(name, data, client)
+        return name
+
+    # -- drawing ------------------------------------------------------------------------------
+
+    def update(self, snap: Snapshot) -> None:
+        self._refresh()
+
+    def _refresh(self) -> None:
+        session = self.ctx.session
+        runs = session.runs.list()
+        pinned = session.pinned()
+        pid = pinned.run_id if pinned is not None else None
+        key = (tuple(r.run_id for r in runs), pid, tuple(r.record is not None for r in runs))
+        if key != self._shown:
+            self._shown = key
+            self.list_md.content = runs_markdown(runs, pid)
+            options = (LATEST, *(f"run {r.run_id}" for r in reversed(runs)))
+            value = self.select.value
+            if tuple(self.select.options) != options:
+                self.select.options = options
+                self.select.value = value if value in options else LATEST
+            self.unpin_btn.disabled = pinned is None
+        if pinned is None:
+            if self.compare_md.visible:
+                self.compare_md.visible = False
+            return
+        md = compare_markdown(session.compare())
+        if md != self.compare_md.content:
+            self.compare_md.content = md
+        if not self.compare_md.visible:
+            self.compare_md.visible = True
