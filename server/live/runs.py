@@ -239,11 +239,12 @@ class RunHistory:
         if self._pinned is not None and all(r is not self._pinned for r in kept):
             kept.append(self._pinned)  # a pinned run that left the list still holds its record
         total = sum(r.record_bytes for r in kept)
+        newest = self._runs[-1] if self._runs else None
         order = [r for r in kept if r is not self._pinned] + [r for r in kept if r is self._pinned]
-        for r in order:  # oldest first, the pinned last, the newest kept if it fits alone
+        for r in order:  # oldest first, the pinned last; the newest is always kept
             if total <= self.max_record_bytes:
                 break
-            if r.record is not None and r is not kept[-1]:
+            if r.record is not None and r is not newest:
                 total -= r.record_bytes
                 r.record = None
 

@@ -188,3 +188,22 @@ def test_a_held_run_runs_on_after_a_reset_or_resume_but_a_user_pause_stays(live_
     wait_for(lambda: s.snapshot().run_id == 3, what="the reset")
     wait_for(lambda: s.snapshot().t == 0.0, timeout=0.3)
     assert s.snapshot().paused and s.snapshot().t == 0.0
+
+
+def test_the_pinned_run_keeps_its_record_longest_and_stays_after_it_left_the_list():
+    import numpy as np
+
+    from server.engine.record import RunRecord
+    from server.live.runs import RunHistory, RunSummary
+
+    def run(i):
+        return RunSummary(i, "x", {}, "end", 0.0, 0.0, {}, RunRecord(arrays={"t": np.zeros(500)}, params={}))
+
+    h = RunHistory(max_runs=3, max_record_bytes=9_000)  # two 4 KB records fit
+    h.add(run(0))
+    h.pin(0)
+    for i in range(1, 5):
+        h.add(run(i))
+    assert [r.run_id for r in h.list()] == [2, 3, 4]
+    assert h.pinned.run_id == 0 and h.get(0).record is not None  # A left the list, its record stays
+    assert [r.run_id for r in h.list() if r.record is not None] == [4]  # the newest, beside A

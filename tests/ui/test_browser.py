@@ -56,7 +56,9 @@ def _need_browser():
 def dashboard(tmp_path_factory):
     _need_browser()
     base = free_port_block(4)
-    cfg = ServeConfig(port=base, api_port=base + 1, rerun_port=base + 2, presets_dir=tmp_path_factory.mktemp("user"))
+    cfg = ServeConfig(
+        port=base, api_port=base + 1, rerun_port=base + 2, presets_dir=tmp_path_factory.mktemp("user"), loop_runs=True
+    )  # the tests expect the run to go on past its 10 s
     server = DashboardServer(load_preset("iiwa14_paper"), cfg)
     urls = server.start()
     from playwright.sync_api import sync_playwright
