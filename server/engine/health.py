@@ -191,6 +191,7 @@ class HealthMonitor:
     _xi_max: float = 0.0
     _t_end: float = 0.0
     _arrays: Mapping[str, np.ndarray] = field(default_factory=dict)
+    _share: tuple[float, float] | None = None
 
     def _sets(self) -> list[tuple[int, PetcParams]]:
         return [(0, self.params), *((int(j), p) for j, p in self.changes)]
@@ -249,27 +250,30 @@ class HealthMonitor:
         return self
 
     def _chattering(self, t: np.ndarray, mon_idx: np.ndarray, event: np.ndarray, j0: int, j1: int, t_T: float) -> None:
-        """The 1 s windows ending at the new instants j0..j1-1 and lying after T."""
-        tm_all = t[mon_idx[:j1]]
-        start_t = tm_all[j0:j1] - CHATTER_WINDOW_S
-        ok = start_t >= t_T
-        if not ok.any():
+        """The 1 s windows ending at the new instants j0..j1-1 and lying after T (reads only those rows and one window before)."""
+        t_first = float(t[mon_idx[j0]]) - CHATTER_WINDOW_S
+        if float(t[mon_idx[j1 - 1]]) - CHATTER_WINDOW_S < t_T:
             return
-        jj = np.arange(j0, j1)[ok]
-        lo = np.searchsorted(tm_all, start_t[ok], side="left")
-        base = int(lo.min())
+        k_lo = int(np.searchsorted(t, t_first - self.params.dt, side="left"))
+        base = int(np.searchsorted(mon_idx[:j1], k_lo, side="left"))
+        tm = t[mon_idx[base:j1]]  # rows base..j1-1
+        start_t = tm[j0 - base :] - CHATTER_WINDOW_S
+        ok = start_t >= t_T
+        jj = np.arange(j0, j1)[ok] - base
+        lo = np.searchsorted(tm, start_t[ok], side="left")
         cs = np.concatenate(([0], np.cumsum(event[base:j1], dtype=np.int64)))
-        frac = (cs[jj + 1 - base] - cs[lo - base]) / (jj + 1 - lo)
-        bad = frac > CHATTER_FRACTION
-        self._chatter.add(tm_all[jj], bad)
+        frac = (cs[jj + 1] - cs[lo]) / (jj + 1 - lo)
+        self._chatter.add(tm[jj], frac > CHATTER_FRACTION)
         self._chatter_worst = max(self._chatter_worst, float(frac.max()))
 
     def _event_share_until(self, t_s: float) -> float:
-        """Share of the instants from t = 0 to ``t_s`` (inclusive) with an event."""
-        a = self._arrays
-        tm = np.asarray(a["t"])[np.asarray(a["mon_idx"])[: self._j]]
-        n = int(np.searchsorted(tm, t_s, side="right"))
-        return float(np.count_nonzero(np.asarray(a["event"])[:n])) / n if n else 0.0
+        """Share of the instants from t = 0 to ``t_s`` (inclusive) with an event (cached: those rows are final)."""
+        if self._share is None or self._share[0] != t_s:
+            a = self._arrays
+            mon_idx = np.asarray(a["mon_idx"])[: self._j]
+            n = int(np.searchsorted(mon_idx, np.searchsorted(np.asarray(a["t"]), t_s, side="right"), side="left"))
+            self._share = (t_s, float(np.count_nonzero(np.asarray(a["event"])[:n])) / n if n else 0.0)
+        return self._share[1]
 
     def verdict(self) -> Health:
         """The verdict of the rows read so far."""

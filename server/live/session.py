@@ -851,3 +851,43 @@ class LiveSession:
                 self.changes.append(AppliedChange(cmd.version, j, t_j, cmd.requested_wall, time.perf_counter()))
                 del self.changes[:-1000]
             self._refresh_snapshot()
+
+    # -- the health verdict (server.engine.health) ------------------------------
+
+    def health(self) -> Any:
+        """The health verdict (``server.engine.health.Health``) of the run so far.
+
+        Read incrementally (a ``HealthMonitor`` per run reads only the rows
+        added since its last call) and cached per snapshot; computed by the
+        caller's thread, outside the loop's lock. For a shipped preset with a
+        ``paper`` block, a red verdict's cause compares h with the shipped one.
+        """
+        from server.engine.health import HealthMonitor
+        from server.schema import load_preset
+
+        lock = self.__dict__.setdefault("_health_lock", threading.Lock())
+        with lock:
+            snap, sim = self._snapshot, self._sim
+            for _ in range(1000):  # a reset in between: its snapshot follows at once
+                if sim.record is snap.record:
+                    break
+                time.sleep(0.001)
+                snap, sim = self._snapshot, self._sim
+            key = (snap.run_id, snap.n_samples, snap.n_monitor)
+            state = getattr(self, "_health_state", None)
+            if state is not None and state[0] == key:
+                return state[2]
+            if state is None or state[1][0] != snap.run_id:
+                paper_h = None
+                if snap.preset.paper is not None:
+                    try:
+                        paper_h = load_preset(snap.preset.name).trigger.h
+                    except (PresetError, OSError):
+                        paper_h = None
+                monitor = HealthMonitor(sim.params0, paper_h=paper_h)
+            else:
+                monitor = state[1][1]
+            monitor.changes = [(j, p) for j, p in list(sim.retunes) if j <= snap.n_monitor]
+            verdict = monitor.feed(snap.record.arrays, snap.n_samples, snap.n_monitor).verdict()
+            self._health_state = (key, (snap.run_id, monitor), verdict)
+            return verdict
