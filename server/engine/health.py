@@ -34,7 +34,9 @@ red finding (earliest first time) and the settings:
 2. any other breach: omega too small for the error that ||xi|| reached;
 3. saturation after T: torque limits hit, lower K or rho;
 4. a limit violation after T: the state constraint did not hold; lower K or
-   rho, and check that the reference keeps inside the limits.
+   rho, and check that the reference keeps inside the limits;
+5. with a comparison controller running, whatever came first: that
+   controller (it has no barrier or state constraint of its own).
 
 :class:`HealthMonitor` reads a record incrementally (only the rows added
 since its last call: the live session uses it once per snapshot);
@@ -134,6 +136,11 @@ class Health:
         more = len([f for f in self.findings if f.level != "info"]) - 1
         return f"{self.dot} {self.level}: {w.text}" + (f" (+{more} more)" if more > 0 else "")
 
+    def short(self) -> str:
+        """A few words: ``healthy``, or the worst finding without its details (the scene's label)."""
+        w = self.worst
+        return "healthy" if w is None else w.text.split(" (")[0]
+
     def as_dict(self) -> dict[str, Any]:
         """JSON-safe (``GET /api/state``'s ``health``)."""
         return {
@@ -175,11 +182,14 @@ class HealthMonitor:
             between calls (rows already read keep the parameters they had).
         paper_h: [s] The paper's monitoring period for this case, if known
             (named in the cause of a red verdict).
+        baseline: The comparison controller that runs (``wang2022``, ``chen2023``), or None for
+            the paper's law: its record has no ||xi|| and its cause names it instead of the settings.
     """
 
     params: PetcParams
     changes: Sequence[tuple[int, PetcParams]] = ()
     paper_h: float | None = None
+    baseline: str | None = None
     _k: int = 0  # samples read
     _j: int = 0  # monitoring instants read
     _viol: dict[str, dict[str, _Tally]] = field(default_factory=lambda: {k: _tallies() for k in ("q", "dq", "u")})
@@ -356,6 +366,11 @@ class HealthMonitor:
     def _cause(self, red: list[Finding]) -> str:
         first = min(red, key=lambda f: f.first_s)
         p = self._current()
+        if self.baseline is not None:
+            return (
+                f"the comparison controller {self.baseline} runs, not the paper's law: it has no barrier or state "
+                "constraint of its own (docs/paper-map.md §8, §9); its gains and trigger set this"
+            )
         h = p.trigger.h
         if first.kind in ("breach", "q", "dq", "u"):
             share = self._event_share_until(first.first_s)
@@ -394,6 +409,7 @@ def health(
     *,
     changes: Sequence[tuple[int, PetcParams]] | None = None,
     paper_h: float | None = None,
+    baseline: str | None = None,
 ) -> Health:
     """The verdict of a run record.
 
@@ -405,6 +421,7 @@ def health(
         changes: Retunes as for ``controller.metrics.summarize``; None: from the record's
             ``param_changes`` if it has them.
         paper_h: [s] The paper's h for this case, named in a red verdict's cause.
+        baseline: The comparison controller of the run, if one ran (see :class:`HealthMonitor`).
     """
     arrays: Mapping[str, np.ndarray]
     rec_changes: list[dict[str, Any]] = []
@@ -424,7 +441,7 @@ def health(
     if t_now is not None:
         ns = int(np.searchsorted(t, t_now - 0.5 * params.dt, side="left"))
         nm = int(np.searchsorted(np.asarray(arrays["mon_idx"])[:nm], ns, side="left"))
-    return HealthMonitor(params, changes, paper_h).feed(arrays, ns, nm).verdict()
+    return HealthMonitor(params, changes, paper_h, baseline).feed(arrays, ns, nm).verdict()
 
 
 def _changes_of(param_changes: list[dict[str, Any]]) -> list[tuple[int, PetcParams]]:

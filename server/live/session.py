@@ -884,7 +884,8 @@ class LiveSession:
                         paper_h = load_preset(snap.preset.name).trigger.h
                     except (PresetError, OSError):
                         paper_h = None
-                monitor = HealthMonitor(sim.params0, paper_h=paper_h)
+                baseline = snap.preset.baseline.kind if snap.preset.baseline is not None else None
+                monitor = HealthMonitor(sim.params0, paper_h=paper_h, baseline=baseline)
             else:
                 monitor = state[1][1]
             monitor.changes = [(j, p) for j, p in list(sim.retunes) if j <= snap.n_monitor]

@@ -99,8 +99,31 @@ def test_saturation_and_limits_after_T_are_red_with_their_causes(iiwa_default: R
     assert v.level == "red" and v.worst is not None and v.worst.kind == "saturation"
     assert v.worst.first_s == pytest.approx(6.0, abs=1e-3)
     assert "torque limits hit" in v.cause and "lower K or rho" in v.cause
+    # With a comparison controller running, the cause names it, not the law's settings.
+    assert "comparison controller wang2022" in health(a, params, baseline="wang2022").cause
     b = {k: v.copy() for k, v in iiwa_default.record.view().items()}
     b["q"][b["t"] >= 8.0, 3] = params.limits.q_hi[3] + 0.01
     v = health(b, params)
     assert v.level == "red" and v.worst is not None and v.worst.kind == "q" and v.worst.phase == "steady"
     assert "q limits left after T" in v.cause
+
+
+def test_the_live_sessions_verdict_is_the_records(live_session, wait_for) -> None:
+    """``LiveSession.health()``: read incrementally as the run goes, equal to one reading of its record; a reset starts over."""
+    s = live_session(_with("iiwa14_paper", trigger={"h": 0.001}), paused=True, loop_runs=False)
+    assert s.health().level == "green"  # nothing simulated yet
+    s.start()
+    for periods in (5, 40, 300):
+        s.step(periods)
+        n = s.snapshot().n_monitor
+        wait_for(lambda n=n: s.snapshot().n_monitor >= n + periods, what="the steps")
+        v = s.health()
+        snap = s.snapshot()
+        assert v is s.health()  # cached per snapshot
+        once = health(snap.view(), s.simulation.params0, paper_h=0.0002)
+        assert v == once
+    assert v.level == "red" and v.worst is not None and v.worst.kind == "breach"
+    assert "5x the paper's 0.2 ms" in v.cause  # the shipped preset's h
+    s.reset()
+    wait_for(lambda: s.snapshot().run_id == 1 and s.snapshot().n_samples == 0, what="the reset")
+    assert s.health().level == "green"
