@@ -1,4 +1,4 @@
-"""The Run panel: the error line at the top, then the status, pause / step / reset and the speed."""
+"""The Run panel: the error line at the top, then the status, the health verdict, pause / step / reset and the speed."""
 
 from __future__ import annotations
 
@@ -6,12 +6,13 @@ import math
 
 import viser
 
+from server.engine.health import Health
 from server.live.session import Snapshot
 
 from ._format import fmt
 from .base import Panel
 
-__all__ = ["RunPanel", "SPEEDS", "speed_label", "speed_value"]
+__all__ = ["RunPanel", "SPEEDS", "speed_label", "speed_value", "verdict_markdown"]
 
 SPEEDS: tuple[tuple[str, float], ...] = (
     ("0.1x", 0.1),
@@ -45,6 +46,7 @@ class RunPanel(Panel):
 
     Attributes:
         status_md: The status line (time, state, speed, events, ||xi||).
+        verdict_md: The health verdict (``session.health()``): dot, worst finding, likely cause.
         pending_md: The note of reset-only changes waiting for Reset.
         pause_btn, step_btn, reset_btn: The run's buttons.
         speed: The speed dropdown.
@@ -58,6 +60,7 @@ class RunPanel(Panel):
         ctx.error_md = self._keep(gui.add_markdown("", visible=False))
         with self._keep(gui.add_folder("Run")):
             self.status_md = gui.add_markdown("")
+            self.verdict_md = gui.add_markdown("")
             self.pending_md = gui.add_markdown("", visible=False)
             self.pause_btn = gui.add_button("Pause", hint="Pause or resume the simulation")
             self.step_btn = gui.add_button("Step", hint="One monitoring period h (pauses first)")
@@ -109,6 +112,9 @@ class RunPanel(Panel):
         md = status_markdown(snap, (self.ctx.theory or {}).get("a"))
         if md != self.status_md.content:
             self.status_md.content = md
+        md = verdict_markdown(self.ctx.session.health())
+        if md != self.verdict_md.content:
+            self.verdict_md.content = md
 
 
 def status_markdown(snap: Snapshot, a: float | None) -> str:
@@ -127,4 +133,23 @@ def status_markdown(snap: Snapshot, a: float | None) -> str:
     )
     if snap.message:
         md += f"  \n⚠ {snap.message}"
+    return md
+
+
+def verdict_markdown(v: Health) -> str:
+    """The verdict line: the dot, the worst finding with its count and first time, and for red the likely cause.
+
+    Green names what was checked; info findings (saturation before T, by design) are not shown.
+    """
+    w = v.worst
+    if w is None:
+        return f"{v.dot} **healthy**: no barrier breach, no limit violation, no saturation after T, no chattering"
+    md = f"{v.dot} **{v.level}**: {w.text}, first at t = {w.first_s:.3g} s"
+    others = [f for f in v.findings[1:] if f.level != "info"]
+    if others:
+        md += "  \nalso: " + "; ".join(f"{f.text} (from {f.first_s:.3g} s)" for f in others[:3])
+        if len(others) > 3:
+            md += f"; +{len(others) - 3} more"
+    if v.cause:
+        md += f"  \n**likely cause:** {v.cause}"
     return md

@@ -7,15 +7,33 @@ import time
 import numpy as np
 import viser
 
+from server.engine.health import Health
 from server.live.session import Snapshot
 
 from .._scene import ArmScene, model_fingerprint
+from ._format import fmt
 from .base import Panel, PanelContext
 
-__all__ = ["ScenePanel"]
+__all__ = ["ScenePanel", "scene_label", "transmission_text"]
 
 _PULSE_LEVELS = 20
-_LABEL_HZ = 5.0  # the event counter above the arm
+_LABEL_HZ = 5.0  # the verdict and event counter above the arm
+
+
+def transmission_text(snap: Snapshot) -> str:
+    """Events over base samples in % of the run so far: the Metrics tab's transmission (``controller.metrics``).
+
+    The same definition and digits as the Metrics tab's "events" row; from the snapshot, so a
+    paused run keeps its value.
+    """
+    pct = 100.0 * snap.events / snap.n_samples if snap.n_samples else None
+    return f"{fmt(pct, '%', 4)} of samples"
+
+
+def scene_label(snap: Snapshot, verdict: Health | None) -> str:
+    """The label above the arm: the health verdict (dot and worst finding), the events and the transmission."""
+    head = f"{verdict.dot} {verdict.short()} · " if verdict is not None else ""
+    return f"{head}events {snap.events:,} · {transmission_text(snap)}"
 
 
 class ScenePanel(Panel):
@@ -72,7 +90,7 @@ class ScenePanel(Panel):
         now = time.perf_counter()
         if now >= self._next_label:
             self._next_label = now + 1.0 / _LABEL_HZ
-            arm.set_event_text(f"events {snap.events} · {100.0 * self._rate:.0f} % of instants")
+            arm.set_event_text(scene_label(snap, self.ctx.session.health()))
 
     def _renew(self) -> None:
         model = self.ctx.session.plant_model
