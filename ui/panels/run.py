@@ -147,9 +147,9 @@ def verdict_markdown(v: Health) -> str:
     md = f"{v.dot} **{v.level}**: {w.text}, first at t = {w.first_s:.3g} s"
     others = [f for f in v.findings[1:] if f.level != "info"]
     if others:
-        md += "  \nalso: " + "; ".join(f"{f.text} (from {f.first_s:.3g} s)" for f in others[:3])
-        if len(others) > 3:
-            md += f"; +{len(others) - 3} more"
+        md += "  \nalso: " + "; ".join(f"{f.text} (from {f.first_s:.3g} s)" for f in others[:2])
+        if len(others) > 2:
+            md += f"; +{len(others) - 2} more"
     if v.cause:
         md += f"  \n**likely cause:** {v.cause}"
     return md

@@ -31,8 +31,17 @@ def transmission_text(snap: Snapshot) -> str:
 
 
 def scene_label(snap: Snapshot, verdict: Health | None) -> str:
-    """The label above the arm: the health verdict (dot and worst finding), the events and the transmission."""
-    head = f"{verdict.dot} {verdict.short()} · " if verdict is not None else ""
+    """The label above the arm: the health verdict (dot, level and worst finding), the events and the transmission.
+
+    The level is spelled out: the scene draws the label's text in one colour, the dot included.
+    """
+    head = ""
+    if verdict is not None:
+        head = (
+            f"{verdict.dot} healthy · "
+            if verdict.worst is None
+            else f"{verdict.dot} {verdict.level.upper()}: {verdict.short()} · "
+        )
     return f"{head}events {snap.events:,} · {transmission_text(snap)}"
 
 

@@ -1,0 +1,159 @@
+"""The health verdict in a real browser: the Run panel and the label over the arm (Debian's Chromium, Playwright).
+
+The paper's iiwa case stays green past T and its chattering window; at
+h = 1 ms (5x the paper's 0.2 ms) the verdict turns red within 2 s of
+simulated time and names h as the likely cause. The label over the arm
+gives the Metrics tab's transmission (events over base samples) and keeps
+it while paused. Screenshot: ``out/e2e/verdict.png``.
+
+Skipped when ``/usr/bin/chromium`` or playwright is missing, unless
+``PETC_REQUIRE_BROWSER=1``, which turns the skip into a failure.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+from server.schema import load_preset
+from ui.app import DashboardServer, ServeConfig, free_port_block
+from ui.panels._format import fmt
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+SHOTS = Path(__file__).resolve().parents[2] / "out" / "e2e"
+
+
+def _need_browser() -> None:
+    why = None
+    if not os.path.exists(CHROMIUM):
+        why = f"{CHROMIUM} is not installed (apt-get install -y chromium)"
+    else:
+        try:
+            import playwright.sync_api  # noqa: F401
+        except ImportError:
+            why = "playwright is not installed (pip install playwright; never `playwright install`)"
+    if why:
+        if os.environ.get("PETC_REQUIRE_BROWSER") == "1":
+            pytest.fail(why)
+        pytest.skip(why)
+
+
+@pytest.fixture(scope="module")
+def dashboard(tmp_path_factory):
+    _need_browser()
+    base = free_port_block(4)
+    cfg = ServeConfig(port=base, api_port=base + 1, rerun_port=base + 2, presets_dir=tmp_path_factory.mktemp("user"))
+    server = DashboardServer(load_preset("iiwa14_paper"), cfg)
+    urls = server.start()
+    from playwright.sync_api import sync_playwright
+
+    pw = sync_playwright().start()
+    browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+    page = browser.new_page(viewport={"width": 1440, "height": 900})
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    try:
+        page.goto(urls["dashboard"])
+        yield page, urls, server, errors
+    finally:
+        browser.close()
+        pw.stop()
+        server.stop()
+
+
+def _api(urls) -> httpx.Client:
+    return httpx.Client(base_url=urls["api"].rsplit("/api", 1)[0], timeout=10.0)
+
+
+_VERDICT = re.compile(r"^(🟢|🟠|🔴) (healthy|amber|red):.*(\n(also|likely cause):.*)*", re.M)
+
+
+def _verdict(page) -> str:
+    """The Run panel's verdict, as the page shows it ("" before it shows); read at once, no waiting on an element."""
+    m = _VERDICT.search(page.evaluate("() => document.body.innerText"))
+    return m.group(0) if m else ""
+
+
+def _label(server: DashboardServer) -> str:
+    """The label over the arm, as sent to the browser (viser draws it in the 3D canvas, not as page text)."""
+    arm = server._ui.panels.scene.arm if server._ui is not None else None
+    return arm._label.text if arm is not None else ""
+
+
+def _close_notifications(page) -> None:
+    """Close the page's notifications (headless Chromium's "Software WebGL rendering detected" covers the label)."""
+    page.evaluate("() => document.querySelectorAll('.mantine-Notification-closeButton').forEach(b => b.click())")
+
+
+def test_the_papers_default_stays_green_past_T(dashboard, wait_for):
+    page, urls, server, errors = dashboard
+    api = _api(urls)
+    page.wait_for_selector("canvas", timeout=60_000)
+    try:
+        page.locator(".mantine-Notification-closeButton").first.wait_for(timeout=10_000)
+    except Exception:  # no notification (a browser with a GPU)
+        pass
+    _close_notifications(page)
+    wait_for(lambda: _verdict(page).startswith("🟢 healthy"), 60.0, "a green verdict", 0.1)
+    assert api.put("/api/speed", json={"speed": None}).status_code == 200  # as fast as possible, to t = 6 s
+    # Past T = 4 s and one chattering window after it: still green, on the page and for the session.
+    wait_for(lambda: api.get("/api/state").json()["t"] >= 6.0, 60.0, "t >= 6 s")
+    assert api.post("/api/pause").status_code == 200
+    assert server.session.health().level == "green", server.session.health().headline()
+    wait_for(lambda: _verdict(page).startswith("🟢 healthy"), 10.0, "the verdict after the pause", 0.1)
+    wait_for(lambda: "🟢 healthy" in _label(server), 10.0, "the verdict over the arm", 0.1)
+    # The label's transmission is the Metrics tab's (events over base samples), and it holds while paused.
+    m = api.get("/api/state").json()["metrics"]
+    want = f"{fmt(m['transmission_pct'], '%', 4)} of samples"
+    wait_for(lambda: _label(server).endswith(want), 10.0, f"the label to read {want}", 0.1)
+    time.sleep(1.0)
+    assert _label(server).endswith(want), (_label(server), want)
+    assert not errors, errors
+
+
+def test_h_1ms_turns_the_verdict_red_within_2_s_of_sim_time(dashboard, wait_for):
+    page, urls, server, errors = dashboard
+    api = _api(urls)
+    run0 = server.session.snapshot().run_id
+    assert api.patch("/api/params", json={"trigger": {"h": 0.001}}).status_code == 200
+    assert api.put("/api/speed", json={"speed": 1.0}).status_code == 200
+    assert api.post("/api/reset").status_code == 200
+    assert api.post("/api/resume").status_code == 200
+    wait_for(lambda: api.get("/api/state").json()["in_force"]["trigger"]["h"] == 0.001, 30.0, "h = 1 ms in force")
+    # The Run panel's line as the server sends it, against the simulated time (the page may show it a
+    # little later on a loaded machine), then as the browser shows it.
+    run_md = server._ui.panels.run.verdict_md
+    t = wait_for(
+        lambda: (snap := server.session.snapshot()).run_id > run0 and run_md.content.startswith("🔴 **red**") and snap.t,
+        30.0,
+        "a red verdict sent",
+        0.01,
+    )
+    assert t <= 2.0, f"red only at t = {t:.2f} s"
+    print(f"red sent at t = {t:.2f} s of simulated time")
+    line = wait_for(lambda: (v := _verdict(page)).startswith("🔴 red") and v, 30.0, "a red verdict on the page", 0.05)
+    assert "barrier breaches" in line and "first at t = 0.021 s" in line, line
+    assert "likely cause" in line and "h = 1 ms is 5x the paper's 0.2 ms" in line and "try h <= 0.5 ms" in line, line
+    wait_for(lambda: _label(server).startswith("🔴 RED: "), 10.0, "the red verdict over the arm", 0.1)
+    v = server.session.health()
+    assert v.level == "red" and v.worst is not None and v.worst.kind == "breach"
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    _close_notifications(page)
+    time.sleep(1.0)  # the notification's exit transition
+    page.screenshot(path=str(SHOTS / "verdict.png"))
+    assert (SHOTS / "verdict.png").stat().st_size > 20_000
+    assert not errors, errors
