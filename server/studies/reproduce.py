@@ -23,7 +23,7 @@ duration=...)``, and writes into one folder:
   inter-event-time histogram.
 
     result = reproduce("out/reproduce", quick=True)
-    print(result.files, [c.verdict for c in result.claims])
+    print(result.files, [c.line() for c in result.claims])
 
 A preset that is not shipped (``load_preset`` raises "unknown preset") is
 skipped and reported as not available; a run that fails is reported with
@@ -57,6 +57,7 @@ __all__ = [
     "FR3_COLUMNS",
     "Case",
     "Claim",
+    "CLAIM_STATEMENTS",
     "ReproduceResult",
     "reproduce",
     "check_claims",
@@ -65,6 +66,13 @@ __all__ = [
     "write_report",
 ]
 
+#: What each of the paper's four claims states, in a few words (the claim's ``text`` has the details).
+CLAIM_STATEMENTS: dict[int, str] = {
+    1: "the proposed law has a lower steady-state RMSE than both baselines, q and dq, per joint and overall",
+    2: "the proposed law transmits less (lower transmission %) than both baselines",
+    3: "no constraint violation (q, dq, u) for any method, iiwa and FR3",
+    4: "MIET = h: the proposed law's minimum inter-event time equals the monitoring period",
+}
 #: (method, preset, baseline module in ``controller.baselines`` or None) of the iiwa comparison.
 IIWA_CASES: tuple[tuple[str, str, str | None], ...] = (
     ("proposed", "iiwa14_paper", None),
@@ -156,6 +164,19 @@ class Claim:
     verdict: str
     lines: list[str] = field(default_factory=list)
     why: str = ""
+
+    @property
+    def statement(self) -> str:
+        """The claim in a few words (:data:`CLAIM_STATEMENTS`; the full :attr:`text` otherwise)."""
+        return CLAIM_STATEMENTS.get(self.number, self.text)
+
+    def line(self) -> str:
+        """One line for a terminal: the claim's number, what it states, its verdict and, unless true, why.
+
+        ``claim 3 (no constraint violation (q, dq, u) for any method, iiwa and FR3): false; why: wang2022 ...``
+        """
+        out = f"claim {self.number} ({self.statement}): {self.verdict}"
+        return out + (f"; why: {self.why}" if self.why and self.verdict != TRUE else "")
 
 
 @dataclass

@@ -151,6 +151,26 @@ def test_missing_baselines_leave_claims_1_2_not_checked():
     assert any("not checked against" in ln and "p_chen2023" in ln for ln in claims[0].lines)
 
 
+def test_each_claim_line_says_what_the_claim_states():
+    """``petc reproduce`` prints one line per claim: its statement beside its verdict, and why when it is not true."""
+    cs = good_cases()
+    cs[1].metrics = metrics(tx=3.45, rq=1.0, rdq=5.0)  # claim 2 false
+    lines = [c.line() for c in R.check_claims(cs)]
+    assert lines[0] == f"claim 1 ({R.CLAIM_STATEMENTS[1]}): true"
+    assert "steady-state RMSE" in lines[0] and "both baselines" in lines[0]
+    assert lines[1].startswith(
+        "claim 2 (the proposed law transmits less (lower transmission %) than both baselines): false; why: "
+    )
+    assert "3.45" in lines[1]
+    assert "constraint violation" in lines[2] and lines[2].endswith(": true")
+    assert "minimum inter-event time equals the monitoring period" in lines[3]
+    assert set(R.CLAIM_STATEMENTS) == {1, 2, 3, 4}
+    cs[1] = case("chen2023", None, status="not available")
+    cs[2] = case("wang2022", None, status="not available")
+    not_checked = R.check_claims(cs)[0]
+    assert not_checked.line().startswith("claim 1 (") and ": not checked; why: no baseline run" in not_checked.line()
+
+
 def test_undefined_rmse_is_not_checked():
     cs = good_cases()
     cs[0].metrics = metrics(tx=6.0, rq=math.nan, rdq=math.nan)
