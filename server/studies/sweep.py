@@ -28,9 +28,12 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from server.schema.units import as_float
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 __all__ = [
     "COLUMNS",
@@ -41,6 +44,9 @@ __all__ = [
     "sweep_h",
     "write_csv",
     "plot",
+    "figure",
+    "violated",
+    "VIOLATED_LABEL",
     "format_sweep_table",
 ]
 
@@ -310,20 +316,40 @@ def write_csv(result: SweepResult, path: str | os.PathLike[str]) -> Path:
 H_STAR_LABEL = "h* (Prop. thm:petc_upper_bound_h)"
 
 
+VIOLATED_LABEL = "limits violated (q, dq or u; counts in the CSV)"
+"""The legend entry of the red markers at the h whose run left a limit (:func:`figure`)."""
+
+
+def violated(result: SweepResult) -> list[dict[str, Any]]:
+    """The rows (runs that finished) whose run violated a limit: q, dq or u outside its box at least once."""
+    return [
+        r for r in result.rows if not r["error"] and (r["violations_q"] > 0 or r["violations_dq"] > 0 or r["violations_u"] > 0)
+    ]
+
+
 def plot(result: SweepResult, path: str | os.PathLike[str]) -> Path:
-    """Transmission % (top) and steady-state RMSE (bottom) against h [ms], as a PNG.
+    """The figure of :func:`figure`, as a PNG at ``path`` (its folder made if needed)."""
+    # The Agg canvas on a bare Figure: no pyplot, no global backend, no display.
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    FigureCanvasAgg(figure(result)).print_png(str(path))
+    return path
+
+
+def figure(result: SweepResult) -> Figure:
+    """Transmission % (top) and steady-state RMSE (bottom) against h [ms].
 
     The top panel also draws the one-event-per-instant ceiling 100 dt / h;
     the bottom one max_i RMSE of q_i [deg] (left axis) and of dq_i [deg/s]
     (right axis) over t >= T, on a log scale when they span decades. h* is
-    a vertical dashed line when known; a failed run a thin black line.
+    a vertical dashed line when known; a failed run a thin black line; every
+    h whose run violated a limit (:func:`violated`) a red cross on both
+    panels, with the legend entry :data:`VIOLATED_LABEL`.
     """
-    # The Agg canvas on a bare Figure: no pyplot, no global backend, no display.
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     h_ms = [1e3 * r["h_s"] for r in result.rows]
     tx = [r["transmission_pct"] for r in result.rows]
     rq = [r["rmse_q_deg_max"] for r in result.rows]
@@ -373,6 +399,19 @@ def plot(result: SweepResult, path: str | os.PathLike[str]) -> Path:
             ax.axvline(x, color="black", lw=0.8, alpha=0.5)
     if failed:
         ax1.plot([], [], color="black", lw=0.8, alpha=0.5, label="run failed (see CSV 'error')")
+    bad = violated(result)
+    if bad:
+        xb = [1e3 * r["h_s"] for r in bad]
+        mark = {"marker": "X", "s": 70, "color": "red", "edgecolors": "darkred", "linewidths": 0.6, "zorder": 5}
+        ax1.scatter(xb, [r["transmission_pct"] for r in bad], label=VIOLATED_LABEL, **mark)
+        for ax in (ax1, ax2):  # a pale band too: the crosses on the RMSE panel can sit under its lines
+            for x in xb:
+                ax.axvline(x, color="red", lw=7, alpha=0.12, zorder=0)
+        yq = [r["rmse_q_deg_max"] for r in bad]
+        if any(math.isfinite(v) for v in yq):
+            ax2.scatter(xb, yq, label=VIOLATED_LABEL, **mark)
+        else:  # no steady state: mark the h on the axis itself
+            ax2.scatter(xb, [0.02] * len(xb), transform=ax2.get_xaxis_transform(), label=VIOLATED_LABEL, **mark)
     if result.h_star is not None and math.isfinite(result.h_star):
         xs = 1e3 * result.h_star
         for ax in (ax1, ax2):
@@ -389,8 +428,7 @@ def plot(result: SweepResult, path: str | os.PathLike[str]) -> Path:
         f"RMSE over t >= T = {result.T:g} s{sets}",
         fontsize="medium",
     )
-    FigureCanvasAgg(fig).print_png(str(path))
-    return path
+    return fig
 
 
 def _cell(v: Any, spec: str, width: int = 8) -> str:

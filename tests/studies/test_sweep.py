@@ -197,3 +197,42 @@ def test_a_failed_run_is_a_row_of_nan_with_its_error_in_csv_table_and_plot(tmp_p
         rows = list(csv.DictReader(f))
     assert rows[1]["error"].startswith("the physics diverged") and rows[1]["transmission_pct"] == "nan"
     assert plot(res, tmp_path / "s.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_the_figure_marks_the_h_where_limits_were_violated(tmp_path):
+    """Red crosses on both panels at each h whose run left a limit, with a legend entry; none when no run did."""
+    from server.studies.sweep import VIOLATED_LABEL, SweepResult, _row, figure, violated
+
+    def m(viol):
+        return {
+            "transmission_pct": 40.0,
+            "events": 5,
+            "iet_min_s": 2e-4,
+            "iet_mean_s": 2e-4,
+            "rmse_q_deg": [0.1, 0.2],
+            "rmse_dq_deg_s": [1.0, 3.0],
+            "barrier_breaches": 0,
+            "violations": dict(zip(("q", "dq", "u"), viol)),
+            "max_xi_over_omega": 0.5,
+        }
+
+    rows = [_row(2e-4, m((0, 0, 0))), _row(5e-4, m((0, 3, 0))), _row(1e-3, m((2, 0, 9))), _row(2e-3, None, "diverged")]
+    res = SweepResult(preset="x", rows=rows, dt=DT, duration=5.0, T=4.0, mode="petc")
+    assert [r["h_s"] for r in violated(res)] == [5e-4, 1e-3]  # the failed run is not counted as a violation
+    fig = figure(res)
+    ax1, ax2 = fig.axes[0], fig.axes[1]
+    for ax in (ax1, ax2):
+        marks = [c for c in ax.collections if c.get_label() == VIOLATED_LABEL]
+        assert len(marks) == 1, ax
+        assert marks[0].get_offsets()[:, 0].tolist() == pytest.approx([0.5, 1.0])  # [ms]
+        assert VIOLATED_LABEL in [t.get_text() for t in ax.get_legend().get_texts()]
+    assert plot(res, tmp_path / "s.png").read_bytes()[:4] == b"\x89PNG"
+
+    clean = SweepResult(preset="x", rows=rows[:1], dt=DT, duration=5.0, T=4.0, mode="petc")
+    assert violated(clean) == []
+    assert all(c.get_label() != VIOLATED_LABEL for ax in figure(clean).axes for c in ax.collections)
+
+    short = SweepResult(
+        preset="x", rows=[_row(5e-4, {**m((0, 1, 0)), "rmse_q_deg": [math.nan]})], dt=DT, duration=3.0, T=4.0, mode="petc"
+    )
+    assert [c.get_label() for c in figure(short).axes[1].collections] == [VIOLATED_LABEL]  # no steady state: still marked
