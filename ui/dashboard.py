@@ -13,7 +13,10 @@
 - in a side panel docked on the left, beside the scene, the tabs "Plots"
   (:class:`~ui.panels.plots.PlotsPanel`), "Metrics"
   (:class:`~ui.panels.metrics.MetricsPanel`) and, with a theory source,
-  "Theory" (:class:`~ui.panels.theory.TheoryPanel`);
+  "Theory" (:class:`~ui.panels.theory.TheoryPanel`), then "Concepts"
+  (:class:`~ui.panels.concepts.ConceptsPanel`: the law and the trigger rule
+  written out with the live values, the time-base generator and beta(t),
+  the scene's legend);
 - :class:`~ui.panels.scene.ScenePanel`: the 3D scene (the arm, a ghost at
   the reference, joint rings coloured by their margin to the limits, the
   end-effector marker that flashes with the trigger events, trails).
@@ -53,6 +56,7 @@ from server.live.session import LiveSession
 from server.schema.store import UserPresets
 
 from .panels.base import Panel, PanelContext
+from .panels.concepts import ConceptsPanel
 from .panels.controls import CONTROLLERS, NUMBER_DEBOUNCE_S, ControlsPanel
 from .panels.metrics import MetricsPanel
 from .panels.plots import PlotsPanel
@@ -79,10 +83,11 @@ class Panels:
     metrics: MetricsPanel
     theory: TheoryPanel | None
     scene: ScenePanel
+    concepts: ConceptsPanel | None = None
 
     def __iter__(self) -> Iterator[Panel]:
         """The panels in page order."""
-        for p in (self.run, self.controls, self.presets, self.plots, self.metrics, self.theory, self.scene):
+        for p in (self.run, self.controls, self.presets, self.plots, self.metrics, self.theory, self.concepts, self.scene):
             if p is not None:
                 yield p
 
@@ -159,14 +164,15 @@ class Dashboard:
         plots = PlotsPanel(ctx, self._side, window_s=window_s, max_points=max_points, period_s=1.0 / min(plot_hz, scene_hz))
         metrics = MetricsPanel(ctx, self._side, period_s=1.0 / metrics_hz)
         theory_panel = TheoryPanel(ctx, self._side, theory) if theory is not None else None
-        for p in (plots, metrics, theory_panel):
+        concepts = ConceptsPanel(ctx, self._side)
+        for p in (plots, metrics, theory_panel, concepts):
             if p is not None:
                 p.setup(gui, snap)
         self._side.dock_left()
         self._side.set_width(_PANEL_WIDTH_PX)
         scene = ScenePanel(ctx)
         scene.setup(gui, snap)
-        self.panels = Panels(run, controls, presets, plots, metrics, theory_panel, scene)
+        self.panels = Panels(run, controls, presets, plots, metrics, theory_panel, scene, concepts)
         self.controls = controls.controls
         self._version = -1
         self._due: dict[Panel, float] = {}  # perf_counter() of each panel's next update

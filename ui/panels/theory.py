@@ -13,7 +13,7 @@ from server.studies.bounds import TheoryNotApplicable
 from ._format import g4, ms
 from .base import Panel, PanelContext
 
-__all__ = ["TheoryPanel", "theory_markdown", "h_star_note", "THEORY_PERIOD_S"]
+__all__ = ["TheoryPanel", "theory_markdown", "h_star_note", "THEORY_PERIOD_S", "THEORY_ROWS", "H_STAR_MEANING"]
 
 THEORY_PERIOD_S = 2.0
 """[s] Between updates of the Theory tab (a pass over the record each)."""
@@ -76,18 +76,42 @@ def h_star_note(h_star: float | None, h: float) -> str:
     return f"h = {ms(h)} ms < h* = {ms(h_star)} ms (eq:petc_MXIET)"
 
 
+THEORY_ROWS: tuple[tuple[str, str, str], ...] = (
+    ("prescribed error bound", "‖[e; ė]‖ after T < ε̄", "thm:petc_stab"),
+    ("bound on ‖ξ‖ (the barrier is never reached)", "‖ξ‖/ω < a", "Remark rm2"),
+    ("bound on the filtered error's rate", "‖ξ̇‖ ≤ l₁ [rad/s²]", "thm:petc_miet, bound on chidot"),
+    ("minimum inter-event time", "MIET > ν [ms]", "thm:petc_miet, eq:petc_MIET"),
+    ("largest admissible h", "h < h* [ms]", "thm:petc_upper_bound_h, eq:petc_MXIET"),
+)
+"""The Theory tab's rows: (readable name, the inequality, the paper's label), in table order."""
+
+H_STAR_MEANING = (
+    "h* is a *sufficient* bound from the proof of thm:petc_upper_bound_h: an h below it is covered by the theorem, "
+    "an h above it is not thereby wrong. Being built from worst-case model constants it is very conservative "
+    "(far below the h that works in practice, e.g. the paper's 0.2 ms)."
+)
+
+
 def theory_markdown(th: dict[str, Any]) -> str:
-    """The Theory tab: each bound of the paper beside what the run measured."""
+    """The Theory tab: each bound of the paper, by a readable name, beside what the run measured.
+
+    The paper's label (``thm:petc_stab``, ``Remark rm2``, ...) is in the last
+    column, in code font; docs/paper-map.md §5 states each.
+    """
     m = th["measured"]
-    rows = [
-        ("‖[e; ė]‖ after T < ε̄ (thm:petc_stab)", g4(th["eps_bar"]), g4(m.get("max_error_after_T"))),
-        ("‖ξ‖/ω < a (Remark rm2)", g4(th["a"]), g4(m["max_xi_over_omega"])),
-        ("‖ξ̇‖ ≤ l₁ [rad/s²]", g4(th["l_1"]), g4(m["max_dxi"])),
-        ("MIET > ν [ms] (eq:petc_MIET)", ms(th["nu_s"]), ms(m["iet_min_s"])),
-        ("h < h* [ms] (eq:petc_MXIET)", ms(th["h_star_s"]), ms(th["h_s"])),
-    ]
-    lines = ["| bound | theory | this run |", "|---|---|---|"] + [f"| {a} | {b} | {c} |" for a, b, c in rows]
+    values = (
+        (g4(th["eps_bar"]), g4(m.get("max_error_after_T"))),
+        (g4(th["a"]), g4(m["max_xi_over_omega"])),
+        (g4(th["l_1"]), g4(m["max_dxi"])),
+        (ms(th["nu_s"]), ms(m["iet_min_s"])),
+        (ms(th["h_star_s"]), ms(th["h_s"])),
+    )
+    lines = ["| bound | theory | this run | paper |", "|---|---|---|---|"]
+    for (name, ineq, label), (theory, run) in zip(THEORY_ROWS, values):
+        lines.append(f"| **{name}**: {ineq} | {theory} | {run} | `{label}` |")
     lines += [
+        "",
+        H_STAR_MEANING,
         "",
         f"Model constants (Properties prope2–prope3): m_lo {g4(th['m_lo'])}, m_hi {g4(th['m_hi'])} kg m², "
         f"c̄ {g4(th['c_bar'])}, ḡ {g4(th['g_bar_seen'])} N m — sampled over {th['samples']} states of the "

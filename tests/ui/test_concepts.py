@@ -1,0 +1,131 @@
+"""The Concepts tab: the law written out, the live trigger test from the record, the charts, the scene legend; Theory names."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+import viser
+
+from controller.trigger import held_input
+from server.live.api.routes.status import state_of
+from server.schema.store import UserPresets
+from ui.dashboard import Dashboard
+from ui.panels.base import PanelContext
+from ui.panels.concepts import SCENE_LEGEND, ConceptsPanel, live_markdown, tbg_curves, trigger_now
+from ui.panels.theory import H_STAR_MEANING, THEORY_ROWS, theory_markdown
+
+
+@pytest.fixture
+def server():
+    srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture
+def session(live_session):
+    return live_session("iiwa14_paper")
+
+
+def _run(session, wait_for, periods=40):
+    session.step(periods)
+    session.start()
+    wait_for(lambda: session.snapshot().n_monitor == periods, what=f"{periods} periods")
+    return session.snapshot()
+
+
+def test_the_trigger_test_now_is_the_records_last_instant(session, wait_for):
+    snap = _run(session, wait_for)
+    now = trigger_now(snap)
+    a = snap.view()
+    j = snap.n_monitor - 1
+    assert now.row == j and now.t == pytest.approx(a["t"][a["mon_idx"][j]])
+    # The held input, independently: the last transmitted u_c before row j (controller.trigger.held_input).
+    u = held_input(a["u_c"], a["event"], np.zeros(snap.record.arrays["u_c"].shape[1]))[j]
+    tr = snap.preset.trigger
+    assert now.gap == pytest.approx(np.linalg.norm(a["u_c"][j] - u))
+    T = snap.preset.controller.T
+    assert now.threshold == pytest.approx(tr.alpha * np.linalg.norm(u) + tr.beta0 * (T - now.t))
+    assert now.event == bool(a["event"][j]) == (now.gap >= now.threshold)
+    assert now.xi_norm == pytest.approx(snap.xi_norm) and now.omega == snap.preset.controller.omega
+    state = state_of(session)  # what GET /api/state says for the same (paused) instant
+    assert state["xi_norm"] == pytest.approx(now.xi_norm, rel=1e-12)
+    assert state["params"]["trigger"]["alpha"] == now.alpha and state["params"]["controller"]["omega"] == now.omega
+    md = live_markdown(now)
+    assert f"{now.gap:.6g} N m" in md and f"{now.threshold:.6g} N m" in md and f"{now.xi_norm:.6g}" in md
+
+
+def test_no_trigger_test_before_the_first_instant_nor_for_a_comparison_controller(session):
+    assert trigger_now(session.snapshot()) is None
+    assert "waiting" in live_markdown(None)
+    assert "wang2022" in live_markdown(None, baseline="wang2022") and "do not apply" in live_markdown(None, baseline="wang2022")
+
+
+def test_the_tbg_and_beta_curves():
+    t, p1, p2, b = tbg_curves(4.0, 0.5)
+    assert t[0] == 0.0 and t[-1] == pytest.approx(4.8)
+    assert p1[0] == 1.0 and p2[0] == 0.0 and b[0] == pytest.approx(2.0)
+    past = t > 4.0
+    assert np.all(p1[past] == 0) and np.all(p2[past] == 0) and np.all(b[past] == 0)
+    assert np.all(np.diff(p1[~past]) <= 1e-12)  # p1 falls from 1 to 0
+
+
+def test_the_panel_shows_the_law_the_live_values_and_the_legend(server, session, wait_for):
+    ctx = PanelContext(server, session, log=logging.getLogger("tests.ui.concepts"))
+    side = server.gui.add_panel()
+    panel = ConceptsPanel(ctx, side)
+    panel.setup(server.gui, session.snapshot())
+    law = panel.law_md.content
+    for s in ("ξ = ε̇ + K ε", "ω − ‖ξ‖", "‖u_c − u‖  ≥  α ‖u‖ + β(t)", "α = 0.0029", "h = 0.2 ms", "T = 4 s"):
+        assert s in law, s
+    assert "ghost" in panel.legend_md.content and "ring" in panel.legend_md.content and "trail" in panel.legend_md.content
+    assert panel.legend_md.content == SCENE_LEGEND
+    t = np.asarray(panel.tbg_plot.data[0])
+    assert t[-1] == pytest.approx(1.2 * 4.0) and np.asarray(panel.tbg_plot.data[1])[0] == 1.0
+    snap = _run(session, wait_for)
+    panel.update(snap)
+    assert panel.now is not None and f"{panel.now.gap:.6g} N m" in panel.live_md.content
+    session.patch({"trigger": {"beta0": 0.5}})
+    session.step(1)
+    wait_for(lambda: session.snapshot().preset.trigger.beta0 == 0.5, what="beta0 in force")
+    with ctx.lock, ctx.quiet():
+        panel.sync(session.snapshot())
+    assert np.asarray(panel.beta_plot.data[1])[0] == pytest.approx(0.5 * 4.0)  # the chart follows beta0
+    assert "β₀ = 0.5 N m/s" in panel.law_md.content
+    panel.teardown()
+
+
+def test_the_dashboard_has_a_concepts_tab(server, session, tmp_path):
+    d = Dashboard(server, session, store=UserPresets(tmp_path))
+    try:
+        assert d.panels.concepts is not None and d.panels.concepts in list(d.panels)
+    finally:
+        d.stop()
+
+
+def test_theory_rows_have_readable_names_and_the_papers_label_beside():
+    th = {
+        "eps_bar": 12.5,
+        "a": 0.9,
+        "l_1": 3.0e4,
+        "nu_s": 1e-9,
+        "h_star_s": 1e-10,
+        "h_s": 2e-4,
+        "m_lo": 1e-3,
+        "m_hi": 3.9,
+        "c_bar": 2.0,
+        "g_bar_seen": 55.4,
+        "samples": 10000,
+        "measured": {"max_error_after_T": 0.02, "max_xi_over_omega": 0.7, "max_dxi": 1338.0, "iet_min_s": 2e-4, "r": 0.85},
+    }
+    md = theory_markdown(th)
+    names = [name for name, _, _ in THEORY_ROWS]
+    for name in ("prescribed error bound", "minimum inter-event time", "largest admissible h"):
+        assert name in names
+    for name, _, label in THEORY_ROWS:
+        assert f"**{name}**" in md and f"`{label}`" in md
+        row = next(ln for ln in md.splitlines() if f"**{name}**" in ln)
+        assert row.index(name) < row.index(label)  # the name first, the label after
+    assert "sufficient" in H_STAR_MEANING and "very conservative" in H_STAR_MEANING and H_STAR_MEANING in md
