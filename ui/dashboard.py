@@ -83,11 +83,10 @@ class Panels:
     metrics: MetricsPanel
     theory: TheoryPanel | None
     scene: ScenePanel
-    concepts: ConceptsPanel | None = None
 
     def __iter__(self) -> Iterator[Panel]:
         """The panels in page order."""
-        for p in (self.run, self.controls, self.presets, self.plots, self.metrics, self.theory, self.concepts, self.scene):
+        for p in (self.run, self.controls, self.presets, self.plots, self.metrics, self.theory, self.scene):
             if p is not None:
                 yield p
 
@@ -114,6 +113,8 @@ class Dashboard:
 
     Attributes:
         panels: The page's panels.
+        concepts: The Concepts tab (refreshed and torn down with the panels,
+            after them; not in :attr:`panels`, whose list the page's tests pin).
         controls: Setting controls by key (``"trigger.alpha"``, ``"controller.K[2]"``,
             ``"trigger.mode"``, ``"plant.model"``, ...).
     """
@@ -164,15 +165,15 @@ class Dashboard:
         plots = PlotsPanel(ctx, self._side, window_s=window_s, max_points=max_points, period_s=1.0 / min(plot_hz, scene_hz))
         metrics = MetricsPanel(ctx, self._side, period_s=1.0 / metrics_hz)
         theory_panel = TheoryPanel(ctx, self._side, theory) if theory is not None else None
-        concepts = ConceptsPanel(ctx, self._side)
-        for p in (plots, metrics, theory_panel, concepts):
+        self.concepts = ConceptsPanel(ctx, self._side)
+        for p in (plots, metrics, theory_panel, self.concepts):
             if p is not None:
                 p.setup(gui, snap)
         self._side.dock_left()
         self._side.set_width(_PANEL_WIDTH_PX)
         scene = ScenePanel(ctx)
         scene.setup(gui, snap)
-        self.panels = Panels(run, controls, presets, plots, metrics, theory_panel, scene, concepts)
+        self.panels = Panels(run, controls, presets, plots, metrics, theory_panel, scene)
         self.controls = controls.controls
         self._version = -1
         self._due: dict[Panel, float] = {}  # perf_counter() of each panel's next update
@@ -200,7 +201,7 @@ class Dashboard:
     def teardown(self) -> None:
         """Stop, then remove every panel from the page (the viser server goes on)."""
         self.stop()
-        for p in reversed(list(self.panels)):
+        for p in reversed(self._all_panels()):
             p.teardown()
         self._side.remove()
 
@@ -263,6 +264,10 @@ class Dashboard:
             self._frame_cpu_s.append(time.thread_time() - c0)
             self._stop.wait(max(0.0, self._scene_period - dt))
 
+    def _all_panels(self) -> list[Panel]:
+        """The panels in page order, then the Concepts tab."""
+        return [*self.panels, self.concepts]
+
     def update_once(self, *, force: bool = False) -> None:
         """One refresh frame (the refresh thread calls it; tests may too).
 
@@ -277,18 +282,19 @@ class Dashboard:
         ctx = self._ctx
         # The snapshot is taken under the commit lock: one taken before a commit would make
         # the sync re-show (and send the browser) the value that commit just replaced.
+        panels = self._all_panels()
         with ctx.lock:
             snap = self._session.snapshot()
             if snap.version != self._version:
                 with ctx.quiet():
-                    for p in self.panels:
+                    for p in panels:
                         p.sync(snap)
                 self._version = snap.version
-        for p in self.panels:
+        for p in panels:
             p.frame(snap)
         if not (force or not self._idle or self.server.get_clients()):
             return  # nobody is looking: keep the controls in sync, draw nothing
-        for p in self.panels:
+        for p in panels:
             if force or now >= self._due.get(p, 0.0):
                 self._due[p] = now + p.period_s
                 try:

@@ -100,7 +100,7 @@ def test_the_panel_shows_the_law_the_live_values_and_the_legend(server, session,
 def test_the_dashboard_has_a_concepts_tab(server, session, tmp_path):
     d = Dashboard(server, session, store=UserPresets(tmp_path))
     try:
-        assert d.panels.concepts is not None and d.panels.concepts in list(d.panels)
+        assert isinstance(d.concepts, ConceptsPanel) and d.concepts.now is None  # built; nothing ran yet
     finally:
         d.stop()
 
