@@ -65,11 +65,18 @@ from .panels.run import SPEEDS, RunPanel
 from .panels.scene import ScenePanel
 from .panels.theory import TheoryPanel
 
-__all__ = ["Dashboard", "Panels", "CONTROLLERS", "NUMBER_DEBOUNCE_S", "SPEEDS"]
+__all__ = ["Dashboard", "Panels", "CONTROLLERS", "NUMBER_DEBOUNCE_S", "SPEEDS", "PAGE_TITLE"]
 
 log = logging.getLogger(__name__)
 
 _PANEL_WIDTH_PX = 440
+
+PAGE_TITLE = "PETC dashboard"
+"""The browser tab's title (viser's page says "Viser")."""
+
+# viser 1.1 has no setting for the document's title, and a <script> in add_html does not run (innerHTML);
+# an image that fails to load does run its onerror handler, once, when the element is added.
+_TITLE_HTML = f'<img alt="" style="display:none" src="data:image/gif;base64," onerror="document.title=\'{PAGE_TITLE}\'">'
 
 
 @dataclass(frozen=True)
@@ -149,6 +156,7 @@ class Dashboard:
         snap = session.snapshot()
         gui = server.gui
         gui.configure_theme(control_width="large")
+        self._title = gui.add_html(_TITLE_HTML, order=1e9)  # the browser tab's title, in every page that connects
         run, controls = RunPanel(ctx), ControlsPanel(ctx)
         presets = PresetsPanel(
             ctx,
@@ -204,6 +212,7 @@ class Dashboard:
         for p in reversed(self._all_panels()):
             p.teardown()
         self._side.remove()
+        self._title.remove()
 
     def frame_stats(self) -> dict[str, float]:
         """Cost of the last (up to 600) refresh frames [ms]: wall time (mean, p95, max) and CPU time of the refresh thread (mean)."""

@@ -78,7 +78,7 @@ def test_the_panel_shows_the_law_the_live_values_and_the_legend(server, session,
     panel = ConceptsPanel(ctx, side)
     panel.setup(server.gui, session.snapshot())
     law = panel.law_md.content
-    for s in ("ξ = ε̇ + K ε", "ω − ‖ξ‖", "‖u_c − u‖  ≥  α ‖u‖ + β(t)", "α = 0.0029", "h = 0.2 ms", "T = 4 s"):
+    for s in ("ξ = ε̇ + K ε", "ω − ‖ξ‖", "‖u_c − u‖ ≥ α ‖u‖ + β(t)", "α = 0.0029", "h = 0.2 ms", "T = 4 s"):
         assert s in law, s
     assert "ghost" in panel.legend_md.content and "ring" in panel.legend_md.content and "trail" in panel.legend_md.content
     assert panel.legend_md.content == SCENE_LEGEND

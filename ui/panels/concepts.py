@@ -172,9 +172,9 @@ def law_markdown(preset: Any) -> str:
             f"**The trigger rule** (eq:petc_mechanism){mode.get(tr.mode, '')}: every h = {1e3 * tr.h:g} ms, "
             "u ← u_c (an event, a transmission) iff",
             "",
-            "    ‖u_c − u‖  ≥  α ‖u‖ + β(t),     β(t) = β₀ (T − t) before T, 0 after",
+            "**‖u_c − u‖ ≥ α ‖u‖ + β(t)**,  with β(t) = β₀ (T − t) before T, 0 after,",
             "",
-            f"with α = {tr.alpha:g}, β₀ = {tr.beta0:g} N m/s; between events the input u is held. "
+            f"α = {tr.alpha:g}, β₀ = {tr.beta0:g} N m/s; between events the input u is held (zero-order hold). "
             "Details: docs/paper-map.md §2, §3.",
         ]
     )

@@ -78,10 +78,10 @@ def h_star_note(h_star: float | None, h: float) -> str:
 
 THEORY_ROWS: tuple[tuple[str, str, str], ...] = (
     ("prescribed error bound", "‖[e; ė]‖ after T < ε̄", "thm:petc_stab"),
-    ("bound on ‖ξ‖ (the barrier is never reached)", "‖ξ‖/ω < a", "Remark rm2"),
-    ("bound on the filtered error's rate", "‖ξ̇‖ ≤ l₁ [rad/s²]", "thm:petc_miet, bound on chidot"),
-    ("minimum inter-event time", "MIET > ν [ms]", "thm:petc_miet, eq:petc_MIET"),
-    ("largest admissible h", "h < h* [ms]", "thm:petc_upper_bound_h, eq:petc_MXIET"),
+    ("bound on ‖ξ‖ (barrier never reached)", "‖ξ‖/ω < a", "Remark rm2"),
+    ("bound on ξ's rate", "‖ξ̇‖ ≤ l₁ [rad/s²]", "bound on chidot"),
+    ("minimum inter-event time", "MIET > ν [ms]", "eq:petc_MIET"),
+    ("largest admissible h", "h < h* [ms]", "eq:petc_MXIET"),
 )
 """The Theory tab's rows: (readable name, the inequality, the paper's label), in table order."""
 
