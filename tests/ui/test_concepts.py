@@ -129,3 +129,17 @@ def test_theory_rows_have_readable_names_and_the_papers_label_beside():
         row = next(ln for ln in md.splitlines() if f"**{name}**" in ln)
         assert row.index(name) < row.index(label)  # the name first, the label after
     assert "sufficient" in H_STAR_MEANING and "very conservative" in H_STAR_MEANING and H_STAR_MEANING in md
+
+
+def test_the_test_at_the_last_event_fired(session, wait_for):
+    from ui.panels.concepts import last_event_row
+
+    snap = _run(session, wait_for, periods=200)
+    row = last_event_row(snap)
+    assert row is not None and snap.view()["event"][row] and not snap.view()["event"][row + 1 :].any()
+    ev = trigger_now(snap, row)
+    assert ev.event and ev.gap >= ev.threshold and ev.t == pytest.approx(snap.last_event_t)
+    md = live_markdown(trigger_now(snap), last_event=ev)
+    assert f"At the last event (t = {ev.t:.6g} s) the test fired" in md
+    with pytest.raises(IndexError):
+        trigger_now(snap, snap.n_monitor)

@@ -39,6 +39,7 @@ __all__ = [
     "ConceptsPanel",
     "TriggerNow",
     "trigger_now",
+    "last_event_row",
     "law_markdown",
     "live_markdown",
     "tbg_curves",
@@ -103,20 +104,29 @@ class TriggerNow:
     first: bool
 
 
-def trigger_now(snap: Snapshot) -> TriggerNow | None:
-    """The trigger test of eq:petc_mechanism and ||xi|| against omega at the last monitoring instant of ``snap``.
+def last_event_row(snap: Snapshot) -> int | None:
+    """The monitoring row of the last event of ``snap``'s run (None before the first)."""
+    ev = np.flatnonzero(snap.record.arrays["event"][: int(snap.n_monitor)])
+    return int(ev[-1]) if ev.size else None
 
-    None before the first instant. The held input u is the record's u one
-    base sample before the instant (zeros at t = 0), alpha, beta0 and omega
-    those in force at that row (``RunRecord.in_force``): the same arithmetic
-    as the Plots tab's trigger chart.
+
+def trigger_now(snap: Snapshot, row: int | None = None) -> TriggerNow | None:
+    """The trigger test of eq:petc_mechanism and ||xi|| against omega at a monitoring row of ``snap``.
+
+    ``row``: the last monitoring instant when None. None before the first
+    instant. The held input u is the record's u one base sample before the
+    instant (zeros at t = 0), alpha, beta0 and omega those in force at that
+    row (``RunRecord.in_force``): the same arithmetic as the Plots tab's
+    trigger chart.
     """
     nm = int(snap.n_monitor)
     if nm < 1:
         return None
     rec = snap.record
     a = rec.arrays
-    j = nm - 1
+    j = nm - 1 if row is None else int(row)
+    if not 0 <= j < nm:
+        raise IndexError(f"monitoring row {j} is outside the filled rows 0..{nm - 1}")
     k = int(a["mon_idx"][j])
     u_c = np.asarray(a["u_c"][j], dtype=float)
     u = np.asarray(a["u"][k - 1], dtype=float) if k > 0 else np.zeros_like(u_c)
@@ -180,8 +190,10 @@ def law_markdown(preset: Any) -> str:
     )
 
 
-def live_markdown(now: TriggerNow | None, *, last_event_t: float = math.nan, baseline: str | None = None) -> str:
-    """The live values at the last monitoring instant, as a table."""
+def live_markdown(
+    now: TriggerNow | None, *, last_event: TriggerNow | None = None, last_event_t: float = math.nan, baseline: str | None = None
+) -> str:
+    """The live values at the last monitoring instant, as a table; then the test at the last event, when given."""
     if baseline:
         return f"_This run uses the comparison controller {baseline}: the paper's trigger test and ξ do not apply._"
     if now is None:
@@ -207,6 +219,13 @@ def live_markdown(now: TriggerNow | None, *, last_event_t: float = math.nan, bas
     ]
     lines = ["**Now**, at the last monitoring instant:", "", "| | |", "|---|---|"]
     lines += [f"| {a} | {b} |" for a, b in rows]
+    ev = last_event
+    if ev is not None and not ev.first and ev.mode != "time":
+        lines += [
+            "",
+            f"At the last event (t = {_num(ev.t, 's')}) the test fired: ‖u_c − u‖ = {_num(ev.gap, 'N m')} "
+            f"≥ α ‖u‖ + β(t) = {_num(ev.threshold, 'N m')}, and u became u_c.",
+        ]
     return "\n".join(lines)
 
 
@@ -302,7 +321,13 @@ class ConceptsPanel(Panel):
     def update(self, snap: Snapshot) -> None:
         baseline = (snap.record.params or {}).get("baseline")
         self.now = None if baseline else trigger_now(snap)
-        md = live_markdown(self.now, last_event_t=snap.last_event_t, baseline=baseline.get("kind") if baseline else None)
+        last = None
+        if self.now is not None:
+            row = last_event_row(snap)
+            last = self.now if row == self.now.row else (trigger_now(snap, row) if row is not None else None)
+        md = live_markdown(
+            self.now, last_event=last, last_event_t=snap.last_event_t, baseline=baseline.get("kind") if baseline else None
+        )
         if md != self.live_md.content:
             self.live_md.content = md
 
