@@ -72,8 +72,11 @@ def h_star_note(h_star: float | None, h: float) -> str:
     if h_star is None:
         return "h*: the theory gives none here (a >= 1)"
     if h > h_star:
-        return f"⚠ h = {ms(h)} ms > h* = {ms(h_star)} ms: Prop. thm:petc_upper_bound_h does not cover it"
-    return f"h = {ms(h)} ms < h* = {ms(h_star)} ms (eq:petc_MXIET)"
+        return (
+            f"⚠ h = {ms(h)} ms > h* = {ms(h_star)} ms: Prop. thm:petc_upper_bound_h does not cover it "
+            "(h* is a sufficient bound from the proof, very conservative: not a fault by itself)"
+        )
+    return f"h = {ms(h)} ms < h* = {ms(h_star)} ms (eq:petc_MXIET: a sufficient bound from the proof)"
 
 
 THEORY_ROWS: tuple[tuple[str, str, str], ...] = (
