@@ -151,3 +151,19 @@ def test_the_note_under_h_says_what_h_star_is():
     above = h_star_note(1e-6, 2e-4)
     assert above.startswith("⚠ h = 0.2 ms > h* = 0.001 ms") and "sufficient bound" in above and "very conservative" in above
     assert "sufficient bound" in h_star_note(1e-3, 2e-4)
+
+
+def test_the_charts_mark_now(server, session, wait_for):
+    ctx = PanelContext(server, session, log=logging.getLogger("tests.ui.concepts"))
+    panel = ConceptsPanel(ctx, server.gui.add_panel())
+    panel.setup(server.gui, session.snapshot())
+    assert np.all(np.isnan(np.asarray(panel.tbg_plot.data[3])))  # nothing ran: no mark
+    snap = _run(session, wait_for, periods=2000)  # 0.4 s
+    panel.update(snap)
+    t, now_p1 = np.asarray(panel.tbg_plot.data[0]), np.asarray(panel.tbg_plot.data[3])
+    (i,) = np.flatnonzero(~np.isnan(now_p1))
+    assert abs(t[i] - panel.now.t) <= (t[1] - t[0]) / 2 + 1e-12
+    assert now_p1[i] == np.asarray(panel.tbg_plot.data[1])[i]
+    b_now = np.asarray(panel.beta_plot.data[2])
+    assert np.flatnonzero(~np.isnan(b_now)).tolist() == [i] and b_now[i] == np.asarray(panel.beta_plot.data[1])[i]
+    panel.teardown()

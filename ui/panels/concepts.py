@@ -57,7 +57,19 @@ LIVE_DIGITS = 6
 _CURVE_POINTS = 121
 _PAST_T = 1.2
 """The charts run to 1.2 T: past T, p1, p2 and beta stay 0."""
-_P1_COLOR, _P2_COLOR, _BETA_COLOR = "#1c7ed6", "#2b8a3e", "#7048e8"
+_P1_COLOR, _P2_COLOR, _BETA_COLOR, _NOW_COLOR = "#1c7ed6", "#2b8a3e", "#7048e8", "#e03131"
+
+
+def _now_series() -> uplot.Series:
+    """A point only (line width 0) at the run's time: the other rows are NaN."""
+    return uplot.Series(
+        label="now",
+        stroke=_NOW_COLOR,
+        width=0,
+        scale="y",
+        auto=False,
+        points=uplot.Series_Points(show=True, size=8, fill=_NOW_COLOR, stroke=_NOW_COLOR),
+    )
 
 
 def _num(x: float, unit: str = "") -> str:
@@ -266,7 +278,8 @@ class ConceptsPanel(Panel):
     Attributes:
         law_md: The law and the trigger rule (with the settings in force).
         live_md: The live values at the last monitoring instant.
-        tbg_plot, beta_plot: The charts of p1, p2 and of beta over [0, 1.2 T].
+        tbg_plot, beta_plot: The charts of p1, p2 and of beta over [0, 1.2 T], with a
+            point "now" on p1 and on beta at the last monitoring instant.
         legend_md: The scene's legend.
         now: The values :attr:`live_md` shows (None before the first instant).
     """
@@ -279,20 +292,24 @@ class ConceptsPanel(Panel):
         self.period_s = period_s
         self.now: TriggerNow | None = None
         self._curves_key: tuple[float, float] | None = None
+        self._curves: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._now_index = -2  # the grid point the "now" marks sit on (-1: none)
 
     def setup(self, gui: viser.GuiApi, snap: Snapshot) -> None:
         z = np.zeros(2)
+        nan = np.full(2, np.nan)
         x_axis = uplot.Axis(label="t [s]")
         x_scale = {"x": uplot.Scale(time=False, auto=True)}
         with self._keep(self._side.add_tab("Concepts")):
             self.law_md = gui.add_markdown(law_markdown(snap.preset))
             self.live_md = gui.add_markdown("_waiting for the first monitoring instant_")
             self.tbg_plot = gui.add_uplot(
-                (z, z, z),
+                (z, z, z, nan),
                 (
                     uplot.Series(label="t [s]"),
                     uplot.Series(label="p1(t)", stroke=_P1_COLOR, width=1.5, scale="y"),
                     uplot.Series(label="p2(t) [s]", stroke=_P2_COLOR, width=1.5, scale="y"),
+                    _now_series(),
                 ),
                 title="Time-base generator p1, p2 (0 from T on)",
                 scales={**x_scale, "y": uplot.Scale(auto=True)},
@@ -301,8 +318,12 @@ class ConceptsPanel(Panel):
                 aspect=2.2,
             )
             self.beta_plot = gui.add_uplot(
-                (z, z),
-                (uplot.Series(label="t [s]"), uplot.Series(label="beta(t) [N m]", stroke=_BETA_COLOR, width=1.5, scale="y")),
+                (z, z, nan),
+                (
+                    uplot.Series(label="t [s]"),
+                    uplot.Series(label="beta(t) [N m]", stroke=_BETA_COLOR, width=1.5, scale="y"),
+                    _now_series(),
+                ),
                 title="Absolute threshold beta(t) = beta0 (T - t), 0 from T on",
                 scales={**x_scale, "y": uplot.Scale(auto=True)},
                 axes=(x_axis, uplot.Axis(scale="y", label="[N m]")),
@@ -330,6 +351,20 @@ class ConceptsPanel(Panel):
         )
         if md != self.live_md.content:
             self.live_md.content = md
+        self._mark_now(self.now.t if self.now is not None else math.nan)
+
+    def _mark_now(self, t: float) -> None:
+        """Move the "now" points to the grid point nearest ``t`` (none past the charts' end); sent only when it moves."""
+        if self._curves is None:
+            return
+        tt, p1, _, b = self._curves
+        i = int(np.argmin(np.abs(tt - t))) if math.isfinite(t) and t <= tt[-1] else -1
+        if i == self._now_index:
+            return
+        self._now_index = i
+        on = np.arange(tt.size) == i
+        self.tbg_plot.data = (*self.tbg_plot.data[:3], np.where(on, p1, np.nan))
+        self.beta_plot.data = (*self.beta_plot.data[:2], np.where(on, b, np.nan))
 
     def _draw_curves(self, snap: Snapshot) -> None:
         """The two charts for the settings in force; only when T or beta0 changed."""
@@ -337,6 +372,9 @@ class ConceptsPanel(Panel):
         if key == self._curves_key:
             return
         self._curves_key = key
-        t, p1, p2, b = tbg_curves(*key)
-        self.tbg_plot.data = (t, p1, p2)
-        self.beta_plot.data = (t, b)
+        self._curves = t, p1, p2, b = tbg_curves(*key)
+        nan = np.full_like(t, np.nan)
+        self.tbg_plot.data = (t, p1, p2, nan)
+        self.beta_plot.data = (t, b, nan)
+        self._now_index = -1
+        self._mark_now(self.now.t if self.now is not None else math.nan)
