@@ -157,7 +157,8 @@ def test_the_charts_mark_now(server, session, wait_for):
     ctx = PanelContext(server, session, log=logging.getLogger("tests.ui.concepts"))
     panel = ConceptsPanel(ctx, server.gui.add_panel())
     panel.setup(server.gui, session.snapshot())
-    assert np.all(np.isnan(np.asarray(panel.tbg_plot.data[3])))  # nothing ran: no mark
+    first = np.asarray(panel.tbg_plot.data[3])  # nothing ran: the mark at t = 0 (an all-NaN series blanks the chart)
+    assert np.flatnonzero(~np.isnan(first)).tolist() == [0] and first[0] == 1.0
     snap = _run(session, wait_for, periods=2000)  # 0.4 s
     panel.update(snap)
     t, now_p1 = np.asarray(panel.tbg_plot.data[0]), np.asarray(panel.tbg_plot.data[3])
@@ -166,4 +167,6 @@ def test_the_charts_mark_now(server, session, wait_for):
     assert now_p1[i] == np.asarray(panel.tbg_plot.data[1])[i]
     b_now = np.asarray(panel.beta_plot.data[2])
     assert np.flatnonzero(~np.isnan(b_now)).tolist() == [i] and b_now[i] == np.asarray(panel.beta_plot.data[1])[i]
+    panel._mark_now(100.0)  # past the charts' end: at their last point, not gone
+    assert np.flatnonzero(~np.isnan(np.asarray(panel.beta_plot.data[2]))).tolist() == [len(t) - 1]
     panel.teardown()

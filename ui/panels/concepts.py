@@ -293,11 +293,11 @@ class ConceptsPanel(Panel):
         self.now: TriggerNow | None = None
         self._curves_key: tuple[float, float] | None = None
         self._curves: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
-        self._now_index = -2  # the grid point the "now" marks sit on (-1: none)
+        self._now_index = -1  # the grid point the "now" marks sit on (-1: not drawn yet)
 
     def setup(self, gui: viser.GuiApi, snap: Snapshot) -> None:
         z = np.zeros(2)
-        nan = np.full(2, np.nan)
+        nan = np.array([0.0, np.nan])  # never NaN throughout (see _mark_now)
         x_axis = uplot.Axis(label="t [s]")
         x_scale = {"x": uplot.Scale(time=False, auto=True)}
         with self._keep(self._side.add_tab("Concepts")):
@@ -354,11 +354,16 @@ class ConceptsPanel(Panel):
         self._mark_now(self.now.t if self.now is not None else math.nan)
 
     def _mark_now(self, t: float) -> None:
-        """Move the "now" points to the grid point nearest ``t`` (none past the charts' end); sent only when it moves."""
+        """Move the "now" points to the grid point nearest ``t``; sent only when they move.
+
+        Before the first instant they sit at t = 0, past the charts' end at
+        its last point: never nowhere, as uPlot draws no chart at all for a
+        series that is NaN throughout.
+        """
         if self._curves is None:
             return
         tt, p1, _, b = self._curves
-        i = int(np.argmin(np.abs(tt - t))) if math.isfinite(t) and t <= tt[-1] else -1
+        i = int(np.argmin(np.abs(tt - t))) if math.isfinite(t) else 0
         if i == self._now_index:
             return
         self._now_index = i
