@@ -170,3 +170,12 @@ def test_the_charts_mark_now(server, session, wait_for):
     panel._mark_now(100.0)  # past the charts' end: at their last point, not gone
     assert np.flatnonzero(~np.isnan(np.asarray(panel.beta_plot.data[2]))).tolist() == [len(t) - 1]
     panel.teardown()
+
+
+def test_the_law_says_when_a_comparison_controller_replaces_it():
+    from server.schema import load_preset
+    from ui.panels.concepts import law_markdown
+
+    assert "comparison controller wang2022" in law_markdown(load_preset("iiwa14_wang2022"))
+    paper = law_markdown(load_preset("iiwa14_paper"))
+    assert "comparison controller" not in paper and "ω = 25 rad/s" in paper and "ρ = 12.5 N m" in paper

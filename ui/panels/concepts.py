@@ -174,10 +174,17 @@ def law_markdown(preset: Any) -> str:
     """The law, the filtered error, the barrier and the trigger rule, with the settings of ``preset`` in force."""
     c, tr = preset.controller, preset.trigger
     K = np.atleast_1d(np.asarray(c.K, dtype=float))
-    k_txt = f"K = {K[0]:g}" if np.all(K == K[0]) else f"K = diag({', '.join(f'{v:g}' for v in K)})"
+    k_txt = f"K = {K[0]:g} 1/s" if np.all(K == K[0]) else f"K = diag({', '.join(f'{v:g}' for v in K)}) 1/s"
     mode = {"petc": "", "cetc": " (mode cetc: checked at every base sample)", "time": " (mode time: u ← u_c at every instant)"}
+    baseline = getattr(preset, "baseline", None)
+    note = (
+        [f"_This run uses the comparison controller {baseline.kind}; below is the paper's law, which it replaces._", ""]
+        if baseline is not None
+        else []
+    )
     return "\n".join(
-        [
+        note
+        + [
             "**The law** (eq:petc_control_policy), evaluated at every monitoring instant t = l·h:",
             "",
             "- tracking error: e = q − q_r, ė = q̇ − q̇_r (q_r: the reference, the ghost arm)",
@@ -185,7 +192,7 @@ def law_markdown(preset: Any) -> str:
             "p₁(0) = 1, p₂′(0) = 1, both 0 from T on (chart below)",
             "- transformed error (eq:petc_transformed_error): ε = e − (p₁ e(0) + p₂ ė(0)): 0 at t = 0, equal to e from T on",
             f"- **filtered error** (eq:petc_filter): ξ = ε̇ + K ε, {k_txt}",
-            f"- **barrier**: Π = ρ‖ξ‖ / (ω − ‖ξ‖), ρ = {c.rho:g}, ω = {c.omega:g}: the gain grows without bound "
+            f"- **barrier**: Π = ρ‖ξ‖ / (ω − ‖ξ‖), ρ = {c.rho:g} N m, ω = {c.omega:g} rad/s: the gain grows without bound "
             "as ‖ξ‖ nears ω, which keeps ‖ξ‖ < ω (a run that reaches it counts a breach)",
             "- torque: τ_c = −ρ (Υ + √2 ‖χ‖) ξ / (ω − ‖ξ‖), Υ = 4 max{1, ‖ε‖, ‖ε̇‖, ‖ε‖‖ε̇‖}, "
             f"χ̇ = −γ₁ χ + γ₁ γ₂ J ξ (γ₁ = {c.gamma1:g}, γ₂ = {c.gamma2:g})",
