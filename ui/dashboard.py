@@ -14,7 +14,10 @@
   (:class:`~ui.panels.plots.PlotsPanel`), "Metrics"
   (:class:`~ui.panels.metrics.MetricsPanel`) and, with a theory source,
   "Theory" (:class:`~ui.panels.theory.TheoryPanel`), then "Runs"
-  (:class:`~ui.panels.runs.RunsPanel`: the finished runs, Pin as A, the A/B table);
+  (:class:`~ui.panels.runs.RunsPanel`: the finished runs, Pin as A, the A/B table)
+  and "Concepts" (:class:`~ui.panels.concepts.ConceptsPanel`: the law and the
+  trigger rule written out with the live values, the time-base generator and
+  beta(t), the scene's legend);
 - :class:`~ui.panels.scene.ScenePanel`: the 3D scene (the arm, a ghost at
   the reference, joint rings coloured by their margin to the limits, the
   end-effector marker that flashes with the trigger events, trails).
@@ -54,6 +57,7 @@ from server.live.session import LiveSession
 from server.schema.store import UserPresets
 
 from .panels.base import Panel, PanelContext
+from .panels.concepts import ConceptsPanel
 from .panels.controls import CONTROLLERS, NUMBER_DEBOUNCE_S, ControlsPanel
 from .panels.metrics import MetricsPanel
 from .panels.plots import PlotsPanel
@@ -63,11 +67,18 @@ from .panels.runs import RunsPanel
 from .panels.scene import ScenePanel
 from .panels.theory import TheoryPanel
 
-__all__ = ["Dashboard", "Panels", "CONTROLLERS", "NUMBER_DEBOUNCE_S", "SPEEDS"]
+__all__ = ["Dashboard", "Panels", "CONTROLLERS", "NUMBER_DEBOUNCE_S", "SPEEDS", "PAGE_TITLE"]
 
 log = logging.getLogger(__name__)
 
 _PANEL_WIDTH_PX = 440
+
+PAGE_TITLE = "PETC dashboard"
+"""The browser tab's title (viser's page says "Viser")."""
+
+# viser 1.1 has no setting for the document's title, and a <script> in add_html does not run (innerHTML);
+# an image that fails to load does run its onerror handler, once, when the element is added.
+_TITLE_HTML = f'<img alt="" style="display:none" src="data:image/gif;base64," onerror="document.title=\'{PAGE_TITLE}\'">'
 
 
 @dataclass(frozen=True)
@@ -112,6 +123,8 @@ class Dashboard:
 
     Attributes:
         panels: The page's panels.
+        concepts: The Concepts tab (refreshed and torn down with the panels,
+            after them; not in :attr:`panels`, whose list the page's tests pin).
         controls: Setting controls by key (``"trigger.alpha"``, ``"controller.K[2]"``,
             ``"trigger.mode"``, ``"plant.model"``, ...).
     """
@@ -146,6 +159,7 @@ class Dashboard:
         snap = session.snapshot()
         gui = server.gui
         gui.configure_theme(control_width="large")
+        self._title = gui.add_html(_TITLE_HTML, order=1e9)  # the browser tab's title, in every page that connects
         run, controls = RunPanel(ctx), ControlsPanel(ctx)
         presets = PresetsPanel(
             ctx,
@@ -163,7 +177,8 @@ class Dashboard:
         metrics = MetricsPanel(ctx, self._side, period_s=1.0 / metrics_hz)
         theory_panel = TheoryPanel(ctx, self._side, theory) if theory is not None else None
         runs = RunsPanel(ctx, self._side, period_s=1.0 / metrics_hz)
-        for p in (plots, metrics, theory_panel, runs):
+        self.concepts = ConceptsPanel(ctx, self._side)
+        for p in (plots, metrics, theory_panel, runs, self.concepts):
             if p is not None:
                 p.setup(gui, snap)
         self._side.dock_left()
@@ -198,9 +213,10 @@ class Dashboard:
     def teardown(self) -> None:
         """Stop, then remove every panel from the page (the viser server goes on)."""
         self.stop()
-        for p in reversed(list(self.panels)):
+        for p in reversed(self._all_panels()):
             p.teardown()
         self._side.remove()
+        self._title.remove()
 
     def frame_stats(self) -> dict[str, float]:
         """Cost of the last (up to 600) refresh frames [ms]: wall time (mean, p95, max) and CPU time of the refresh thread (mean)."""
@@ -261,6 +277,10 @@ class Dashboard:
             self._frame_cpu_s.append(time.thread_time() - c0)
             self._stop.wait(max(0.0, self._scene_period - dt))
 
+    def _all_panels(self) -> list[Panel]:
+        """The panels in page order, then the Concepts tab."""
+        return [*self.panels, self.concepts]
+
     def update_once(self, *, force: bool = False) -> None:
         """One refresh frame (the refresh thread calls it; tests may too).
 
@@ -275,18 +295,19 @@ class Dashboard:
         ctx = self._ctx
         # The snapshot is taken under the commit lock: one taken before a commit would make
         # the sync re-show (and send the browser) the value that commit just replaced.
+        panels = self._all_panels()
         with ctx.lock:
             snap = self._session.snapshot()
             if snap.version != self._version:
                 with ctx.quiet():
-                    for p in self.panels:
+                    for p in panels:
                         p.sync(snap)
                 self._version = snap.version
-        for p in self.panels:
+        for p in panels:
             p.frame(snap)
         if not (force or not self._idle or self.server.get_clients()):
             return  # nobody is looking: keep the controls in sync, draw nothing
-        for p in self.panels:
+        for p in panels:
             if force or now >= self._due.get(p, 0.0):
                 self._due[p] = now + p.period_s
                 try:
