@@ -13,8 +13,12 @@ A numeric setting gets two widgets:
 
 - a **slider** over a *display span* (the rule is :func:`slider_span`), for
   dragging around the current value;
-- a **number** box with the schema's bounds as its min/max, for typing any
-  value the schema allows (the slider's own box is clamped to the span).
+- an exact-entry box (:class:`NumberBox`, a text box read by the server) for
+  typing any value the schema allows (the slider's own box is clamped to the
+  span). A browser's number box blanks itself on letters and sends nothing,
+  and rounds to its decimals (h = 0.00025 became 0.0002 without a word); the
+  text box sends what was typed, so the server can say what is wrong
+  (:func:`parse_number`) and put the last valid value back.
 
 Threading: the widgets are created in the caller's thread; :meth:`NumberControl.show`
 sets values from whichever thread holds the dashboard's commit lock.
@@ -39,7 +43,10 @@ __all__ = [
     "slider_span",
     "nice_up",
     "NumberControl",
+    "NumberBox",
     "ChoiceControl",
+    "parse_number",
+    "show_number",
 ]
 
 _SPAN_FACTOR = 10.0
@@ -50,6 +57,103 @@ _SLIDER_STEPS = 1000
 """About this many steps across a slider."""
 _NUMBER_PRECISION = 10
 """Decimals a number box accepts: the schema, not the widget, decides what is allowed."""
+
+
+def show_number(x: float) -> str:
+    """``x`` as typed in a box: the shortest text that reads back as the same float (``50000``, ``0.00025``)."""
+    s = repr(float(x))
+    return s[:-2] if s.endswith(".0") else s
+
+
+def parse_number(text: str, meta: FieldMeta, key: str | None = None) -> float:
+    """The number typed in an exact-entry box, or a ``ValueError`` naming the field and what is allowed.
+
+    Accepts what Python's ``float`` reads (``0.00025``, ``2.5e-4``, `` 3 ``,
+    a comma as the decimal mark); letters, an empty box, ``nan`` or ``inf``
+    are refused with ``<key> = '<text>': is not a number; allowed: <range>``.
+    """
+    t = str(text).strip().replace(",", ".")
+    try:
+        v = float(t)
+    except ValueError:
+        v = math.nan
+    if not math.isfinite(v):
+        shown = str(text).strip()[:40]
+        what = "is empty" if not shown else "is not a number"
+        raise ValueError(f"{key or meta.path} = '{shown}': {what}; allowed: {meta.allowed}")
+    return v
+
+
+class NumberBox:
+    """The exact-entry box of a numeric setting: a text box whose text the server parses.
+
+    It looks like viser's number handle where the dashboard uses one
+    (``value`` as a float, ``min``, ``max``, ``step``, ``on_update``), but
+    the browser sends the raw text: letters are not blanked away silently and
+    no decimal is cut off, the server answers (:func:`parse_number`, then the
+    schema's own check).
+
+    Attributes:
+        text: The viser text box.
+        min, max: The schema's bounds (None when open-ended), told in the hint.
+        step: The slider's step (the box itself takes any number).
+    """
+
+    def __init__(
+        self,
+        gui: viser.GuiApi,
+        meta: FieldMeta,
+        value: float,
+        *,
+        key: str,
+        label: str,
+        step: float,
+        hint: str,
+    ) -> None:
+        self.meta = meta
+        self.key = key
+        rng = meta.range
+        assert rng is not None
+        self.min: float | None = rng.lo if math.isfinite(rng.lo) else None
+        self.max: float | None = rng.hi if math.isfinite(rng.hi) else None
+        self.step = step
+        self.precision = _NUMBER_PRECISION
+        self._value = float(value)
+        self.text = gui.add_text(label, show_number(value), hint=hint)
+
+    @property
+    def label(self) -> str:
+        return self.text.label
+
+    @property
+    def hint(self) -> str | None:
+        return self.text.hint
+
+    @property
+    def typed(self) -> str:
+        """The text in the box, as the browser last sent it."""
+        return self.text.value
+
+    @property
+    def value(self) -> float:
+        """The number in the box; ``ValueError`` (with what is allowed) when the text is not one."""
+        t = self.text.value
+        if t == show_number(self._value):
+            return self._value
+        return parse_number(t, self.meta, self.key)
+
+    @value.setter
+    def value(self, v: float) -> None:
+        """Show ``v`` (as a typed number: a change runs the ``on_update`` callbacks)."""
+        self._value = float(v)
+        self.text.value = show_number(v)
+
+    def on_update(self, fn: Any) -> Any:
+        """Register ``fn(event)`` for every change of the text (a keystroke in a browser)."""
+        return self.text.on_update(fn)
+
+    def remove(self) -> None:
+        self.text.remove()
 
 
 def nice_up(x: float) -> float:
@@ -104,18 +208,6 @@ def slider_span(rng: Range, value: float, *, step: float | None = None) -> tuple
     return float(bottom), float(top), float(step)
 
 
-def _precision(*xs: float) -> int:
-    """Decimals that show every one of ``xs`` (as viser's sliders need for their box)."""
-    digits = 0
-    for x in xs:
-        if x and math.isfinite(x):
-            d = 0
-            while d < _NUMBER_PRECISION and abs(round(x, d) - x) > 1e-12 * max(1.0, abs(x)):
-                d += 1
-            digits = max(digits, d)
-    return digits
-
-
 class NumberControl:
     """A slider and an exact-entry number box for one numeric setting (or one joint of a per-joint one).
 
@@ -153,26 +245,25 @@ class NumberControl:
         lo, hi, st = slider_span(rng, value, step=step)
         hint = meta.hint()
         self.slider = gui.add_slider(label, min=lo, max=hi, step=st, initial_value=min(max(float(value), lo), hi), hint=hint)
-        self.slider.precision = _precision(lo, hi, st, value)
+        # The slider's own box cuts typed decimals beyond its precision (0.00025 became 0.0002, silently):
+        # it takes as many as the exact box, and the schema says what is allowed.
+        self.slider.precision = _NUMBER_PRECISION
         self._name = name
         self._shown_value = float(value)
-        self.number: viser.GuiNumberHandle[float] | None = None
+        self.number: NumberBox | None = None
 
-    def add_number(self, gui: viser.GuiApi) -> viser.GuiNumberHandle[float]:
-        """Add the exact-entry box (its min/max are the schema's bounds) to ``gui``'s current folder."""
-        rng = self.meta.range
-        assert rng is not None
-        value = self._shown_value
-        self.number = gui.add_number(
-            self.meta.label(self._name),
-            initial_value=value,
-            min=rng.lo if math.isfinite(rng.lo) else None,
-            max=rng.hi if math.isfinite(rng.hi) else None,
+    def add_number(self, gui: viser.GuiApi) -> NumberBox:
+        """Add the exact-entry box (any value of the schema's range) to ``gui``'s current folder."""
+        self.number = NumberBox(
+            gui,
+            self.meta,
+            self._shown_value,
+            key=self.key,
+            label=self.meta.label(self._name),
             step=self.slider.step,
-            hint=f"Type any value in {self.meta.allowed}; it is sent when you stop typing. " + self.meta.hint(),
+            hint=f"Type any value in {self.meta.allowed} (e.g. 0.00025 or 2.5e-4); it is sent when you stop typing, "
+            "and a text that is not such a number is refused with the last valid value kept. " + self.meta.hint(),
         )
-        # The schema, not the widget, decides which decimals are allowed.
-        self.number.precision = _NUMBER_PRECISION
         return self.number
 
     def read(self, preset: Preset) -> float:
@@ -221,7 +312,6 @@ class NumberControl:
         # Widen first, then move the value, then narrow: the value never leaves [min, max].
         s.min, s.max = min(lo, s.min), max(hi, s.max)
         s.step = st
-        s.precision = _precision(lo, hi, st, value)
         s.value = min(max(value, lo), hi)
         s.min, s.max = lo, hi
         if self.number is not None:

@@ -296,7 +296,17 @@ class ControlsPanel(Panel):
             due = [(k, v) for k, v in self._pending.items() if now - v[2] >= older_than_s]
             for key, (ctrl, client, _) in due:
                 del self._pending[key]
-                self._commit(ctrl, lambda c=ctrl: c.number.value, client, respan=True)  # type: ignore[union-attr]
+                box = ctrl.number
+                assert box is not None
+                try:
+                    box.value  # noqa: B018  (parses the typed text)
+                except ValueError as e:  # letters, an empty box: say what is allowed, keep the last valid value
+                    self.ctx.refuse(e, client)
+                    current = ctrl.read(self.ctx.session.snapshot().configured)
+                    with self.ctx.quiet():
+                        ctrl.show(current)
+                    continue
+                self._commit(ctrl, lambda b=box: b.value, client, respan=True)
 
     def _commit(
         self,
