@@ -8,12 +8,24 @@ synchronously).
 
 from __future__ import annotations
 
+import time
+
 import pytest
 import viser
 
+from server.schema import load_preset, preset_from_yaml
 from server.schema.store import UserPresets
 from ui._controls import field_meta, parse_number, show_number
 from ui.dashboard import Dashboard
+from ui.panels.presets import IMPORTED_PREFIX, changed_fields, new_tab_link
+
+
+def _wait(pred, timeout: float = 10.0) -> None:
+    t_end = time.monotonic() + timeout
+    while not pred():
+        if time.monotonic() > t_end:
+            raise AssertionError("timed out")
+        time.sleep(0.01)
 
 
 @pytest.fixture
@@ -98,3 +110,109 @@ def test_parse_number_reads_what_people_type():
         parse_number("x", meta)
     assert show_number(50000.0) == "50000" and show_number(0.00025) == "0.00025"
     assert float(show_number(0.1 + 0.2)) == 0.1 + 0.2
+
+
+# --------------------------------------------------------------------------
+# 3. an export of tuned settings is named as derived from the loaded preset
+
+
+class SendSpy:
+    """Records the files the page sends to the browser."""
+
+    def __init__(self, dash) -> None:
+        self.files: list[tuple[str, bytes]] = []
+        dash.panels.presets.ctx.send = lambda filename, data, client: self.files.append((filename, data))
+
+
+def test_an_export_of_tuned_settings_says_it_is_derived(dash, session):
+    sent = SendSpy(dash)
+    text = dash.export_preset()  # untuned: the preset itself
+    assert sent.files[-1][0] == "iiwa14_paper.yaml"
+    assert preset_from_yaml(text) == session.snapshot().configured
+    session.patch({"trigger": {"alpha": 0.01}, "controller": {"rho": 20.0}})
+    text = dash.export_preset()
+    exported = preset_from_yaml(text)
+    assert sent.files[-1][0] == "iiwa14_paper-tuned.yaml"
+    assert exported.name == "iiwa14_paper-tuned"
+    assert "derived from iiwa14_paper" in exported.description
+    assert "controller.rho" in exported.description and "trigger.alpha" in exported.description
+    assert exported.trigger.alpha == 0.01 and exported.controller.rho == 20.0
+    # Back to the preset's values: the preset's own name again.
+    session.patch(
+        {
+            "trigger": {"alpha": load_preset("iiwa14_paper").trigger.alpha},
+            "controller": {"rho": load_preset("iiwa14_paper").controller.rho},
+        }
+    )
+    dash.export_preset()
+    assert sent.files[-1][0] == "iiwa14_paper.yaml"
+
+
+def test_changed_fields_lists_dotted_paths():
+    a = load_preset("iiwa14_paper")
+    b = a.model_copy(update={"trigger": a.trigger.model_copy(update={"h": 0.0003})})
+    assert changed_fields(a, b) == ["trigger.h"]
+    assert changed_fields(a, a) == []
+
+
+# --------------------------------------------------------------------------
+# 4. an import shows the imported preset's name in the list
+
+
+def test_an_import_selects_the_imported_preset_in_the_list(dash, session):
+    dd = dash.panels.presets.dropdown
+    text = load_preset("fr3_paper_h2").to_yaml().replace("name: fr3_paper_h2", "name: my_lab_case")
+    assert dash.import_preset("lab.yaml", text.encode())
+    assert session.snapshot().configured.name == "my_lab_case"
+    assert dd.value == f"{IMPORTED_PREFIX}my_lab_case" and dd.value in dd.options
+    dash.update_once(force=True)
+    assert dd.value == f"{IMPORTED_PREFIX}my_lab_case"
+    # It can be loaded again from the list (held in memory), like any other.
+    assert dash.load_preset("iiwa14_hold")
+    assert dd.value == "iiwa14_hold"
+    assert dash.load_preset(f"{IMPORTED_PREFIX}my_lab_case")
+    assert session.snapshot().configured.name == "my_lab_case"
+
+
+# --------------------------------------------------------------------------
+# 5. "Save as" over an existing name: an overwrite checkbox, and a message that says to use it
+
+
+def test_save_as_an_existing_name_says_to_tick_overwrite(dash, session, tmp_path):
+    presets = dash.panels.presets
+    assert dash.save_preset("my_case")
+    session.patch({"trigger": {"alpha": 0.01}})
+    assert not dash.save_preset("my_case")
+    assert "tick 'overwrite'" in dash.error_text and "pass overwrite=True" not in dash.error_text
+    assert UserPresets(tmp_path).load("my_case").trigger.alpha != 0.01
+    presets.overwrite.value = True
+    assert dash.save_preset("my_case")
+    assert UserPresets(tmp_path).load("my_case").trigger.alpha == 0.01
+    assert dash.error_text == ""
+    assert presets.overwrite.value is False  # one overwrite per tick
+
+
+# --------------------------------------------------------------------------
+# 6. downloads named after the preset and the run
+
+
+def test_downloads_are_named_after_the_preset_and_the_run(dash, session):
+    presets = dash.panels.presets
+    run = session.snapshot().run_id
+    assert presets.run_filename("npz") == f"iiwa14_paper-run{run}.npz"
+    session.start()
+    session.patch({"trigger": {"alpha": 0.01}})
+    session.reset()
+    _wait(lambda: session.snapshot().run_id > run and session.snapshot().preset.trigger.alpha == 0.01)
+    snap = session.snapshot()
+    assert presets.run_filename("rrd") == f"iiwa14_paper-tuned-run{snap.run_id}.rrd"
+
+
+# --------------------------------------------------------------------------
+# 9. the links open in a new tab
+
+
+def test_the_links_open_in_a_new_tab():
+    html = new_tab_link("Open the rerun viewer", "http://127.0.0.1:9/?url=a&b")
+    assert 'target="_blank"' in html and 'rel="noopener noreferrer"' in html
+    assert 'href="http://127.0.0.1:9/?url=a&amp;b"' in html

@@ -4,21 +4,70 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import viser
 
 from server.live.session import Snapshot
-from server.schema import Preset, PresetError, list_presets, load_preset, preset_from_upload
-from server.schema.store import UserPresets
+from server.schema import Preset, PresetError, list_presets, load_preset, preset_from_dict, preset_from_upload
+from server.schema.store import PresetExistsError, UserPresets
 
 from .base import Panel, PanelContext
 
-__all__ = ["PresetsPanel", "USER_PREFIX"]
+__all__ = ["PresetsPanel", "USER_PREFIX", "IMPORTED_PREFIX", "TUNED_SUFFIX", "changed_fields", "derived_preset", "new_tab_link"]
 
 log = logging.getLogger(__name__)
 
 USER_PREFIX = "user: "
 """The dropdown's prefix of a user preset (the shipped ones have none)."""
+IMPORTED_PREFIX = "imported: "
+"""The dropdown's prefix of the preset last imported from a file (held in memory, not saved)."""
+TUNED_SUFFIX = "-tuned"
+"""Added to the loaded preset's name when the settings differ from it (an export, a download)."""
+_SHOWN_CHANGES = 6
+"""A derived preset's description names at most this many changed fields."""
+
+
+def _flatten(data: Any, prefix: str = "") -> dict[str, Any]:
+    """A nested dict as ``{"dotted.path": leaf}`` (lists are leaves: a per-joint field is one path)."""
+    if not isinstance(data, dict):
+        return {prefix: data}
+    out: dict[str, Any] = {}
+    for k, v in data.items():
+        out.update(_flatten(v, f"{prefix}.{k}" if prefix else str(k)))
+    return out
+
+
+def changed_fields(base: Preset, conf: Preset) -> list[str]:
+    """The dotted paths whose values differ between ``base`` and ``conf`` (``name`` and ``description`` aside)."""
+    a, b = _flatten(base.model_dump(mode="json")), _flatten(conf.model_dump(mode="json"))
+    skip = {"name", "description"}
+    return [k for k in sorted(set(a) | set(b)) if k not in skip and a.get(k) != b.get(k)]
+
+
+def derived_preset(base: Preset, conf: Preset) -> Preset:
+    """``conf`` as itself when it equals ``base``; else renamed ``<base>-tuned``, its description naming the changes.
+
+    So an exported set-up is never mistaken for the shipped preset it was tuned from.
+    """
+    changed = changed_fields(base, conf)
+    if not changed:
+        return conf
+    name = base.name if base.name.endswith(TUNED_SUFFIX) else base.name + TUNED_SUFFIX
+    shown = ", ".join(changed[:_SHOWN_CHANGES]) + (
+        f" and {len(changed) - _SHOWN_CHANGES} more" if len(changed) > _SHOWN_CHANGES else ""
+    )
+    description = f"derived from {base.name}, changed: {shown}"
+    data = conf.model_dump(mode="json")
+    data.update(name=name, description=description)
+    return preset_from_dict(data, source="export")
+
+
+def new_tab_link(text: str, url: str) -> str:
+    """An HTML link (viser's markdown renders raw HTML) that opens ``url`` in a new tab, leaving the dashboard's."""
+    from html import escape
+
+    return f'<a href="{escape(url, quote=True)}" target="_blank" rel="noopener noreferrer">{escape(text)}</a>'
 
 
 class PresetsPanel(Panel):
@@ -57,6 +106,9 @@ class PresetsPanel(Panel):
         self.period_s = period_s
         self._shipped: list[str] | None = None
         self._name_shown: str | None = None  # conf.name the dropdown last selected
+        self._base: Preset | None = None  # the preset last loaded: an export differing from it is named as derived
+        self._imported: Preset | None = None  # the preset last imported from a file (its dropdown option)
+        self.overwrite: viser.GuiCheckboxHandle | None = None
 
     def setup(self, gui: viser.GuiApi, snap: Snapshot) -> None:
         session = self.ctx.session
@@ -65,6 +117,7 @@ class PresetsPanel(Panel):
             opts = self._options()
             self.dropdown = gui.add_dropdown("preset", opts, initial_value=_option(conf.name, opts) or opts[0])
             self._name_shown = conf.name
+            self._base = conf
             load_btn = gui.add_button("Load preset", hint="Replace all settings and reset")
             export_btn = gui.add_button("Export YAML", hint="Download the configured settings")
             import_btn = gui.add_upload_button(
@@ -73,6 +126,9 @@ class PresetsPanel(Panel):
                 hint="Load a preset file (checked first; a bad file changes nothing)",
             )
             save_name = gui.add_text("save as", "", hint="A name for your user preset (letters, digits, _ . -)")
+            self.overwrite = gui.add_checkbox(
+                "overwrite", False, hint="Replace a user preset of the same name (unticked: an existing name is refused)"
+            )
             save_btn = gui.add_button("Save preset", hint="Save the configured settings as a user preset")
             npz_btn = gui.add_button("Download run .npz", hint="The run record (format of petc simulate --out)")
             rrd_btn = gui.add_button(
@@ -82,18 +138,18 @@ class PresetsPanel(Panel):
             )
             links = []
             if self._rerun_url:
-                links.append(f"[Open the rerun viewer]({self._rerun_url})")
+                links.append(new_tab_link("Open the rerun viewer", self._rerun_url))
             if self._api_url:
-                links.append(f"[REST API docs]({self._api_url.rstrip('/')}/docs)")
+                links.append(new_tab_link("REST API docs", f"{self._api_url.rstrip('/')}/docs"))
             gui.add_markdown(" · ".join(links) if links else "_rerun and the REST API are not running_")
 
         load_btn.on_click(lambda ev: self.load_preset(self.dropdown.value, client=ev.client))
         export_btn.on_click(lambda ev: self.export_preset(client=ev.client))
         save_btn.on_click(lambda ev: self.save_preset(save_name.value, client=ev.client))
-        npz_btn.on_click(lambda ev: self.download("run.npz", session.export_npz, ev.client))
+        npz_btn.on_click(lambda ev: self.download(self.run_filename("npz"), session.export_npz, ev.client))
         if self._rrd_bytes is not None:
             rrd = self._rrd_bytes
-            rrd_btn.on_click(lambda ev: self.download("run.rrd", rrd, ev.client))
+            rrd_btn.on_click(lambda ev: self.download(self.run_filename("rrd"), rrd, ev.client))
 
         @import_btn.on_upload
         def _(ev: viser.GuiEvent) -> None:
@@ -110,6 +166,7 @@ class PresetsPanel(Panel):
         if conf.name == self._name_shown:
             return
         self._name_shown = conf.name
+        self._base = conf  # loaded elsewhere (REST): the new base of "derived"
         option = _option(conf.name, self.dropdown.options)
         if option is not None:
             self.dropdown.value = option
@@ -130,6 +187,8 @@ class PresetsPanel(Panel):
             names += [USER_PREFIX + n for n in self._store.names()]
         except PresetError as e:  # an unreadable folder must not break the page
             log.warning("user presets: %s", e)
+        if self._imported is not None:
+            names.append(IMPORTED_PREFIX + self._imported.name)
         return names
 
     def _refresh(self) -> None:
@@ -156,6 +215,8 @@ class PresetsPanel(Panel):
         try:
             if option.startswith(USER_PREFIX):
                 preset = self._store.load(option[len(USER_PREFIX) :])
+            elif self._imported is not None and option == IMPORTED_PREFIX + self._imported.name:
+                preset = self._imported
             elif option in self._shipped_names():
                 preset = load_preset(option)
             else:
@@ -166,6 +227,7 @@ class PresetsPanel(Panel):
         except PresetError as e:
             ctx.refuse(e, client)
             return False
+        self._loaded(preset, option)
         ctx.clear_error()
         ctx.notify("Preset loaded", f"{preset.name}: {preset.description}", client)
         return True
@@ -183,28 +245,73 @@ class PresetsPanel(Panel):
         except PresetError as e:
             ctx.refuse(e, client)
             return False
+        self._imported = preset
+        self._refresh()
+        self._loaded(preset, IMPORTED_PREFIX + preset.name)
         ctx.clear_error()
         ctx.notify("Preset imported", f"{filename}: {preset.name}", client)
         return True
 
+    def _loaded(self, preset: Preset, option: str) -> None:
+        """``preset`` was loaded from dropdown ``option``: the base of "derived", and selected."""
+        self._base = preset
+        self._name_shown = preset.name
+        if option in self.dropdown.options:
+            self.dropdown.value = option
+
+    def exported(self, conf: Preset | None = None) -> Preset:
+        """The configured settings (or ``conf``) as exported: named after the loaded preset, ``-tuned`` if they differ."""
+        if conf is None:
+            conf = self.ctx.session.snapshot().configured
+        base = self._base
+        if base is None or base.name != conf.name:
+            return conf
+        try:
+            return derived_preset(base, conf)
+        except PresetError:  # pragma: no cover - conf is valid, a new name and description keep it so
+            log.warning("export: the derived preset does not validate", exc_info=True)
+            return conf
+
+    def run_filename(self, ext: str) -> str:
+        """``<preset>-run<k>.<ext>`` for the current run (``-tuned`` when it differs from the loaded preset)."""
+        snap = self.ctx.session.snapshot()
+        return f"{self.exported(snap.preset).name}-run{snap.run_id}.{ext}"
+
     def export_preset(self, *, client: viser.ClientHandle | None = None) -> str:
-        """Send the configured settings as ``<name>.yaml`` to the browser (``client``, or all); returns the YAML."""
-        session = self.ctx.session
-        text = session.export_yaml()
-        self.ctx.send(f"{session.snapshot().configured.name}.yaml", text.encode("utf-8"), client)
+        """Send the configured settings as ``<name>.yaml`` to the browser (``client``, or all); returns the YAML.
+
+        Settings that differ from the loaded preset are named as derived from
+        it (``iiwa14_paper-tuned.yaml``, its description naming the changed fields).
+        """
+        preset = self.exported()
+        text = preset.to_yaml()
+        self.ctx.send(f"{preset.name}.yaml", text.encode("utf-8"), client)
         return text
 
-    def save_preset(self, name: str, *, client: viser.ClientHandle | None = None) -> bool:
-        """Save the configured settings as user preset ``name``; a refusal is shown."""
+    def save_preset(self, name: str, *, overwrite: bool | None = None, client: viser.ClientHandle | None = None) -> bool:
+        """Save the configured settings as user preset ``name``; a refusal is shown.
+
+        Args:
+            overwrite: Replace an existing user preset; None: the page's "overwrite" checkbox.
+        """
         ctx = self.ctx
+        if overwrite is None:
+            overwrite = bool(self.overwrite is not None and self.overwrite.value)
+        name = name.strip()
         try:
-            path = self._store.save(ctx.session.snapshot().configured, name.strip())
+            path = self._store.save(ctx.session.snapshot().configured, name, overwrite=overwrite)
+        except PresetExistsError:
+            msg = f"save as {name!r}: a user preset of that name exists; tick 'overwrite' and save again to replace it, or choose another name"
+            ctx.refuse(PresetError.one(msg, source="save"), client)
+            return False
         except PresetError as e:
             ctx.refuse(e, client)
             return False
         ctx.clear_error()
         self._refresh()
-        self.dropdown.value = USER_PREFIX + name.strip()
+        self.dropdown.value = USER_PREFIX + name
+        if self.overwrite is not None:
+            self.overwrite.value = False  # one overwrite per tick
         ctx.notify("Preset saved", str(path), client)
         return True
 
