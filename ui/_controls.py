@@ -27,6 +27,7 @@ sets values from whichever thread holds the dashboard's commit lock.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import viser
@@ -218,6 +219,9 @@ class NumberControl:
         index: The joint, for a per-joint field.
         step: Slider step (``trigger.h``: dt); default: from :func:`slider_span`.
         name: Label text instead of the field's name (e.g. ``"K_3"``).
+        null_value: For a nullable per-joint field whose null means something
+            other than zeros (``plant.damping``: the model's own), the values
+            that null stands for in a preset; a change starts from them.
 
     Attributes:
         key: ``path`` or ``path[index]``.
@@ -234,9 +238,11 @@ class NumberControl:
         index: int | None = None,
         step: float | None = None,
         name: str | None = None,
+        null_value: Callable[[Preset], Sequence[float]] | None = None,
     ) -> None:
         assert meta.range is not None, meta.path
         self.meta = meta
+        self._null_value = null_value
         self.index = index
         self.key = meta.path if index is None else f"{meta.path}[{index}]"
         self._step = step
@@ -267,21 +273,23 @@ class NumberControl:
         return self.number
 
     def read(self, preset: Preset) -> float:
-        """The configured value in ``preset`` (0 for a per-joint field that is null, meaning zeros)."""
+        """The configured value in ``preset`` (a per-joint field that is null: zeros, or what null stands for)."""
         v = read_path(preset, self.meta.path)
         if self.index is None:
             return float(v)
+        return self._vector(v, preset)[self.index]
+
+    def _vector(self, v: Any, preset: Preset) -> list[float]:
+        n = preset.n
         if v is None:
-            return 0.0
-        return float(v[self.index]) if isinstance(v, tuple) else float(v)
+            return [float(x) for x in self._null_value(preset)] if self._null_value is not None else [0.0] * n
+        return [float(x) for x in v] if isinstance(v, (tuple, list)) else [float(v)] * n
 
     def body(self, value: float, preset: Preset) -> dict[str, Any]:
         """The patch body setting this control to ``value``, other joints as in ``preset``."""
         if self.index is None:
             return nested_body(self.meta.path, float(value))
-        n = preset.n
-        v = read_path(preset, self.meta.path)
-        vec = [0.0] * n if v is None else ([float(x) for x in v] if isinstance(v, tuple) else [float(v)] * n)
+        vec = self._vector(read_path(preset, self.meta.path), preset)
         vec[self.index] = float(value)
         return nested_body(self.meta.path, vec)
 

@@ -132,9 +132,11 @@ class PlantSection(_Section):
     model: RobotModel = info(
         "robot model: iiwa14 (Menagerie/Drake inertias), iiwa14_authors (the paper's), fr3", gui="Plant", gui_order=0
     )
-    damping: Annotated[float | tuple[float, ...] | None, JointsOrScalar(_R_DAMPING)] = param(_R_DAMPING, None, per_joint=True)
+    damping: Annotated[float | tuple[float, ...] | None, JointsOrScalar(_R_DAMPING)] = param(
+        _R_DAMPING, None, per_joint=True, gui="Plant", gui_order=1
+    )
     armature: Annotated[float | tuple[float, ...] | None, JointsOrScalar(_R_ARMATURE)] = param(_R_ARMATURE, None, per_joint=True)
-    payload_kg: Annotated[float, InRange(_R_PAYLOAD)] = param(_R_PAYLOAD, 0.0, gui="Plant", gui_order=1)
+    payload_kg: Annotated[float, InRange(_R_PAYLOAD)] = param(_R_PAYLOAD, 0.0, gui="Plant", gui_order=2)
     gravity_compensation: StrictBool | None = info(
         "add G(q) of the arm without payload to the command, as the real FR3 does; null: true for fr3, false otherwise",
         None,
@@ -319,15 +321,15 @@ class InitialSection(_Section):
 class NoiseSection(_Section):
     """Seeded Gaussian measurement noise: the law sees q + n_q and dq + n_dq, drawn from simulation.seed."""
 
-    q_std: Annotated[float, InRange(_R_Q_STD)] = param(_R_Q_STD, 0.0, gui="Plant", gui_order=2)
-    dq_std: Annotated[float, InRange(_R_DQ_STD)] = param(_R_DQ_STD, 0.0, gui="Plant", gui_order=3)
+    q_std: Annotated[float, InRange(_R_Q_STD)] = param(_R_Q_STD, 0.0, gui="Plant", gui_order=3)
+    dq_std: Annotated[float, InRange(_R_DQ_STD)] = param(_R_DQ_STD, 0.0, gui="Plant", gui_order=4)
 
 
 class SimulationSection(_Section):
     """Time grid t_k = k dt, k = 0..round(duration/dt) - 1 (docs/conventions.md)."""
 
     dt: Annotated[float, InRange(_R_DT)] = param(_R_DT)
-    duration: Annotated[float, InRange(_R_DURATION)] = param(_R_DURATION, gui="Plant", gui_order=4)
+    duration: Annotated[float, InRange(_R_DURATION)] = param(_R_DURATION, gui="Plant", gui_order=5)
     seed: Annotated[int, Field(strict=True, ge=0, le=2**32 - 1)] = param(_R_SEED, 0, allowed="a whole number in [0, 4294967295]")
     noise: NoiseSection = Field(default_factory=NoiseSection, description="seeded Gaussian measurement noise")
 

@@ -52,6 +52,7 @@ FORMER_GUI = {
     "Disturbance": ["disturbance.d"],
     "Plant": [
         "plant.model",
+        "plant.damping",  # added (issue 11): the lever with the largest effect on transmission
         "plant.payload_kg",
         "simulation.noise.q_std",
         "simulation.noise.dq_std",

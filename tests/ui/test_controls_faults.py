@@ -216,3 +216,40 @@ def test_the_links_open_in_a_new_tab():
     html = new_tab_link("Open the rerun viewer", "http://127.0.0.1:9/?url=a&b")
     assert 'target="_blank"' in html and 'rel="noopener noreferrer"' in html
     assert 'href="http://127.0.0.1:9/?url=a&amp;b"' in html
+
+
+# --------------------------------------------------------------------------
+# 7. the plant damping has a control (schema metadata: gui="Plant", reset-only)
+
+
+def test_the_plant_damping_has_per_joint_controls_and_a_model_own_checkbox(dash, session):
+    from server.engine.robots import robot_facts
+
+    conf = session.snapshot().configured
+    assert conf.plant.damping is None  # the paper's preset keeps the model's own
+    own = robot_facts(conf.plant.model).damping
+    meta = field_meta("plant.damping")
+    assert meta.gui == "Plant" and not meta.live
+    box = dash.panels.controls.null_boxes["plant.damping"]
+    assert box.value is True and "⟲" in box.label
+    ctrls = [dash.controls[f"plant.damping[{i}]"] for i in range(conf.n)]
+    assert [c.slider.value for c in ctrls] == list(own)  # null shows the model's own values
+    assert "⟲" in ctrls[0].slider.label and "N m s/rad" in ctrls[0].slider.label
+    # A slider moved: the model's own values with that joint changed, applied on reset.
+    ctrls[3].slider.value = 2.0
+    expected = list(own)
+    expected[3] = 2.0
+    snap = session.snapshot()
+    assert snap.configured.plant.damping == tuple(expected)
+    assert "plant.damping" in snap.pending_reset
+    dash.update_once(force=True)
+    assert box.value is False
+    # Ticked again: null, the model's own.
+    box.value = True
+    assert session.snapshot().configured.plant.damping is None
+    dash.update_once(force=True)
+    assert ctrls[3].slider.value == own[3]
+    # A typed value out of range is refused with the schema's range.
+    ctrls[0].number.text.value = "5000"
+    dash.flush_edits()
+    assert "plant.damping" in dash.error_text and "allowed" in dash.error_text

@@ -7,7 +7,9 @@ joint in a collapsed sub-folder, a choice field a dropdown, any other
 number a slider; every number also gets an exact-entry box in the folder's
 collapsed "exact values". A folder whose fields all apply on reset is
 marked ⟲ and starts collapsed. A few widgets are not one field each and
-stay special cases, keyed by path: the controller dropdown (the
+stay special cases, keyed by path: the "model's own" checkbox of
+``plant.damping`` (null keeps the robot model's damping, which the sliders
+then show), the controller dropdown (the
 ``baseline`` section), the K scale (all of ``controller.K`` at once), the
 payload checkbox (``plant.payload_kg``), the slider step of ``trigger.h``
 (the base period dt) with the note on h* below it, and the Kick button
@@ -26,7 +28,7 @@ typing, so a half-typed "0." is never sent.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -62,6 +64,19 @@ _NAMES = {"plant.model": "robot"}
 """Labels other than the field's name."""
 
 
+def _model_damping(conf: Preset) -> tuple[float, ...]:
+    """[N m s/rad] The robot model's own joint damping (what ``plant.damping: null`` keeps)."""
+    from server.engine.robots import robot_facts
+
+    return robot_facts(conf.plant.model).damping
+
+
+_NULL_VALUES: dict[str, tuple[str, Callable[[Preset], Sequence[float]]]] = {
+    "plant.damping": ("the model's own", _model_damping),
+}
+"""Nullable per-joint fields whose null is not zeros: the checkbox's words for null, and the values null stands for."""
+
+
 def controller_option(conf: Preset) -> str:
     """The controller dropdown's option for the configured settings."""
     kind = conf.baseline.kind if conf.baseline is not None else None
@@ -86,6 +101,8 @@ class ControlsPanel(Panel):
         controller_dd: The controller dropdown.
         k_scale: The K scale slider (with ``controller.K``).
         payload: The payload checkbox (``plant.payload_kg``).
+        null_boxes: By path, the checkbox of a nullable per-joint field whose null is not zeros
+            (``plant.damping``: ticked, the model's own).
         kick_btn: The Kick button (after ``disturbance.d``).
         h_star_md: The note on h and the theory's h* under the trigger's sliders (with ``trigger.h``).
 
@@ -106,6 +123,7 @@ class ControlsPanel(Panel):
         self.payload: viser.GuiCheckboxHandle | None = None
         self.kick_btn: viser.GuiButtonHandle | None = None
         self.h_star_md: viser.GuiMarkdownHandle | None = None
+        self.null_boxes: dict[str, viser.GuiCheckboxHandle] = {}
         try:
             self._payload_kg = float(load_preset(_PAYLOAD_PRESET).plant.payload_kg)
         except PresetError:
@@ -148,10 +166,18 @@ class ControlsPanel(Panel):
             return [ctrl]
         if path == "controller.K":
             self._add_k_scale(gui, meta, conf)
-        values = _joint_values(read_path(conf, path), conf.n)
+        null_value = None
+        if path in _NULL_VALUES:
+            words, null_value = _NULL_VALUES[path]
+            self._add_null_checkbox(gui, meta, conf, words, null_value)
+        value = read_path(conf, path)
+        values = [float(x) for x in null_value(conf)] if value is None and null_value else _joint_values(value, conf.n)
         unit = f" [{meta.unit}]" if meta.unit else ""
         with gui.add_folder(f"{meta.name} per joint{unit}", expand_by_default=False):
-            ctrls = [NumberControl(gui, meta, values[i], index=i, name=f"{meta.name}_{i + 1}") for i in range(conf.n)]
+            ctrls = [
+                NumberControl(gui, meta, values[i], index=i, name=f"{meta.name}_{i + 1}", null_value=null_value)
+                for i in range(conf.n)
+            ]
         if path == "disturbance.d":
             self._add_kick(gui)
         return ctrls
@@ -238,6 +264,39 @@ class ControlsPanel(Panel):
             if not self.ctx.is_quiet():
                 self._commit_payload(checkbox, ev.client)
 
+    def _add_null_checkbox(
+        self, gui: viser.GuiApi, meta: FieldMeta, conf: Preset, words: str, null_value: Callable[[Preset], Sequence[float]]
+    ) -> None:
+        """A checkbox "<name>: <what null means>" (ticked: the field is null); unticking writes those values out."""
+        path = meta.path
+        box = gui.add_checkbox(
+            f"{meta.name}: {words}{' ⟲' if not meta.live else ''}",
+            read_path(conf, path) is None,
+            hint=f"Ticked: {path} is null ({words}; the sliders below show those values). Unticked, or a slider moved: "
+            f"the per-joint values replace them. {meta.hint()}",
+        )
+        self.null_boxes[path] = box
+
+        @box.on_update
+        def _(ev: viser.GuiEvent) -> None:
+            if self.ctx.is_quiet():
+                return
+            ctx = self.ctx
+            with ctx.lock:
+                conf = ctx.session.snapshot().configured
+                is_null = read_path(conf, path) is None
+                if bool(box.value) == is_null:
+                    return
+                value = None if box.value else [float(x) for x in null_value(conf)]
+                try:
+                    ctx.session.patch(nested_body(path, value))
+                except ValueError as e:
+                    ctx.refuse(e, ev.client)
+                    with ctx.quiet():
+                        box.value = is_null
+                    return
+                ctx.clear_error()
+
     def _add_kick(self, gui: viser.GuiApi) -> None:
         ctx = self.ctx
         self.kick_btn = button = gui.add_button("Kick", hint="A 50 ms torque impulse of a quarter of each joint's torque limit")
@@ -261,6 +320,8 @@ class ControlsPanel(Panel):
             K = np.array(conf.controller.K, dtype=float)
             if not np.allclose(K, self.k_scale.value * self._k_base, rtol=1e-9, atol=0):
                 self.k_scale.value = self._k_scale_of(K)
+        for path, box in self.null_boxes.items():
+            box.value = read_path(conf, path) is None
         if self.payload is not None:
             self.payload.value = conf.plant.payload_kg > 0
             self.payload.disabled = conf.plant.model != "fr3"
