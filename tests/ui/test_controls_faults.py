@@ -253,3 +253,20 @@ def test_the_plant_damping_has_per_joint_controls_and_a_model_own_checkbox(dash,
     ctrls[0].number.text.value = "5000"
     dash.flush_edits()
     assert "plant.damping" in dash.error_text and "allowed" in dash.error_text
+
+
+# --------------------------------------------------------------------------
+# 8. the h* note says what h* is, as information
+
+
+def test_the_h_star_note_explains_h_star_and_is_not_a_warning():
+    from ui.panels.controls import h_star_info
+
+    above = h_star_info(1e-6, 2e-4)
+    assert "⚠" not in above and "ℹ" in above
+    assert "h = 0.2 ms > h* = 0.001 ms" in above
+    assert "sufficient bound" in above and "very conservative" in above
+    below = h_star_info(1e-3, 2e-4)
+    assert "h = 0.2 ms < h* = 1 ms" in below and "sufficient bound" in below
+    assert "gives none" in h_star_info(None, 2e-4)
+    assert "color: red" not in above

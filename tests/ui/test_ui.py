@@ -547,7 +547,7 @@ def _fake_theory(h_star, a=0.9):
 
 
 @pytest.mark.parametrize(
-    "h_star, fragment", [(1e-6, "⚠ h = 0.2 ms > h* = 0.001 ms"), (1e-3, "h = 0.2 ms < h* = 1 ms"), (None, "gives none")]
+    "h_star, fragment", [(1e-6, "h = 0.2 ms > h* = 0.001 ms"), (1e-3, "h = 0.2 ms < h* = 1 ms"), (None, "gives none")]
 )
 def test_theory_tab_h_star_note_and_the_bound_a_in_the_status(server, session, tmp_path, h_star, fragment):
     session.step(5)

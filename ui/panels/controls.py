@@ -38,10 +38,10 @@ from server.live.session import Snapshot
 from server.schema import COMPARISONS, GUI_FOLDERS, Preset, PresetError, gui_fields, load_preset
 
 from .._controls import ChoiceControl, FieldMeta, NumberControl, nested_body, read_path
+from ._format import ms
 from .base import Panel, PanelContext, same
-from .theory import h_star_note
 
-__all__ = ["ControlsPanel", "CONTROLLERS", "NUMBER_DEBOUNCE_S", "FOLDERS", "controller_option"]
+__all__ = ["ControlsPanel", "CONTROLLERS", "NUMBER_DEBOUNCE_S", "FOLDERS", "controller_option", "h_star_info"]
 
 NUMBER_DEBOUNCE_S = 0.8
 """[s] A typed number is committed when it has not changed for this long."""
@@ -75,6 +75,27 @@ _NULL_VALUES: dict[str, tuple[str, Callable[[Preset], Sequence[float]]]] = {
     "plant.damping": ("the model's own", _model_damping),
 }
 """Nullable per-joint fields whose null is not zeros: the checkbox's words for null, and the values null stands for."""
+
+
+_H_STAR_WHAT = (
+    "h* is a sufficient bound from the stability proof (paper label thm:petc_upper_bound_h, eq:petc_MXIET; "
+    "docs/paper-map.md), very conservative: a larger h is not covered by the proof, yet runs well in the paper's own cases"
+)
+
+
+def h_star_info(h_star: float | None, h: float) -> str:
+    """The note under h: the monitoring period beside the theory's h*, worded and styled as information, not a warning.
+
+    h* is sufficient, not necessary: the paper's healthy defaults sit above
+    it, so being above it says nothing is wrong; the run's own figures do.
+    """
+    if h_star is None:
+        body = "h*: the theory gives none here (a >= 1): the proof's sufficient bound on h does not apply"
+    elif h > h_star:
+        body = f"h = {ms(h)} ms > h* = {ms(h_star)} ms. {_H_STAR_WHAT}; watch the run's own figures instead"
+    else:
+        body = f"h = {ms(h)} ms < h* = {ms(h_star)} ms: inside the proof's sufficient bound. {_H_STAR_WHAT}"
+    return f'<span style="font-size: 0.8em; opacity: 0.75">ℹ️ {body}.</span>'
 
 
 def controller_option(conf: Preset) -> str:
@@ -342,7 +363,7 @@ class ControlsPanel(Panel):
             if md.visible:
                 md.visible = False
             return
-        note = h_star_note(th.get("h_star_s"), snap.preset.trigger.h)
+        note = h_star_info(th.get("h_star_s"), snap.preset.trigger.h)
         if note != md.content:
             md.content = note
         if not md.visible:
