@@ -69,6 +69,8 @@ def test_the_slider_box_keeps_every_typed_decimal(dash, session):
     h = dash.controls["trigger.h"]
     assert h.slider.precision >= 5
     h.slider.value = 0.00025  # what the slider's box sends now
+    assert dash.error_text == ""  # off the slider's grid: typed, so it waits for the typing to stop
+    dash.flush_edits()
     assert "nearest: 0.0002 or 0.0003 s" in dash.error_text
     assert h.slider.value == session.snapshot().configured.trigger.h == 0.0002
 

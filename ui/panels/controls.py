@@ -104,6 +104,15 @@ def controller_option(conf: Preset) -> str:
     return next(label for label, k in CONTROLLERS.items() if k == kind)
 
 
+def _on_slider_grid(slider: viser.GuiSliderHandle[float]) -> bool:
+    """Whether the slider's value is one of its positions (min + k step, inside [min, max]): a drag, not typing."""
+    v, lo, hi, st = float(slider.value), float(slider.min), float(slider.max), float(slider.step)
+    if not lo - 1e-9 * abs(st) <= v <= hi + 1e-9 * abs(st):
+        return False
+    k = (v - lo) / st
+    return abs(k - round(k)) < 1e-6
+
+
 def _joint_values(value: Any, n: int) -> list[float]:
     """A per-joint field's value as n numbers (None: zeros; one number: the same for every joint)."""
     if value is None:
@@ -136,7 +145,8 @@ class ControlsPanel(Panel):
         super().__init__(ctx)
         self.controls: dict[str, NumberControl | ChoiceControl] = {}
         self._shown: dict[str, Any] = {}  # the configured value each control last showed
-        self._pending: dict[str, tuple[NumberControl, viser.ClientHandle | None, float]] = {}  # typed, not yet committed
+        # typed, not yet committed: (control, client, when, in the exact box (else the slider's box))
+        self._pending: dict[str, tuple[NumberControl, viser.ClientHandle | None, float, bool]] = {}
         self._h: NumberControl | None = None
         self._k_base = np.zeros(0)
         self.controller_dd: viser.GuiDropdownHandle[str] | None = None
@@ -217,7 +227,15 @@ class ControlsPanel(Panel):
 
         @ctrl.slider.on_update
         def _(ev: viser.GuiEvent) -> None:
-            if not ctx.is_quiet():
+            if ctx.is_quiet():
+                return
+            with ctx.lock:
+                if not _on_slider_grid(ctrl.slider):
+                    # Typed into the slider's own box (a drag stays on the grid): every keystroke
+                    # arrives ("0", "0.", ...), so wait for the typing to stop, as for the exact box.
+                    self._pending[ctrl.key] = (ctrl, ev.client, time.monotonic(), False)
+                    return
+                self._pending.pop(ctrl.key, None)  # the latest value wins
                 # Read the slider at commit time, not the event's value: callbacks run in a
                 # pool and may overtake each other; the latest value always wins.
                 self._commit(ctrl, lambda: ctrl.slider.value, ev.client, respan=False)
@@ -228,7 +246,7 @@ class ControlsPanel(Panel):
         def _(ev: viser.GuiEvent) -> None:
             if not ctx.is_quiet():
                 with ctx.lock:
-                    self._pending[ctrl.key] = (ctrl, ev.client, time.monotonic())
+                    self._pending[ctrl.key] = (ctrl, ev.client, time.monotonic(), True)
 
     def _add_controller_choice(self, gui: viser.GuiApi, conf: Preset) -> None:
         ctx = self.ctx
@@ -376,8 +394,11 @@ class ControlsPanel(Panel):
         now = time.monotonic()
         with self.ctx.lock:
             due = [(k, v) for k, v in self._pending.items() if now - v[2] >= older_than_s]
-            for key, (ctrl, client, _) in due:
+            for key, (ctrl, client, _, in_box) in due:
                 del self._pending[key]
+                if not in_box:
+                    self._commit(ctrl, lambda c=ctrl: c.slider.value, client, respan=True)
+                    continue
                 box = ctrl.number
                 assert box is not None
                 try:
