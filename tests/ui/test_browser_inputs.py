@@ -97,10 +97,11 @@ def _slider_box(page, label: str):
 
 
 def _input_of(page, label: str, nth: int = 0):
-    """The input a GUI label names (``for`` = the input's id)."""
+    """The input of the GUI row whose label reads ``label`` (the ``nth`` such row)."""
     lab = _labels(page, label).nth(nth)
-    lab.wait_for(timeout=30_000)
-    return page.locator(f"[id='{lab.get_attribute('for')}']")
+    lab.wait_for(timeout=60_000)
+    row = lab.locator("xpath=ancestor::div[contains(@class, 'mantine-Flex-root')][1]")
+    return row.locator("input:not([type=hidden])").first
 
 
 def _type(page, box, text: str) -> None:
