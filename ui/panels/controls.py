@@ -7,7 +7,9 @@ joint in a collapsed sub-folder, a choice field a dropdown, any other
 number a slider; every number also gets an exact-entry box in the folder's
 collapsed "exact values". A folder whose fields all apply on reset is
 marked ⟲ and starts collapsed. A few widgets are not one field each and
-stay special cases, keyed by path: the controller dropdown (the
+stay special cases, keyed by path: the "model's own" checkbox of
+``plant.damping`` (null keeps the robot model's damping, which the sliders
+then show), the controller dropdown (the
 ``baseline`` section), the K scale (all of ``controller.K`` at once), the
 payload checkbox (``plant.payload_kg``), the slider step of ``trigger.h``
 (the base period dt) with the note on h* below it, and the Kick button
@@ -26,7 +28,7 @@ typing, so a half-typed "0." is never sent.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -36,10 +38,10 @@ from server.live.session import Snapshot
 from server.schema import COMPARISONS, GUI_FOLDERS, Preset, PresetError, gui_fields, load_preset
 
 from .._controls import ChoiceControl, FieldMeta, NumberControl, nested_body, read_path
+from ._format import ms
 from .base import Panel, PanelContext, same
-from .theory import h_star_note
 
-__all__ = ["ControlsPanel", "CONTROLLERS", "NUMBER_DEBOUNCE_S", "FOLDERS", "controller_option"]
+__all__ = ["ControlsPanel", "CONTROLLERS", "NUMBER_DEBOUNCE_S", "FOLDERS", "controller_option", "h_star_info"]
 
 NUMBER_DEBOUNCE_S = 0.8
 """[s] A typed number is committed when it has not changed for this long."""
@@ -62,10 +64,53 @@ _NAMES = {"plant.model": "robot"}
 """Labels other than the field's name."""
 
 
+def _model_damping(conf: Preset) -> tuple[float, ...]:
+    """[N m s/rad] The robot model's own joint damping (what ``plant.damping: null`` keeps)."""
+    from server.engine.robots import robot_facts
+
+    return robot_facts(conf.plant.model).damping
+
+
+_NULL_VALUES: dict[str, tuple[str, Callable[[Preset], Sequence[float]]]] = {
+    "plant.damping": ("the model's own", _model_damping),
+}
+"""Nullable per-joint fields whose null is not zeros: the checkbox's words for null, and the values null stands for."""
+
+
+_H_STAR_WHAT = (
+    "h* is a sufficient bound from the stability proof (paper label thm:petc_upper_bound_h, eq:petc_MXIET; "
+    "docs/paper-map.md), very conservative: a larger h is not covered by the proof, yet runs well in the paper's own cases"
+)
+
+
+def h_star_info(h_star: float | None, h: float) -> str:
+    """The note under h: the monitoring period beside the theory's h*, worded and styled as information, not a warning.
+
+    h* is sufficient, not necessary: the paper's healthy defaults sit above
+    it, so being above it says nothing is wrong; the run's own figures do.
+    """
+    if h_star is None:
+        body = "h*: the theory gives none here (a >= 1): the proof's sufficient bound on h does not apply"
+    elif h > h_star:
+        body = f"h = {ms(h)} ms > h* = {ms(h_star)} ms. {_H_STAR_WHAT}; watch the run's own figures instead"
+    else:
+        body = f"h = {ms(h)} ms < h* = {ms(h_star)} ms: inside the proof's sufficient bound. {_H_STAR_WHAT}"
+    return f'<span style="font-size: 0.8em; opacity: 0.75">ℹ️ {body}.</span>'
+
+
 def controller_option(conf: Preset) -> str:
     """The controller dropdown's option for the configured settings."""
     kind = conf.baseline.kind if conf.baseline is not None else None
     return next(label for label, k in CONTROLLERS.items() if k == kind)
+
+
+def _on_slider_grid(slider: viser.GuiSliderHandle[float]) -> bool:
+    """Whether the slider's value is one of its positions (min + k step, inside [min, max]): a drag, not typing."""
+    v, lo, hi, st = float(slider.value), float(slider.min), float(slider.max), float(slider.step)
+    if not lo - 1e-9 * abs(st) <= v <= hi + 1e-9 * abs(st):
+        return False
+    k = (v - lo) / st
+    return abs(k - round(k)) < 1e-6
 
 
 def _joint_values(value: Any, n: int) -> list[float]:
@@ -86,6 +131,8 @@ class ControlsPanel(Panel):
         controller_dd: The controller dropdown.
         k_scale: The K scale slider (with ``controller.K``).
         payload: The payload checkbox (``plant.payload_kg``).
+        null_boxes: By path, the checkbox of a nullable per-joint field whose null is not zeros
+            (``plant.damping``: ticked, the model's own).
         kick_btn: The Kick button (after ``disturbance.d``).
         h_star_md: The note on h and the theory's h* under the trigger's sliders (with ``trigger.h``).
 
@@ -98,7 +145,8 @@ class ControlsPanel(Panel):
         super().__init__(ctx)
         self.controls: dict[str, NumberControl | ChoiceControl] = {}
         self._shown: dict[str, Any] = {}  # the configured value each control last showed
-        self._pending: dict[str, tuple[NumberControl, viser.ClientHandle | None, float]] = {}  # typed, not yet committed
+        # typed, not yet committed: (control, client, when, in the exact box (else the slider's box))
+        self._pending: dict[str, tuple[NumberControl, viser.ClientHandle | None, float, bool]] = {}
         self._h: NumberControl | None = None
         self._k_base = np.zeros(0)
         self.controller_dd: viser.GuiDropdownHandle[str] | None = None
@@ -106,6 +154,7 @@ class ControlsPanel(Panel):
         self.payload: viser.GuiCheckboxHandle | None = None
         self.kick_btn: viser.GuiButtonHandle | None = None
         self.h_star_md: viser.GuiMarkdownHandle | None = None
+        self.null_boxes: dict[str, viser.GuiCheckboxHandle] = {}
         try:
             self._payload_kg = float(load_preset(_PAYLOAD_PRESET).plant.payload_kg)
         except PresetError:
@@ -148,10 +197,18 @@ class ControlsPanel(Panel):
             return [ctrl]
         if path == "controller.K":
             self._add_k_scale(gui, meta, conf)
-        values = _joint_values(read_path(conf, path), conf.n)
+        null_value = None
+        if path in _NULL_VALUES:
+            words, null_value = _NULL_VALUES[path]
+            self._add_null_checkbox(gui, meta, conf, words, null_value)
+        value = read_path(conf, path)
+        values = [float(x) for x in null_value(conf)] if value is None and null_value else _joint_values(value, conf.n)
         unit = f" [{meta.unit}]" if meta.unit else ""
         with gui.add_folder(f"{meta.name} per joint{unit}", expand_by_default=False):
-            ctrls = [NumberControl(gui, meta, values[i], index=i, name=f"{meta.name}_{i + 1}") for i in range(conf.n)]
+            ctrls = [
+                NumberControl(gui, meta, values[i], index=i, name=f"{meta.name}_{i + 1}", null_value=null_value)
+                for i in range(conf.n)
+            ]
         if path == "disturbance.d":
             self._add_kick(gui)
         return ctrls
@@ -170,7 +227,15 @@ class ControlsPanel(Panel):
 
         @ctrl.slider.on_update
         def _(ev: viser.GuiEvent) -> None:
-            if not ctx.is_quiet():
+            if ctx.is_quiet():
+                return
+            with ctx.lock:
+                if not _on_slider_grid(ctrl.slider):
+                    # Typed into the slider's own box (a drag stays on the grid): every keystroke
+                    # arrives ("0", "0.", ...), so wait for the typing to stop, as for the exact box.
+                    self._pending[ctrl.key] = (ctrl, ev.client, time.monotonic(), False)
+                    return
+                self._pending.pop(ctrl.key, None)  # the latest value wins
                 # Read the slider at commit time, not the event's value: callbacks run in a
                 # pool and may overtake each other; the latest value always wins.
                 self._commit(ctrl, lambda: ctrl.slider.value, ev.client, respan=False)
@@ -181,7 +246,7 @@ class ControlsPanel(Panel):
         def _(ev: viser.GuiEvent) -> None:
             if not ctx.is_quiet():
                 with ctx.lock:
-                    self._pending[ctrl.key] = (ctrl, ev.client, time.monotonic())
+                    self._pending[ctrl.key] = (ctrl, ev.client, time.monotonic(), True)
 
     def _add_controller_choice(self, gui: viser.GuiApi, conf: Preset) -> None:
         ctx = self.ctx
@@ -238,6 +303,39 @@ class ControlsPanel(Panel):
             if not self.ctx.is_quiet():
                 self._commit_payload(checkbox, ev.client)
 
+    def _add_null_checkbox(
+        self, gui: viser.GuiApi, meta: FieldMeta, conf: Preset, words: str, null_value: Callable[[Preset], Sequence[float]]
+    ) -> None:
+        """A checkbox "<name>: <what null means>" (ticked: the field is null); unticking writes those values out."""
+        path = meta.path
+        box = gui.add_checkbox(
+            f"{meta.name}: {words}{' ⟲' if not meta.live else ''}",
+            read_path(conf, path) is None,
+            hint=f"Ticked: {path} is null ({words}; the sliders below show those values). Unticked, or a slider moved: "
+            f"the per-joint values replace them. {meta.hint()}",
+        )
+        self.null_boxes[path] = box
+
+        @box.on_update
+        def _(ev: viser.GuiEvent) -> None:
+            if self.ctx.is_quiet():
+                return
+            ctx = self.ctx
+            with ctx.lock:
+                conf = ctx.session.snapshot().configured
+                is_null = read_path(conf, path) is None
+                if bool(box.value) == is_null:
+                    return
+                value = None if box.value else [float(x) for x in null_value(conf)]
+                try:
+                    ctx.session.patch(nested_body(path, value))
+                except ValueError as e:
+                    ctx.refuse(e, ev.client)
+                    with ctx.quiet():
+                        box.value = is_null
+                    return
+                ctx.clear_error()
+
     def _add_kick(self, gui: viser.GuiApi) -> None:
         ctx = self.ctx
         self.kick_btn = button = gui.add_button("Kick", hint="A 50 ms torque impulse of a quarter of each joint's torque limit")
@@ -261,6 +359,8 @@ class ControlsPanel(Panel):
             K = np.array(conf.controller.K, dtype=float)
             if not np.allclose(K, self.k_scale.value * self._k_base, rtol=1e-9, atol=0):
                 self.k_scale.value = self._k_scale_of(K)
+        for path, box in self.null_boxes.items():
+            box.value = read_path(conf, path) is None
         if self.payload is not None:
             self.payload.value = conf.plant.payload_kg > 0
             self.payload.disabled = conf.plant.model != "fr3"
@@ -281,7 +381,7 @@ class ControlsPanel(Panel):
             if md.visible:
                 md.visible = False
             return
-        note = h_star_note(th.get("h_star_s"), snap.preset.trigger.h)
+        note = h_star_info(th.get("h_star_s"), snap.preset.trigger.h)
         if note != md.content:
             md.content = note
         if not md.visible:
@@ -294,9 +394,22 @@ class ControlsPanel(Panel):
         now = time.monotonic()
         with self.ctx.lock:
             due = [(k, v) for k, v in self._pending.items() if now - v[2] >= older_than_s]
-            for key, (ctrl, client, _) in due:
+            for key, (ctrl, client, _, in_box) in due:
                 del self._pending[key]
-                self._commit(ctrl, lambda c=ctrl: c.number.value, client, respan=True)  # type: ignore[union-attr]
+                if not in_box:
+                    self._commit(ctrl, lambda c=ctrl: c.slider.value, client, respan=True)
+                    continue
+                box = ctrl.number
+                assert box is not None
+                try:
+                    box.value  # noqa: B018  (parses the typed text)
+                except ValueError as e:  # letters, an empty box: say what is allowed, keep the last valid value
+                    self.ctx.refuse(e, client)
+                    current = ctrl.read(self.ctx.session.snapshot().configured)
+                    with self.ctx.quiet():
+                        ctrl.show(current)
+                    continue
+                self._commit(ctrl, lambda b=box: b.value, client, respan=True)
 
     def _commit(
         self,

@@ -1,0 +1,274 @@
+"""The smaller faults of the controls and presets panels (issue 11), each at its cause.
+
+Like ``tests/ui/test_ui.py``: a real ``viser.ViserServer`` on a free port and a
+``Dashboard`` over a real :class:`server.live.session.LiveSession` whose loop
+is left stopped, GUI values set from the test (their callbacks run
+synchronously).
+"""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+import viser
+
+from server.schema import load_preset, preset_from_yaml
+from server.schema.store import UserPresets
+from ui._controls import field_meta, parse_number, show_number
+from ui.dashboard import Dashboard
+from ui.panels.presets import IMPORTED_PREFIX, changed_fields, new_tab_link
+
+
+def _wait(pred, timeout: float = 10.0) -> None:
+    t_end = time.monotonic() + timeout
+    while not pred():
+        if time.monotonic() > t_end:
+            raise AssertionError("timed out")
+        time.sleep(0.01)
+
+
+@pytest.fixture
+def server():
+    srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture
+def session(live_session):
+    return live_session("iiwa14_paper")
+
+
+@pytest.fixture
+def dash(server, session, tmp_path):
+    d = Dashboard(server, session, rerun_url="http://127.0.0.1:9/", api_url="http://127.0.0.1:9", store=UserPresets(tmp_path))
+    yield d
+    d.stop()
+
+
+# --------------------------------------------------------------------------
+# 1. h = 0.00025: the refusal names the nearest valid values, on the page
+
+
+def test_an_h_off_the_grid_is_refused_with_the_nearest_valid_values(dash, session):
+    before = session.snapshot().configured
+    h = dash.controls["trigger.h"]
+    h.number.text.value = "0.00025"  # as a browser sends it, every decimal kept
+    dash.flush_edits()
+    assert session.snapshot().configured == before
+    # The same words as the REST answer (the schema's check, server/schema/checks.py).
+    assert "trigger.h = 0.00025" in dash.error_text
+    assert "nearest: 0.0002 or 0.0003 s" in dash.error_text
+    assert h.number.value == before.trigger.h and h.slider.value == before.trigger.h
+    assert h.number.typed == "0.0002"
+
+
+def test_the_slider_box_keeps_every_typed_decimal(dash, session):
+    """The slider's own box cut 0.00025 to its 4 decimals (no change, no message): it keeps them now."""
+    h = dash.controls["trigger.h"]
+    assert h.slider.precision >= 5
+    h.slider.value = 0.00025  # what the slider's box sends now
+    assert dash.error_text == ""  # off the slider's grid: typed, so it waits for the typing to stop
+    dash.flush_edits()
+    assert "nearest: 0.0002 or 0.0003 s" in dash.error_text
+    assert h.slider.value == session.snapshot().configured.trigger.h == 0.0002
+
+
+# --------------------------------------------------------------------------
+# 2. letters in a number box: the last valid value stays, the message says what is allowed
+
+
+@pytest.mark.parametrize("typed", ["abc", "", "0.1x", "nan", "inf"])
+def test_letters_in_a_number_box_keep_the_last_value_and_say_what_is_allowed(dash, session, typed):
+    before = session.snapshot().configured
+    alpha = dash.controls["trigger.alpha"]
+    alpha.number.text.value = "0.5"
+    alpha.number.text.value = typed  # the last keystrokes: not a number
+    dash.flush_edits()
+    assert session.snapshot().configured == before
+    allowed = field_meta("trigger.alpha").allowed
+    assert "trigger.alpha" in dash.error_text and f"allowed: {allowed}" in dash.error_text
+    assert ("is empty" if typed == "" else "is not a number") in dash.error_text
+    assert alpha.number.typed == show_number(before.trigger.alpha)  # the box shows the last valid value again
+    assert alpha.number.value == before.trigger.alpha
+    # A number typed next is taken.
+    alpha.number.text.value = "2.5e-3"
+    dash.flush_edits()
+    assert session.snapshot().configured.trigger.alpha == 0.0025 and dash.error_text == ""
+
+
+def test_a_per_joint_box_names_its_joint(dash):
+    dash.controls["controller.K[2]"].number.text.value = "lots"
+    dash.flush_edits()
+    assert "controller.K[2] = 'lots': is not a number" in dash.error_text
+
+
+def test_parse_number_reads_what_people_type():
+    meta = field_meta("trigger.alpha")
+    assert parse_number(" 0.00025 ", meta) == 0.00025
+    assert parse_number("2,5e-3", meta) == 0.0025
+    with pytest.raises(ValueError, match=r"trigger.alpha = 'x': is not a number; allowed: "):
+        parse_number("x", meta)
+    assert show_number(50000.0) == "50000" and show_number(0.00025) == "0.00025"
+    assert float(show_number(0.1 + 0.2)) == 0.1 + 0.2
+
+
+# --------------------------------------------------------------------------
+# 3. an export of tuned settings is named as derived from the loaded preset
+
+
+class SendSpy:
+    """Records the files the page sends to the browser."""
+
+    def __init__(self, dash) -> None:
+        self.files: list[tuple[str, bytes]] = []
+        dash.panels.presets.ctx.send = lambda filename, data, client: self.files.append((filename, data))
+
+
+def test_an_export_of_tuned_settings_says_it_is_derived(dash, session):
+    sent = SendSpy(dash)
+    text = dash.export_preset()  # untuned: the preset itself
+    assert sent.files[-1][0] == "iiwa14_paper.yaml"
+    assert preset_from_yaml(text) == session.snapshot().configured
+    session.patch({"trigger": {"alpha": 0.01}, "controller": {"rho": 20.0}})
+    text = dash.export_preset()
+    exported = preset_from_yaml(text)
+    assert sent.files[-1][0] == "iiwa14_paper-tuned.yaml"
+    assert exported.name == "iiwa14_paper-tuned"
+    assert "derived from iiwa14_paper" in exported.description
+    assert "controller.rho" in exported.description and "trigger.alpha" in exported.description
+    assert exported.trigger.alpha == 0.01 and exported.controller.rho == 20.0
+    # Back to the preset's values: the preset's own name again.
+    session.patch(
+        {
+            "trigger": {"alpha": load_preset("iiwa14_paper").trigger.alpha},
+            "controller": {"rho": load_preset("iiwa14_paper").controller.rho},
+        }
+    )
+    dash.export_preset()
+    assert sent.files[-1][0] == "iiwa14_paper.yaml"
+
+
+def test_changed_fields_lists_dotted_paths():
+    a = load_preset("iiwa14_paper")
+    b = a.model_copy(update={"trigger": a.trigger.model_copy(update={"h": 0.0003})})
+    assert changed_fields(a, b) == ["trigger.h"]
+    assert changed_fields(a, a) == []
+
+
+# --------------------------------------------------------------------------
+# 4. an import shows the imported preset's name in the list
+
+
+def test_an_import_selects_the_imported_preset_in_the_list(dash, session):
+    dd = dash.panels.presets.dropdown
+    text = load_preset("fr3_paper_h2").to_yaml().replace("name: fr3_paper_h2", "name: my_lab_case")
+    assert dash.import_preset("lab.yaml", text.encode())
+    assert session.snapshot().configured.name == "my_lab_case"
+    assert dd.value == f"{IMPORTED_PREFIX}my_lab_case" and dd.value in dd.options
+    dash.update_once(force=True)
+    assert dd.value == f"{IMPORTED_PREFIX}my_lab_case"
+    # It can be loaded again from the list (held in memory), like any other.
+    assert dash.load_preset("iiwa14_hold")
+    assert dd.value == "iiwa14_hold"
+    assert dash.load_preset(f"{IMPORTED_PREFIX}my_lab_case")
+    assert session.snapshot().configured.name == "my_lab_case"
+
+
+# --------------------------------------------------------------------------
+# 5. "Save as" over an existing name: an overwrite checkbox, and a message that says to use it
+
+
+def test_save_as_an_existing_name_says_to_tick_overwrite(dash, session, tmp_path):
+    presets = dash.panels.presets
+    assert dash.save_preset("my_case")
+    session.patch({"trigger": {"alpha": 0.01}})
+    assert not dash.save_preset("my_case")
+    assert "tick 'overwrite'" in dash.error_text and "pass overwrite=True" not in dash.error_text
+    assert UserPresets(tmp_path).load("my_case").trigger.alpha != 0.01
+    presets.overwrite.value = True
+    assert dash.save_preset("my_case")
+    assert UserPresets(tmp_path).load("my_case").trigger.alpha == 0.01
+    assert dash.error_text == ""
+    assert presets.overwrite.value is False  # one overwrite per tick
+
+
+# --------------------------------------------------------------------------
+# 6. downloads named after the preset and the run
+
+
+def test_downloads_are_named_after_the_preset_and_the_run(dash, session):
+    presets = dash.panels.presets
+    run = session.snapshot().run_id
+    assert presets.run_filename("npz") == f"iiwa14_paper-run{run}.npz"
+    session.start()
+    session.patch({"trigger": {"alpha": 0.01}})
+    session.reset()
+    _wait(lambda: session.snapshot().run_id > run and session.snapshot().preset.trigger.alpha == 0.01)
+    snap = session.snapshot()
+    assert presets.run_filename("rrd") == f"iiwa14_paper-tuned-run{snap.run_id}.rrd"
+
+
+# --------------------------------------------------------------------------
+# 9. the links open in a new tab
+
+
+def test_the_links_open_in_a_new_tab():
+    html = new_tab_link("Open the rerun viewer", "http://127.0.0.1:9/?url=a&b")
+    assert 'target="_blank"' in html and 'rel="noopener noreferrer"' in html
+    assert 'href="http://127.0.0.1:9/?url=a&amp;b"' in html
+
+
+# --------------------------------------------------------------------------
+# 7. the plant damping has a control (schema metadata: gui="Plant", reset-only)
+
+
+def test_the_plant_damping_has_per_joint_controls_and_a_model_own_checkbox(dash, session):
+    from server.engine.robots import robot_facts
+
+    conf = session.snapshot().configured
+    assert conf.plant.damping is None  # the paper's preset keeps the model's own
+    own = robot_facts(conf.plant.model).damping
+    meta = field_meta("plant.damping")
+    assert meta.gui == "Plant" and not meta.live
+    box = dash.panels.controls.null_boxes["plant.damping"]
+    assert box.value is True and "⟲" in box.label
+    ctrls = [dash.controls[f"plant.damping[{i}]"] for i in range(conf.n)]
+    assert [c.slider.value for c in ctrls] == list(own)  # null shows the model's own values
+    assert "⟲" in ctrls[0].slider.label and "N m s/rad" in ctrls[0].slider.label
+    # A slider moved: the model's own values with that joint changed, applied on reset.
+    ctrls[3].slider.value = 2.0
+    expected = list(own)
+    expected[3] = 2.0
+    snap = session.snapshot()
+    assert snap.configured.plant.damping == tuple(expected)
+    assert "plant.damping" in snap.pending_reset
+    dash.update_once(force=True)
+    assert box.value is False
+    # Ticked again: null, the model's own.
+    box.value = True
+    assert session.snapshot().configured.plant.damping is None
+    dash.update_once(force=True)
+    assert ctrls[3].slider.value == own[3]
+    # A typed value out of range is refused with the schema's range.
+    ctrls[0].number.text.value = "5000"
+    dash.flush_edits()
+    assert "plant.damping" in dash.error_text and "allowed" in dash.error_text
+
+
+# --------------------------------------------------------------------------
+# 8. the h* note says what h* is, as information
+
+
+def test_the_h_star_note_explains_h_star_and_is_not_a_warning():
+    from ui.panels.controls import h_star_info
+
+    above = h_star_info(1e-6, 2e-4)
+    assert "⚠" not in above and "ℹ" in above
+    assert "h = 0.2 ms > h* = 0.001 ms" in above
+    assert "sufficient bound" in above and "very conservative" in above
+    below = h_star_info(1e-3, 2e-4)
+    assert "h = 0.2 ms < h* = 1 ms" in below and "sufficient bound" in below
+    assert "gives none" in h_star_info(None, 2e-4)
+    assert "color: red" not in above
