@@ -33,11 +33,22 @@ import viser.uplot as uplot
 from controller.trigger import gap_and_threshold
 from server.engine.record import RunRecord
 
-__all__ = ["LivePlots", "PlotSnapshot", "bins", "bin_max"]
+__all__ = ["TICK_INCRS", "JointPlots", "LivePlots", "PlotSnapshot", "bins", "bin_max", "window_edges"]
 
 _LOG_FLOOR = 1e-9  # values a log axis cannot show (<= 0) are drawn here
 _E_COLOR, _DE_COLOR, _U_COLOR, _EV_COLOR = "#d9480f", "#1c7ed6", "#2b8a3e", "#e03131"
 _LHS_COLOR, _RHS_COLOR = "#7048e8", "#868e96"
+_Q_COLOR, _QREF_COLOR, _LIM_COLOR = "#1c7ed6", "#868e96", "#e03131"
+
+# Tick steps of the linear y axes. uPlot prints a tick label with its default number
+# format (at most 3 decimals), so a step below 0.001 (its default list goes down to
+# 1e-16) printed several ticks alike ("0.1 0.1 0.1" on a narrow range). Every step
+# here is a multiple of 0.001, so distinct ticks always print distinct labels.
+TICK_INCRS: tuple[float, ...] = tuple(
+    sorted(
+        {round(m * 10.0**k, 3) for k in range(-3, 10) for m in (1.0, 2.0, 5.0)} | {round(2.5 * 10.0**k, 3) for k in range(-2, 10)}
+    )
+)
 
 
 class PlotSnapshot(Protocol):
@@ -58,6 +69,16 @@ def bins(i0: int, i1: int, max_points: int) -> np.ndarray:
     """Bin edges (k + 1,) over the rows [i0, i1), at most ``max_points`` bins, each non-empty."""
     k = max(1, min(max_points, i1 - i0))
     return np.unique(np.linspace(i0, i1, k + 1).astype(np.int64))
+
+
+def window_edges(t: np.ndarray, ns: int, window_s: float, max_points: int) -> np.ndarray:
+    """Bin edges over the base rows of the last ``window_s`` seconds of the ``ns`` filled rows of ``t``."""
+    i0 = int(np.searchsorted(t[:ns], t[ns - 1] - window_s))
+    return bins(i0, ns, max_points)
+
+
+def _y_axis(scale: str, label: str, **kw) -> uplot.Axis:
+    return uplot.Axis(scale=scale, label=label, incrs=TICK_INCRS, **kw)
 
 
 _TRIGGER_TITLE = "Trigger test (event when the first reaches the second)"
@@ -124,8 +145,8 @@ class LivePlots:
             scales=self._scales(("y", "y2")),
             axes=(
                 x_axis,
-                uplot.Axis(scale="y", label="||e|| [rad]"),
-                uplot.Axis(scale="y2", side=1, label="||de|| [rad/s]", grid={"show": False}),
+                _y_axis("y", "||e|| [rad]"),
+                _y_axis("y2", "||de|| [rad/s]", side=1, grid={"show": False}),
             ),
             legend=uplot.Legend(show=True),
             aspect=1.6,
@@ -147,7 +168,7 @@ class LivePlots:
             ),
             title="Input ||u|| and trigger events",
             scales=self._scales(("y",)),
-            axes=(x_axis, uplot.Axis(scale="y", label="[N m]")),
+            axes=(x_axis, _y_axis("y", "[N m]")),
             legend=uplot.Legend(show=True),
             aspect=1.6,
         )
@@ -160,7 +181,7 @@ class LivePlots:
             ),
             title=_TRIGGER_TITLE,
             scales=self._scales(("y",)),
-            axes=(x_axis, uplot.Axis(scale="y", label="[N m]")),
+            axes=(x_axis, _y_axis("y", "[N m]")),
             legend=uplot.Legend(show=True),
             aspect=1.6,
         )
@@ -215,9 +236,7 @@ class LivePlots:
         if ns < 2:
             return
         t = a["t"]
-        i1 = ns
-        i0 = int(np.searchsorted(t[:i1], t[i1 - 1] - self.window_s))
-        edges = bins(i0, i1, self.max_points)
+        edges = window_edges(t, ns, self.window_s, self.max_points)
         x = t[edges[:-1]]
         e, de, u = bin_max(c.e, edges), bin_max(c.de, edges), bin_max(c.u, edges)
         # Monitoring rows of each bin: one contiguous segment per bin (mon_idx is sorted).
@@ -311,3 +330,104 @@ class LivePlots:
         _fill_forward(lhs)
         _fill_forward(rhs)
         return lhs, rhs
+
+
+class JointPlots:
+    """Two charts of one joint: q and q_ref with the position limits, u with its saturation.
+
+    The joint is chosen by :attr:`joint` (0-based). Per bin the charts show the
+    bin's last sample (a signed signal: no peak-keeping), and the limits in force
+    at that sample (``limits.q_lo`` ... ``u_hi`` are live: a retune moves the lines).
+    Sends only the window, like :class:`LivePlots`.
+
+    Args:
+        gui: Where to add the charts.
+        window_s: [s] Time window shown.
+        max_points: Bins (points) per series at most.
+    """
+
+    def __init__(self, gui: viser.GuiApi, *, window_s: float = 5.0, max_points: int = 300) -> None:
+        self.window_s = float(window_s)
+        self.max_points = int(max_points)
+        self.joint = 0
+        self._lims: tuple[int, dict[str, np.ndarray]] | None = None  # (retunes, limits per parameter set)
+        z = np.zeros(2)
+        x_axis = uplot.Axis(label="t [s]")
+        x_scale = {"x": uplot.Scale(time=False, auto=True)}
+        lim = {"stroke": _LIM_COLOR, "width": 1.0, "dash": (4.0, 4.0), "scale": "y"}
+        self.position = gui.add_uplot(
+            (z, z, z, z, z),
+            (
+                uplot.Series(label="t [s]"),
+                uplot.Series(label="q [rad]", stroke=_Q_COLOR, width=1.5, scale="y"),
+                uplot.Series(label="q_ref [rad]", stroke=_QREF_COLOR, width=1.5, dash=(6.0, 3.0), scale="y"),
+                uplot.Series(label="q_lo", **lim),
+                uplot.Series(label="q_hi", **lim),
+            ),
+            title=self._title("Position", 0),
+            scales={**x_scale, "y": uplot.Scale(auto=True)},
+            axes=(x_axis, _y_axis("y", "[rad]")),
+            legend=uplot.Legend(show=True),
+            aspect=1.6,
+        )
+        self.torque = gui.add_uplot(
+            (z, z, z, z),
+            (
+                uplot.Series(label="t [s]"),
+                uplot.Series(label="u [N m]", stroke=_U_COLOR, width=1.5, scale="y"),
+                uplot.Series(label="u_lo", **lim),
+                uplot.Series(label="u_hi", **lim),
+            ),
+            title=self._title("Input", 0),
+            scales={**x_scale, "y": uplot.Scale(auto=True)},
+            axes=(x_axis, _y_axis("y", "[N m]")),
+            legend=uplot.Legend(show=True),
+            aspect=1.6,
+        )
+
+    @staticmethod
+    def _title(what: str, j: int) -> str:
+        return f"{what} of joint J{j + 1}" + (" and its limits" if what == "Position" else " and its saturation")
+
+    def reset(self) -> None:
+        """Forget the cached limits (a new run)."""
+        self._lims = None
+
+    def _limits(self, rec: RunRecord) -> dict[str, np.ndarray]:
+        """q_lo, q_hi, u_lo, u_hi per parameter set, shape (sets, n); kept until the next retune."""
+        n = len(rec.param_changes)
+        if self._lims is None or self._lims[0] != n:
+            starts, _ = rec.parameter_sets()
+            self._lims = (n, {k: np.atleast_2d(rec.in_force(starts, "limits", k)) for k in ("q_lo", "q_hi", "u_lo", "u_hi")})
+        return self._lims[1]
+
+    def series(self, snap: PlotSnapshot) -> dict[str, np.ndarray] | None:
+        """The plotted series of the selected joint (t, q, q_ref, q_lo, q_hi, u, u_lo, u_hi), or None before 2 rows."""
+        rec = snap.record
+        a = rec.arrays
+        ns, nm = int(snap.n_samples), int(snap.n_monitor)
+        if ns < 2:
+            return None
+        j = int(np.clip(self.joint, 0, a["q"].shape[1] - 1))
+        edges = window_edges(a["t"], ns, self.window_s, self.max_points)
+        last = edges[1:] - 1  # the last sample of each bin
+        # The monitoring row in force at each sample, then its parameter set.
+        rows = np.maximum(np.searchsorted(a["mon_idx"][:nm], last, side="right") - 1, 0)
+        sets = rec.set_index(rows)
+        lims = self._limits(rec)
+        out = {"t": a["t"][last], "q": a["q"][last, j], "q_ref": a["q_ref"][last, j], "u": a["u"][last, j]}
+        for k, v in lims.items():
+            out[k] = v[np.minimum(sets, len(v) - 1), j]
+        return out
+
+    def update(self, snap: PlotSnapshot) -> None:
+        """Send the window of the selected joint."""
+        s = self.series(snap)
+        if s is None:
+            return
+        title = self._title("Position", self.joint)
+        if self.position.title != title:
+            self.position.title = title
+            self.torque.title = self._title("Input", self.joint)
+        self.position.data = (s["t"], s["q"], s["q_ref"], s["q_lo"], s["q_hi"])
+        self.torque.data = (s["t"], s["u"], s["u_lo"], s["u_hi"])

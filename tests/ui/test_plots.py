@@ -1,0 +1,86 @@
+"""The plotted data (ui._plots): one joint's series and the y axes' tick steps."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import viser
+
+from server.engine.simulation import Simulation
+from server.schema import load_preset
+from ui._plots import TICK_INCRS, JointPlots, window_edges
+
+
+class _Snap:
+    """What the charts read of a Snapshot, from an offline Simulation."""
+
+    def __init__(self, sim: Simulation) -> None:
+        self.record = sim.record
+        self.n_samples = sim.record.n_samples
+        self.n_monitor = sim.record.n_monitor
+
+
+@pytest.fixture
+def gui():
+    srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    yield srv.gui
+    srv.stop()
+
+
+def test_joint_series_are_the_records_samples_and_limits_of_the_selected_joint(gui):
+    preset = load_preset("iiwa14_hold")
+    sim = Simulation(preset, duration=0.4)
+    sim.advance(800)
+    plots = JointPlots(gui, window_s=0.3, max_points=50)
+    a, lim = sim.record.arrays, preset.limits
+    for j in (0, 3, 6):
+        plots.joint = j
+        s = plots.series(_Snap(sim))
+        ns = sim.record.n_samples
+        edges = window_edges(a["t"], ns, 0.3, 50)
+        last = edges[1:] - 1
+        assert len(s["t"]) <= 50 and s["t"][-1] == a["t"][ns - 1] and s["t"][0] >= a["t"][ns - 1] - 0.3
+        np.testing.assert_array_equal(s["t"], a["t"][last])
+        np.testing.assert_array_equal(s["q"], a["q"][last, j])
+        np.testing.assert_array_equal(s["q_ref"], a["q_ref"][last, j])
+        np.testing.assert_array_equal(s["u"], a["u"][last, j])
+        for k in ("q_lo", "q_hi", "u_lo", "u_hi"):
+            np.testing.assert_array_equal(s[k], np.full(len(last), getattr(lim, k)[j]))
+        plots.update(_Snap(sim))
+        x, q, q_ref, q_lo, q_hi = plots.position.data
+        np.testing.assert_array_equal(q, s["q"])
+        assert f"J{j + 1}" in plots.position.title and f"J{j + 1}" in plots.torque.title
+        np.testing.assert_array_equal(plots.torque.data[1], s["u"])
+
+
+def test_joint_limits_follow_a_retune(gui):
+    preset = load_preset("iiwa14_hold")
+    sim = Simulation(preset, duration=0.4)
+    sim.advance(400)
+    hi = list(preset.limits.u_hi)
+    hi[2] = 0.5 * hi[2]
+    sim.retune(load_preset("iiwa14_hold", [f"limits.u_hi={hi}"]))
+    sim.advance(400)
+    plots = JointPlots(gui, window_s=10.0, max_points=100)
+    plots.joint = 2
+    s = plots.series(_Snap(sim))
+    assert s["u_hi"][0] == preset.limits.u_hi[2] and s["u_hi"][-1] == hi[2]
+
+
+def _labels(lo: float, hi: float, space_px: float = 30.0, dim_px: float = 250.0) -> list[str]:
+    """The tick labels uPlot would print on [lo, hi]: the first step with room, each tick with 3 decimals at most."""
+    incr = next(i for i in TICK_INCRS if i * dim_px / (hi - lo) >= space_px)
+    k = np.arange(np.ceil(lo / incr - 1e-9), np.floor(hi / incr + 1e-9) + 1)
+    return [f"{v:.3f}".rstrip("0").rstrip(".") for v in np.round(k * incr, 3)]
+
+
+@pytest.mark.parametrize("lo,hi", [(0.1, 0.1003), (0.0999, 0.1001), (12.3451, 12.3456), (0.0, 2e-4), (0.0, 3.0), (-150.0, 150.0)])
+def test_tick_labels_are_distinct(lo, hi):
+    labels = _labels(lo, hi)
+    assert len(set(labels)) == len(labels), labels
+    assert len(labels) >= 1 or hi - lo < 1e-3  # narrower than the finest step: no tick rather than repeated ones
+
+
+def test_tick_steps_print_exactly_with_three_decimals():
+    for incr in TICK_INCRS:
+        assert abs(round(incr, 3) - incr) < 1e-12 and incr >= 1e-3
