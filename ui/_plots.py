@@ -19,6 +19,19 @@ decimation. The charts:
    so a bin with an event shows the test crossing its threshold. alpha and
    beta0 are those in force at each instant (``RunRecord.in_force``).
 
+The x window is set here, not left to the browser. viser's uPlot component
+keeps an auto-ranged x axis in step with the data by remembering the view
+*relative* to the previous data's extent and re-applying it at each update.
+While the Plots tab is hidden the chart has zero width (``display: none``) and
+is rebuilt when shown again; the view it then remembers comes from a stale or
+undefined scale, and every later update re-applies that error: empty axes,
+negative times, until a reload. So every chart's x scale is a fixed range
+``(lo, hi)`` (:func:`x_window`): viser pins a fixed x range on the chart at its
+creation and never rescales it, so whatever the browser did while the tab was
+hidden, the chart draws the window the server chose. The window is W wide and
+moves in steps of W / 10, so a chart's options change (and the browser rebuilds
+it) at most once per step, not at every frame.
+
 Threading: not thread-safe; the dashboard's refresh thread calls it.
 """
 
@@ -33,7 +46,17 @@ import viser.uplot as uplot
 from controller.trigger import gap_and_threshold
 from server.engine.record import RunRecord
 
-__all__ = ["TICK_INCRS", "JointPlots", "LivePlots", "PlotSnapshot", "bins", "bin_max", "window_edges"]
+__all__ = [
+    "TICK_INCRS",
+    "X_STEP_FRACTION",
+    "x_window",
+    "JointPlots",
+    "LivePlots",
+    "PlotSnapshot",
+    "bins",
+    "bin_max",
+    "window_edges",
+]
 
 _LOG_FLOOR = 1e-9  # values a log axis cannot show (<= 0) are drawn here
 _E_COLOR, _DE_COLOR, _U_COLOR, _EV_COLOR = "#d9480f", "#1c7ed6", "#2b8a3e", "#e03131"
@@ -75,6 +98,26 @@ def window_edges(t: np.ndarray, ns: int, window_s: float, max_points: int) -> np
     """Bin edges over the base rows of the last ``window_s`` seconds of the ``ns`` filled rows of ``t``."""
     i0 = int(np.searchsorted(t[:ns], t[ns - 1] - window_s))
     return bins(i0, ns, max_points)
+
+
+X_STEP_FRACTION = 0.1  # the x window moves by this fraction of its width
+
+
+def x_window(t0: float, t_now: float, window_s: float) -> tuple[float, float]:
+    """The x range (lo, hi) [s] the charts show: ``window_s`` wide, ending at the first step
+    boundary after ``t_now`` (steps of ``X_STEP_FRACTION * window_s``), never before the run's
+    first sample ``t0``."""
+    step = X_STEP_FRACTION * window_s
+    hi = max((np.floor(t_now / step + 1e-9) + 1.0) * step, t0 + window_s)
+    hi = round(float(hi), 9)
+    return round(hi - window_s, 9), hi
+
+
+def _x_scale(window: tuple[float, float] | None) -> uplot.Scale:
+    # time=False, or uPlot reads the x axis as dates.
+    if window is None:
+        return uplot.Scale(time=False, auto=True)
+    return uplot.Scale(time=False, auto=False, range=window)
 
 
 def _y_axis(scale: str, label: str, **kw) -> uplot.Axis:
@@ -132,6 +175,7 @@ class LivePlots:
         self._cache: _Cache | None = None
         self._run: RunRecord | None = None
         self._sets: tuple[int, np.ndarray, np.ndarray] | None = None  # (retunes, alpha, beta0 per parameter set)
+        self.x_range: tuple[float, float] = (0.0, self.window_s)  # what the charts' x scales show
         z = np.zeros(2)
         x_axis = uplot.Axis(label="t [s]")
         self.errors = gui.add_uplot(
@@ -199,13 +243,15 @@ class LivePlots:
         if on == self._log:
             return
         self._log = on
+        self._send_scales()
+
+    def _send_scales(self) -> None:
         self.errors.scales = self._scales(("y", "y2"))
         self.input.scales = self._scales(("y",))
         self.trigger.scales = self._scales(("y",))
 
     def _scales(self, ys: tuple[str, ...]) -> dict[str, uplot.Scale]:
-        # time=False, or uPlot reads the x axis as dates.
-        out: dict[str, uplot.Scale] = {"x": uplot.Scale(time=False, auto=True)}
+        out: dict[str, uplot.Scale] = {"x": _x_scale(self.x_range)}
         for y in ys:
             out[y] = uplot.Scale(auto=True, distr=3, log=10) if self._log else uplot.Scale(auto=True)
         return out
@@ -236,6 +282,10 @@ class LivePlots:
         if ns < 2:
             return
         t = a["t"]
+        win = x_window(float(t[0]), float(t[ns - 1]), self.window_s)
+        if win != self.x_range:
+            self.x_range = win
+            self._send_scales()
         edges = window_edges(t, ns, self.window_s, self.max_points)
         x = t[edges[:-1]]
         e, de, u = bin_max(c.e, edges), bin_max(c.de, edges), bin_max(c.u, edges)
@@ -351,9 +401,10 @@ class JointPlots:
         self.max_points = int(max_points)
         self.joint = 0
         self._lims: tuple[int, dict[str, np.ndarray]] | None = None  # (retunes, limits per parameter set)
+        self.x_range: tuple[float, float] = (0.0, self.window_s)  # as LivePlots.x_range
         z = np.zeros(2)
         x_axis = uplot.Axis(label="t [s]")
-        x_scale = {"x": uplot.Scale(time=False, auto=True)}
+        x_scale = {"x": _x_scale(self.x_range)}
         lim = {"stroke": _LIM_COLOR, "width": 1.0, "dash": (4.0, 4.0), "scale": "y"}
         self.position = gui.add_uplot(
             (z, z, z, z, z),
@@ -425,6 +476,12 @@ class JointPlots:
         s = self.series(snap)
         if s is None:
             return
+        win = x_window(float(snap.record.arrays["t"][0]), float(s["t"][-1]), self.window_s)
+        if win != self.x_range:
+            self.x_range = win
+            y = {"y": uplot.Scale(auto=True)}
+            self.position.scales = {"x": _x_scale(win), **y}
+            self.torque.scales = {"x": _x_scale(win), **y}
         title = self._title("Position", self.joint)
         if self.position.title != title:
             self.position.title = title

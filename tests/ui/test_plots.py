@@ -8,7 +8,7 @@ import viser
 
 from server.engine.simulation import Simulation
 from server.schema import load_preset
-from ui._plots import TICK_INCRS, JointPlots, window_edges
+from ui._plots import TICK_INCRS, X_STEP_FRACTION, JointPlots, LivePlots, window_edges, x_window
 
 
 class _Snap:
@@ -84,3 +84,30 @@ def test_tick_labels_are_distinct(lo, hi):
 def test_tick_steps_print_exactly_with_three_decimals():
     for incr in TICK_INCRS:
         assert abs(round(incr, 3) - incr) < 1e-12 and incr >= 1e-3
+
+
+@pytest.mark.parametrize("t_now", [0.0, 0.3, 4.49, 5.0, 12.34, 99.99])
+def test_the_x_window_is_w_wide_holds_now_and_never_precedes_the_run(t_now):
+    lo, hi = x_window(0.0, t_now, 5.0)
+    assert hi - lo == pytest.approx(5.0) and lo >= 0.0 and lo <= t_now <= hi
+    assert hi - t_now <= X_STEP_FRACTION * 5.0 + 1e-9 or hi == 5.0
+    assert x_window(0.0, t_now + 1e-4, 5.0) in ((lo, hi), x_window(0.0, hi + 1e-6, 5.0))  # moves in steps only
+
+
+def test_every_chart_pins_the_servers_x_window(gui):
+    """The browser never ranges x itself (the tab-switch fault): each chart's x scale is a fixed range, the current window."""
+    sim = Simulation(load_preset("iiwa14_hold"), duration=8.0)
+    sim.advance(int(6.3 / sim.record.arrays["t"][1]))
+    live, joints = LivePlots(gui, window_s=5.0, max_points=100), JointPlots(gui, window_s=5.0, max_points=100)
+    snap = _Snap(sim)
+    live.update(snap)
+    joints.update(snap)
+    t_now = sim.record.arrays["t"][snap.n_samples - 1]
+    want = x_window(0.0, float(t_now), 5.0)
+    assert want[0] <= t_now <= want[1]
+    for chart in (live.errors, live.input, live.trigger, joints.position, joints.torque):
+        x = chart.scales["x"]
+        assert x["auto"] is False and tuple(x["range"]) == want, chart.title
+        assert chart.data[0][-1] <= want[1] and chart.data[0][-1] >= want[0]
+    live.log_scale = True  # the log switch keeps the window
+    assert tuple(live.errors.scales["x"]["range"]) == want
