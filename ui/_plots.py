@@ -19,6 +19,19 @@ decimation. The charts:
    so a bin with an event shows the test crossing its threshold. alpha and
    beta0 are those in force at each instant (``RunRecord.in_force``).
 
+The x window is set here, not left to the browser. viser's uPlot component
+keeps an auto-ranged x axis in step with the data by remembering the view
+*relative* to the previous data's extent and re-applying it at each update.
+While the Plots tab is hidden the chart has zero width (``display: none``) and
+is rebuilt when shown again; the view it then remembers comes from a stale or
+undefined scale, and every later update re-applies that error: empty axes,
+negative times, until a reload. So every chart's x scale is a fixed range
+``(lo, hi)`` (:func:`x_window`): viser pins a fixed x range on the chart at its
+creation and never rescales it, so whatever the browser did while the tab was
+hidden, the chart draws the window the server chose. The window is W wide and
+moves in steps of W / 10, so a chart's options change (and the browser rebuilds
+it) at most once per step, not at every frame.
+
 Threading: not thread-safe; the dashboard's refresh thread calls it.
 """
 
@@ -33,11 +46,32 @@ import viser.uplot as uplot
 from controller.trigger import gap_and_threshold
 from server.engine.record import RunRecord
 
-__all__ = ["LivePlots", "PlotSnapshot", "bins", "bin_max"]
+__all__ = [
+    "TICK_INCRS",
+    "X_STEP_FRACTION",
+    "x_window",
+    "JointPlots",
+    "LivePlots",
+    "PlotSnapshot",
+    "bins",
+    "bin_max",
+    "window_edges",
+]
 
 _LOG_FLOOR = 1e-9  # values a log axis cannot show (<= 0) are drawn here
 _E_COLOR, _DE_COLOR, _U_COLOR, _EV_COLOR = "#d9480f", "#1c7ed6", "#2b8a3e", "#e03131"
 _LHS_COLOR, _RHS_COLOR = "#7048e8", "#868e96"
+_Q_COLOR, _QREF_COLOR, _LIM_COLOR = "#1c7ed6", "#868e96", "#e03131"
+
+# Tick steps of the linear y axes. uPlot prints a tick label with its default number
+# format (at most 3 decimals), so a step below 0.001 (its default list goes down to
+# 1e-16) printed several ticks alike ("0.1 0.1 0.1" on a narrow range). Every step
+# here is a multiple of 0.001, so distinct ticks always print distinct labels.
+TICK_INCRS: tuple[float, ...] = tuple(
+    sorted(
+        {round(m * 10.0**k, 3) for k in range(-3, 10) for m in (1.0, 2.0, 5.0)} | {round(2.5 * 10.0**k, 3) for k in range(-2, 10)}
+    )
+)
 
 
 class PlotSnapshot(Protocol):
@@ -58,6 +92,36 @@ def bins(i0: int, i1: int, max_points: int) -> np.ndarray:
     """Bin edges (k + 1,) over the rows [i0, i1), at most ``max_points`` bins, each non-empty."""
     k = max(1, min(max_points, i1 - i0))
     return np.unique(np.linspace(i0, i1, k + 1).astype(np.int64))
+
+
+def window_edges(t: np.ndarray, ns: int, window_s: float, max_points: int) -> np.ndarray:
+    """Bin edges over the base rows of the last ``window_s`` seconds of the ``ns`` filled rows of ``t``."""
+    i0 = int(np.searchsorted(t[:ns], t[ns - 1] - window_s))
+    return bins(i0, ns, max_points)
+
+
+X_STEP_FRACTION = 0.1  # the x window moves by this fraction of its width
+
+
+def x_window(t0: float, t_now: float, window_s: float) -> tuple[float, float]:
+    """The x range (lo, hi) [s] the charts show: ``window_s`` wide, ending at the first step
+    boundary after ``t_now`` (steps of ``X_STEP_FRACTION * window_s``), never before the run's
+    first sample ``t0``."""
+    step = X_STEP_FRACTION * window_s
+    hi = max((np.floor(t_now / step + 1e-9) + 1.0) * step, t0 + window_s)
+    hi = round(float(hi), 9)
+    return round(hi - window_s, 9), hi
+
+
+def _x_scale(window: tuple[float, float] | None) -> uplot.Scale:
+    # time=False, or uPlot reads the x axis as dates.
+    if window is None:
+        return uplot.Scale(time=False, auto=True)
+    return uplot.Scale(time=False, auto=False, range=window)
+
+
+def _y_axis(scale: str, label: str, **kw) -> uplot.Axis:
+    return uplot.Axis(scale=scale, label=label, incrs=TICK_INCRS, **kw)
 
 
 _TRIGGER_TITLE = "Trigger test (event when the first reaches the second)"
@@ -111,6 +175,7 @@ class LivePlots:
         self._cache: _Cache | None = None
         self._run: RunRecord | None = None
         self._sets: tuple[int, np.ndarray, np.ndarray] | None = None  # (retunes, alpha, beta0 per parameter set)
+        self.x_range: tuple[float, float] = (0.0, self.window_s)  # what the charts' x scales show
         z = np.zeros(2)
         x_axis = uplot.Axis(label="t [s]")
         self.errors = gui.add_uplot(
@@ -124,8 +189,8 @@ class LivePlots:
             scales=self._scales(("y", "y2")),
             axes=(
                 x_axis,
-                uplot.Axis(scale="y", label="||e|| [rad]"),
-                uplot.Axis(scale="y2", side=1, label="||de|| [rad/s]", grid={"show": False}),
+                _y_axis("y", "||e|| [rad]"),
+                _y_axis("y2", "||de|| [rad/s]", side=1, grid={"show": False}),
             ),
             legend=uplot.Legend(show=True),
             aspect=1.6,
@@ -147,7 +212,7 @@ class LivePlots:
             ),
             title="Input ||u|| and trigger events",
             scales=self._scales(("y",)),
-            axes=(x_axis, uplot.Axis(scale="y", label="[N m]")),
+            axes=(x_axis, _y_axis("y", "[N m]")),
             legend=uplot.Legend(show=True),
             aspect=1.6,
         )
@@ -160,7 +225,7 @@ class LivePlots:
             ),
             title=_TRIGGER_TITLE,
             scales=self._scales(("y",)),
-            axes=(x_axis, uplot.Axis(scale="y", label="[N m]")),
+            axes=(x_axis, _y_axis("y", "[N m]")),
             legend=uplot.Legend(show=True),
             aspect=1.6,
         )
@@ -178,13 +243,15 @@ class LivePlots:
         if on == self._log:
             return
         self._log = on
+        self._send_scales()
+
+    def _send_scales(self) -> None:
         self.errors.scales = self._scales(("y", "y2"))
         self.input.scales = self._scales(("y",))
         self.trigger.scales = self._scales(("y",))
 
     def _scales(self, ys: tuple[str, ...]) -> dict[str, uplot.Scale]:
-        # time=False, or uPlot reads the x axis as dates.
-        out: dict[str, uplot.Scale] = {"x": uplot.Scale(time=False, auto=True)}
+        out: dict[str, uplot.Scale] = {"x": _x_scale(self.x_range)}
         for y in ys:
             out[y] = uplot.Scale(auto=True, distr=3, log=10) if self._log else uplot.Scale(auto=True)
         return out
@@ -215,9 +282,11 @@ class LivePlots:
         if ns < 2:
             return
         t = a["t"]
-        i1 = ns
-        i0 = int(np.searchsorted(t[:i1], t[i1 - 1] - self.window_s))
-        edges = bins(i0, i1, self.max_points)
+        win = x_window(float(t[0]), float(t[ns - 1]), self.window_s)
+        if win != self.x_range:
+            self.x_range = win
+            self._send_scales()
+        edges = window_edges(t, ns, self.window_s, self.max_points)
         x = t[edges[:-1]]
         e, de, u = bin_max(c.e, edges), bin_max(c.de, edges), bin_max(c.u, edges)
         # Monitoring rows of each bin: one contiguous segment per bin (mon_idx is sorted).
@@ -311,3 +380,111 @@ class LivePlots:
         _fill_forward(lhs)
         _fill_forward(rhs)
         return lhs, rhs
+
+
+class JointPlots:
+    """Two charts of one joint: q and q_ref with the position limits, u with its saturation.
+
+    The joint is chosen by :attr:`joint` (0-based). Per bin the charts show the
+    bin's last sample (a signed signal: no peak-keeping), and the limits in force
+    at that sample (``limits.q_lo`` ... ``u_hi`` are live: a retune moves the lines).
+    Sends only the window, like :class:`LivePlots`.
+
+    Args:
+        gui: Where to add the charts.
+        window_s: [s] Time window shown.
+        max_points: Bins (points) per series at most.
+    """
+
+    def __init__(self, gui: viser.GuiApi, *, window_s: float = 5.0, max_points: int = 300) -> None:
+        self.window_s = float(window_s)
+        self.max_points = int(max_points)
+        self.joint = 0
+        self._lims: tuple[int, dict[str, np.ndarray]] | None = None  # (retunes, limits per parameter set)
+        self.x_range: tuple[float, float] = (0.0, self.window_s)  # as LivePlots.x_range
+        z = np.zeros(2)
+        x_axis = uplot.Axis(label="t [s]")
+        x_scale = {"x": _x_scale(self.x_range)}
+        lim = {"stroke": _LIM_COLOR, "width": 1.0, "dash": (4.0, 4.0), "scale": "y"}
+        self.position = gui.add_uplot(
+            (z, z, z, z, z),
+            (
+                uplot.Series(label="t [s]"),
+                uplot.Series(label="q [rad]", stroke=_Q_COLOR, width=1.5, scale="y"),
+                uplot.Series(label="q_ref [rad]", stroke=_QREF_COLOR, width=1.5, dash=(6.0, 3.0), scale="y"),
+                uplot.Series(label="q_lo", **lim),
+                uplot.Series(label="q_hi", **lim),
+            ),
+            title=self._title("Position", 0),
+            scales={**x_scale, "y": uplot.Scale(auto=True)},
+            axes=(x_axis, _y_axis("y", "[rad]")),
+            legend=uplot.Legend(show=True),
+            aspect=1.6,
+        )
+        self.torque = gui.add_uplot(
+            (z, z, z, z),
+            (
+                uplot.Series(label="t [s]"),
+                uplot.Series(label="u [N m]", stroke=_U_COLOR, width=1.5, scale="y"),
+                uplot.Series(label="u_lo", **lim),
+                uplot.Series(label="u_hi", **lim),
+            ),
+            title=self._title("Input", 0),
+            scales={**x_scale, "y": uplot.Scale(auto=True)},
+            axes=(x_axis, _y_axis("y", "[N m]")),
+            legend=uplot.Legend(show=True),
+            aspect=1.6,
+        )
+
+    @staticmethod
+    def _title(what: str, j: int) -> str:
+        return f"{what} of joint J{j + 1}" + (" and its limits" if what == "Position" else " and its saturation")
+
+    def reset(self) -> None:
+        """Forget the cached limits (a new run)."""
+        self._lims = None
+
+    def _limits(self, rec: RunRecord) -> dict[str, np.ndarray]:
+        """q_lo, q_hi, u_lo, u_hi per parameter set, shape (sets, n); kept until the next retune."""
+        n = len(rec.param_changes)
+        if self._lims is None or self._lims[0] != n:
+            starts, _ = rec.parameter_sets()
+            self._lims = (n, {k: np.atleast_2d(rec.in_force(starts, "limits", k)) for k in ("q_lo", "q_hi", "u_lo", "u_hi")})
+        return self._lims[1]
+
+    def series(self, snap: PlotSnapshot) -> dict[str, np.ndarray] | None:
+        """The plotted series of the selected joint (t, q, q_ref, q_lo, q_hi, u, u_lo, u_hi), or None before 2 rows."""
+        rec = snap.record
+        a = rec.arrays
+        ns, nm = int(snap.n_samples), int(snap.n_monitor)
+        if ns < 2:
+            return None
+        j = int(np.clip(self.joint, 0, a["q"].shape[1] - 1))
+        edges = window_edges(a["t"], ns, self.window_s, self.max_points)
+        last = edges[1:] - 1  # the last sample of each bin
+        # The monitoring row in force at each sample, then its parameter set.
+        rows = np.maximum(np.searchsorted(a["mon_idx"][:nm], last, side="right") - 1, 0)
+        sets = rec.set_index(rows)
+        lims = self._limits(rec)
+        out = {"t": a["t"][last], "q": a["q"][last, j], "q_ref": a["q_ref"][last, j], "u": a["u"][last, j]}
+        for k, v in lims.items():
+            out[k] = v[np.minimum(sets, len(v) - 1), j]
+        return out
+
+    def update(self, snap: PlotSnapshot) -> None:
+        """Send the window of the selected joint."""
+        s = self.series(snap)
+        if s is None:
+            return
+        win = x_window(float(snap.record.arrays["t"][0]), float(s["t"][-1]), self.window_s)
+        if win != self.x_range:
+            self.x_range = win
+            y = {"y": uplot.Scale(auto=True)}
+            self.position.scales = {"x": _x_scale(win), **y}
+            self.torque.scales = {"x": _x_scale(win), **y}
+        title = self._title("Position", self.joint)
+        if self.position.title != title:
+            self.position.title = title
+            self.torque.title = self._title("Input", self.joint)
+        self.position.data = (s["t"], s["q"], s["q_ref"], s["q_lo"], s["q_hi"])
+        self.torque.data = (s["t"], s["u"], s["u_lo"], s["u_hi"])
