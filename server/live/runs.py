@@ -27,6 +27,7 @@ import numpy as np
 
 from server.engine.record import RunRecord, json_safe
 from server.schema import Preset, load_preset, shipped_dir
+from server.schema.paths import split_path
 
 __all__ = [
     "MAX_RUNS",
@@ -138,7 +139,7 @@ def settings_summary(preset: Preset) -> dict[str, Any]:
     if base is not None:
         la, lb = _leaves(base), _leaves(res)
         for p in sorted(la.keys() | lb.keys()):
-            if p.split(".", 1)[0] in _SKIP:
+            if split_path(p)[0] in _SKIP:
                 continue
             if la.get(p) != lb.get(p):
                 changed[p] = [la.get(p), lb.get(p)]
