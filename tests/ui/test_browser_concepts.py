@@ -113,7 +113,7 @@ def test_the_concepts_tab_shows_the_trigger_test_the_api_has(concepts_page, wait
     state = api.get("/api/state").json()
     assert api.get("/api/state").json()["t"] == state["t"]  # paused: it holds still
 
-    page.get_by_role("tab", name="Concepts").click()
+    page.get_by_role("tab", name="Concepts").click(timeout=90_000)  # a loaded machine renders WebGL in software: slow
     # The table refreshes every 0.25 s: wait until it shows the paused instant.
     rec = np.load(io.BytesIO(api.get("/api/run.npz").content))
     mon_idx, t = rec["mon_idx"], rec["t"]
@@ -161,7 +161,7 @@ def test_the_concepts_tab_shows_the_trigger_test_the_api_has(concepts_page, wait
 
 def test_the_theory_tab_names_each_bound(concepts_page, wait_for):
     page, urls, server, errors = concepts_page
-    page.get_by_role("tab", name="Theory").click()
+    page.get_by_role("tab", name="Theory").click(timeout=90_000)
     wait_for(lambda: page.get_by_text("prescribed error bound").count() >= 1, 30.0, "the Theory table", 0.1)
     for name in ("largest admissible h", "minimum inter-event time", "bound on ‖ξ‖"):
         assert page.get_by_text(name).count() >= 1, name
