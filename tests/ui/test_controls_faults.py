@@ -272,3 +272,24 @@ def test_the_h_star_note_explains_h_star_and_is_not_a_warning():
     assert "h = 0.2 ms < h* = 1 ms" in below and "sufficient bound" in below
     assert "gives none" in h_star_info(None, 2e-4)
     assert "color: red" not in above
+
+
+# --------------------------------------------------------------------------
+# 10 (part): the paper's gains are disabled while a comparison controller is configured
+
+
+def test_the_papers_gains_are_disabled_for_a_comparison_controller(dash, session):
+    from ui.panels.controls import CONTROLLERS
+
+    controls = dash.panels.controls
+    rho = dash.controls["controller.rho"]
+    assert not rho.slider.disabled and not controls.k_scale.disabled
+    controls.controller_dd.value = next(label for label, k in CONTROLLERS.items() if k == "wang2022")
+    dash.update_once(force=True)
+    assert rho.slider.disabled and rho.number.text.disabled and controls.k_scale.disabled
+    assert dash.controls["controller.K[0]"].slider.disabled
+    assert "comparison controller" in rho.slider.hint
+    assert not dash.controls["trigger.alpha"].slider.disabled
+    session.patch({"baseline": None})
+    dash.update_once(force=True)
+    assert not rho.slider.disabled and not controls.k_scale.disabled

@@ -22,7 +22,11 @@ it, under the quiet guard that makes the resulting ``on_update`` calls
 no-ops. A refused value (``PresetError``) is shown on the error line and in
 a notification, and the control returns to the configured value. Typed
 numbers are committed after :data:`NUMBER_DEBOUNCE_S` of no further
-typing, so a half-typed "0." is never sent.
+typing, so a half-typed "0." is never sent; so is a value typed into a
+slider's own box (one off the slider's grid: a drag stays on it). Text in
+an exact box that is not a number is refused with what is allowed, and the
+box shows the last valid value again. While a comparison controller is
+configured, the paper's gains are disabled (they would do nothing).
 """
 
 from __future__ import annotations
@@ -155,6 +159,7 @@ class ControlsPanel(Panel):
         self.kick_btn: viser.GuiButtonHandle | None = None
         self.h_star_md: viser.GuiMarkdownHandle | None = None
         self.null_boxes: dict[str, viser.GuiCheckboxHandle] = {}
+        self._law_gains_on = True  # the paper's gains enabled (no comparison controller configured)
         try:
             self._payload_kg = float(load_preset(_PAYLOAD_PRESET).plant.payload_kg)
         except PresetError:
@@ -367,6 +372,22 @@ class ControlsPanel(Panel):
         option = controller_option(conf)
         if self.controller_dd is not None and self.controller_dd.value != option:
             self.controller_dd.value = option
+        self._show_law_gains(conf.baseline is None)
+
+    def _show_law_gains(self, paper: bool) -> None:
+        """Disable the paper's gains while a comparison controller is configured (they would do nothing)."""
+        if paper == self._law_gains_on:
+            return
+        self._law_gains_on = paper
+        why = "" if paper else " (disabled: a comparison controller is configured; these are the paper's law's gains)"
+        for key, ctrl in self.controls.items():
+            if key.startswith("controller.") and isinstance(ctrl, NumberControl):
+                ctrl.slider.disabled = not paper
+                if ctrl.number is not None:
+                    ctrl.number.text.disabled = not paper
+                ctrl.slider.hint = ctrl.meta.hint() + why
+        if self.k_scale is not None:
+            self.k_scale.disabled = not paper
 
     def frame(self, snap: Snapshot) -> None:
         if self._pending:
