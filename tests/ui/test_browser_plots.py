@@ -1,0 +1,152 @@
+"""The Plots tab in a real browser: the charts survive tab switches, the joint selector drives the joint charts.
+
+Reads each chart's uPlot instance through viser's test hook
+(``window.__viserTestpoints.uplots``): its x scale (the window it draws) and
+its data (what the server sent last). After every switch Metrics -> Plots and
+Plots -> Metrics (five each way) every chart must draw a finite window W wide
+that holds the latest data and the session's current sim time, as the server
+chose it (``ui._plots.x_window``). Saves ``out/e2e/plots.png``.
+
+Skipped without Chromium or playwright unless ``PETC_REQUIRE_BROWSER=1``.
+"""
+
+from __future__ import annotations
+
+import time
+
+import httpx
+import pytest
+
+from server.schema import load_preset
+from ui._plots import X_STEP_FRACTION
+from ui.app import DashboardServer, ServeConfig, free_port_block
+
+from .test_browser import ARGS, CHROMIUM, SHOTS, _need_browser
+
+WINDOW_S = 5.0  # the dashboard's default plot window
+
+_CHARTS_JS = """() => Object.values((window.__viserTestpoints || {}).uplots || {}).map(({chart}) => {
+    const x = chart.data[0];
+    return {title: (chart.root.querySelector('.u-title') || {}).textContent || '',
+            min: chart.scales.x.min, max: chart.scales.x.max, width: chart.width,
+            first: x[0], last: x[x.length - 1], n: x.length,
+            y: Array.from(chart.data[1].slice(-3)),
+            yticks: chart.axes.length > 1 ? (chart.axes[1]._values || []) : []};
+})"""
+
+
+@pytest.fixture(scope="module")
+def plots_page(tmp_path_factory):
+    _need_browser()
+    base = free_port_block(4)
+    cfg = ServeConfig(port=base, api_port=base + 1, rerun_port=base + 2, presets_dir=tmp_path_factory.mktemp("user"))
+    server = DashboardServer(load_preset("iiwa14_paper"), cfg)
+    urls = server.start()
+    from playwright.sync_api import sync_playwright
+
+    pw = sync_playwright().start()
+    browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+    page = browser.new_page(viewport={"width": 1440, "height": 900})
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    try:
+        page.goto(urls["dashboard"])
+        yield page, urls, errors
+    finally:
+        browser.close()
+        pw.stop()
+        server.stop()
+
+
+def _charts(page) -> list[dict]:
+    return page.evaluate(_CHARTS_JS)
+
+
+def _sim_t(urls) -> float:
+    return float(httpx.get(urls["api"].rsplit("/api", 1)[0] + "/api/state", timeout=10.0).json()["t"])
+
+
+def _drawing_the_current_window(page, urls) -> tuple[bool, str]:
+    """Every chart visible, its x window finite and W wide, holding its latest data and the sim time now."""
+    charts = _charts(page)
+    if len(charts) < 5:
+        return False, f"{len(charts)} charts"
+    t_before = _sim_t(urls)
+    for c in charts:
+        lo, hi = c["min"], c["max"]
+        if lo is None or hi is None or not (hi - lo == pytest.approx(WINDOW_S, abs=1e-6)):
+            return False, f"{c['title']}: x window {lo} .. {hi}"
+        if c["width"] <= 0:
+            return False, f"{c['title']}: width {c['width']}"
+        if c["n"] < 3 or not (lo - 1e-6 <= c["last"] <= hi + 1e-6):
+            return False, f"{c['title']}: latest sample at {c['last']} outside {lo} .. {hi}"
+        # The latest data is recent: the server sent the window of the current sim time.
+        if not (t_before - 2.0 <= c["last"] + 1e-6 and c["last"] <= _sim_t(urls) + 1e-6):
+            return False, f"{c['title']}: latest sample at {c['last']}, sim time {t_before}"
+        if not (hi - c["last"] <= X_STEP_FRACTION * WINDOW_S + 2.0):
+            return False, f"{c['title']}: window ends at {hi}, latest sample at {c['last']}"
+    return True, ""
+
+
+def _wait_drawn(page, urls, what: str, timeout: float = 60.0) -> None:
+    end = time.monotonic() + timeout
+    why = ""
+    while time.monotonic() < end:
+        ok, why = _drawing_the_current_window(page, urls)
+        if ok:
+            return
+        time.sleep(0.25)
+    pytest.fail(f"{what}: the charts do not draw the current window ({why})")
+
+
+def test_plots_draw_the_current_window_after_every_tab_switch(plots_page):
+    page, urls, errors = plots_page
+    page.wait_for_function("() => Object.keys((window.__viserTestpoints || {}).uplots || {}).length >= 5", timeout=90_000)
+    _wait_drawn(page, urls, "at load")
+    metrics, plots = page.get_by_role("tab", name="Metrics"), page.get_by_role("tab", name="Plots")
+    for k in range(5):
+        metrics.click(timeout=120_000, no_wait_after=True, force=True)
+        page.get_by_text("Transmission", exact=False).first.wait_for(timeout=60_000)
+        time.sleep(1.0)  # updates arrive while the charts are hidden
+        plots.click(timeout=120_000, no_wait_after=True, force=True)
+        _wait_drawn(page, urls, f"Metrics -> Plots, switch {k + 1}")
+        before = [c["last"] for c in _charts(page)]
+        time.sleep(1.0)
+        _wait_drawn(page, urls, f"Metrics -> Plots, switch {k + 1}, a second later")
+        assert [c["last"] for c in _charts(page)] != before, "the charts stopped updating"
+    for k in range(5):  # and the other way: Plots -> Metrics -> Plots, the charts hidden for longer
+        metrics.click(timeout=120_000, no_wait_after=True, force=True)
+        time.sleep(2.5)
+        plots.click(timeout=120_000, no_wait_after=True, force=True)
+        _wait_drawn(page, urls, f"Plots -> Metrics -> Plots, switch {k + 1}")
+    for c in _charts(page):  # ticks: no label printed twice
+        assert len(set(c["yticks"])) == len(c["yticks"]), (c["title"], c["yticks"])
+    assert not errors, errors
+
+
+def test_the_joint_selector_changes_the_joint_charts(plots_page):
+    page, urls, errors = plots_page
+    page.wait_for_function("() => Object.keys((window.__viserTestpoints || {}).uplots || {}).length >= 5", timeout=90_000)
+    _wait_drawn(page, urls, "before choosing a joint")
+
+    def joint_titles() -> list[str]:
+        return [c["title"] for c in _charts(page) if "joint J" in c["title"]]
+
+    assert any("J1" in t for t in joint_titles()), joint_titles()
+    dd = page.locator("label").filter(has_text="joint").first
+    row = dd.locator("xpath=ancestor::div[contains(@class, 'mantine-Flex-root')][1]")
+    row.locator("input").first.click(timeout=120_000, no_wait_after=True, force=True)
+    page.get_by_role("option", name="J4").click(timeout=120_000, no_wait_after=True, force=True)
+    end = time.monotonic() + 60.0
+    while time.monotonic() < end and not all("J4" in t for t in joint_titles()):
+        time.sleep(0.25)
+    titles = joint_titles()
+    assert len(titles) == 2 and all("J4" in t for t in titles), titles
+    _wait_drawn(page, urls, "after choosing J4")
+    page.evaluate("""() => { const c = Object.values(window.__viserTestpoints.uplots).map(v => v.chart)
+        .find(c => (c.root.querySelector('.u-title') || {}).textContent.includes('joint J4'));
+        c && c.root.scrollIntoView({block: 'center'}); }""")  # the chart may be rebuilt meanwhile: no locator
+    time.sleep(1.0)
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(SHOTS / "plots.png"))
+    assert not errors, errors
