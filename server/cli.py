@@ -368,7 +368,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         what = f"{c.wall_s:.1f} s" if c.ok else f"{c.status}{': ' + c.note if c.note else ''}"
         print(f"  {c.method:<22} {c.preset:<22} {what}")
     for cl in result.claims:
-        print(f"  claim {cl.number}: {cl.verdict}")
+        print(f"  {cl.line()}")
     print(f"wrote {len(result.files)} files into {result.out} (report: {result.out / 'report.md'})")
     return EXIT_FAILED if result.failed else 0
 

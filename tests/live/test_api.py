@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import json
 import math
 import threading
 import time
@@ -48,6 +49,18 @@ def test_health_lists_the_urls(live):
     r = client.get("/api/health")
     assert r.status_code == 200
     assert r.json()["urls"]["dashboard"] == "http://127.0.0.1:8080/"
+
+
+def test_state_has_the_health_verdict_and_the_loop_setting(live, wait_for):
+    client, session, _ = live
+    session.pause()
+    wait_for(lambda: session.snapshot().paused)
+    time.sleep(0.2)  # the loop's last segment published
+    s = client.get("/api/state").json()
+    assert s["health"] == json.loads(json.dumps(session.health().as_dict(), ensure_ascii=False))
+    assert s["health"]["level"] in ("green", "amber", "red") and s["loop"] is False
+    assert client.post("/api/loop", json={"loop": True}).status_code == 200
+    assert client.get("/api/state").json()["loop"] is True
 
 
 def test_state_has_time_params_metrics_and_real_time_factor(live):

@@ -255,6 +255,8 @@ def test_quick_end_to_end(tmp_path):
         timeout=120,
     )
     assert p.returncode == 0, p.stdout + p.stderr
+    for n in (1, 2, 3, 4):  # each claim printed with what it says
+        assert f"claim {n} ({R.CLAIM_STATEMENTS[n]}): " in p.stdout, p.stdout
 
     iiwa = [(m, n) for m, n, _ in R.IIWA_CASES if shipped(n)]
     baselines = [(m, n) for m, n, mod in R.IIWA_CASES if mod is not None]

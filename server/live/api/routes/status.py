@@ -47,5 +47,7 @@ def state_of(session: LiveSession) -> dict[str, Any]:
             "pending_reset": list(s.pending_reset),
             "message": s.message,
             "metrics": session.metrics(),
+            "health": session.health().as_dict(),
+            "loop": s.loop_runs,
         }
     )
