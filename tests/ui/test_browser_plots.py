@@ -40,7 +40,8 @@ def plots_page(tmp_path_factory):
     _need_browser()
     base = free_port_block(4)
     cfg = ServeConfig(port=base, api_port=base + 1, rerun_port=base + 2, presets_dir=tmp_path_factory.mktemp("user"))
-    server = DashboardServer(load_preset("iiwa14_paper"), cfg)
+    # A run long enough to outlast the test: a run that ends holds, and its charts stop.
+    server = DashboardServer(load_preset("fr3_paper_h1", ["simulation.duration=120"]), cfg)
     urls = server.start()
     from playwright.sync_api import sync_playwright
 
