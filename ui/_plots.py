@@ -11,6 +11,11 @@ decimation. The charts:
 
 1. ||e|| [rad] and ||de|| [rad/s] (e = q - q_r), optionally on a log scale.
 2. ||u|| [N m], with a point on every bin in which the trigger fired.
+
+While a run is pinned as A (``LiveSession.pinned_record``), charts 1 and 2
+also draw A's ||e|| and ||u|| (violet, dashed) at the same sim times as the
+running B: each of B's bins shows the largest of A's values in the same time
+span (:func:`pinned_bins`), NaN where A has no sample (past its end).
 3. The trigger test of eq:petc_mechanism at the monitoring instants:
    ||u_c - u|| against the threshold alpha ||u|| + beta(t), where u is the
    input held before the instant (the record's u one sample earlier) and
@@ -55,6 +60,7 @@ __all__ = [
     "PlotSnapshot",
     "bins",
     "bin_max",
+    "pinned_bins",
     "window_edges",
 ]
 
@@ -62,6 +68,7 @@ _LOG_FLOOR = 1e-9  # values a log axis cannot show (<= 0) are drawn here
 _E_COLOR, _DE_COLOR, _U_COLOR, _EV_COLOR = "#d9480f", "#1c7ed6", "#2b8a3e", "#e03131"
 _LHS_COLOR, _RHS_COLOR = "#7048e8", "#868e96"
 _Q_COLOR, _QREF_COLOR, _LIM_COLOR = "#1c7ed6", "#868e96", "#e03131"
+_A_COLOR = "#be5ae6"  # the run pinned as A: the colour of its ghost arm (ui._scene)
 
 # Tick steps of the linear y axes. uPlot prints a tick label with its default number
 # format (at most 3 decimals), so a step below 0.001 (its default list goes down to
@@ -132,6 +139,18 @@ def bin_max(x: np.ndarray, edges: np.ndarray) -> np.ndarray:
     return np.maximum.reduceat(x[edges[0] : edges[-1]], edges[:-1] - edges[0])
 
 
+def pinned_bins(t_a: np.ndarray, y_a: np.ndarray, t_edges: np.ndarray) -> np.ndarray:
+    """Largest value of A's series ``y_a`` (at A's sample times ``t_a``, sorted) in each time bin
+    [t_edges[j], t_edges[j + 1]); NaN in a bin with no sample of A."""
+    ia = np.searchsorted(t_a, t_edges)
+    out = np.full(len(t_edges) - 1, np.nan)
+    full = np.flatnonzero(ia[1:] > ia[:-1])
+    if full.size:
+        # The empty bins between two full ones have no length: each full bin's segment ends where the next starts.
+        out[full] = np.maximum.reduceat(y_a[: ia[-1]], ia[:-1][full])
+    return out
+
+
 def _fill_forward(arr: np.ndarray) -> None:
     """Replace NaNs by the previous finite value in place (leading NaNs by the first one)."""
     ok = ~np.isnan(arr)
@@ -178,13 +197,12 @@ class LivePlots:
         self.x_range: tuple[float, float] = (0.0, self.window_s)  # what the charts' x scales show
         z = np.zeros(2)
         x_axis = uplot.Axis(label="t [s]")
+        self._pinned: RunRecord | None = None  # A, whose traces the charts draw
+        self._pin_norms: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # A's t, ||e||, ||u||
+        self._series_have_a = False  # the charts were sent A's series
         self.errors = gui.add_uplot(
             (z, z, z),
-            (
-                uplot.Series(label="t [s]"),
-                uplot.Series(label="||e|| [rad]", stroke=_E_COLOR, width=1.5, scale="y"),
-                uplot.Series(label="||de|| [rad/s]", stroke=_DE_COLOR, width=1.5, scale="y2"),
-            ),
+            self._error_series(False),
             title="Tracking error",
             scales=self._scales(("y", "y2")),
             axes=(
@@ -197,19 +215,7 @@ class LivePlots:
         )
         self.input = gui.add_uplot(
             (z, z, z),
-            (
-                uplot.Series(label="t [s]"),
-                uplot.Series(label="||u|| [N m]", stroke=_U_COLOR, width=1.5, scale="y"),
-                # Points only (line width 0), left out of auto-ranging: the bins without an event are NaN.
-                uplot.Series(
-                    label="event",
-                    stroke=_EV_COLOR,
-                    width=0,
-                    scale="y",
-                    auto=False,
-                    points=uplot.Series_Points(show=True, size=5, fill=_EV_COLOR, stroke=_EV_COLOR),
-                ),
-            ),
+            self._input_series(False),
             title="Input ||u|| and trigger events",
             scales=self._scales(("y",)),
             axes=(x_axis, _y_axis("y", "[N m]")),
@@ -228,6 +234,36 @@ class LivePlots:
             axes=(x_axis, _y_axis("y", "[N m]")),
             legend=uplot.Legend(show=True),
             aspect=1.6,
+        )
+
+    @staticmethod
+    def _error_series(with_a: bool) -> tuple[uplot.Series, ...]:
+        out = (
+            uplot.Series(label="t [s]"),
+            uplot.Series(label="||e|| [rad]", stroke=_E_COLOR, width=1.5, scale="y"),
+            uplot.Series(label="||de|| [rad/s]", stroke=_DE_COLOR, width=1.5, scale="y2"),
+        )
+        return out + (
+            (uplot.Series(label="A ||e|| [rad]", stroke=_A_COLOR, width=1.5, dash=(6.0, 3.0), scale="y"),) if with_a else ()
+        )
+
+    @staticmethod
+    def _input_series(with_a: bool) -> tuple[uplot.Series, ...]:
+        out = (
+            uplot.Series(label="t [s]"),
+            uplot.Series(label="||u|| [N m]", stroke=_U_COLOR, width=1.5, scale="y"),
+            # Points only (line width 0), left out of auto-ranging: the bins without an event are NaN.
+            uplot.Series(
+                label="event",
+                stroke=_EV_COLOR,
+                width=0,
+                scale="y",
+                auto=False,
+                points=uplot.Series_Points(show=True, size=5, fill=_EV_COLOR, stroke=_EV_COLOR),
+            ),
+        )
+        return out + (
+            (uplot.Series(label="A ||u|| [N m]", stroke=_A_COLOR, width=1.5, dash=(6.0, 3.0), scale="y"),) if with_a else ()
         )
 
     # -- options ----------------------------------------------------------------
@@ -264,8 +300,28 @@ class LivePlots:
         self._run = None
         self._sets = None
 
-    def update(self, snap: PlotSnapshot) -> None:
-        """Recompute the norms of the new rows of ``snap.record`` and send the windowed bins."""
+    @property
+    def pinned(self) -> RunRecord | None:
+        """The record of the run pinned as A whose traces the charts draw (None: no A)."""
+        return self._pinned
+
+    def _set_pinned(self, rec: RunRecord | None) -> None:
+        """Take A's record and its norms (computed once: a kept run's rows never change)."""
+        if rec is self._pinned:
+            return
+        self._pinned, self._pin_norms = rec, None
+        if rec is not None and rec.n_samples > 0:
+            a, n = rec.arrays, rec.n_samples  # a kept run: its rows never change
+            e = np.linalg.norm(a["q"][:n] - a["q_ref"][:n], axis=1)
+            self._pin_norms = (a["t"][:n], e, np.linalg.norm(a["u"][:n], axis=1))
+
+    def update(self, snap: PlotSnapshot, pinned: RunRecord | None = None) -> None:
+        """Recompute the norms of the new rows of ``snap.record`` and send the windowed bins.
+
+        Args:
+            snap: The running run (B).
+            pinned: The record of the run pinned as A, drawn beside B at the same sim times (None: none).
+        """
         rec = snap.record
         a = rec.arrays
         ns, nm = int(snap.n_samples), int(snap.n_monitor)
@@ -276,7 +332,7 @@ class LivePlots:
         c = self._cache
         if ns < c.ns or nm < c.nm:  # cannot happen for one record; start over rather than show garbage
             self.reset()
-            return self.update(snap)
+            return self.update(snap, pinned)
         self._extend_samples(a, c, ns)
         self._extend_monitor(rec, a, c, nm)
         if ns < 2:
@@ -296,8 +352,23 @@ class LivePlots:
         ev = np.where(has_event, u, np.nan)
         lhs, rhs = self._trigger_bins(c, seg, count)
         f = self._floor
-        self.errors.data = (x, f(e), f(de))
-        self.input.data = (x, f(u), ev if not self._log else np.where(has_event, f(u), np.nan))
+        err = (x, f(e), f(de))
+        inp = (x, f(u), ev if not self._log else np.where(has_event, f(u), np.nan))
+        self._set_pinned(pinned)
+        with_a = self._pin_norms is not None
+        if with_a:
+            t_a, e_a, u_a = self._pin_norms
+            t_edges = np.append(x, t[ns - 1] + 1e-9)  # B's bins as times; the last ends past B's last sample
+            err += (f(pinned_bins(t_a, e_a, t_edges)),)
+            inp += (f(pinned_bins(t_a, u_a, t_edges)),)
+        if with_a != self._series_have_a:  # A's series come or go
+            if with_a:  # data first: more data arrays than series is harmless, the other way round is not
+                self.errors.data, self.input.data = err, inp
+            self.errors.series = self._error_series(with_a)
+            self.input.series = self._input_series(with_a)
+            self._series_have_a = with_a
+        self.errors.data = err
+        self.input.data = inp
         baseline = (rec.params or {}).get("baseline")
         title = (
             _TRIGGER_TITLE

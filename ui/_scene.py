@@ -5,7 +5,9 @@
 - the arm, from the run's MuJoCo model, by ``mjviser.ViserMujocoScene``
   (camera tracking off, so our overlays line up with it);
 - a translucent **ghost** at the reference posture q_r(t), posed from a
-  second ``MjData`` by ``mj_kinematics``: one batched mesh handle per
+  second ``MjData`` by ``mj_kinematics``; and, while a run is pinned as A,
+  a second ghost in another colour at A's posture at the same sim time
+  (:meth:`ArmScene.set_pinned`). Each ghost is one batched mesh handle per
   primitive shape (unit cylinder, unit sphere, unit box) with one instance
   per geom (a capsule is a cylinder and two spheres), so the whole ghost is
   two or three handles whatever the robot. Mesh, height-field and plane geoms
@@ -41,6 +43,9 @@ __all__ = ["ArmScene", "margin_colors", "model_fingerprint"]
 
 _GHOST_RGB = (110, 170, 255)
 _GHOST_OPACITY = 0.35
+_PINNED_RGB = (190, 90, 230)
+"""A's ghost (the run pinned as A): violet, apart from the reference's blue and the trails' orange."""
+_PINNED_OPACITY = 0.30
 _TRAIL_ACTUAL_RGB = (235, 90, 40)
 _TRAIL_REF_RGB = (70, 140, 255)
 _TRAIL_THICKNESS = 0.004  # [m]
@@ -136,6 +141,7 @@ class ArmScene:
         self.model = m = copy.deepcopy(model)
         self._data = mujoco.MjData(m)
         self._ref = mujoco.MjData(m)
+        self._pin = mujoco.MjData(m)
         self._mj = ViserMujocoScene(server, m, num_envs=1)
         self._mj.camera_tracking_enabled = False
         self._root = server.scene.add_frame("/petc", show_axes=False)
@@ -143,7 +149,11 @@ class ArmScene:
         site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "ee")
         self._ee_site = int(site) if site >= 0 else None
         self._ee_body = int(m.nbody - 1)
-        self._batches = self._build_ghost()
+        self._batches = self._build_ghost("ghost", _GHOST_RGB, _GHOST_OPACITY)
+        self._pin_batches = self._build_ghost("ghost_a", _PINNED_RGB, _PINNED_OPACITY)
+        for b in self._pin_batches:
+            b.handle.visible = False
+        self._last_qa: np.ndarray | None = None  # A's posture last sent (None: A's ghost hidden)
         self._build_rings()
         self._ee = server.scene.add_icosphere(
             "/petc/ee", radius=_EE_RADIUS, color=tuple(int(c) for c in _EE_IDLE_RGB), subdivisions=2, cast_shadow=False
@@ -172,7 +182,7 @@ class ArmScene:
 
     # -- building -------------------------------------------------------------
 
-    def _build_ghost(self) -> list[_Batch]:
+    def _build_ghost(self, name: str, rgb: tuple[int, int, int], opacity: float) -> list[_Batch]:
         m = self.model
         G = mujoco.mjtGeom
         cyl: list[tuple[int, float, tuple[float, float, float]]] = []  # (geom, z offset, scale)
@@ -200,19 +210,19 @@ class ArmScene:
             ("boxes", trimesh.creation.box(extents=(2.0, 2.0, 2.0)), box),
         )
         batches = []
-        for name, mesh, items in shapes:
+        for shape, mesh, items in shapes:
             if not items:
                 continue
             k = len(items)
             handle = self.server.scene.add_batched_meshes_simple(
-                f"/petc/ghost/{name}",
+                f"/petc/{name}/{shape}",
                 mesh.vertices,
                 mesh.faces,
                 batched_wxyzs=np.tile([1.0, 0.0, 0.0, 0.0], (k, 1)),
                 batched_positions=np.zeros((k, 3)),
                 batched_scales=np.array([it[2] for it in items], dtype=np.float32),
-                batched_colors=_GHOST_RGB,
-                opacity=_GHOST_OPACITY,
+                batched_colors=rgb,
+                opacity=opacity,
                 lod="off",
                 cast_shadow=False,
                 receive_shadow=False,
@@ -287,7 +297,7 @@ class ArmScene:
                 mujoco.mj_kinematics(m, d)
                 mujoco.mj_kinematics(m, dr)
                 self._mj.update_from_mjdata(d)
-                self._pose_ghost()
+                self._pose_ghost(dr, self._batches)
                 self._append_trails()
                 self._last_q, self._last_qr = q.copy(), q_ref.copy()
             # Rings: at the joint anchors, around the joint axes, coloured by margin (sent only when it changes).
@@ -304,6 +314,34 @@ class ArmScene:
             self._ee.color = tuple(int(c) for c in rgb)
             self._ee.scale = 1.0 + 0.8 * min(1.0, flash) + 1.2 * min(1.0, rate)
             self._last_pulse = pulse
+        return True
+
+    def set_pinned(self, q_a: np.ndarray | None) -> bool:
+        """Pose A's ghost at ``q_a`` [rad] (shape (nq,)), or hide it (None); returns False if nothing was sent.
+
+        A run of another robot (another joint count) is not drawn: its posture means nothing on this arm.
+        """
+        if q_a is not None and np.shape(q_a) != (self._nq,):
+            q_a = None
+        if q_a is None:
+            if self._last_qa is None:
+                return False
+            with self.server.atomic():
+                for b in self._pin_batches:
+                    b.handle.visible = False
+            self._last_qa = None
+            return True
+        if self._last_qa is not None and np.array_equal(q_a, self._last_qa):
+            return False
+        d = self._pin
+        with self.server.atomic():
+            d.qpos[:] = q_a
+            mujoco.mj_kinematics(self.model, d)
+            self._pose_ghost(d, self._pin_batches)
+            if self._last_qa is None:
+                for b in self._pin_batches:
+                    b.handle.visible = True
+        self._last_qa = np.array(q_a, dtype=float)
         return True
 
     def set_event_text(self, text: str) -> None:
@@ -328,9 +366,9 @@ class ArmScene:
     def _ee_pos(self, d: mujoco.MjData) -> np.ndarray:
         return d.site_xpos[self._ee_site] if self._ee_site is not None else d.xpos[self._ee_body]
 
-    def _pose_ghost(self) -> None:
-        dr = self._ref
-        for b in self._batches:
+    @staticmethod
+    def _pose_ghost(dr: mujoco.MjData, batches: list[_Batch]) -> None:
+        for b in batches:
             R = dr.geom_xmat[b.geoms].reshape(-1, 3, 3)
             b.handle.batched_positions = dr.geom_xpos[b.geoms] + R[:, :, 2] * b.z_offset[:, None]
             b.handle.batched_wxyzs = vtf.SO3.from_matrix(R).wxyz

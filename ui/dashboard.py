@@ -8,6 +8,8 @@
 - :class:`~ui.panels.controls.ControlsPanel`: the setting controls
   generated from the preset schema, in the folders Controller, Trigger,
   Disturbance and Plant (the settings that apply on reset, marked ⟲);
+- :class:`~ui.panels.comparison.ComparisonPanel`: while a comparison controller
+  is configured, its own constants (the ``baseline`` section);
 - :class:`~ui.panels.presets.PresetsPanel`: the Presets folder (load,
   import, export, save, downloads, links);
 - in a side panel docked on the left, beside the scene, the tabs "Plots"
@@ -57,6 +59,7 @@ from server.live.session import LiveSession
 from server.schema.store import UserPresets
 
 from .panels.base import Panel, PanelContext
+from .panels.comparison import ComparisonPanel
 from .panels.concepts import ConceptsPanel
 from .panels.controls import CONTROLLERS, NUMBER_DEBOUNCE_S, ControlsPanel
 from .panels.metrics import MetricsPanel
@@ -93,10 +96,12 @@ class Panels:
     theory: TheoryPanel | None
     scene: ScenePanel
     runs: RunsPanel | None = None
+    comparison: ComparisonPanel | None = None
 
     def __iter__(self) -> Iterator[Panel]:
         """The panels in page order."""
-        for p in (self.run, self.controls, self.presets, self.plots, self.metrics, self.theory, self.runs, self.scene):
+        order = (self.run, self.controls, self.comparison, self.presets, self.plots, self.metrics, self.theory, self.runs)
+        for p in (*order, self.scene):
             if p is not None:
                 yield p
 
@@ -160,7 +165,7 @@ class Dashboard:
         gui = server.gui
         gui.configure_theme(control_width="large")
         self._title = gui.add_html(_TITLE_HTML, order=1e9)  # the browser tab's title, in every page that connects
-        run, controls = RunPanel(ctx), ControlsPanel(ctx)
+        run, controls, comparison = RunPanel(ctx), ControlsPanel(ctx), ComparisonPanel(ctx)
         presets = PresetsPanel(
             ctx,
             store=store if store is not None else UserPresets(),
@@ -169,7 +174,7 @@ class Dashboard:
             api_url=api_url,
             period_s=1.0 / metrics_hz,
         )
-        for p in (run, controls, presets):
+        for p in (run, controls, comparison, presets):
             p.setup(gui, snap)
         # Plots and metrics in their own panel, docked left, so they stay in view beside the scene.
         self._side = gui.add_panel()
@@ -185,7 +190,7 @@ class Dashboard:
         self._side.set_width(_PANEL_WIDTH_PX)
         scene = ScenePanel(ctx)
         scene.setup(gui, snap)
-        self.panels = Panels(run, controls, presets, plots, metrics, theory_panel, scene, runs)
+        self.panels = Panels(run, controls, presets, plots, metrics, theory_panel, scene, runs, comparison)
         self.controls = controls.controls
         self._version = -1
         self._due: dict[Panel, float] = {}  # perf_counter() of each panel's next update

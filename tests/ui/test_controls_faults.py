@@ -293,3 +293,69 @@ def test_the_papers_gains_are_disabled_for_a_comparison_controller(dash, session
     session.patch({"baseline": None})
     dash.update_once(force=True)
     assert not rho.slider.disabled and not controls.k_scale.disabled
+
+
+# --------------------------------------------------------------------------
+# 6. A comparison controller: one readable pending line, and its own settings
+
+
+def _choose(dash, kind):
+    from ui.panels.controls import CONTROLLERS
+
+    dash.panels.controls.controller_dd.value = next(label for label, k in CONTROLLERS.items() if k == kind)
+    dash.update_once(force=True)
+
+
+def test_a_comparison_controller_is_one_pending_item_not_its_internal_keys(dash, session):
+    from server.schema import COMPARISONS
+
+    _choose(dash, "wang2022")
+    snap = session.snapshot()
+    assert len([p for p in snap.pending_reset if p.startswith("baseline")]) > 10  # what the session lists
+    md = dash.panels.run.pending_md
+    assert md.visible and "baseline" not in md.content
+    assert f"the controller: **{COMPARISONS['wang2022'].LABEL}**" in md.content and "Reset" in md.content
+    session.patch({"simulation": {"duration": 3.0}})  # another reset-only change keeps its own item
+    dash.update_once(force=True)
+    assert "`simulation.duration`" in md.content and md.content.count("the controller") == 1
+
+
+def test_the_comparison_controllers_own_constants_get_boxes_that_apply_and_refuse(dash, session):
+    panel = dash.panels.comparison
+    assert not panel.folder.visible and panel.boxes == {}  # the paper's law: nothing to show
+    _choose(dash, "wang2022")
+    conf = session.snapshot().configured
+    assert panel.folder.visible and panel.kind == "wang2022"
+    assert {"baseline.c1", "baseline.c2", "baseline.alpha", "baseline.eps1"} <= set(panel.boxes)
+    c1 = panel.boxes["baseline.c1"]
+    assert c1.value == show_number(conf.baseline.c1) and c1.label == "c1 [1/s]" and "step-1 gain" in c1.hint
+    c1.value, panel.boxes["baseline.c2"].value = "3.5", "7"
+    assert panel.apply()
+    b = session.snapshot().configured.baseline
+    assert (b.kind, b.c1, b.c2) == ("wang2022", 3.5, 7.0)
+    # A value the controller refuses: the field is named, nothing changes, the box keeps what was typed.
+    c1.value = "-2"
+    assert not panel.apply()
+    assert "baseline.c1" in dash.error_text and session.snapshot().configured.baseline.c1 == 3.5
+    assert c1.value == "-2"
+    c1.value = "abc"
+    assert not panel.apply() and "baseline.c1" in dash.error_text and "not a number" in dash.error_text
+    # A change over REST shows in the box.
+    session.patch({"baseline": {"c1": 4.0}})
+    dash.update_once(force=True)
+    assert c1.value == "4"
+    # Another comparison controller: its own constants; the paper's law: the folder goes.
+    _choose(dash, "chen2023")
+    assert panel.kind == "chen2023" and "baseline.rho0" in panel.boxes and "baseline.eps1" not in panel.boxes
+    _choose(dash, None)
+    assert not panel.folder.visible and panel.boxes == {}
+
+
+def test_the_loop_checkbox_sets_the_sessions_toggle_and_follows_rest(dash, session):
+    cb = dash.panels.run.loop_cb
+    assert cb.value is False and session.snapshot().loop_runs is False
+    cb.value = True
+    assert session.snapshot().loop_runs is True
+    session.set_loop_runs(False)  # over REST (POST /api/loop)
+    dash.update_once(force=True)
+    assert cb.value is False

@@ -17,6 +17,7 @@ from server.schema.store import UserPresets
 from ui._controls import field_meta
 from ui.dashboard import Dashboard
 from ui.panels import (
+    ComparisonPanel,
     ControlsPanel,
     MetricsPanel,
     PanelContext,
@@ -83,6 +84,7 @@ _SIDE = object()  # the panel goes in a tab of a side panel
     [
         pytest.param(lambda ctx, side, tmp: RunPanel(ctx), id="run"),
         pytest.param(lambda ctx, side, tmp: ControlsPanel(ctx), id="controls"),
+        pytest.param(lambda ctx, side, tmp: ComparisonPanel(ctx), id="comparison"),
         pytest.param(lambda ctx, side, tmp: PresetsPanel(ctx, store=UserPresets(tmp), rrd_bytes=lambda: b""), id="presets"),
         pytest.param(lambda ctx, side, tmp: PlotsPanel(ctx, side, window_s=0.5, max_points=50), id="plots"),
         pytest.param(lambda ctx, side, tmp: MetricsPanel(ctx, side), id="metrics"),
@@ -195,7 +197,17 @@ def test_every_listed_field_has_a_control(server, session, ctx):
 def test_the_dashboard_tears_down_to_an_empty_page(server, session, tmp_path):
     before = _gui_state(server)
     d = Dashboard(server, session, store=UserPresets(tmp_path), theory=_fake_theory)
-    assert [p.name for p in d.panels] == ["status", "controls", "presets", "plot", "metrics", "theory", "runs", "scene"]
+    assert [p.name for p in d.panels] == [
+        "status",
+        "controls",
+        "comparison",
+        "presets",
+        "plot",
+        "metrics",
+        "theory",
+        "runs",
+        "scene",
+    ]
     d.teardown()
     assert _gui_state(server) == before
 
@@ -233,3 +245,17 @@ def test_a_special_widget_is_left_out_with_its_field(server, session, ctx, monke
     ctx.theory = _fake_theory()
     panel.update(session.snapshot())
     assert panel.controls["controller.rho"].slider.value == 20.0
+
+
+def test_the_comparison_panel_with_a_controller_shown_tears_down_to_nothing(server, session, ctx):
+    before = _gui_state(server)
+    session.patch({"baseline": {"kind": "chen2023"}})
+    panel = ComparisonPanel(ctx)
+    panel.setup(server.gui, session.snapshot())
+    assert panel.folder.visible and len(panel.boxes) > 5
+    session.patch({"baseline": {"kind": "wang2022"}})  # rebuilt for the other controller
+    with ctx.lock, ctx.quiet():
+        panel.sync(session.snapshot())
+    assert panel.kind == "wang2022"
+    panel.teardown()
+    assert _gui_state(server) == before

@@ -8,7 +8,7 @@ import viser
 
 from server.engine.simulation import Simulation
 from server.schema import load_preset
-from ui._plots import TICK_INCRS, X_STEP_FRACTION, JointPlots, LivePlots, window_edges, x_window
+from ui._plots import TICK_INCRS, X_STEP_FRACTION, JointPlots, LivePlots, pinned_bins, window_edges, x_window
 
 
 class _Snap:
@@ -111,3 +111,43 @@ def test_every_chart_pins_the_servers_x_window(gui):
         assert chart.data[0][-1] <= want[1] and chart.data[0][-1] >= want[0]
     live.log_scale = True  # the log switch keeps the window
     assert tuple(live.errors.scales["x"]["range"]) == want
+
+
+def test_pinned_bins_take_the_largest_of_a_in_each_time_bin_and_nan_past_its_end():
+    t_a = np.arange(10) * 0.1  # A: samples at 0.0 .. 0.9 s
+    y_a = np.array([1.0, 5.0, 2.0, 0.0, 3.0, 4.0, 1.0, 0.0, 9.0, 2.0])
+    edges = np.array([0.0, 0.15, 0.45, 0.5, 0.95, 1.5])
+    got = pinned_bins(t_a, y_a, edges)
+    # [0, .15): 1, 5 -> 5; [.15, .45): 2, 0, 3 -> 3; [.45, .5): none; [.5, .95): 4, 1, 0, 9, 2 -> 9; past A: none
+    np.testing.assert_array_equal(got, [5.0, 3.0, np.nan, 9.0, np.nan])
+
+
+def test_a_pinned_run_adds_its_norm_traces_at_the_same_sim_times_and_goes_again(gui):
+    preset = load_preset("iiwa14_hold")
+    a_sim = Simulation(preset, duration=0.3)
+    a_sim.advance(600)
+    b_sim = Simulation(load_preset("iiwa14_hold", ["trigger.alpha=0.05"]), duration=0.4)
+    b_sim.advance(800)
+    plots = LivePlots(gui, window_s=0.2, max_points=40)
+    plots.update(_Snap(b_sim))
+    assert len(plots.errors.series) == 3 and len(plots.errors.data) == 3
+    plots.update(_Snap(b_sim), pinned=a_sim.record)
+    assert [s["label"] for s in plots.errors.series][-1] == "A ||e|| [rad]"
+    assert [s["label"] for s in plots.input.series][-1] == "A ||u|| [N m]"
+    x, e_b, _, e_a = plots.errors.data
+    # B is at 0.2 .. 0.4 s; A ended at 0.3 s: A's trace is there up to its end and NaN past it.
+    ra = a_sim.record
+    na = ra.n_samples
+    t_end_a = ra.arrays["t"][na - 1]
+    assert np.all(np.isfinite(e_a[x <= t_end_a - 0.01])) and np.all(np.isnan(e_a[x > t_end_a]))
+    # Each of A's values is A's own ||e|| at the same sim times, not B's.
+    ea_rows = np.linalg.norm(ra.arrays["q"][:na] - ra.arrays["q_ref"][:na], axis=1)
+    j = int(np.flatnonzero(np.isfinite(e_a))[0])
+    t0, t1 = x[j], x[j + 1]
+    in_bin = (ra.arrays["t"][:na] >= t0) & (ra.arrays["t"][:na] < t1)
+    assert e_a[j] == ea_rows[in_bin].max()
+    assert not np.allclose(e_a[np.isfinite(e_a)], e_b[np.isfinite(e_a)])
+    u_a = plots.input.data[3]
+    assert np.all(np.isfinite(u_a[x <= t_end_a - 0.01]))
+    plots.update(_Snap(b_sim), pinned=None)  # unpinned: A's series go
+    assert len(plots.errors.series) == 3 and len(plots.errors.data) == 3 and len(plots.input.series) == 3

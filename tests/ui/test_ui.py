@@ -605,3 +605,47 @@ def test_the_trigger_plot_is_not_drawn_for_a_comparison_controller(server, tmp_p
             assert np.any(np.isfinite(d.panels.plots.live.errors.data[1]))  # the other plots are drawn
         finally:
             d.stop()
+
+
+def test_a_pinned_run_is_drawn_as_a_second_ghost_at_the_same_sim_time(server, live_session, tmp_path):
+    from ui.panels.scene import pinned_posture
+
+    s = live_session(load_preset("iiwa14_hold", ["simulation.duration=0.2"]), speed=math.inf, start=True)
+    _wait(lambda: s.snapshot().done and s.snapshot().paused)
+    run_a = s.snapshot().run_id
+    s.patch({"trigger": {"alpha": 0.05}})
+    s.reset()  # the finished run is kept; B starts
+    _wait(lambda: s.snapshot().run_id != run_a)
+    s.pin(run_a)
+    rec_a = s.pinned_record()
+    assert rec_a is not None and s.pinned().run_id == run_a
+    d = Dashboard(server, s, rerun_url="http://127.0.0.1:9/", api_url="http://127.0.0.1:9", store=UserPresets(tmp_path))
+    try:
+        _wait(lambda: s.snapshot().n_samples > 50)
+        s.pause()
+        snap = s.snapshot()
+        d.update_once(force=True)
+        arm = d.panels.scene.arm
+        t_drawn = snap.record.arrays["t"][snap.n_samples - 1]
+        q_a = pinned_posture(rec_a, t_drawn)
+        i = int(np.searchsorted(rec_a.arrays["t"][: rec_a.n_samples], t_drawn + 1e-12)) - 1
+        np.testing.assert_array_equal(q_a, rec_a.arrays["q"][i])
+        assert rec_a.arrays["t"][i] == pytest.approx(t_drawn)  # the same sim time, A's own posture
+        np.testing.assert_array_equal(arm._last_qa, q_a)
+        assert all(b.handle.visible for b in arm._pin_batches)
+        # A's ghost is posed from A's posture (forward kinematics), not from B's or the reference's.
+        dp = arm._pin
+        np.testing.assert_array_equal(dp.qpos, q_a)
+        b0 = arm._pin_batches[0]
+        np.testing.assert_allclose(
+            b0.handle.batched_positions[0],
+            dp.geom_xpos[b0.geoms[0]] + dp.geom_xmat[b0.geoms[0]].reshape(3, 3)[:, 2] * b0.z_offset[0],
+            atol=1e-6,
+        )
+        # Past A's end, A holds its last posture; unpinned, A's ghost is hidden.
+        np.testing.assert_array_equal(pinned_posture(rec_a, 99.0), rec_a.arrays["q"][rec_a.n_samples - 1])
+        s.unpin()
+        d.update_once(force=True)
+        assert arm._last_qa is None and not any(b.handle.visible for b in arm._pin_batches)
+    finally:
+        d.stop()

@@ -263,12 +263,14 @@ SCENE_LEGEND = "\n".join(
         "",
         "- the solid arm: the robot, q(t) (the plant, MuJoCo)",
         "- the translucent blue arm (ghost): the reference posture q_r(t) the law tracks",
+        "- the translucent violet arm, while a run is pinned as A (Runs tab): A's posture at the same sim time",
         "- the orange trail: the end effector's path; the blue trail: the reference's",
         "- the ring at each joint: its margin to the position limits [q_lo, q_hi]: green from 20 % of the range, "
         "orange at 10 %, red at 2 % and beyond the limit",
         "- the sphere at the end effector: flashes yellow at each event (a transmission of u_c), "
         "glows orange and grows with the event rate",
-        "- the label above the arm: the events so far and the share of monitoring instants with one, this frame",
+        "- the label above the arm: the run's health verdict (Run tab), its events so far and its transmission "
+        "(events over base samples, as in the Metrics tab)",
     ]
 )
 """What each element of the 3D scene (``ui._scene.ArmScene``) means."""

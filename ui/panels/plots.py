@@ -1,5 +1,5 @@
-"""The Plots tab: the live charts (:class:`ui._plots.LivePlots`), their log-scale switch, and one joint's charts
-(:class:`ui._plots.JointPlots`) with its selector."""
+"""The Plots tab: the live charts (:class:`ui._plots.LivePlots`, with A's traces while a run is pinned), their
+log-scale switch, and one joint's charts (:class:`ui._plots.JointPlots`) with its selector."""
 
 from __future__ import annotations
 
@@ -46,7 +46,7 @@ class PlotsPanel(Panel):
         self.period_s = period_s
         self._log_wanted = False  # the checkbox; update() applies it
         self._joint_wanted = 0  # the selector; update() applies it
-        self._key: tuple[int, int, bool, int] | None = None  # what the charts last showed
+        self._key: tuple[int, int, bool, int, int] | None = None  # what the charts last showed
         self._run_id = -1
 
     def setup(self, gui: viser.GuiApi, snap: Snapshot) -> None:
@@ -87,8 +87,9 @@ class PlotsPanel(Panel):
         if self.live.log_scale != self._log_wanted:
             self.live.log_scale = self._log_wanted  # part of the key below: redrawn now
         self.joints.joint = self._joint_wanted
-        key = (id(snap.record), snap.n_samples, self.live.log_scale, self.joints.joint)
+        pinned = self.ctx.session.pinned_record()
+        key = (id(snap.record), snap.n_samples, self.live.log_scale, self.joints.joint, id(pinned))
         if key != self._key:
-            self.live.update(snap)
+            self.live.update(snap, pinned)
             self.joints.update(snap)
             self._key = key

@@ -8,11 +8,13 @@ import viser
 
 from server.engine.health import Health
 from server.live.session import Snapshot
+from server.schema import Preset
+from server.schema.comparisons import label_of
 
 from ._format import fmt
 from .base import Panel
 
-__all__ = ["RunPanel", "SPEEDS", "speed_label", "speed_value", "verdict_markdown"]
+__all__ = ["RunPanel", "SPEEDS", "pending_markdown", "speed_label", "speed_value", "verdict_markdown"]
 
 SPEEDS: tuple[tuple[str, float], ...] = (
     ("0.1x", 0.1),
@@ -41,6 +43,18 @@ def speed_value(label: str) -> float:
     return dict(SPEEDS).get(label) or float(label.rstrip("x"))
 
 
+def pending_markdown(pending: tuple[str, ...], configured: Preset) -> str:
+    """The note of the reset-only changes waiting for Reset, one readable item each.
+
+    A comparison controller chosen, changed or dropped is one item ("the controller: <label>"),
+    not the dotted path of each of its constants.
+    """
+    items = [f"`{p}`" for p in pending if p != "baseline" and not p.startswith("baseline.")]
+    if len(items) < len(pending):
+        items.insert(0, f"the controller: **{label_of(configured)}**")
+    return "**Pending:** " + ", ".join(items) + " — press **Reset** to apply."
+
+
 class RunPanel(Panel):
     """The error line and the Run folder.
 
@@ -50,6 +64,7 @@ class RunPanel(Panel):
         pending_md: The note of reset-only changes waiting for Reset.
         pause_btn, step_btn, reset_btn: The run's buttons.
         speed: The speed dropdown.
+        loop_cb: "loop": a finished run starts again (off: it holds at its end, kept in the Runs tab).
     """
 
     name = "status"
@@ -73,6 +88,12 @@ class RunPanel(Panel):
                 initial_value=speed_label(snap.speed),
                 hint="Target real-time factor; max: as fast as possible",
             )
+            self.loop_cb = gui.add_checkbox(
+                "loop",
+                snap.loop_runs,
+                hint="On: a run that reaches its duration starts again. Off (the default): it holds at its end "
+                "with its metrics, and is kept in the Runs tab",
+            )
 
         @self.pause_btn.on_click
         def _(ev: viser.GuiEvent) -> None:
@@ -83,6 +104,14 @@ class RunPanel(Panel):
 
         self.step_btn.on_click(lambda ev: ctx.call(session.step, ev.client))
         self.reset_btn.on_click(lambda ev: session.reset())
+
+        @self.loop_cb.on_update
+        def _(ev: viser.GuiEvent) -> None:
+            if ctx.is_quiet():
+                return
+            with ctx.lock:
+                on = bool(self.loop_cb.value)
+                ctx.call(lambda: session.set_loop_runs(on), ev.client)
 
         @self.speed.on_update
         def _(ev: viser.GuiEvent) -> None:
@@ -102,10 +131,9 @@ class RunPanel(Panel):
             self.speed.options = tuple(s[0] for s in SPEEDS) + (label,)
         self.speed.value = label
         self.pause_btn.label = "Resume" if snap.paused or snap.done else "Pause"
+        self.loop_cb.value = snap.loop_runs
         if snap.pending_reset:
-            self.pending_md.content = (
-                "**Pending:** " + ", ".join(f"`{p}`" for p in snap.pending_reset) + " — press **Reset** to apply."
-            )
+            self.pending_md.content = pending_markdown(snap.pending_reset, snap.configured)
         self.pending_md.visible = bool(snap.pending_reset)
 
     def update(self, snap: Snapshot) -> None:

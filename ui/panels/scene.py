@@ -1,4 +1,5 @@
-"""The 3D scene: the arm, its ghost, joint rings, the end-effector marker that flashes with events (:class:`ui._scene.ArmScene`)."""
+"""The 3D scene: the arm, its ghost, A's ghost while a run is pinned, joint rings, the end-effector marker that
+flashes with events (:class:`ui._scene.ArmScene`)."""
 
 from __future__ import annotations
 
@@ -8,13 +9,14 @@ import numpy as np
 import viser
 
 from server.engine.health import Health
+from server.engine.record import RunRecord
 from server.live.session import Snapshot
 
 from .._scene import ArmScene, model_fingerprint
 from ._format import fmt
 from .base import Panel, PanelContext
 
-__all__ = ["ScenePanel", "scene_label", "transmission_text"]
+__all__ = ["ScenePanel", "pinned_posture", "scene_label", "transmission_text"]
 
 _PULSE_LEVELS = 20
 _LABEL_HZ = 5.0  # the verdict and event counter above the arm
@@ -28,6 +30,19 @@ def transmission_text(snap: Snapshot) -> str:
     """
     pct = 100.0 * snap.events / snap.n_samples if snap.n_samples else None
     return f"{fmt(pct, '%', 4)} of samples"
+
+
+def pinned_posture(record: RunRecord | None, t: float) -> np.ndarray | None:
+    """A's joint positions [rad] at sim time ``t``: its last sample at or before ``t``, its last one past its end.
+
+    None without a pinned record or before it has a sample. A finished record's rows never change.
+    """
+    if record is None or record.n_samples < 1:
+        return None
+    a = record.arrays
+    ts = a["t"][: record.n_samples]
+    i = int(np.searchsorted(ts, t + 1e-12, side="right")) - 1
+    return a["q"][min(max(i, 0), record.n_samples - 1)]
 
 
 def scene_label(snap: Snapshot, verdict: Health | None) -> str:
@@ -96,6 +111,9 @@ class ScenePanel(Panel):
             return
         lim = snap.preset.limits
         arm.update(snap.q, snap.qpos_ref, np.asarray(lim.q_lo), np.asarray(lim.q_hi), flash=self._flash, rate=self._rate)
+        # A at the sim time of the sample drawn (snap.q), not of the next one (snap.t).
+        t_drawn = float(snap.record.arrays["t"][snap.n_samples - 1]) if snap.n_samples else 0.0
+        arm.set_pinned(pinned_posture(self.ctx.session.pinned_record(), t_drawn))
         now = time.perf_counter()
         if now >= self._next_label:
             self._next_label = now + 1.0 / _LABEL_HZ
