@@ -375,7 +375,15 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     """petc compare a.npz b.npz: A against B, metric by metric; with --out the Markdown, CSV and figures."""
-    from server.studies.compare import CompareError, compare_metrics, format_table, load_compare_run, write_outputs
+    from server.studies.compare import (
+        CompareError,
+        compare_metrics,
+        format_diff,
+        format_table,
+        load_compare_run,
+        settings_diff,
+        write_outputs,
+    )
 
     try:
         a = load_compare_run(args.a)
@@ -386,6 +394,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     rows = compare_metrics(a.metrics, b.metrics)
     print(f"A: {a.name}")
     print(f"B: {b.name}")
+    print(f"settings that differ (A -> B): {format_diff(settings_diff(a.run.params, b.run.params), limit=50)}")
     print(format_table(rows, "A", "B"))
     if args.out is not None:
         try:

@@ -27,7 +27,7 @@ import numpy as np
 
 from server.engine.record import RunRecord, json_safe
 from server.schema import Preset, load_preset, shipped_dir
-from server.schema.paths import split_path
+from server.schema.paths import leaf_values, split_path
 
 __all__ = [
     "MAX_RUNS",
@@ -76,15 +76,6 @@ def trimmed_record(rec: RunRecord) -> RunRecord:
         n_monitor=rec.n_monitor,
         param_changes=list(rec.param_changes),
     )
-
-
-def _leaves(d: Any, prefix: str = "") -> dict[str, Any]:
-    if isinstance(d, dict):
-        out: dict[str, Any] = {}
-        for k, v in d.items():
-            out.update(_leaves(v, f"{prefix}.{k}" if prefix else str(k)))
-        return out
-    return {prefix: d}
 
 
 @functools.lru_cache(maxsize=64)
@@ -137,7 +128,7 @@ def settings_summary(preset: Preset) -> dict[str, Any]:
     key["controller"] = baseline["kind"] if isinstance(baseline, dict) and baseline.get("kind") else "petc"
     changed: dict[str, list[Any]] = {}
     if base is not None:
-        la, lb = _leaves(base), _leaves(res)
+        la, lb = leaf_values(base), leaf_values(res)
         for p in sorted(la.keys() | lb.keys()):
             if split_path(p)[0] in _SKIP:
                 continue

@@ -915,12 +915,15 @@ class LiveSession:
                     self._archive(sim, self._running, "end")
                     self.reset()
                     continue
+                # The loop toggle is read under the lock, not from the top of the iteration: turned on
+                # meanwhile (set_loop_runs unpauses a held run), the next iteration starts the next run.
                 if self._archived != self._run_id:  # just ended: hold first, then keep it in the list
                     with self._lock:
-                        if not self._paused:
-                            self._held = True  # paused by the end, not by the user: a reset or resume runs on
-                            self._version += 1  # the page shows the new state (Resume)
-                        self._paused = True
+                        if not self._loop_runs:
+                            if not self._paused:
+                                self._held = True  # paused by the end, not by the user: a reset or resume runs on
+                                self._version += 1  # the page shows the new state (Resume)
+                            self._paused = True
                         self._drop_steps()
                         self._rtf = 0.0
                         self._refresh_snapshot()
@@ -928,7 +931,8 @@ class LiveSession:
                     if self._archived != self._run_id:  # keeping it failed (logged): do not try every 0.1 s
                         self._archived = self._run_id
                 with self._lock:
-                    self._paused = True
+                    if not self._loop_runs:
+                        self._paused = True
                     self._drop_steps()
                     self._rtf = 0.0
                     self._refresh_snapshot()

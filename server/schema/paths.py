@@ -36,6 +36,7 @@ __all__ = [
     "PathError",
     "split_path",
     "join_path",
+    "leaf_values",
     "sub_schema",
     "locate",
     "field_info",
@@ -69,6 +70,16 @@ def split_path(path: str) -> list[str]:
 def join_path(prefix: str, key: str) -> str:
     """``prefix.key`` (``key`` alone at the top)."""
     return f"{prefix}.{key}" if prefix else key
+
+
+def leaf_values(d: Any, prefix: str = "") -> dict[str, Any]:
+    """Dotted path -> value of every leaf of a nested dict (a resolved preset); a list is one leaf."""
+    if isinstance(d, dict):
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            out.update(leaf_values(v, join_path(prefix, str(k))))
+        return out
+    return {prefix: d}
 
 
 def extra_of(fi: FieldInfo | None) -> dict[str, Any]:

@@ -31,6 +31,7 @@ from controller.metrics import summarize
 from server.engine.record import LoadedRun, load_run
 from server.engine.record_check import RecordMismatch, params_by_instant
 from server.schema import PresetError
+from server.schema.paths import leaf_values
 
 __all__ = [
     "METRICS",
@@ -199,6 +200,31 @@ def metrics_of(run: LoadedRun) -> dict[str, Any]:
     return summarize(run.arrays, sets[0][1], changes=sets[1:])
 
 
+_NOT_SETTINGS = ("name", "description", "paper")  # labels and the paper's published figures, not settings
+
+
+def settings_diff(a: Mapping[str, Any], b: Mapping[str, Any]) -> list[tuple[str, Any, Any]]:
+    """(dotted path, A's value, B's value) of every setting that differs between two resolved presets (at the start)."""
+    la, lb = leaf_values(a), leaf_values(b)
+    out = []
+    for p in sorted(la.keys() | lb.keys()):
+        if p.split(".", 1)[0] in _NOT_SETTINGS:
+            continue
+        va, vb = la.get(p), lb.get(p)
+        if va != vb:
+            out.append((p, va, vb))
+    return out
+
+
+def format_diff(diff: Sequence[tuple[str, Any, Any]], limit: int = 8) -> str:
+    """One line: ``trigger.alpha: 0.05 -> 0.1; ...`` (``same settings`` when none differ)."""
+    if not diff:
+        return "same settings"
+    items = [f"{p}: {va} -> {vb}" for p, va, vb in diff[:limit]]
+    more = f"; +{len(diff) - limit} more" if len(diff) > limit else ""
+    return "; ".join(items) + more
+
+
 _NEEDED = ("t", "q", "dq", "q_ref", "dq_ref", "u", "mon_idx", "u_c", "event", "xi")
 
 
@@ -262,7 +288,11 @@ def _figure_norms(a: CompareRun, b: CompareRun, path: Path) -> Path:
     ax_u.set_xlabel("t [s]")
     ax_u.grid(True, alpha=0.3)
     ax_u.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncols=4, fontsize="small", frameon=False)
-    fig.suptitle("A against B: tracking error and applied torque, events as ticks at the bottom", fontsize="medium")
+    fig.suptitle(
+        "A against B: tracking error and applied torque, events as ticks at the bottom\n"
+        f"B differs in {format_diff(settings_diff(a.run.params, b.run.params), limit=3)}",
+        fontsize="medium",
+    )
     FigureCanvasAgg(fig).print_png(str(path))
     return path
 
@@ -317,7 +347,8 @@ def write_outputs(a: CompareRun, b: CompareRun, rows: Sequence[Mapping[str, Any]
     md = out / "compare.md"
     md.write_text(
         f"# A against B\n\n- A: `{a.path.name}` ({a.run.params.get('name', '?')})\n"
-        f"- B: `{b.path.name}` ({b.run.params.get('name', '?')})\n\n"
+        f"- B: `{b.path.name}` ({b.run.params.get('name', '?')})\n"
+        f"- settings that differ (A -> B): {format_diff(settings_diff(a.run.params, b.run.params), limit=50)}\n\n"
         f"{format_markdown(rows, a.path.name, b.path.name)}\n\n"
         "B - A and the change (B - A) / |A| per metric; `-`: no value (no steady state, or fewer than two events).\n\n"
         "![||e|| and ||u|| with events](compare_norms.png)\n\n![inter-event times](compare_iet.png)\n"

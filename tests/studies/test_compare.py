@@ -8,7 +8,7 @@ import math
 import pytest
 
 from server.cli import main
-from server.studies.compare import METRICS, compare_metrics, format_markdown, format_table
+from server.studies.compare import METRICS, compare_metrics, format_diff, format_markdown, format_table, settings_diff
 
 
 def test_the_table_has_a_b_the_difference_and_the_relative_change():
@@ -26,6 +26,15 @@ def test_the_table_has_a_b_the_difference_and_the_relative_change():
     assert "transmission [%]" in format_table(list(rows.values()))
 
 
+def test_the_settings_diff_names_each_differing_leaf_and_skips_labels():
+    a = {"name": "x", "trigger": {"alpha": 0.1, "h": 1e-3}, "limits": {"u_hi": [1.0, 2.0]}, "paper": {"tx": 6.2}}
+    b = {"name": "y", "trigger": {"alpha": 0.2, "h": 1e-3}, "limits": {"u_hi": [1.0, 3.0]}, "paper": {"tx": 9.9}}
+    diff = settings_diff(a, b)
+    assert diff == [("limits.u_hi", [1.0, 2.0], [1.0, 3.0]), ("trigger.alpha", 0.1, 0.2)]
+    assert format_diff(diff, limit=1) == "limits.u_hi: [1.0, 2.0] -> [1.0, 3.0]; +1 more"
+    assert format_diff(settings_diff(a, a)) == "same settings"
+
+
 @pytest.fixture(scope="module")
 def records(tmp_path_factory):
     d = tmp_path_factory.mktemp("records")
@@ -41,6 +50,7 @@ def test_petc_compare_prints_the_table_and_writes_the_files(records, tmp_path, c
     assert main(["compare", str(records / "a.npz"), str(records / "b.npz"), "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "A: fr3_paper_h1 (a.npz)" in text and "transmission [%]" in text and "compare.md" in text
+    assert "settings that differ (A -> B): trigger.alpha: 0.005 -> 0.05\n" in text  # the one setting that differs
     with (out / "compare.csv").open() as f:
         rows = {r["metric"]: r for r in csv.DictReader(f)}
     tx = rows["transmission_pct"]
@@ -49,7 +59,7 @@ def test_petc_compare_prints_the_table_and_writes_the_files(records, tmp_path, c
     assert float(tx["diff"]) == pytest.approx(b - a) and float(tx["rel_pct"]) < 0
     assert int(rows["events"]["a"]) > int(rows["events"]["b"]) > 0
     md = (out / "compare.md").read_text()
-    assert "| transmission [%] |" in md and "compare_norms.png" in md
+    assert "| transmission [%] |" in md and "compare_norms.png" in md and "trigger.alpha: 0.005 -> 0.05" in md
     for png in ("compare_norms.png", "compare_iet.png"):
         data = (out / png).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000, png
