@@ -68,7 +68,7 @@ _LOG_FLOOR = 1e-9  # values a log axis cannot show (<= 0) are drawn here
 _E_COLOR, _DE_COLOR, _U_COLOR, _EV_COLOR = "#d9480f", "#1c7ed6", "#2b8a3e", "#e03131"
 _LHS_COLOR, _RHS_COLOR = "#7048e8", "#868e96"
 _Q_COLOR, _QREF_COLOR, _LIM_COLOR = "#1c7ed6", "#868e96", "#e03131"
-_A_COLOR = "#be5ae6"  # the run pinned as A: the colour of its ghost arm (ui._scene)
+_A_COLOR = "#aa3ce6"  # the run pinned as A: the colour of its ghost arm (ui._scene)
 
 # Tick steps of the linear y axes. uPlot prints a tick label with its default number
 # format (at most 3 decimals), so a step below 0.001 (its default list goes down to

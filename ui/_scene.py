@@ -43,9 +43,9 @@ __all__ = ["ArmScene", "margin_colors", "model_fingerprint"]
 
 _GHOST_RGB = (110, 170, 255)
 _GHOST_OPACITY = 0.35
-_PINNED_RGB = (190, 90, 230)
+_PINNED_RGB = (170, 60, 230)
 """A's ghost (the run pinned as A): violet, apart from the reference's blue and the trails' orange."""
-_PINNED_OPACITY = 0.30
+_PINNED_OPACITY = 0.45
 _TRAIL_ACTUAL_RGB = (235, 90, 40)
 _TRAIL_REF_RGB = (70, 140, 255)
 _TRAIL_THICKNESS = 0.004  # [m]
@@ -161,7 +161,7 @@ class ArmScene:
         mujoco.mj_kinematics(m, self._data)
         top = float(np.max(self._data.xpos[:, 2])) if m.nbody > 1 else 1.0
         self._label = server.scene.add_label(
-            "/petc/events", "events 0", position=(0.0, 0.0, top + 0.35), anchor="bottom-center", font_screen_scale=0.9
+            "/petc/events", "events 0", position=(0.0, 0.0, top + 0.12), anchor="bottom-center", font_screen_scale=0.9
         )
         self._label_text = "events 0"
         self._trail_n = int(trail_points)

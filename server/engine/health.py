@@ -46,6 +46,7 @@ since its last call: the live session uses it once per snapshot);
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -137,9 +138,10 @@ class Health:
         return f"{self.dot} {self.level}: {w.text}" + (f" (+{more} more)" if more > 0 else "")
 
     def short(self) -> str:
-        """A few words: ``healthy``, or the worst finding without its details (the scene's label)."""
+        """A few words: ``healthy``, or the worst finding without its details (the scene's label):
+        ``4,107 velocity-limit violations``, ``12 barrier breaches``."""
         w = self.worst
-        return "healthy" if w is None else w.text.split(" (")[0]
+        return "healthy" if w is None else re.split(r" \(| \[", w.text)[0]
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-safe (``GET /api/state``'s ``health``)."""

@@ -31,7 +31,7 @@ from controller.metrics import summarize
 from server.engine.record import LoadedRun, load_run
 from server.engine.record_check import RecordMismatch, params_by_instant
 from server.schema import PresetError
-from server.schema.paths import leaf_values
+from server.schema.paths import leaf_values, split_path
 
 __all__ = [
     "METRICS",
@@ -208,7 +208,7 @@ def settings_diff(a: Mapping[str, Any], b: Mapping[str, Any]) -> list[tuple[str,
     la, lb = leaf_values(a), leaf_values(b)
     out = []
     for p in sorted(la.keys() | lb.keys()):
-        if p.split(".", 1)[0] in _NOT_SETTINGS:
+        if split_path(p)[0] in _NOT_SETTINGS:
             continue
         va, vb = la.get(p), lb.get(p)
         if va != vb:

@@ -153,6 +153,9 @@ def test_the_concepts_tab_shows_the_trigger_test_the_api_has(concepts_page, wait
     assert page.locator(".uplot").filter(has_text="Time-base generator").count() == 1
     assert page.locator(".uplot").filter(has_text="beta(t)").count() >= 1
     SHOTS.mkdir(parents=True, exist_ok=True)
+    # Headless Chromium's "Software WebGL rendering detected" notification would cover the scene.
+    page.evaluate("() => document.querySelectorAll('.mantine-Notification-closeButton').forEach(b => b.click())")
+    time.sleep(1.0)  # its exit transition
     page.screenshot(path=str(SHOTS / "concepts.png"), full_page=True)
     assert (SHOTS / "concepts.png").stat().st_size > 20_000
     api.post("/api/resume")

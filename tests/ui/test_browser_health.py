@@ -23,6 +23,7 @@ import pytest
 from server.schema import load_preset
 from ui.app import DashboardServer, ServeConfig, free_port_block
 from ui.panels._format import fmt
+from ui.panels.run import verdict_dot
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = [
@@ -79,7 +80,16 @@ def _api(urls) -> httpx.Client:
     return httpx.Client(base_url=urls["api"].rsplit("/api", 1)[0], timeout=10.0)
 
 
-_VERDICT = re.compile(r"^(🟢|🟠|🔴) (healthy|amber|red):.*(\n(also|likely cause):.*)*", re.M)
+_VERDICT = re.compile(r"^● (healthy|amber|red):.*(\n(also|likely cause):.*)*", re.M)
+_COLOURS = {"healthy": "rgb(47, 158, 68)", "red": "rgb(224, 49, 49)"}  # the dot's colour (ui.panels.run.verdict_dot)
+
+
+def _dot_colour(page) -> str:
+    """The computed colour of the verdict's dot in the page."""
+    return page.evaluate(
+        "() => { const s = [...document.querySelectorAll('span')].find(e => e.textContent === '●');"
+        " return s ? getComputedStyle(s).color : ''; }"
+    )
 
 
 def _verdict(page) -> str:
@@ -108,14 +118,15 @@ def test_the_papers_default_stays_green_past_T(dashboard, wait_for):
     except Exception:  # no notification (a browser with a GPU)
         pass
     _close_notifications(page)
-    wait_for(lambda: _verdict(page).startswith("🟢 healthy"), 60.0, "a green verdict", 0.1)
+    wait_for(lambda: _verdict(page).startswith("● healthy"), 60.0, "a green verdict", 0.1)
+    assert _dot_colour(page) == _COLOURS["healthy"]
     assert api.put("/api/speed", json={"speed": None}).status_code == 200  # as fast as possible, to t = 6 s
     # Past T = 4 s and one chattering window after it: still green, on the page and for the session.
     wait_for(lambda: api.get("/api/state").json()["t"] >= 6.0, 60.0, "t >= 6 s")
     assert api.post("/api/pause").status_code == 200
     assert server.session.health().level == "green", server.session.health().headline()
-    wait_for(lambda: _verdict(page).startswith("🟢 healthy"), 10.0, "the verdict after the pause", 0.1)
-    wait_for(lambda: "🟢 healthy" in _label(server), 10.0, "the verdict over the arm", 0.1)
+    wait_for(lambda: _verdict(page).startswith("● healthy"), 10.0, "the verdict after the pause", 0.1)
+    wait_for(lambda: _label(server).startswith("HEALTHY · "), 10.0, "the verdict over the arm", 0.1)
     # The label's transmission is the Metrics tab's (events over base samples), and it holds while paused.
     m = api.get("/api/state").json()["metrics"]
     want = f"{fmt(m['transmission_pct'], '%', 4)} of samples"
@@ -138,17 +149,27 @@ def test_h_1ms_turns_the_verdict_red_within_2_s_of_sim_time(dashboard, wait_for)
     # little later on a loaded machine), then as the browser shows it.
     run_md = server._ui.panels.run.verdict_md
     t = wait_for(
-        lambda: (snap := server.session.snapshot()).run_id > run0 and run_md.content.startswith("🔴 **red**") and snap.t,
+        lambda: (
+            (snap := server.session.snapshot()).run_id > run0
+            and run_md.content.startswith(verdict_dot("red") + " **red**")
+            and snap.t
+        ),
         30.0,
         "a red verdict sent",
         0.01,
     )
     assert t <= 2.0, f"red only at t = {t:.2f} s"
     print(f"red sent at t = {t:.2f} s of simulated time")
-    line = wait_for(lambda: (v := _verdict(page)).startswith("🔴 red") and v, 30.0, "a red verdict on the page", 0.05)
+    line = wait_for(lambda: (v := _verdict(page)).startswith("● red") and v, 30.0, "a red verdict on the page", 0.05)
+    assert _dot_colour(page) == _COLOURS["red"]
     assert "barrier breaches" in line and "first at t = 0.021 s" in line, line
     assert "likely cause" in line and "h = 1 ms is 5x the paper's 0.2 ms" in line and "try h <= 0.5 ms" in line, line
-    wait_for(lambda: _label(server).startswith("🔴 RED: "), 10.0, "the red verdict over the arm", 0.1)
+    wait_for(
+        lambda: _label(server).startswith("RED: ") and "barrier breaches ·" in _label(server),
+        10.0,
+        "the red verdict over the arm",
+        0.1,
+    )
     v = server.session.health()
     assert v.level == "red" and v.worst is not None and v.worst.kind == "breach"
     SHOTS.mkdir(parents=True, exist_ok=True)

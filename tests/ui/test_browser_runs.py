@@ -170,8 +170,56 @@ def test_pin_a_change_alpha_reset_and_read_the_ab_table(dashboard, wait_for):
     text = row.inner_text()
     assert _pct(tx["a"]) in text and _pct(tx["b"]) in text
     assert "B: run 1" in page.locator("body").inner_text()
+    # The scene: A's ghost, posed at A's posture at B's sim time (B ended: A's at the same instant).
+    arm = server._ui.panels.scene.arm
+    wait_for(lambda: arm._last_qa is not None, timeout=30.0, what="A's ghost drawn")
+    assert all(b.handle.visible for b in arm._pin_batches)
     SHOTS.mkdir(parents=True, exist_ok=True)
+    _close_notifications(page)
+    # The plots: A's traces beside B's, in the charts' legends as the browser shows them.
+    page.get_by_role("tab", name="Plots").click(timeout=_SLOW_MS)
+    legend = page.locator(".u-legend").filter(has_text="A ||e|| [rad]").first
+    legend.wait_for(timeout=_SLOW_MS)
+    page.locator(".u-legend").filter(has_text="A ||u|| [N m]").first.wait_for(timeout=_SLOW_MS)
     time.sleep(0.5)
+    page.screenshot(path=str(SHOTS / "ab_plots.png"))
+    # Unpinned: A's traces and ghost go.
+    assert api.delete("/api/pin").status_code == 200
+    wait_for(
+        lambda: page.locator(".u-legend").filter(has_text="A ||e|| [rad]").count() == 0, timeout=60.0, what="A's traces gone"
+    )
+    wait_for(lambda: arm._last_qa is None, timeout=30.0, what="A's ghost hidden")
+    # A ghost apart from the arm: B starts 0.5 rad off instead of 0.1; paused mid-run, A's ghost is A's own
+    # posture at B's sim time, and the table compares A with B so far.
+    assert api.post("/api/runs/1/pin").status_code == 200
+    assert api.patch("/api/params", json={"initial": {"offset": 0.5}}).status_code == 200
+    assert api.put("/api/speed", json={"speed": 0.25}).status_code == 200
+    assert api.post("/api/reset").status_code == 200
+    wait_for(lambda: (st := api.get("/api/state").json())["run_id"] == 2 and st["t"] >= 0.3, timeout=120.0, what="B at t = 0.3 s")
+    assert api.post("/api/pause").status_code == 200
+    snap = server.session.snapshot()
+    rec_a = server.session.pinned_record()
+    t_b = snap.record.arrays["t"][snap.n_samples - 1]
+    i = int((rec_a.arrays["t"][: rec_a.n_samples] <= t_b + 1e-12).sum()) - 1
+    wait_for(
+        lambda: arm._last_qa is not None and (arm._last_qa == rec_a.arrays["q"][i]).all(),
+        timeout=30.0,
+        what="A's ghost at B's time",
+    )
+    assert abs(arm._last_qa - snap.q).max() > 0.2, "A's ghost stands apart from B's arm"
+    _runs_tab(page)
+    wait_for(
+        lambda: "B: run 2" in page.locator("body").inner_text() and "running" in page.locator("body").inner_text(),
+        timeout=60.0,
+        what="the table against the running B",
+    )
+    _close_notifications(page)
+    time.sleep(1.0)  # the notifications' exit transition
     page.screenshot(path=str(SHOTS / "ab.png"))
     assert (SHOTS / "ab.png").stat().st_size > 20_000
     assert not errors, errors
+
+
+def _close_notifications(page) -> None:
+    """Close the page's notifications (headless Chromium's "Software WebGL rendering detected" covers the scene)."""
+    page.evaluate("() => document.querySelectorAll('.mantine-Notification-closeButton').forEach(b => b.click())")

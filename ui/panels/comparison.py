@@ -21,7 +21,7 @@ import viser
 from server.live.session import Snapshot
 from server.schema import COMPARISONS, Preset, PresetError
 from server.schema.comparisons import Chen2023Section, Wang2022Section
-from server.schema.paths import FieldMeta, iter_fields
+from server.schema.paths import FieldMeta, iter_fields, split_path
 
 from .._controls import show_number
 from .base import Panel, PanelContext
@@ -135,7 +135,7 @@ class ComparisonPanel(Panel):
         if kind is None:
             return
         for path, box in self.boxes.items():
-            text = show_number(getattr(conf.baseline, path.split(".", 1)[1]))
+            text = show_number(getattr(conf.baseline, split_path(path)[-1]))
             if text != self._shown.get(path):  # changed elsewhere (REST, a load): show it
                 self._shown[path] = text
                 box.value = text
@@ -149,7 +149,7 @@ class ComparisonPanel(Panel):
                 return False
             body: dict[str, Any] = {"kind": self.kind}
             for path, box in self.boxes.items():
-                name = path.split(".", 1)[1]
+                name = split_path(path)[-1]
                 if box.value.strip() == show_number(getattr(conf.baseline, name)):
                     continue
                 text = box.value.strip().replace(",", ".")

@@ -164,15 +164,24 @@ def status_markdown(snap: Snapshot, a: float | None) -> str:
     return md
 
 
+_DOT_COLOURS = {"green": "#2f9e44", "amber": "#f08c00", "red": "#e03131"}
+
+
+def verdict_dot(level: str) -> str:
+    """A coloured disc of the verdict's level (a plain glyph in a coloured span: emoji fonts are not everywhere)."""
+    return f'<span style="color: {_DOT_COLOURS[level]}; font-size: 1.2em">●</span>'
+
+
 def verdict_markdown(v: Health) -> str:
     """The verdict line: the dot, the worst finding with its count and first time, and for red the likely cause.
 
     Green names what was checked; info findings (saturation before T, by design) are not shown.
     """
     w = v.worst
+    dot = verdict_dot(v.level)
     if w is None:
-        return f"{v.dot} **healthy**: no barrier breach, no limit violation, no saturation after T, no chattering"
-    md = f"{v.dot} **{v.level}**: {w.text}, first at t = {w.first_s:.3g} s"
+        return f"{dot} **healthy**: no barrier breach, no limit violation, no saturation after T, no chattering"
+    md = f"{dot} **{v.level}**: {w.text}, first at t = {w.first_s:.3g} s"
     others = [f for f in v.findings[1:] if f.level != "info"]
     if others:
         md += "  \nalso: " + "; ".join(f"{f.text} (from {f.first_s:.3g} s)" for f in others[:2])

@@ -46,17 +46,15 @@ def pinned_posture(record: RunRecord | None, t: float) -> np.ndarray | None:
 
 
 def scene_label(snap: Snapshot, verdict: Health | None) -> str:
-    """The label above the arm: the health verdict (dot, level and worst finding), the events and the transmission.
+    """The label above the arm: the health verdict (level and worst finding in a few words), the events and
+    the transmission.
 
-    The level is spelled out: the scene draws the label's text in one colour, the dot included.
+    The level is spelled out (``AMBER: 4,107 velocity-limit violations``): the scene draws the label in one
+    colour, and without an emoji font a coloured dot would be a box.
     """
     head = ""
     if verdict is not None:
-        head = (
-            f"{verdict.dot} healthy · "
-            if verdict.worst is None
-            else f"{verdict.dot} {verdict.level.upper()}: {verdict.short()} · "
-        )
+        head = "HEALTHY · " if verdict.worst is None else f"{verdict.level.upper()}: {verdict.short()} · "
     return f"{head}events {snap.events:,} · {transmission_text(snap)}"
 
 
@@ -83,7 +81,7 @@ class ScenePanel(Panel):
         # A three-quarter view of a 1.3 m arm standing at the origin, aimed a little to its
         # side so that the arm sits in the part of the canvas the control panel leaves free.
         server.initial_camera.position = (1.6, -1.0, 1.05)
-        server.initial_camera.look_at = (0.25, 0.25, 0.5)
+        server.initial_camera.look_at = (0.6, 0.55, 0.5)
         self.arm = ArmScene(server, self.ctx.session.plant_model)
         self._run_id = snap.run_id
         self._mon_seen, self._events_seen = snap.n_monitor, snap.events
