@@ -281,7 +281,7 @@ def entity_paths(n: int) -> list[str]:
 
 
 def _blueprint(n: int) -> rrb.Blueprint:
-    """The viewer layout of an n-joint arm: one tab per group of signals.
+    """The viewer layout of an n-joint arm: one tab per group of signals, on the ``sim_time`` timeline.
 
     It depends on n only (joint names label the series, not the views), so
     runs of arms with the same n share it and a user's changes to it survive
@@ -310,6 +310,9 @@ def _blueprint(n: int) -> rrb.Blueprint:
             ),
             active_tab="errors",
         ),
+        # The viewer opens on the simulation's timeline, following the newest row (its default, log_time,
+        # holds nothing of ours: the view was empty until the user found the timeline menu).
+        rrb.TimePanel(state="collapsed", timeline=TIMELINE, play_state="following"),
         collapse_panels=True,
     )
 

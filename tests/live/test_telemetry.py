@@ -419,3 +419,11 @@ def test_the_live_stream_leaves_no_static_data_per_run(run, monkeypatch, read_rr
     finally:
         served.close()
     assert sent == [True, False, False], "the layout goes with the first run only"
+
+
+def test_the_viewer_opens_on_the_simulation_timeline_following_the_newest_row():
+    """rerun's default timeline (log_time) holds none of the run's rows: the layout names ours."""
+    bp = tm._blueprint(7)
+    tp = bp.time_panel
+    assert tp.timeline == tm.TIMELINE == "sim_time"
+    assert tp.play_state == "following" and tp.state == "collapsed"  # the simplified panel, as with collapse_panels

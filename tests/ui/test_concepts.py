@@ -145,14 +145,6 @@ def test_the_test_at_the_last_event_fired(session, wait_for):
         trigger_now(snap, snap.n_monitor)
 
 
-def test_the_note_under_h_says_what_h_star_is():
-    from ui.panels.theory import h_star_note
-
-    above = h_star_note(1e-6, 2e-4)
-    assert above.startswith("⚠ h = 0.2 ms > h* = 0.001 ms") and "sufficient bound" in above and "very conservative" in above
-    assert "sufficient bound" in h_star_note(1e-3, 2e-4)
-
-
 def test_the_charts_mark_now(server, session, wait_for):
     ctx = PanelContext(server, session, log=logging.getLogger("tests.ui.concepts"))
     panel = ConceptsPanel(ctx, server.gui.add_panel())

@@ -13,7 +13,7 @@ from server.studies.bounds import TheoryNotApplicable
 from ._format import g4, ms
 from .base import Panel, PanelContext
 
-__all__ = ["TheoryPanel", "theory_markdown", "h_star_note", "THEORY_PERIOD_S", "THEORY_ROWS", "H_STAR_MEANING"]
+__all__ = ["TheoryPanel", "theory_markdown", "THEORY_PERIOD_S", "THEORY_ROWS", "H_STAR_MEANING"]
 
 THEORY_PERIOD_S = 2.0
 """[s] Between updates of the Theory tab (a pass over the record each)."""
@@ -65,18 +65,6 @@ class TheoryPanel(Panel):
         md = theory_markdown(th)
         if md != self.md.content:
             self.md.content = md
-
-
-def h_star_note(h_star: float | None, h: float) -> str:
-    """The note under h: the monitoring period against the theory's largest one, h*."""
-    if h_star is None:
-        return "h*: the theory gives none here (a >= 1)"
-    if h > h_star:
-        return (
-            f"⚠ h = {ms(h)} ms > h* = {ms(h_star)} ms: Prop. thm:petc_upper_bound_h does not cover it "
-            "(h* is a sufficient bound from the proof, very conservative: not a fault by itself)"
-        )
-    return f"h = {ms(h)} ms < h* = {ms(h_star)} ms (eq:petc_MXIET: a sufficient bound from the proof)"
 
 
 THEORY_ROWS: tuple[tuple[str, str, str], ...] = (
