@@ -12,7 +12,6 @@ Skipped when ``/usr/bin/chromium`` or playwright is missing, unless
 
 from __future__ import annotations
 
-import os
 import re
 import time
 import urllib.request
@@ -22,59 +21,14 @@ import httpx
 import pytest
 
 from server.schema import load_preset
-from ui.app import DashboardServer, ServeConfig, free_port_block
 
-CHROMIUM = "/usr/bin/chromium"
-ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
 SHOTS = Path(__file__).resolve().parents[2] / "out" / "e2e"
 
 
-def _need_browser():
-    why = None
-    if not os.path.exists(CHROMIUM):
-        why = f"{CHROMIUM} is not installed (apt-get install -y chromium)"
-    else:
-        try:
-            import playwright.sync_api  # noqa: F401
-        except ImportError:
-            why = "playwright is not installed (pip install playwright; never `playwright install`)"
-    if why:
-        if os.environ.get("PETC_REQUIRE_BROWSER") == "1":
-            pytest.fail(why)
-        pytest.skip(why)
-
-
 @pytest.fixture(scope="module")
-def dashboard(tmp_path_factory):
-    _need_browser()
-    base = free_port_block(4)
-    cfg = ServeConfig(
-        port=base, api_port=base + 1, rerun_port=base + 2, presets_dir=tmp_path_factory.mktemp("user"), loop_runs=True
-    )  # the tests expect the run to go on past its 10 s
-    server = DashboardServer(load_preset("iiwa14_paper"), cfg)
-    urls = server.start()
-    from playwright.sync_api import sync_playwright
-
-    pw = sync_playwright().start()
-    browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-    page = browser.new_page(viewport={"width": 1440, "height": 900})
-    errors: list[str] = []
-    page.on("pageerror", lambda e: errors.append(str(e)))
-    try:
-        page.goto(urls["dashboard"])
-        yield page, urls, server, errors
-    finally:
-        browser.close()
-        pw.stop()
-        server.stop()
+def dashboard(serve_page):
+    s = serve_page(load_preset("iiwa14_paper"), loop_runs=True)  # the tests expect the run to go on past its 10 s
+    return s.page, s.urls, s.server, s.errors
 
 
 def _api(urls):

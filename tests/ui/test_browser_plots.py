@@ -19,9 +19,8 @@ import pytest
 
 from server.schema import load_preset
 from ui._plots import X_STEP_FRACTION
-from ui.app import DashboardServer, ServeConfig, free_port_block
 
-from .test_browser import ARGS, CHROMIUM, SHOTS, _need_browser
+from .test_browser import SHOTS
 
 WINDOW_S = 5.0  # the dashboard's default plot window
 
@@ -36,27 +35,10 @@ _CHARTS_JS = """() => Object.values((window.__viserTestpoints || {}).uplots || {
 
 
 @pytest.fixture(scope="module")
-def plots_page(tmp_path_factory):
-    _need_browser()
-    base = free_port_block(4)
-    cfg = ServeConfig(port=base, api_port=base + 1, rerun_port=base + 2, presets_dir=tmp_path_factory.mktemp("user"))
+def plots_page(serve_page):
     # A run long enough to outlast the test: a run that ends holds, and its charts stop.
-    server = DashboardServer(load_preset("fr3_paper_h1", ["simulation.duration=120"]), cfg)
-    urls = server.start()
-    from playwright.sync_api import sync_playwright
-
-    pw = sync_playwright().start()
-    browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-    page = browser.new_page(viewport={"width": 1440, "height": 900})
-    errors: list[str] = []
-    page.on("pageerror", lambda e: errors.append(str(e)))
-    try:
-        page.goto(urls["dashboard"])
-        yield page, urls, errors
-    finally:
-        browser.close()
-        pw.stop()
-        server.stop()
+    s = serve_page(load_preset("fr3_paper_h1", ["simulation.duration=120"]))
+    return s.page, s.urls, s.errors
 
 
 def _charts(page) -> list[dict]:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import re
 import time
 from pathlib import Path
@@ -20,18 +19,7 @@ import httpx
 import pytest
 
 from server.schema import load_preset
-from ui.app import DashboardServer, ServeConfig, free_port_block
 
-CHROMIUM = "/usr/bin/chromium"
-ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
 SHOTS = Path(__file__).resolve().parents[2] / "out" / "e2e"
 
 
@@ -68,49 +56,10 @@ def test_the_runs_panel_lists_pins_downloads_and_compares_without_a_browser(live
         srv.stop()
 
 
-def _need_browser():
-    why = None
-    if not os.path.exists(CHROMIUM):
-        why = f"{CHROMIUM} is not installed (apt-get install -y chromium)"
-    else:
-        try:
-            import playwright.sync_api  # noqa: F401
-        except ImportError:
-            why = "playwright is not installed (pip install playwright; never `playwright install`)"
-    if why:
-        if os.environ.get("PETC_REQUIRE_BROWSER") == "1":
-            pytest.fail(why)
-        pytest.skip(why)
-
-
 @pytest.fixture(scope="module")
-def dashboard(tmp_path_factory):
-    _need_browser()
-    base = free_port_block(4)
-    cfg = ServeConfig(
-        port=base,
-        api_port=base + 1,
-        rerun_port=base + 2,
-        rerun=False,
-        speed=math.inf,
-        presets_dir=tmp_path_factory.mktemp("user"),
-    )
-    server = DashboardServer(load_preset("iiwa14_hold", ["simulation.duration=1"]), cfg)
-    urls = server.start()
-    from playwright.sync_api import sync_playwright
-
-    pw = sync_playwright().start()
-    browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-    page = browser.new_page(viewport={"width": 1440, "height": 900})
-    errors: list[str] = []
-    page.on("pageerror", lambda e: errors.append(str(e)))
-    try:
-        page.goto(urls["dashboard"])
-        yield page, urls, server, errors
-    finally:
-        browser.close()
-        pw.stop()
-        server.stop()
+def dashboard(serve_page):
+    s = serve_page(load_preset("iiwa14_hold", ["simulation.duration=1"]), rerun=False, speed=math.inf)
+    return s.page, s.urls, s.server, s.errors
 
 
 def _api(urls):

@@ -6,7 +6,6 @@ import logging
 
 import numpy as np
 import pytest
-import viser
 
 from controller.trigger import held_input
 from server.live.api.routes.status import state_of
@@ -15,13 +14,6 @@ from ui.dashboard import Dashboard
 from ui.panels.base import PanelContext
 from ui.panels.concepts import SCENE_LEGEND, ConceptsPanel, live_markdown, tbg_curves, trigger_now
 from ui.panels.theory import H_STAR_MEANING, THEORY_ROWS, theory_markdown
-
-
-@pytest.fixture
-def server():
-    srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    yield srv
-    srv.stop()
 
 
 @pytest.fixture

@@ -11,12 +11,10 @@ from __future__ import annotations
 import time
 
 import pytest
-import viser
 
 from server.schema import load_preset, preset_from_yaml
 from server.schema.store import UserPresets
 from ui._controls import field_meta, parse_number, show_number
-from ui.dashboard import Dashboard
 from ui.panels.presets import IMPORTED_PREFIX, changed_fields, new_tab_link
 
 
@@ -29,22 +27,8 @@ def _wait(pred, timeout: float = 10.0) -> None:
 
 
 @pytest.fixture
-def server():
-    srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    yield srv
-    srv.stop()
-
-
-@pytest.fixture
 def session(live_session):
     return live_session("iiwa14_paper")
-
-
-@pytest.fixture
-def dash(server, session, tmp_path):
-    d = Dashboard(server, session, rerun_url="http://127.0.0.1:9/", api_url="http://127.0.0.1:9", store=UserPresets(tmp_path))
-    yield d
-    d.stop()
 
 
 # --------------------------------------------------------------------------

@@ -30,13 +30,6 @@ from ui.panels import (
 
 
 @pytest.fixture
-def server():
-    srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    yield srv
-    srv.stop()
-
-
-@pytest.fixture
 def session(live_session):
     return live_session("iiwa14_hold")
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import viser
 
 from server.engine.simulation import Simulation
 from server.schema import load_preset
@@ -21,10 +20,8 @@ class _Snap:
 
 
 @pytest.fixture
-def gui():
-    srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    yield srv.gui
-    srv.stop()
+def gui(server):
+    return server.gui
 
 
 def test_joint_series_are_the_records_samples_and_limits_of_the_selected_joint(gui):

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import logging
 import math
-import socket
 import threading
 import time
 
@@ -34,34 +33,9 @@ from ui._scene import margin_colors, model_fingerprint
 from ui.dashboard import Dashboard
 
 
-def _port_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
-@pytest.fixture
-def server():
-    srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    port = srv.get_port()
-    yield srv
-    srv.stop()
-    assert _port_free(port), f"port {port} still bound after server.stop()"
-
-
 @pytest.fixture
 def session(live_session):
     return live_session("iiwa14_hold")
-
-
-@pytest.fixture
-def dash(server, session, tmp_path):
-    d = Dashboard(server, session, rerun_url="http://127.0.0.1:9/", api_url="http://127.0.0.1:9", store=UserPresets(tmp_path))
-    yield d
-    d.stop()
 
 
 class PatchSpy:
