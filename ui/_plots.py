@@ -9,7 +9,10 @@ record's counts are final), then each chart shows the last
 bins. A bin shows the **largest** value in it, so a spike is never lost to
 decimation. The charts:
 
-1. ||e|| [rad] and ||de|| [rad/s] (e = q - q_r), optionally on a log scale.
+1. ||e|| [deg] and ||de|| [deg/s] (e = q - q_r), optionally on a log scale.
+   Angles are drawn in degrees, as the metrics report them: uPlot prints a
+   tick label with at most 3 decimals, so a steady-state error of a few 1e-4
+   rad had no readable tick in radians.
 2. ||u|| [N m], with a point on every bin in which the trigger fired.
 
 While a run is pinned as A (``LiveSession.pinned_record``), charts 1 and 2
@@ -64,6 +67,7 @@ __all__ = [
     "window_edges",
 ]
 
+_DEG = 180.0 / np.pi  # the charts draw angles in degrees
 _LOG_FLOOR = 1e-9  # values a log axis cannot show (<= 0) are drawn here
 _E_COLOR, _DE_COLOR, _U_COLOR, _EV_COLOR = "#d9480f", "#1c7ed6", "#2b8a3e", "#e03131"
 _LHS_COLOR, _RHS_COLOR = "#7048e8", "#868e96"
@@ -207,8 +211,8 @@ class LivePlots:
             scales=self._scales(("y", "y2")),
             axes=(
                 x_axis,
-                _y_axis("y", "||e|| [rad]"),
-                _y_axis("y2", "||de|| [rad/s]", side=1, grid={"show": False}),
+                _y_axis("y", "||e|| [deg]"),
+                _y_axis("y2", "||de|| [deg/s]", side=1, grid={"show": False}),
             ),
             legend=uplot.Legend(show=True),
             aspect=1.6,
@@ -240,11 +244,11 @@ class LivePlots:
     def _error_series(with_a: bool) -> tuple[uplot.Series, ...]:
         out = (
             uplot.Series(label="t [s]"),
-            uplot.Series(label="||e|| [rad]", stroke=_E_COLOR, width=1.5, scale="y"),
-            uplot.Series(label="||de|| [rad/s]", stroke=_DE_COLOR, width=1.5, scale="y2"),
+            uplot.Series(label="||e|| [deg]", stroke=_E_COLOR, width=1.5, scale="y"),
+            uplot.Series(label="||de|| [deg/s]", stroke=_DE_COLOR, width=1.5, scale="y2"),
         )
         return out + (
-            (uplot.Series(label="A ||e|| [rad]", stroke=_A_COLOR, width=1.5, dash=(6.0, 3.0), scale="y"),) if with_a else ()
+            (uplot.Series(label="A ||e|| [deg]", stroke=_A_COLOR, width=1.5, dash=(6.0, 3.0), scale="y"),) if with_a else ()
         )
 
     @staticmethod
@@ -312,7 +316,7 @@ class LivePlots:
         self._pinned, self._pin_norms = rec, None
         if rec is not None and rec.n_samples > 0:
             a, n = rec.arrays, rec.n_samples  # a kept run: its rows never change
-            e = np.linalg.norm(a["q"][:n] - a["q_ref"][:n], axis=1)
+            e = _DEG * np.linalg.norm(a["q"][:n] - a["q_ref"][:n], axis=1)
             self._pin_norms = (a["t"][:n], e, np.linalg.norm(a["u"][:n], axis=1))
 
     def update(self, snap: PlotSnapshot, pinned: RunRecord | None = None) -> None:
@@ -392,8 +396,8 @@ class LivePlots:
         if ns <= k0:
             return
         sl = slice(k0, ns)
-        c.e[sl] = np.linalg.norm(a["q"][sl] - a["q_ref"][sl], axis=1)
-        c.de[sl] = np.linalg.norm(a["dq"][sl] - a["dq_ref"][sl], axis=1)
+        c.e[sl] = _DEG * np.linalg.norm(a["q"][sl] - a["q_ref"][sl], axis=1)
+        c.de[sl] = _DEG * np.linalg.norm(a["dq"][sl] - a["dq_ref"][sl], axis=1)
         c.u[sl] = np.linalg.norm(a["u"][sl], axis=1)
         c.ns = ns
 
@@ -481,14 +485,14 @@ class JointPlots:
             (z, z, z, z, z),
             (
                 uplot.Series(label="t [s]"),
-                uplot.Series(label="q [rad]", stroke=_Q_COLOR, width=1.5, scale="y"),
-                uplot.Series(label="q_ref [rad]", stroke=_QREF_COLOR, width=1.5, dash=(6.0, 3.0), scale="y"),
+                uplot.Series(label="q [deg]", stroke=_Q_COLOR, width=1.5, scale="y"),
+                uplot.Series(label="q_ref [deg]", stroke=_QREF_COLOR, width=1.5, dash=(6.0, 3.0), scale="y"),
                 uplot.Series(label="q_lo", **lim),
                 uplot.Series(label="q_hi", **lim),
             ),
             title=self._title("Position", 0),
             scales={**x_scale, "y": uplot.Scale(auto=True)},
-            axes=(x_axis, _y_axis("y", "[rad]")),
+            axes=(x_axis, _y_axis("y", "[deg]")),
             legend=uplot.Legend(show=True),
             aspect=1.6,
         )
@@ -524,7 +528,8 @@ class JointPlots:
         return self._lims[1]
 
     def series(self, snap: PlotSnapshot) -> dict[str, np.ndarray] | None:
-        """The plotted series of the selected joint (t, q, q_ref, q_lo, q_hi, u, u_lo, u_hi), or None before 2 rows."""
+        """The plotted series of the selected joint (t [s]; q, q_ref, q_lo, q_hi [deg]; u, u_lo, u_hi [N m]), or None
+        before 2 rows."""
         rec = snap.record
         a = rec.arrays
         ns, nm = int(snap.n_samples), int(snap.n_monitor)
@@ -537,9 +542,9 @@ class JointPlots:
         rows = np.maximum(np.searchsorted(a["mon_idx"][:nm], last, side="right") - 1, 0)
         sets = rec.set_index(rows)
         lims = self._limits(rec)
-        out = {"t": a["t"][last], "q": a["q"][last, j], "q_ref": a["q_ref"][last, j], "u": a["u"][last, j]}
+        out = {"t": a["t"][last], "q": _DEG * a["q"][last, j], "q_ref": _DEG * a["q_ref"][last, j], "u": a["u"][last, j]}
         for k, v in lims.items():
-            out[k] = v[np.minimum(sets, len(v) - 1), j]
+            out[k] = v[np.minimum(sets, len(v) - 1), j] * (_DEG if k.startswith("q") else 1.0)
         return out
 
     def update(self, snap: PlotSnapshot) -> None:

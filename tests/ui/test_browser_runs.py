@@ -127,7 +127,7 @@ def test_pin_a_change_alpha_reset_and_read_the_ab_table(dashboard, wait_for):
     _close_notifications(page)
     # The plots: A's traces beside B's, in the charts' legends as the browser shows them.
     page.get_by_role("tab", name="Plots").click(timeout=_SLOW_MS)
-    legend = page.locator(".u-legend").filter(has_text="A ||e|| [rad]").first
+    legend = page.locator(".u-legend").filter(has_text="A ||e|| [deg]").first
     legend.wait_for(timeout=_SLOW_MS)
     page.locator(".u-legend").filter(has_text="A ||u|| [N m]").first.wait_for(timeout=_SLOW_MS)
     time.sleep(0.5)
@@ -135,7 +135,7 @@ def test_pin_a_change_alpha_reset_and_read_the_ab_table(dashboard, wait_for):
     # Unpinned: A's traces and ghost go.
     assert api.delete("/api/pin").status_code == 200
     wait_for(
-        lambda: page.locator(".u-legend").filter(has_text="A ||e|| [rad]").count() == 0, timeout=60.0, what="A's traces gone"
+        lambda: page.locator(".u-legend").filter(has_text="A ||e|| [deg]").count() == 0, timeout=60.0, what="A's traces gone"
     )
     wait_for(lambda: arm._last_qa is None, timeout=30.0, what="A's ghost hidden")
     # A ghost apart from the arm: B starts 0.5 rad off instead of 0.1; paused mid-run, A's ghost is A's own

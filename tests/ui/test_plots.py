@@ -38,11 +38,12 @@ def test_joint_series_are_the_records_samples_and_limits_of_the_selected_joint(g
         last = edges[1:] - 1
         assert len(s["t"]) <= 50 and s["t"][-1] == a["t"][ns - 1] and s["t"][0] >= a["t"][ns - 1] - 0.3
         np.testing.assert_array_equal(s["t"], a["t"][last])
-        np.testing.assert_array_equal(s["q"], a["q"][last, j])
-        np.testing.assert_array_equal(s["q_ref"], a["q_ref"][last, j])
+        np.testing.assert_allclose(s["q"], np.degrees(a["q"][last, j]), rtol=1e-12)  # angles drawn in degrees
+        np.testing.assert_allclose(s["q_ref"], np.degrees(a["q_ref"][last, j]), rtol=1e-12)
         np.testing.assert_array_equal(s["u"], a["u"][last, j])
         for k in ("q_lo", "q_hi", "u_lo", "u_hi"):
-            np.testing.assert_array_equal(s[k], np.full(len(last), getattr(lim, k)[j]))
+            want = np.degrees(getattr(lim, k)[j]) if k.startswith("q") else getattr(lim, k)[j]
+            np.testing.assert_allclose(s[k], np.full(len(last), want), rtol=1e-12)
         plots.update(_Snap(sim))
         x, q, q_ref, q_lo, q_hi = plots.position.data
         np.testing.assert_array_equal(q, s["q"])
@@ -129,7 +130,7 @@ def test_a_pinned_run_adds_its_norm_traces_at_the_same_sim_times_and_goes_again(
     plots.update(_Snap(b_sim))
     assert len(plots.errors.series) == 3 and len(plots.errors.data) == 3
     plots.update(_Snap(b_sim), pinned=a_sim.record)
-    assert [s["label"] for s in plots.errors.series][-1] == "A ||e|| [rad]"
+    assert [s["label"] for s in plots.errors.series][-1] == "A ||e|| [deg]"
     assert [s["label"] for s in plots.input.series][-1] == "A ||u|| [N m]"
     x, e_b, _, e_a = plots.errors.data
     # B is at 0.2 .. 0.4 s; A ended at 0.3 s: A's trace is there up to its end and NaN past it.
@@ -138,7 +139,7 @@ def test_a_pinned_run_adds_its_norm_traces_at_the_same_sim_times_and_goes_again(
     t_end_a = ra.arrays["t"][na - 1]
     assert np.all(np.isfinite(e_a[x <= t_end_a - 0.01])) and np.all(np.isnan(e_a[x > t_end_a]))
     # Each of A's values is A's own ||e|| at the same sim times, not B's.
-    ea_rows = np.linalg.norm(ra.arrays["q"][:na] - ra.arrays["q_ref"][:na], axis=1)
+    ea_rows = np.degrees(np.linalg.norm(ra.arrays["q"][:na] - ra.arrays["q_ref"][:na], axis=1))
     j = int(np.flatnonzero(np.isfinite(e_a))[0])
     t0, t1 = x[j], x[j + 1]
     in_bin = (ra.arrays["t"][:na] >= t0) & (ra.arrays["t"][:na] < t1)

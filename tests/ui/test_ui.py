@@ -363,7 +363,7 @@ def test_plotted_trigger_test_matches_the_recorded_events():
         assert len(x) <= 100 and t_last - 0.5 - 1e-9 <= x[0] < t_last - 0.49
         i0 = int(np.searchsorted(a["t"], x[0]))
         full = np.linalg.norm(a["q"][i0 : snap.n_samples] - a["q_ref"][i0 : snap.n_samples], axis=1)
-        assert e.max() == pytest.approx(full.max())  # the bins keep the peak
+        assert e.max() == pytest.approx(np.degrees(full.max()))  # the bins keep the peak (drawn in degrees)
     finally:
         gui_server.stop()
 
