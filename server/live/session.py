@@ -50,6 +50,7 @@ from server.engine.record import RunRecord
 from server.engine.simulation import Simulation, SimulationError
 from server.live.runs import NothingPinned, RunHistory, RunNotKept, RunSummary, settings_summary, trimmed_record
 from server.schema import LIVE_PATHS, Preset, PresetError, check_structure, is_live_path, preset_from_dict, read_path, set_path
+from server.schema.paths import PathError, field_info
 from server.studies.compare import compare_metrics
 
 __all__ = [
@@ -72,6 +73,8 @@ __all__ = [
     "RunNotKept",
     "RunSummary",
     "NothingPinned",
+    "FieldLocked",
+    "check_lock_paths",
 ]
 
 log = logging.getLogger(__name__)
@@ -247,6 +250,22 @@ class Snapshot:
         return out
 
 
+class FieldLocked(PresetError):
+    """A change of a setting the instructor locked (REST: 403)."""
+
+
+def check_lock_paths(paths: Sequence[str]) -> None:
+    """Raise a ``PresetError`` naming each of ``paths`` that is not a field or section of the preset schema."""
+    bad = []
+    for p in paths:
+        try:
+            field_info(p)
+        except (KeyError, PathError, TypeError, AttributeError):
+            bad.append(p)
+    if bad:
+        raise PresetError.one(f"locks: {', '.join(map(repr, bad))}: not a field of the schema (e.g. 'trigger.alpha')")
+
+
 _MONITOR_KEYS = frozenset(("mon_idx", "u_c", "chi", "event", "xi", "psi_lo", "psi_hi"))
 
 
@@ -345,6 +364,7 @@ class LiveSession:
         self._pending_reset_paths: tuple[str, ...] = ()
         self.runs = RunHistory()
         """The last finished runs (:mod:`server.live.runs`) and the one pinned as A."""
+        self._locks: frozenset[str] = frozenset()  # dotted paths nobody but the instructor may change
         self._archived = -1  # the run id last put in :attr:`runs`
         self._held = False  # the run ended and holds (paused by its end, not by the user)
         self._snapshot = self._make_snapshot()
@@ -559,14 +579,19 @@ class LiveSession:
             self._refresh_snapshot()
         self._wake.set()
 
-    def patch(self, body: Mapping[str, Any]) -> Snapshot:
+    def patch(self, body: Mapping[str, Any], *, override_locks: bool = False) -> Snapshot:
         """Change settings with a partial nested body, e.g. ``{"trigger": {"alpha": 0.05}}``.
 
         The merged settings are validated whole; fields under
         :data:`LIVE_PATHS` apply at the next monitoring instant, the others
         on reset. On any problem nothing changes.
 
+        Args:
+            body: The partial settings.
+            override_locks: Change locked fields too (the instructor's broadcast; :meth:`set_locks`).
+
         Raises:
+            FieldLocked: the body would change a locked field (nothing changes).
             PresetError: naming each bad field and what is allowed.
         """
         if not isinstance(body, Mapping):
@@ -576,18 +601,52 @@ class LiveSession:
         check_structure(body, "patch")  # before any copy: a hostile body must not exhaust the stack
         with self._lock:
             configured = preset_from_dict(_merge(self._configured.model_dump(mode="json"), body), source="patch")
+            if not override_locks:
+                self._check_locks(configured)
             check_live_run(configured)
             self._accept(configured)
             return self._snapshot
 
-    def load(self, preset: Preset) -> None:
+    # -- locks (classroom) ----------------------------------------------------------
+
+    @property
+    def locks(self) -> frozenset[str]:
+        """The dotted paths of the settings locked against :meth:`patch` and :meth:`load` (empty: none)."""
+        return self._locks
+
+    def set_locks(self, paths: Sequence[str]) -> None:
+        """Lock these settings (dotted paths of the schema, e.g. ``"trigger.alpha"``, or a whole section) for
+        everyone but a caller passing ``override_locks``; an empty list unlocks all.
+
+        Raises:
+            PresetError: a path that is not a field or section of the schema (nothing changes).
+        """
+        check_lock_paths(paths)
+        with self._lock:
+            self._locks = frozenset(paths)
+            self._version += 1
+            self._refresh_snapshot()
+
+    def _check_locks(self, configured: Preset) -> None:
+        """Raise :class:`FieldLocked` if ``configured`` differs from the configured settings at a locked path (lock held)."""
+        changed = sorted(p for p in self._locks if read_path(configured, p) != read_path(self._configured, p))
+        if changed:
+            raise FieldLocked.one(
+                f"{', '.join(changed)}: locked by the instructor during this exercise; nothing changed"
+                + (f" (locked: {', '.join(sorted(self._locks))})" if set(changed) != self._locks else "")
+            )
+
+    def load(self, preset: Preset, *, override_locks: bool = False) -> None:
         """Replace all settings with ``preset`` and reset.
 
         Raises:
+            FieldLocked: the preset differs from the settings at a locked path (``override_locks``: allowed).
             PresetError: the run would be too long to hold live (:data:`MAX_LIVE_SAMPLES`).
         """
         check_live_run(preset)
         with self._lock:
+            if not override_locks:
+                self._check_locks(preset)
             self._configured = preset
             self._drop(ApplyLive)  # the reset runs the new settings whole
             self._version += 1

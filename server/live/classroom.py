@@ -1,0 +1,348 @@
+"""A classroom: one private live session per student, and an instructor who sees and steers them all.
+
+:class:`Classroom` holds the seats (:class:`Seat`: a short code, a secret
+token and a :class:`~server.live.session.LiveSession` of its own) of one
+``petc serve --classroom``. It does not know browsers or HTTP: the page and
+the REST API call it.
+
+- :meth:`Classroom.join` gives a new student a seat, or refuses with
+  :class:`ClassroomFull` at ``max_sessions`` (the running seats lose nothing);
+  :meth:`Classroom.seat_for` finds a seat again by code and token (a reload,
+  a reconnect), so a student returns to their own run.
+- :meth:`Classroom.connected` / :meth:`Classroom.disconnected` count the
+  browsers on a seat: the last one gone pauses the run at once, and
+  :meth:`Classroom.reap` frees a seat nobody looked at for
+  ``idle_timeout_s``.
+- The instructor (:attr:`Classroom.instructor_token`): :meth:`broadcast` a
+  preset or a partial setting to every seat, :meth:`set_locks` (fields the
+  students cannot change, ``LiveSession.set_locks``), pause, resume, reset or
+  end all, and :meth:`table`, one row per seat.
+
+Tokens are compared in constant time (``secrets.compare_digest``). They
+protect a seat from the other students and the instructor's controls from
+the students on one trusted network; they travel in clear (no TLS).
+
+Threading: every method may be called from any thread; the seats' dict is
+guarded by one lock, each session guards itself.
+"""
+
+from __future__ import annotations
+
+import logging
+import secrets
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from server.live.session import LiveSession, check_lock_paths
+from server.schema import Preset
+
+__all__ = [
+    "Classroom",
+    "ClassroomFull",
+    "Seat",
+    "SeatNotFound",
+    "CODE_ALPHABET",
+    "new_code",
+]
+
+log = logging.getLogger(__name__)
+
+CODE_ALPHABET = "ABCDEFGHJKMNPQRSTUVWXYZ23456789"
+"""Letters and digits a student reads off a screen without mistaking one for another (no 0/O, 1/I/L)."""
+_CODE_LEN = 6
+
+
+def new_code(taken: Callable[[str], bool]) -> str:
+    """A fresh seat code of :data:`CODE_ALPHABET` (``"K7MQ2X"``) that ``taken`` says is free."""
+    while True:
+        code = "".join(secrets.choice(CODE_ALPHABET) for _ in range(_CODE_LEN))
+        if not taken(code):
+            return code
+
+
+class ClassroomFull(RuntimeError):
+    """No seat is free: ``max_sessions`` students are in (the message says so and what to do)."""
+
+
+class SeatNotFound(LookupError):
+    """No seat has that code, or the token is not that seat's (the message does not say which)."""
+
+
+@dataclass
+class Seat:
+    """One student's place: their own live session.
+
+    Attributes:
+        code: Short code shown to the student and in the instructor's table.
+        token: The seat's secret (REST: ``Authorization: Bearer <token>``; the page's link carries it).
+        session: The student's own live run.
+        created: ``time.time()`` it was made.
+        last_seen: ``time.monotonic()`` a browser last showed it (connect, disconnect, or while one is connected).
+        clients: Browsers showing it now.
+        last_change: (``time.time()``, what) of the student's last accepted change, or None.
+    """
+
+    code: str
+    token: str
+    session: LiveSession
+    created: float = field(default_factory=time.time)
+    last_seen: float = field(default_factory=time.monotonic)
+    clients: int = 0
+    last_change: tuple[float, str] | None = None
+
+
+class Classroom:
+    """The seats of one classroom server.
+
+    Args:
+        preset: The settings every new seat starts with.
+        max_sessions: Seats at most; the next student is refused (:class:`ClassroomFull`).
+        idle_timeout_s: [s] A seat without a browser for this long is freed by :meth:`reap`.
+        instructor_token: The instructor's secret; None: one is generated.
+        session_factory: Makes a seat's session from a preset (tests pass a cheaper one);
+            default ``LiveSession(preset, speed=1.0)``, started.
+    """
+
+    def __init__(
+        self,
+        preset: Preset,
+        *,
+        max_sessions: int = 40,
+        idle_timeout_s: float = 1800.0,
+        instructor_token: str | None = None,
+        session_factory: Callable[[Preset], LiveSession] | None = None,
+    ) -> None:
+        if not (isinstance(max_sessions, int) and max_sessions >= 1):
+            raise ValueError(f"max_sessions = {max_sessions!r} must be a whole number >= 1")
+        if not idle_timeout_s > 0:
+            raise ValueError(f"idle_timeout_s = {idle_timeout_s!r} must be > 0")
+        self.preset = preset
+        self.max_sessions = max_sessions
+        self.idle_timeout_s = float(idle_timeout_s)
+        self.instructor_token = instructor_token or secrets.token_urlsafe(16)
+        self._factory = session_factory or _default_session
+        self._lock = threading.Lock()
+        self._seats: dict[str, Seat] = {}
+        self._locks: frozenset[str] = frozenset()
+        self._closed = False
+
+    # -- students -------------------------------------------------------------------
+
+    def join(self) -> Seat:
+        """A new seat with its own session, started from :attr:`preset` with the classroom's locks.
+
+        Raises:
+            ClassroomFull: ``max_sessions`` seats are taken (nothing else changes).
+        """
+        with self._lock:
+            if self._closed:
+                raise ClassroomFull("the class has ended: ask the instructor to start it again")
+            if len(self._seats) >= self.max_sessions:
+                raise ClassroomFull(
+                    f"the classroom is full ({self.max_sessions} sessions, petc serve --max-sessions): "
+                    "ask the instructor to free a seat, or try again when a student has left"
+                )
+            code = new_code(lambda c: c in self._seats)
+            # Reserved under the lock, built outside it: making a session takes a while.
+            self._seats[code] = placeholder = Seat(code, secrets.token_urlsafe(16), None)  # type: ignore[arg-type]
+        try:
+            session = self._factory(self.preset)
+            session.set_locks(sorted(self._locks))
+        except BaseException:
+            with self._lock:
+                self._seats.pop(code, None)
+            raise
+        placeholder.session = session
+        log.info("seat %s joined (%d of %d)", code, len(self._seats), self.max_sessions)
+        return placeholder
+
+    def seat_for(self, code: str, token: str) -> Seat:
+        """The seat of ``code`` if ``token`` is its own.
+
+        Raises:
+            SeatNotFound: no such seat, or another token (one message for both: a guess learns nothing).
+        """
+        with self._lock:
+            seat = self._seats.get(str(code).strip().upper())
+        if seat is None or seat.session is None or not secrets.compare_digest(str(token), seat.token):
+            raise SeatNotFound("no session with that code and token: it may have been freed after a long absence")
+        return seat
+
+    def seat(self, code: str) -> Seat:
+        """The seat of ``code`` (the instructor's view; no token).
+
+        Raises:
+            SeatNotFound: no such seat.
+        """
+        with self._lock:
+            seat = self._seats.get(str(code).strip().upper())
+        if seat is None or seat.session is None:
+            raise SeatNotFound(f"no session with code {code!r}")
+        return seat
+
+    def is_instructor(self, token: str | None) -> bool:
+        """Whether ``token`` is the instructor's (constant time)."""
+        return token is not None and secrets.compare_digest(str(token), self.instructor_token)
+
+    def seats(self) -> list[Seat]:
+        """The seats, oldest first."""
+        with self._lock:
+            return [s for s in self._seats.values() if s.session is not None]
+
+    def connected(self, seat: Seat) -> None:
+        """A browser shows ``seat``."""
+        with self._lock:
+            seat.clients += 1
+            seat.last_seen = time.monotonic()
+
+    def disconnected(self, seat: Seat) -> None:
+        """A browser of ``seat`` has gone; the last one gone pauses its run at once."""
+        with self._lock:
+            seat.clients = max(0, seat.clients - 1)
+            seat.last_seen = time.monotonic()
+            last = seat.clients == 0
+        if last:
+            seat.session.pause()
+
+    def touch(self, seat: Seat) -> None:
+        """The seat was used (a REST call with its token): its idle time starts again."""
+        seat.last_seen = time.monotonic()
+
+    def changed(self, seat: Seat, what: str) -> None:
+        """Note the student's last accepted change (the instructor's table)."""
+        seat.last_change = (time.time(), what)
+        self.touch(seat)
+
+    def reap(self, now: float | None = None) -> list[str]:
+        """Free the seats without a browser for :attr:`idle_timeout_s`; returns their codes."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            gone = [
+                c
+                for c, s in self._seats.items()
+                if s.session is not None and s.clients == 0 and now - s.last_seen >= self.idle_timeout_s
+            ]
+            seats = [self._seats.pop(c) for c in gone]
+        for s in seats:
+            s.session.stop()
+            log.info("seat %s freed after %.0f s without a browser", s.code, self.idle_timeout_s)
+        return gone
+
+    def end(self, code: str) -> None:
+        """Free one seat now (the instructor's "end").
+
+        Raises:
+            SeatNotFound: no such seat.
+        """
+        with self._lock:
+            seat = self._seats.pop(str(code).strip().upper(), None)
+        if seat is None or seat.session is None:
+            raise SeatNotFound(f"no session with code {code!r}")
+        seat.session.stop()
+
+    # -- the instructor -------------------------------------------------------------
+
+    @property
+    def locks(self) -> frozenset[str]:
+        """The settings locked for every student."""
+        return self._locks
+
+    def set_locks(self, paths: Sequence[str]) -> None:
+        """Lock ``paths`` in every seat (and in the seats that join later); ``[]`` unlocks.
+
+        Raises:
+            PresetError: a path that is not a field of the schema (nothing changes).
+        """
+        seats = self.seats()
+        if seats:
+            seats[0].session.set_locks(paths)  # checks the paths first: a bad list changes nothing
+        else:
+            check_lock_paths(paths)
+        self._locks = frozenset(paths)
+        for s in seats[1:]:
+            s.session.set_locks(paths)
+
+    def broadcast(self, *, body: Mapping[str, Any] | None = None, preset: Preset | None = None) -> dict[str, str | None]:
+        """Send a partial setting (``body``) or a whole ``preset`` (loaded and reset) to every seat.
+
+        The instructor's change goes past the locks. A seat that refuses (its
+        student's settings would not be valid with the change) keeps its own;
+        returns code -> None (applied) or the refusal's first line.
+        """
+        if (body is None) == (preset is None):
+            raise ValueError("broadcast either a body or a preset")
+        if preset is not None:
+            self.preset = preset  # the seats that join later start with it too
+        out: dict[str, str | None] = {}
+        for s in self.seats():
+            try:
+                if body is not None:
+                    s.session.patch(body, override_locks=True)
+                else:
+                    s.session.load(preset, override_locks=True)  # type: ignore[arg-type]
+                out[s.code] = None
+            except ValueError as e:
+                out[s.code] = str(e).splitlines()[-1]
+        return out
+
+    def pause_all(self) -> None:
+        for s in self.seats():
+            s.session.pause()
+
+    def resume_all(self) -> None:
+        for s in self.seats():
+            s.session.resume()
+
+    def reset_all(self) -> None:
+        for s in self.seats():
+            s.session.reset()
+
+    def end_all(self) -> None:
+        """Free every seat (the students' pages say their session ended)."""
+        with self._lock:
+            seats, self._seats = list(self._seats.values()), {}
+        for s in seats:
+            if s.session is not None:
+                s.session.stop()
+
+    def table(self) -> list[dict[str, Any]]:
+        """One row per seat: code, preset, sim time, transmission %, max steady-state RMSE, breaches, violations,
+        state, browsers, last change (``GET /api/sessions``)."""
+        rows = []
+        for s in self.seats():
+            snap = s.session.snapshot()
+            m = s.session.metrics()
+            rmse = [x for x in (m.get("rmse_q_deg") or []) if x == x]
+            viol = m.get("violations") or {}
+            rows.append(
+                {
+                    "code": s.code,
+                    "preset": snap.configured.name,
+                    "run_id": snap.run_id,
+                    "t": snap.t,
+                    "state": "done" if snap.done else ("paused" if snap.paused else "running"),
+                    "transmission_pct": m.get("transmission_pct"),
+                    "max_rmse_q_deg": max(rmse) if rmse else None,
+                    "breaches": m.get("barrier_breaches"),
+                    "violations": int(sum(int(v) for v in viol.values())) if viol else 0,
+                    "clients": s.clients,
+                    "last_change": None if s.last_change is None else {"time": s.last_change[0], "what": s.last_change[1]},
+                    "message": snap.message,
+                }
+            )
+        return rows
+
+    def close(self) -> None:
+        """End the class: free every seat and refuse new ones."""
+        with self._lock:
+            self._closed = True
+        self.end_all()
+
+
+def _default_session(preset: Preset) -> LiveSession:
+    s = LiveSession(preset, speed=1.0)
+    s.start()
+    return s
