@@ -9,18 +9,20 @@ from starlette.routing import Route, compile_path
 from server.live.api.deps import ApiConfig
 from server.live.api.errors import ApiError, install_handlers
 from server.live.api.guard import RequestGuard
-from server.live.api.routes import api_router
+from server.live.api.routes import api_router, classroom_router
 from server.live.session import LiveSession
 from server.schema import LIVE_PATHS
 
 __all__ = ["create_app"]
 
 
-def create_app(session: LiveSession, config: ApiConfig | None = None) -> FastAPI:
+def create_app(session: LiveSession | None, config: ApiConfig | None = None) -> FastAPI:
     """The FastAPI app over a running (or not yet started) session.
 
     The caller owns the session's thread (``ui.app`` starts and stops
-    it with the rest); the app only talks to it. Routes get the session and
+    it with the rest); the app only talks to it. With ``config.classroom``
+    (``session`` None) the routes of every student's session answer under
+    ``/api/sessions/{code}/...`` (:mod:`server.live.api.routes.sessions`). Routes get the session and
     ``config`` from ``app.state`` (:mod:`server.live.api.deps`).
     """
     config = config or ApiConfig()
@@ -36,6 +38,8 @@ def create_app(session: LiveSession, config: ApiConfig | None = None) -> FastAPI
     app.add_middleware(RequestGuard, policy=config.policy)
     install_handlers(app)
     app.include_router(api_router)
+    if config.classroom is not None:  # the single-user routes answer 404 there (no session of their own)
+        app.include_router(classroom_router)
 
     @app.options("/{path:path}", include_in_schema=False)
     def options(path: str) -> Response:

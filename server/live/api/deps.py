@@ -13,11 +13,23 @@ from typing import Annotated, Any
 
 from fastapi import Depends, Request
 
+from server.live.api.errors import ApiError
+from server.live.classroom import Classroom
 from server.live.origins import OriginPolicy
 from server.live.session import LiveSession
 from server.schema.store import UserPresets
 
-__all__ = ["ApiConfig", "SessionDep", "ConfigDep", "StoreDep", "get_session", "get_config", "get_store"]
+__all__ = [
+    "ApiConfig",
+    "SessionDep",
+    "ConfigDep",
+    "StoreDep",
+    "ClassroomDep",
+    "get_session",
+    "get_config",
+    "get_store",
+    "get_classroom",
+]
 
 
 @dataclass
@@ -32,6 +44,7 @@ class ApiConfig:
             (``server.studies.bounds.LiveTheory``), or None.
         policy: The ``Host`` and ``Origin`` headers answered (``server.live.origins``);
             the default allows IP addresses and loopback names only.
+        classroom: The classroom of ``petc serve --classroom`` (its routes under ``/api/sessions``), or None.
     """
 
     urls: dict[str, str] = field(default_factory=dict)
@@ -39,11 +52,23 @@ class ApiConfig:
     rrd: Callable[[], bytes] | None = None
     theory: Callable[[], dict[str, Any] | None] | None = None
     policy: OriginPolicy = field(default_factory=OriginPolicy)
+    classroom: Classroom | None = None
 
 
 async def get_session(request: Request) -> LiveSession:
-    """The live session the app serves."""
-    return request.app.state.session
+    """The live session a route acts on: a classroom seat's (resolved with its token by the seat routes' own
+    dependency, ``server.live.api.routes.sessions``), else the one the app serves."""
+    seat_session = getattr(request.state, "session", None)
+    if seat_session is not None:
+        return seat_session
+    session = request.app.state.session
+    if session is None:
+        raise ApiError(
+            404,
+            "this server runs a classroom: each student's session answers under /api/sessions/{code}/... "
+            "with the session's token (Authorization: Bearer <token>)",
+        )
+    return session
 
 
 async def get_config(request: Request) -> ApiConfig:
@@ -56,6 +81,14 @@ async def get_store(config: Annotated[ApiConfig, Depends(get_config)]) -> UserPr
     return config.store
 
 
+async def get_classroom(config: Annotated[ApiConfig, Depends(get_config)]) -> Classroom:
+    """The classroom (404 when the server runs one session, without ``--classroom``)."""
+    if config.classroom is None:
+        raise ApiError(404, "this server runs one session: start it with petc serve --classroom for per-student sessions")
+    return config.classroom
+
+
 SessionDep = Annotated[LiveSession, Depends(get_session)]
+ClassroomDep = Annotated[Classroom, Depends(get_classroom)]
 ConfigDep = Annotated[ApiConfig, Depends(get_config)]
 StoreDep = Annotated[UserPresets | None, Depends(get_store)]

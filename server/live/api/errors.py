@@ -9,6 +9,7 @@ raised                          status  body
 :class:`ApiError`               its own its message and problems
 ``PresetNotFoundError``         404     the preset error's message and problem lines
 ``PresetExistsError``           409     same
+``FieldLocked``                 403     same (a classroom field the instructor locked)
 any other ``PresetError``       422     same
 ``TheoryNotApplicable``         409     its message (a comparison controller runs)
 :class:`CommandRefused`         422     ``"<field>: <why>"``
@@ -34,6 +35,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import Receive, Scope, Send
 
 from server.live.api.bodies import ALLOWED
+from server.live.session import FieldLocked
 from server.schema import PresetError, describe_error, show_value
 from server.schema.store import PresetExistsError, PresetNotFoundError
 from server.studies.bounds import TheoryNotApplicable
@@ -125,7 +127,11 @@ def refused_as(field: str) -> Iterator[None]:
         raise CommandRefused(field, str(e)) from None
 
 
-_PRESET_STATUS: tuple[tuple[type[PresetError], int], ...] = ((PresetNotFoundError, 404), (PresetExistsError, 409))
+_PRESET_STATUS: tuple[tuple[type[PresetError], int], ...] = (
+    (PresetNotFoundError, 404),
+    (PresetExistsError, 409),
+    (FieldLocked, 403),
+)
 
 
 def preset_error_status(e: PresetError) -> int:
