@@ -77,7 +77,9 @@ class Seat:
 
     Attributes:
         code: Short code shown to the student and in the instructor's table.
-        token: The seat's secret (REST: ``Authorization: Bearer <token>``; the page's link carries it).
+        token: The seat's secret for REST (``Authorization: Bearer <token>``).
+        key: The short secret of the page's ticket ``<code>-<key>`` (:attr:`ticket`), which brings a reloaded or
+            reconnected page back to this seat.
         session: The student's own live run.
         created: ``time.time()`` it was made.
         last_seen: ``time.monotonic()`` a browser last showed it (connect, disconnect, or while one is connected).
@@ -88,10 +90,16 @@ class Seat:
     code: str
     token: str
     session: LiveSession
+    key: str = ""
     created: float = field(default_factory=time.time)
     last_seen: float = field(default_factory=time.monotonic)
     clients: int = 0
     last_change: tuple[float, str] | None = None
+
+    @property
+    def ticket(self) -> str:
+        """``<code>-<key>``: what the student's page address holds to come back to this seat."""
+        return f"{self.code}-{self.key}"
 
 
 class Classroom:
@@ -147,7 +155,8 @@ class Classroom:
                 )
             code = new_code(lambda c: c in self._seats)
             # Reserved under the lock, built outside it: making a session takes a while.
-            self._seats[code] = placeholder = Seat(code, secrets.token_urlsafe(16), None)  # type: ignore[arg-type]
+            key = new_code(lambda c: False) + new_code(lambda c: False)[:2]  # 8 characters, ~40 bits
+            self._seats[code] = placeholder = Seat(code, secrets.token_urlsafe(16), None, key)  # type: ignore[arg-type]
         try:
             session = self._factory(self.preset)
             session.set_locks(sorted(self._locks))
@@ -169,6 +178,19 @@ class Classroom:
             seat = self._seats.get(str(code).strip().upper())
         if seat is None or seat.session is None or not secrets.compare_digest(str(token), seat.token):
             raise SeatNotFound("no session with that code and token: it may have been freed after a long absence")
+        return seat
+
+    def seat_by_ticket(self, ticket: str) -> Seat:
+        """The seat of a page's ticket ``<code>-<key>`` (case and spaces ignored).
+
+        Raises:
+            SeatNotFound: no seat has that ticket.
+        """
+        code, _, key = str(ticket).strip().upper().replace(" ", "").partition("-")
+        with self._lock:
+            seat = self._seats.get(code)
+        if seat is None or seat.session is None or not key or not secrets.compare_digest(key, seat.key):
+            raise SeatNotFound("no session with that ticket: it may have ended, or been freed after a long absence")
         return seat
 
     def seat(self, code: str) -> Seat:

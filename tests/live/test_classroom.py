@@ -47,6 +47,13 @@ def test_each_student_gets_a_private_session_with_its_own_code_and_token(classro
         c.seat_for("ZZZZZZ", a.token)
     assert str(e1.value) == str(e2.value)  # a guess does not learn which part was wrong
     assert not c.is_instructor(a.token) and c.is_instructor(c.instructor_token)
+    # The page's ticket: code and short key, case and spaces ignored; another seat's key is refused.
+    assert a.ticket.startswith(a.code + "-") and len(a.key) == 8
+    assert c.seat_by_ticket(f" {a.ticket.lower()} ") is a
+    with pytest.raises(SeatNotFound):
+        c.seat_by_ticket(f"{a.code}-{b.key}")
+    with pytest.raises(SeatNotFound):
+        c.seat_by_ticket(a.code)
 
 
 def test_the_seat_past_max_sessions_is_refused_and_the_others_run_on(classroom, wait_for):

@@ -343,3 +343,15 @@ def test_the_loop_checkbox_sets_the_sessions_toggle_and_follows_rest(dash, sessi
     session.set_loop_runs(False)  # over REST (POST /api/loop)
     dash.update_once(force=True)
     assert cb.value is False
+
+
+def test_fields_an_instructor_locked_are_disabled_and_say_so(dash, session):
+    session.set_locks(["trigger.alpha", "controller"])
+    dash.update_once(force=True)
+    alpha, beta0, rho = dash.controls["trigger.alpha"], dash.controls["trigger.beta0"], dash.controls["controller.rho"]
+    assert alpha.slider.disabled and alpha.number.text.disabled and "🔒 locked by the instructor" in alpha.slider.hint
+    assert rho.slider.disabled and dash.controls["controller.K[3]"].slider.disabled and dash.panels.controls.k_scale.disabled
+    assert not beta0.slider.disabled and "locked" not in beta0.slider.hint
+    session.set_locks([])
+    dash.update_once(force=True)
+    assert not alpha.slider.disabled and not rho.slider.disabled and "locked" not in alpha.slider.hint

@@ -160,6 +160,7 @@ class ControlsPanel(Panel):
         self.h_star_md: viser.GuiMarkdownHandle | None = None
         self.null_boxes: dict[str, viser.GuiCheckboxHandle] = {}
         self._law_gains_on = True  # the paper's gains enabled (no comparison controller configured)
+        self._locks_shown: frozenset[str] = frozenset()  # the instructor's locks the controls show
         try:
             self._payload_kg = float(load_preset(_PAYLOAD_PRESET).plant.payload_kg)
         except PresetError:
@@ -373,21 +374,44 @@ class ControlsPanel(Panel):
         if self.controller_dd is not None and self.controller_dd.value != option:
             self.controller_dd.value = option
         self._show_law_gains(conf.baseline is None)
+        self._show_locks(self.ctx.session.locks)
 
     def _show_law_gains(self, paper: bool) -> None:
         """Disable the paper's gains while a comparison controller is configured (they would do nothing)."""
         if paper == self._law_gains_on:
             return
         self._law_gains_on = paper
-        why = "" if paper else " (disabled: a comparison controller is configured; these are the paper's law's gains)"
+        self._show_enabled()
+
+    def _show_locks(self, locks: frozenset[str]) -> None:
+        """Disable the controls of the fields an instructor locked (a classroom), marked 🔒 in their hint."""
+        if locks == self._locks_shown:
+            return
+        self._locks_shown = locks
+        self._show_enabled()
+
+    def _show_enabled(self) -> None:
+        paper, locks = self._law_gains_on, self._locks_shown
+        law_why = " (disabled: a comparison controller is configured; these are the paper's law's gains)"
         for key, ctrl in self.controls.items():
-            if key.startswith("controller.") and isinstance(ctrl, NumberControl):
-                ctrl.slider.disabled = not paper
+            path = key.partition("[")[0]
+            locked = any(path == p or path.startswith(p + ".") for p in locks)
+            law_off = key.startswith("controller.") and isinstance(ctrl, NumberControl) and not paper
+            why = (" 🔒 locked by the instructor" if locked else "") + (law_why if law_off else "")
+            off = locked or law_off
+            if isinstance(ctrl, NumberControl):
+                ctrl.slider.disabled = off
                 if ctrl.number is not None:
-                    ctrl.number.text.disabled = not paper
+                    ctrl.number.text.disabled = off
                 ctrl.slider.hint = ctrl.meta.hint() + why
+            else:
+                ctrl.dropdown.disabled = off
+                ctrl.dropdown.hint = ctrl.meta.hint() + why
+        k_locked = any("controller.K" == p or "controller.K".startswith(p + ".") for p in locks)
         if self.k_scale is not None:
-            self.k_scale.disabled = not paper
+            self.k_scale.disabled = not paper or k_locked
+        if self.controller_dd is not None:
+            self.controller_dd.disabled = any(p == "baseline" or p.startswith("baseline.") for p in locks)
 
     def frame(self, snap: Snapshot) -> None:
         if self._pending:
