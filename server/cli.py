@@ -200,6 +200,34 @@ def _speed(text: str) -> float:
     return v
 
 
+def _sessions(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number; allowed: 1-200") from None
+    if not 1 <= v <= 200:
+        raise argparse.ArgumentTypeError(f"{v} is outside the allowed range 1-200")
+    return v
+
+
+def _minutes(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of minutes; allowed: 1-1440") from None
+    if not 1 <= v <= 1440:
+        raise argparse.ArgumentTypeError(f"{text} is outside the allowed range 1-1440 minutes")
+    return v
+
+
+def _token(text: str) -> str:
+    if not re.fullmatch(r"[A-Za-z0-9_-]{16,128}", text):
+        raise argparse.ArgumentTypeError(
+            "a token of 16-128 letters, digits, '-' or '_' (e.g. from: python -c 'import secrets; print(secrets.token_urlsafe(16))')"
+        )
+    return text
+
+
 def _cmd_serve(args: argparse.Namespace) -> int:
     import signal
 
@@ -217,7 +245,14 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         loop_runs=args.loop,
         presets_dir=args.presets_dir,
         allowed_hosts=tuple(args.allowed_host or ()),
+        classroom=args.classroom,
+        max_sessions=args.max_sessions,
+        idle_timeout_s=60.0 * args.idle_timeout,
+        instructor_token=args.instructor_token,
     )
+    if not args.classroom and (args.instructor_token or args.max_sessions != 40 or args.idle_timeout != 30.0):
+        print("petc serve: --max-sessions, --idle-timeout and --instructor-token need --classroom", file=sys.stderr)
+        return EXIT_BAD_INPUT
     try:
         preset = load_any(args.preset, UserPresets(args.presets_dir), args.set or ())
     except PresetError as e:
@@ -231,8 +266,10 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     # Docker stops containers with SIGTERM: stop as cleanly as for Ctrl+C.
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
-    print(f"petc serve: {preset.name} running", flush=True)
-    print(f"  dashboard     {urls['dashboard']}")
+    print(f"petc serve: {preset.name} running" + (" (classroom: one session per browser)" if args.classroom else ""), flush=True)
+    print(f"  dashboard     {urls['dashboard']}" + ("  (students open this)" if args.classroom else ""))
+    if "instructor" in urls:
+        print(f"  instructor    {urls['instructor']}  (keep this link to yourself: it holds the instructor's token)")
     print(f"  REST API      {urls['api']}  (docs: {urls['docs']})")
     if "rerun_viewer" in urls:
         print(f"  rerun viewer  {urls['rerun_viewer']}")
@@ -477,6 +514,24 @@ def build_parser() -> argparse.ArgumentParser:
         "--presets-dir",
         metavar="DIR",
         help="user presets folder (default $PETC_PRESETS_DIR or ~/.local/share/petc-dashboard/presets)",
+    )
+    sv.add_argument(
+        "--classroom",
+        action="store_true",
+        help="one private session per browser, and an instructor view (printed with its token); rerun is off",
+    )
+    sv.add_argument(
+        "--max-sessions", type=_sessions, default=40, metavar="N", help="with --classroom: sessions at most (default 40)"
+    )
+    sv.add_argument(
+        "--idle-timeout",
+        type=_minutes,
+        default=30.0,
+        metavar="MIN",
+        help="with --classroom: free a session after this many minutes without its browser (default 30)",
+    )
+    sv.add_argument(
+        "--instructor-token", type=_token, metavar="TOKEN", help="with --classroom: the instructor's token (default: generated)"
     )
     sv.set_defaults(func=_cmd_serve)
     sw = sub.add_parser("sweep-h", help="sweep the monitoring period h (Remark rem:PETC): CSV, plot, table")

@@ -33,7 +33,9 @@ if TYPE_CHECKING:  # imported where they start: rerun and viser load only when a
     import viser
     from fastapi import FastAPI
 
+    from server.live.classroom import Classroom
     from server.live.telemetry import RerunStream, TelemetryPump
+    from ui.classroom import ClassroomPage
     from ui.dashboard import Dashboard
 
 __all__ = ["ServeConfig", "DashboardServer", "PortError", "port_problem", "free_port_block"]
@@ -62,6 +64,10 @@ class ServeConfig:
         presets_dir: The user presets folder; None: the default of ``server.schema.store``.
         allowed_hosts: Host names the page and the API answer besides IP addresses,
             localhost and ``host`` (``--allowed-host``; see ``server.live.origins``).
+        classroom: One private session per browser (``--classroom``, :mod:`ui.classroom`); rerun is off.
+        max_sessions: Seats at most in classroom mode (``--max-sessions``).
+        idle_timeout_s: [s] A seat without a browser for this long is freed (``--idle-timeout``).
+        instructor_token: The instructor's token; None: generated at start (``--instructor-token``).
     """
 
     host: str = "127.0.0.1"
@@ -75,12 +81,16 @@ class ServeConfig:
     engine: str = "auto"
     presets_dir: Path | None = None
     allowed_hosts: tuple[str, ...] = ()
+    classroom: bool = False
+    max_sessions: int = 40
+    idle_timeout_s: float = 1800.0
+    instructor_token: str | None = None
 
     @property
     def ports(self) -> dict[str, int]:
         """Flag name -> port, as they will be used."""
         out = {"--port": self.port, "--api-port": self.api_port if self.api_port is not None else self.port + 1}
-        if self.rerun:
+        if self.rerun and not self.classroom:  # a classroom streams nothing to rerun
             g = self.rerun_port if self.rerun_port is not None else self.port + 2
             out["--rerun-port"] = g
             out["--rerun-port (+1, web viewer)"] = g + 1
@@ -142,6 +152,9 @@ class DashboardServer:
         self._rerun: RerunStream | None = None
         self._pump: TelemetryPump | None = None
         self.app: FastAPI | None = None
+        self.classroom: Classroom | None = None
+        self._page: ClassroomPage | None = None
+        self._reaper_stop = threading.Event()
 
     def start(self) -> dict[str, str]:
         """Start everything; returns name -> URL. Raises :class:`PortError` if a port is taken."""
@@ -157,6 +170,8 @@ class DashboardServer:
                 raise PortError(f"{flag}: {why}; choose another with {flag.split(' ')[0]} P")
         h = _url_host(c.host)
         ports = c.ports
+        if c.classroom:
+            return self._start_classroom(h, ports)
         self.session = LiveSession(self.preset, engine=c.engine, speed=c.speed, loop_runs=c.loop_runs)
         from server.schema.store import UserPresets
 
@@ -212,6 +227,56 @@ class DashboardServer:
         self._start_uvicorn(c.host, api_port)
         return self.urls
 
+    def _start_classroom(self, h: str, ports: dict[str, int]) -> dict[str, str]:
+        """``--classroom``: the seats, their REST routes and the per-browser page (no rerun)."""
+        from server.live.classroom import Classroom
+        from server.schema.store import UserPresets
+        from ui._viser_guard import guarded_viser_server
+        from ui.classroom import ClassroomPage
+
+        c = self.config
+
+        def seat_session(preset: Preset) -> LiveSession:
+            s = LiveSession(preset, engine=c.engine, speed=c.speed, loop_runs=c.loop_runs, paused=True)
+            s.start()
+            return s
+
+        self.classroom = Classroom(
+            self.preset,
+            max_sessions=c.max_sessions,
+            idle_timeout_s=c.idle_timeout_s,
+            instructor_token=c.instructor_token,
+            session_factory=seat_session,
+        )
+        store = UserPresets(c.presets_dir)
+        store.remove_leftovers()
+        api_port = ports["--api-port"]
+        self.urls = {
+            "dashboard": f"http://{h}:{c.port}/",
+            "instructor": f"http://{h}:{c.port}/?instructor={self.classroom.instructor_token}",
+            "api": f"http://{h}:{api_port}/api",
+            "docs": f"http://{h}:{api_port}/docs",
+        }
+        policy = OriginPolicy.for_server(c.host, [c.port, api_port], c.allowed_hosts)
+        self.app = create_app(None, ApiConfig(urls=self.urls, store=store, policy=policy, classroom=self.classroom))
+        if c.ui:
+            self._viser = guarded_viser_server(c.host, c.port, policy, verbose=False)
+            if self._viser.get_port() != c.port:
+                got = self._viser.get_port()
+                self.stop()
+                raise PortError(f"--port: port {c.port} was taken (viser moved to {got}); choose another with --port P")
+            self._page = ClassroomPage(self._viser, self.classroom, api_url=f"http://{h}:{api_port}", store=store)
+        self._start_uvicorn(c.host, api_port)
+        reap_every = min(30.0, c.idle_timeout_s / 4)
+
+        def reap() -> None:
+            while not self._reaper_stop.wait(reap_every):
+                if self.classroom is not None:
+                    self.classroom.reap()
+
+        threading.Thread(target=reap, name="petc-classroom-reaper", daemon=True).start()
+        return self.urls
+
     def _start_uvicorn(self, host: str, port: int) -> None:
         import uvicorn
 
@@ -236,6 +301,12 @@ class DashboardServer:
         if self._ui is not None:
             self._ui.stop()
             self._ui = None
+        self._reaper_stop.set()
+        if self._page is not None:
+            self._page.stop()
+            self._page = None
+        if self.classroom is not None:
+            self.classroom.close()
         if self._viser is not None:
             self._viser.stop()
             self._viser = None

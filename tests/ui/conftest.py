@@ -117,17 +117,29 @@ class Served:
 
 
 @pytest.fixture(scope="module")
-def serve_page(tmp_path_factory) -> Iterator[Callable[..., Served]]:
+def chromium() -> Iterator[Any]:
+    """Headless Chromium (Playwright's ``Browser``) for the test module; skipped without it (see :func:`need_browser`)."""
+    need_browser()
+    from playwright.sync_api import sync_playwright
+
+    pw = sync_playwright().start()
+    browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+    try:
+        yield browser
+    finally:
+        browser.close()
+        pw.stop()
+
+
+@pytest.fixture(scope="module")
+def serve_page(tmp_path_factory, chromium) -> Iterator[Callable[..., Served]]:
     """``serve_page(preset, viewport=(1440, 900), **ServeConfig fields)``: start ``petc serve`` and open its page.
 
     Everything it started is stopped at the end of the test module.
     """
-    need_browser()
-    from playwright.sync_api import sync_playwright
-
     from ui.app import DashboardServer, ServeConfig, free_port_block
 
-    started: list[tuple[Any, Any, Any]] = []
+    started: list[Any] = []
 
     def open_page(preset: Any, *, viewport: tuple[int, int] = (1440, 900), **config: Any) -> Served:
         base = free_port_block(4)
@@ -135,19 +147,14 @@ def serve_page(tmp_path_factory) -> Iterator[Callable[..., Served]]:
         cfg = ServeConfig(port=base, api_port=base + 1, rerun_port=base + 2, presets_dir=user, **config)
         server = DashboardServer(preset, cfg)
         urls = server.start()
-        pw = sync_playwright().start()
-        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        started.append((server, pw, browser))
-        page = browser.new_page(viewport={"width": viewport[0], "height": viewport[1]})
+        started.append(server)
+        context = chromium.new_context(viewport={"width": viewport[0], "height": viewport[1]})
+        page = context.new_page()
         served = Served(page, urls, server, user)
         page.on("pageerror", lambda e: served.errors.append(str(e)))
         page.goto(urls["dashboard"])
         return served
 
     yield open_page
-    for server, pw, browser in reversed(started):
-        try:
-            browser.close()
-            pw.stop()
-        finally:
-            server.stop()
+    for server in reversed(started):
+        server.stop()

@@ -1,0 +1,128 @@
+"""``petc serve --classroom`` with two real pages (two browser profiles) and the instructor's view, in Chromium.
+
+A slider change in one page leaves the other's settings and run untouched; a
+reload of the second page returns to its own session (same code, sim time
+not reset); an instructor broadcast reaches both; a locked field cannot be
+changed from a student's page nor through the student's REST token.
+Screenshot: ``out/e2e/classroom.png`` (a student's page) and
+``out/e2e/instructor.png``.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+
+import httpx
+import pytest
+
+from server.schema import load_preset
+from ui.app import DashboardServer, ServeConfig, free_port_block
+
+from .test_browser import SHOTS
+
+_SLOW_MS = 120_000
+
+
+@pytest.fixture(scope="module")
+def classroom(chromium, tmp_path_factory):
+    base = free_port_block(4)
+    cfg = ServeConfig(
+        port=base,
+        api_port=base + 1,
+        presets_dir=tmp_path_factory.mktemp("user"),
+        classroom=True,
+        max_sessions=5,
+        speed=1.0,
+        rerun=False,
+    )
+    server = DashboardServer(load_preset("fr3_paper_h1", ["simulation.duration=300"]), cfg)
+    urls = server.start()
+    contexts = []
+
+    def open_page(url: str):
+        ctx = chromium.new_context(viewport={"width": 1440, "height": 900})  # its own localStorage: another student
+        contexts.append(ctx)
+        page = ctx.new_page()
+        page.goto(url)
+        return page
+
+    try:
+        yield server, urls, open_page
+    finally:
+        for ctx in contexts:
+            ctx.close()
+        server.stop()
+
+
+def _start(page):
+    page.get_by_role("button", name="Start my session").click(timeout=_SLOW_MS)
+    header = page.get_by_text(re.compile(r"Session [A-Z0-9]{6}")).first
+    header.wait_for(timeout=_SLOW_MS)
+    return re.search(r"Session ([A-Z0-9]{6})", header.inner_text()).group(1)
+
+
+def _slider(page, label: str):
+    lab = page.locator("label").filter(has_text=re.compile(rf"^{re.escape(label)}(\s*\[.*\])?(\s*⟲)?\s*$")).first
+    lab.wait_for(timeout=_SLOW_MS)
+    return lab.locator("xpath=ancestor::div[contains(@class, 'mantine-Flex-root')][1]").locator("[role=slider]").first
+
+
+def test_two_students_a_reload_a_broadcast_and_a_lock(classroom, wait_for):
+    server, urls, open_page = classroom
+    c = server.classroom
+    api = httpx.Client(base_url=urls["api"].rsplit("/api", 1)[0], timeout=10.0)
+    teacher = {"Authorization": f"Bearer {c.instructor_token}"}
+    p1, p2 = open_page(urls["dashboard"]), open_page(urls["dashboard"])
+    code1, code2 = _start(p1), _start(p2)
+    assert code1 != code2 and {s.code for s in c.seats()} == {code1, code2}
+    s1, s2 = c.seat(code1).session, c.seat(code2).session
+    wait_for(lambda: s2.snapshot().t > 0.5, timeout=60.0, what="the second student's run going")
+    alpha2 = s2.snapshot().configured.trigger.alpha
+    # A slider change in page 1: session 1 only.
+    slider = _slider(p1, "alpha")
+    slider.focus()
+    slider.press("ArrowRight")
+    wait_for(lambda: s1.snapshot().configured.trigger.alpha != alpha2, timeout=60.0, what="alpha changed in session 1")
+    assert s2.snapshot().configured.trigger.alpha == alpha2 and s2.snapshot().run_id == 0
+    # A reload of page 2: back to session 2, its run not reset.
+    t_before = s2.snapshot().t
+    p2.reload()
+    header = p2.get_by_text(re.compile(r"Session [A-Z0-9]{6}")).first
+    header.wait_for(timeout=_SLOW_MS)
+    assert f"Session {code2}" in header.inner_text()
+    assert s2.snapshot().run_id == 0 and s2.snapshot().t >= t_before
+    assert len(c.seats()) == 2
+    # The instructor broadcasts one setting: both sessions take it.
+    r = api.post("/api/sessions/broadcast", json={"params": {"trigger": {"beta0": 0.03}}}, headers=teacher)
+    assert r.status_code == 200, r.text
+    assert s1.snapshot().configured.trigger.beta0 == s2.snapshot().configured.trigger.beta0 == 0.03
+    # A lock: the student's page shows alpha disabled, and the student's token is refused.
+    assert api.put("/api/sessions/locks", json={"paths": ["trigger.alpha"]}, headers=teacher).status_code == 200
+    wait_for(lambda: _slider(p1, "alpha").get_attribute("data-disabled") == "true", timeout=60.0, what="alpha disabled")
+    before = s1.snapshot().configured.trigger.alpha
+    _slider(p1, "alpha").press("ArrowRight")
+    time.sleep(1.0)
+    assert s1.snapshot().configured.trigger.alpha == before
+    seat1 = c.seat(code1)
+    r = api.patch(
+        f"/api/sessions/{code1}/params", json={"trigger": {"alpha": 0.02}}, headers={"Authorization": f"Bearer {seat1.token}"}
+    )
+    assert r.status_code == 403 and "locked by the instructor" in r.json()["detail"]["message"]
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    p1.evaluate("() => document.querySelectorAll('.mantine-Notification-closeButton').forEach(b => b.click())")
+    time.sleep(1.0)
+    p1.screenshot(path=str(SHOTS / "classroom.png"))
+    # The instructor's page: the table of both sessions.
+    pi = open_page(urls["instructor"])
+    row = pi.locator("tr").filter(has_text=code1).first
+    try:
+        row.wait_for(timeout=_SLOW_MS)
+    except Exception:
+        pi.screenshot(path=str(SHOTS / "instructor_failed.png"))
+        raise
+    assert pi.locator("tr").filter(has_text=code2).count() == 1
+    time.sleep(1.0)
+    pi.screenshot(path=str(SHOTS / "instructor.png"))
+    assert math.isfinite(s1.snapshot().t)
