@@ -167,6 +167,10 @@ def test_progress_bar_only_on_a_terminal_and_only_for_long_runs():
             ["simulation.duration = 3600", "MAX_LIVE_SAMPLES"],
         ),
         (["--allowed-host", "a" * 300], ["--allowed-host", "not a host name"]),
+        (["--classroom", "--max-sessions", "0"], ["--max-sessions", "1-200"]),
+        (["--classroom", "--idle-timeout", "soon"], ["--idle-timeout", "1-1440"]),
+        (["--classroom", "--instructor-token", "short"], ["--instructor-token", "16-128"]),
+        (["--max-sessions", "10"], ["need --classroom"]),
     ],
 )
 def test_serve_refuses_bad_flags_with_exit_2(args, needles, tmp_path):

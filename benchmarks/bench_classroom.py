@@ -1,0 +1,171 @@
+"""A classroom under load: N seats of ``fr3_paper_h1`` (1 kHz loop), each with one connected viser client.
+
+Starts ``petc serve --classroom`` in this process (``ui.app.DashboardServer``,
+rerun off) with the preset's duration raised past the measurement, connects
+N websocket clients of the viser protocol from a child process (each counts
+the bytes it receives; they never answer, as a browser would not be needed to
+measure the server's cost), gives every client a seat and its dashboard
+(``ClassroomPage._open_seat``, what "Start my session" does), lets the
+sessions run paced at 1x, and measures over ``--seconds``:
+
+- the worst seat's real-time factor (simulated over wall time; target >= 0.95);
+- the server process's CPU share in cores (process CPU time over wall time;
+  target <= 1.5 on a 2-core machine);
+- the bytes per second each client received (median and worst; target <= 100 KB/s);
+- the resident memory per seat (RSS growth over N).
+
+Then, without clients, how many ``iiwa14_paper`` sessions (0.1 ms loop) hold
+real time (worst RTF >= 0.95) side by side.
+
+    python benchmarks/bench_classroom.py [--sessions 30] [--seconds 60] [--iiwa-max 8]
+
+The last line is ``ratio=<worst RTF>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import os
+import statistics
+import threading
+import time
+from typing import Any
+
+from server.schema import load_preset
+from ui.app import DashboardServer, ServeConfig, free_port_block
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def _clients(url: str, origin: str, n: int, out: Any, cmd: Any) -> None:
+    """Child process: n viser websocket clients; on "mark" puts the bytes each received so far, on "stop" ends."""
+    from websockets.sync.client import connect
+
+    counts = [0] * n
+    stop = threading.Event()
+
+    import msgspec.msgpack
+    from viser._messages import ViewerCameraMessage
+
+    # viser counts a client as connected after its first camera message, as a browser sends it.
+    hello = msgspec.msgpack.encode(
+        ViewerCameraMessage(
+            wxyz=(1.0, 0.0, 0.0, 0.0),  # plain tuples, as a browser sends them (arrays would travel as bytes)
+            position=(1.6, -1.0, 1.05),
+            fov=0.9,
+            near=0.01,
+            far=1000.0,
+            image_height=900,
+            image_width=1440,
+            look_at=(0.6, 0.55, 0.5),
+            up_direction=(0.0, 0.0, 1.0),
+        ).as_serializable_dict()
+    )
+
+    def run(i: int) -> None:
+        with connect(url, subprotocols=["viser-v1.1.1"], origin=origin, max_size=None, open_timeout=60) as ws:
+            ws.send(hello)
+            while not stop.is_set():
+                try:
+                    msg = ws.recv(timeout=0.5)
+                except TimeoutError:
+                    continue
+                counts[i] += len(msg)
+
+    threads = [threading.Thread(target=run, args=(i,), daemon=True) for i in range(n)]
+    for t in threads:
+        t.start()
+        time.sleep(0.05)
+    out.put("connected")
+    while cmd.get() == "mark":
+        out.put(list(counts))
+    stop.set()
+
+
+def _loops_hold(preset_name: str, n: int, seconds: float) -> float:
+    """Worst RTF of n paced sessions (no clients) of a preset, over ``seconds``."""
+    from server.live.session import LiveSession
+
+    p = load_preset(preset_name, [f"simulation.duration={seconds + 10:g}"])
+    ss = [LiveSession(p, speed=1.0) for _ in range(n)]
+    for s in ss:
+        s.start()
+    time.sleep(2.0)
+    t0, w0 = [s.snapshot().t for s in ss], time.perf_counter()
+    time.sleep(seconds)
+    t1, w1 = [s.snapshot().t for s in ss], time.perf_counter()
+    for s in ss:
+        s.stop()
+    return min((b - a) / (w1 - w0) for a, b in zip(t0, t1))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sessions", type=int, default=30)
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--iiwa-max", type=int, default=8)
+    args = ap.parse_args()
+    n = args.sessions
+    base = free_port_block(4)
+    cfg = ServeConfig(port=base, api_port=base + 1, classroom=True, rerun=False, max_sessions=max(n, 1))
+    # Long enough for the whole measurement: a run that ends holds (its RTF would read 0).
+    preset = load_preset("fr3_paper_h1", [f"simulation.duration={args.seconds + 120:g}"])
+    server = DashboardServer(preset, cfg)
+    server.start()
+    page, classroom = server._page, server.classroom
+    assert page is not None and classroom is not None
+    rss0 = _rss_mb()
+    spawn = mp.get_context("spawn")
+    q, cmd = spawn.Queue(), spawn.Queue()
+    child = spawn.Process(target=_clients, args=(f"ws://127.0.0.1:{base}", f"http://127.0.0.1:{base}", n, q, cmd))
+    child.start()
+    assert q.get(timeout=120) == "connected"
+    deadline = time.monotonic() + 60
+    while len(page.browsers) < n and time.monotonic() < deadline:
+        time.sleep(0.2)
+    time.sleep(11.0)  # each page asks its browser's localStorage for a ticket first (10 s without an answer)
+    for b in list(page.browsers.values()):
+        if b.seat is None:
+            page._open_seat(b, classroom.join())
+    seats = classroom.seats()
+    print(f"{len(seats)} seats, {len(page.browsers)} clients; measuring {args.seconds:g} s")
+    time.sleep(5.0)  # past the start
+    cmd.put("mark")
+    b0 = q.get(timeout=60)
+    t0 = [s.session.snapshot().t for s in seats]
+    w0, c0 = time.perf_counter(), time.process_time()
+    time.sleep(args.seconds)
+    t1 = [s.session.snapshot().t for s in seats]
+    w1, c1 = time.perf_counter(), time.process_time()
+    rss1 = _rss_mb()
+    cmd.put("mark")
+    b1 = q.get(timeout=60)
+    clients_now = len(page.browsers)
+    cmd.put("stop")
+    child.join(30)
+    server.stop()
+    wall = w1 - w0
+    rtf = [(b - a) / wall for a, b in zip(t0, t1)]
+    kbps = [(y - x) / wall / 1e3 for x, y in zip(b0, b1)]
+    print(f"{clients_now} clients still connected at the end of the measurement")
+    print(f"worst RTF {min(rtf):.3f} (median {statistics.median(rtf):.3f}; target >= 0.95)")
+    print(f"server CPU {(c1 - c0) / wall:.2f} cores (target <= 1.5)")
+    print(f"per client {statistics.median(kbps):.1f} KB/s median, {max(kbps):.1f} KB/s worst (target <= 100 KB/s)")
+    print(f"memory {(rss1 - rss0) / max(1, len(seats)):.1f} MB per seat (RSS {rss0:.0f} -> {rss1:.0f} MB)")
+    held = 0
+    for k in range(1, args.iiwa_max + 1):
+        worst = _loops_hold("iiwa14_paper", k, 8.0)
+        print(f"iiwa14_paper x{k} (no clients): worst RTF {worst:.3f}")
+        if worst < 0.95:
+            break
+        held = k
+    print(f"iiwa14_paper sessions that hold real time: {held}")
+    print(f"ratio={min(rtf):.3f}")
+
+
+if __name__ == "__main__":
+    main()
