@@ -209,6 +209,10 @@ class Classroom:
         """Whether ``token`` is the instructor's (constant time)."""
         return token is not None and secrets.compare_digest(str(token), self.instructor_token)
 
+    def is_student(self, token: str | None) -> bool:
+        """Whether ``token`` is some seat's REST token (constant time per seat)."""
+        return token is not None and any(secrets.compare_digest(str(token), s.token) for s in self.seats())
+
     def seats(self) -> list[Seat]:
         """The seats, oldest first."""
         with self._lock:

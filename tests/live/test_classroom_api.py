@@ -95,6 +95,8 @@ def test_locks_refuse_a_students_change_with_403_and_broadcast_reaches_every_ses
         "paths": ["trigger.alpha"]
     }
     assert client.get("/api/sessions/locks", headers=_bearer(a["token"])).json() == {"paths": ["trigger.alpha"]}
+    assert client.get("/api/sessions/locks", headers=_bearer("not-a-token")).status_code == 403
+    assert client.get("/api/sessions/locks").status_code == 401
     r = client.patch(f"/api/sessions/{a['code']}/params", json={"trigger": {"alpha": 0.05}}, headers=_bearer(a["token"]))
     assert r.status_code == 403 and "trigger.alpha: locked by the instructor" in r.json()["detail"]["message"]
     ok = client.patch(f"/api/sessions/{a['code']}/params", json={"trigger": {"beta0": 0.01}}, headers=_bearer(a["token"]))

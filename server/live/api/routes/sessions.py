@@ -148,7 +148,7 @@ class LocksBody(_Body):
 def get_locks(classroom: ClassroomDep, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> dict:
     """The locked fields (any session's token, or the instructor's)."""
     token = _token(credentials)
-    if not classroom.is_instructor(token) and not any(s.token == token for s in classroom.seats()):
+    if not (classroom.is_instructor(token) or classroom.is_student(token)):
         raise ApiError(403, "a session's token or the instructor's is needed")
     return {"paths": sorted(classroom.locks)}
 
