@@ -22,7 +22,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import Field
 
 from server.live.api.bodies import _NAME, _Body
-from server.live.api.deps import ClassroomDep, ConfigDep, StoreDep
+from server.live.api.deps import ClassroomDep, StoreDep
 from server.live.api.errors import ApiError, error_doc
 from server.live.api.guard import GUARDED, WITH_BODY
 from server.live.api.routes import downloads, params, run, runs, status
@@ -48,13 +48,10 @@ def _token(credentials: HTTPAuthorizationCredentials | None) -> str:
 async def _seat(
     request: Request,
     code: _CODE,
-    config: ConfigDep,
+    classroom: ClassroomDep,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
 ) -> None:
     """Resolve the seat of ``code`` for the request (``request.state.session``), or refuse."""
-    classroom = config.classroom
-    if classroom is None:
-        raise ApiError(404, "this server runs one session: start it with petc serve --classroom for per-student sessions")
     token = _token(credentials)
     if classroom.is_instructor(token):
         if request.method not in ("GET", "HEAD"):
@@ -78,12 +75,9 @@ for _r in (status.router, params.router, run.router, downloads.router, runs.rout
 
 
 async def _instructor(
-    config: ConfigDep, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
+    classroom: ClassroomDep, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
 ) -> Classroom:
     """The classroom, if the token is the instructor's."""
-    classroom = config.classroom
-    if classroom is None:
-        raise ApiError(404, "this server runs one session: start it with petc serve --classroom for per-student sessions")
     if not classroom.is_instructor(_token(credentials)):
         raise ApiError(403, "the instructor's token is needed (printed by petc serve --classroom)")
     return classroom
