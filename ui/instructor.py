@@ -85,7 +85,7 @@ class InstructorView:
         self._follow: Any = None  # the followed seat's read-only dashboard
         gui = client.gui
         self.side = gui.add_panel()  # the table, wide, docked left beside the scene
-        with self.side:
+        with self.side.add_tab("Sessions"):
             self.table_md = gui.add_markdown("")
         self.side.dock_left()
         self.side.set_width(760)

@@ -84,7 +84,6 @@ class Seat:
         created: ``time.time()`` it was made.
         last_seen: ``time.monotonic()`` a browser last showed it (connect, disconnect, or while one is connected).
         clients: Browsers showing it now.
-        last_change: (``time.time()``, what) of the student's last accepted change, or None.
     """
 
     code: str
@@ -94,7 +93,6 @@ class Seat:
     created: float = field(default_factory=time.time)
     last_seen: float = field(default_factory=time.monotonic)
     clients: int = 0
-    last_change: tuple[float, str] | None = None
 
     @property
     def ticket(self) -> str:
@@ -237,11 +235,6 @@ class Classroom:
         """The seat was used (a REST call with its token): its idle time starts again."""
         seat.last_seen = time.monotonic()
 
-    def changed(self, seat: Seat, what: str) -> None:
-        """Note the student's last accepted change (the instructor's table)."""
-        seat.last_change = (time.time(), what)
-        self.touch(seat)
-
     def reap(self, now: float | None = None) -> list[str]:
         """Free the seats without a browser for :attr:`idle_timeout_s`; returns their codes."""
         now = time.monotonic() if now is None else now
@@ -355,7 +348,7 @@ class Classroom:
                     "breaches": m.get("barrier_breaches"),
                     "violations": int(sum(int(v) for v in viol.values())) if viol else 0,
                     "clients": s.clients,
-                    "last_change": None if s.last_change is None else {"time": s.last_change[0], "what": s.last_change[1]},
+                    "last_change": _change(s.session.last_change),
                     "message": snap.message,
                 }
             )
@@ -372,3 +365,7 @@ def _default_session(preset: Preset) -> LiveSession:
     s = LiveSession(preset, speed=1.0)
     s.start()
     return s
+
+
+def _change(c: tuple[float, str] | None) -> dict[str, Any] | None:
+    return None if c is None else {"time": c[0], "what": c[1]}

@@ -305,6 +305,12 @@ def _leaves(d: Any, prefix: str = "") -> dict[str, Any]:
     return {prefix: d}
 
 
+def _short(v: Any) -> str:
+    """A setting's value in a few characters (a long per-joint list is cut)."""
+    text = v.model_dump_json() if hasattr(v, "model_dump_json") else str(v)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
 def _changed_paths(a: Preset, b: Preset) -> list[str]:
     la, lb = _leaves(a.resolved()), _leaves(b.resolved())
     return sorted(k for k in la.keys() | lb.keys() if la.get(k) != lb.get(k))
@@ -365,6 +371,8 @@ class LiveSession:
         self.runs = RunHistory()
         """The last finished runs (:mod:`server.live.runs`) and the one pinned as A."""
         self._locks: frozenset[str] = frozenset()  # dotted paths nobody but the instructor may change
+        self.last_change: tuple[float, str] | None = None
+        """(``time.time()``, what) of the last accepted change of the settings, or None."""
         self._archived = -1  # the run id last put in :attr:`runs`
         self._held = False  # the run ended and holds (paused by its end, not by the user)
         self._snapshot = self._make_snapshot()
@@ -760,6 +768,9 @@ class LiveSession:
             since = time.perf_counter()
         self._configured = configured
         self._version += 1
+        if changed:
+            shown = ", ".join(f"{p} = {_short(read_path(configured, p))}" for p in changed[:3])
+            self.last_change = (time.time(), shown + (f" (+{len(changed) - 3} more)" if len(changed) > 3 else ""))
         if live:
             self._drop(ApplyLive)  # the new one holds its changes too (it was built on it)
             self._commands.append(ApplyLive(running, self._version, since))

@@ -110,7 +110,7 @@ def test_the_instructors_table_has_a_row_per_seat_with_its_figures(classroom, wa
     c = classroom()
     a, b = c.join(), c.join()
     wait_for(lambda: a.session.snapshot().done and b.session.snapshot().done, what="both runs to end")
-    c.changed(a, "trigger.alpha = 0.01")
+    a.session.patch({"trigger": {"alpha": 0.01}})
     rows = {r["code"]: r for r in c.table()}
     assert set(rows) == {a.code, b.code}
     r = rows[a.code]

@@ -123,6 +123,8 @@ def test_two_students_a_reload_a_broadcast_and_a_lock(classroom, wait_for):
         pi.screenshot(path=str(SHOTS / "instructor_failed.png"))
         raise
     assert pi.locator("tr").filter(has_text=code2).count() == 1
+    assert "trigger.beta0 = 0.03" in row.inner_text()  # the last change: the broadcast
+    pi.evaluate("() => document.querySelectorAll('.mantine-Notification-closeButton').forEach(b => b.click())")
     time.sleep(1.0)
     pi.screenshot(path=str(SHOTS / "instructor.png"))
     assert math.isfinite(s1.snapshot().t)
