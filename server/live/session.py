@@ -305,10 +305,15 @@ def _leaves(d: Any, prefix: str = "") -> dict[str, Any]:
     return {prefix: d}
 
 
-def _short(v: Any) -> str:
-    """A setting's value in a few characters (a long per-joint list is cut)."""
+def _shown_change(configured: Preset, path: str) -> str:
+    """``path = value`` in a few characters (a long list is cut; a field the change removed, such as a
+    constant of another comparison controller, reads ``removed``)."""
+    try:
+        v = read_path(configured, path)
+    except (AttributeError, KeyError, IndexError, PathError):
+        return f"{path} removed"
     text = v.model_dump_json() if hasattr(v, "model_dump_json") else str(v)
-    return text if len(text) <= 40 else text[:37] + "..."
+    return f"{path} = {text if len(text) <= 40 else text[:37] + '...'}"
 
 
 def _changed_paths(a: Preset, b: Preset) -> list[str]:
@@ -769,7 +774,7 @@ class LiveSession:
         self._configured = configured
         self._version += 1
         if changed:
-            shown = ", ".join(f"{p} = {_short(read_path(configured, p))}" for p in changed[:3])
+            shown = ", ".join(_shown_change(configured, p) for p in changed[:3])
             self.last_change = (time.time(), shown + (f" (+{len(changed) - 3} more)" if len(changed) > 3 else ""))
         if live:
             self._drop(ApplyLive)  # the new one holds its changes too (it was built on it)

@@ -144,3 +144,13 @@ def test_a_crash_of_one_seats_simulation_stays_in_that_seat(classroom, wait_for,
     wait_for(lambda: b.session.snapshot().t > t + 0.05, what="seat b runs on")
     assert b.session.snapshot().message == ""
     assert {r["code"]: r["message"] for r in c.table()}[a.code].startswith("state is not finite")
+
+
+def test_the_last_change_names_the_fields_and_survives_a_controller_switch(live_session):
+    s = live_session("iiwa14_hold")
+    assert s.last_change is None
+    s.patch({"trigger": {"alpha": 0.02}})
+    assert s.last_change[1] == "trigger.alpha = 0.02"
+    s.patch({"baseline": {"kind": "wang2022"}})
+    s.patch({"baseline": {"kind": "chen2023"}})  # the other controller's constants leave the settings
+    assert "baseline." in s.last_change[1] and "(+" in s.last_change[1]
