@@ -165,14 +165,24 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _port(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a port number; allowed: 1-65535") from None
-    if not 1 <= v <= 65535:
-        raise argparse.ArgumentTypeError(f"{v} is outside the allowed range 1-65535")
-    return v
+def _in_range(parse: type, lo: float, hi: float, what: str, unit: str = ""):
+    """An argparse type: ``parse(text)`` within [lo, hi], else a message naming what is allowed."""
+
+    def check(text: str) -> Any:
+        try:
+            v = parse(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {what}; allowed: {lo:g}-{hi:g}") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{text.strip()} is outside the allowed range {lo:g}-{hi:g}{unit}")
+        return v
+
+    return check
+
+
+_port = _in_range(int, 1, 65535, "a port number")
+_sessions = _in_range(int, 1, 200, "a whole number")
+_minutes = _in_range(float, 1, 1440, "a number of minutes", " minutes")
 
 
 _HOST_NAME = re.compile(
@@ -197,26 +207,6 @@ def _speed(text: str) -> float:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number; allowed: 0.1-100 or max") from None
     if not 0.1 <= v <= 100:
         raise argparse.ArgumentTypeError(f"{text} is outside the allowed range 0.1-100 (or max)")
-    return v
-
-
-def _sessions(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number; allowed: 1-200") from None
-    if not 1 <= v <= 200:
-        raise argparse.ArgumentTypeError(f"{v} is outside the allowed range 1-200")
-    return v
-
-
-def _minutes(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of minutes; allowed: 1-1440") from None
-    if not 1 <= v <= 1440:
-        raise argparse.ArgumentTypeError(f"{text} is outside the allowed range 1-1440 minutes")
     return v
 
 
