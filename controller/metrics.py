@@ -22,7 +22,7 @@ import numpy as np
 
 from .params import PetcParams
 
-__all__ = ["summarize", "rmse_deg"]
+__all__ = ["summarize", "RunningMetrics", "rmse_deg"]
 
 _DEG = 180.0 / math.pi
 
@@ -32,15 +32,6 @@ def rmse_deg(x: np.ndarray, mask: np.ndarray) -> list[float]:
     if not np.any(mask):
         return [float("nan")] * x.shape[1]
     return [float(v) for v in np.sqrt(np.mean(x[mask] ** 2, axis=0)) * _DEG]
-
-
-def _times(t: np.ndarray, bad: np.ndarray) -> dict[str, Any]:
-    idx = np.nonzero(bad)[0]
-    return {
-        "count": int(idx.size),
-        "first_s": float(t[idx[0]]) if idx.size else None,
-        "last_s": float(t[idx[-1]]) if idx.size else None,
-    }
 
 
 def summarize(
@@ -69,89 +60,221 @@ def summarize(
         ``rmse_q_deg``, ``rmse_dq_deg_s``, ``violations`` ({q, dq, u}),
         ``barrier_breaches``.
     """
-    t = np.asarray(rec["t"])
-    dt = params.dt
-    T = params.law.T
-    q, dq = np.asarray(rec["q"]), np.asarray(rec["dq"])
-    q_true = np.asarray(rec["q_true"]) if "q_true" in rec else q
-    dq_true = np.asarray(rec["dq_true"]) if "dq_true" in rec else dq
-    e = q - np.asarray(rec["q_ref"])
-    de = dq - np.asarray(rec["dq_ref"])
-    u = np.asarray(rec["u"])
-    mon_idx = np.asarray(rec["mon_idx"])
-    event = np.asarray(rec["event"]).astype(bool)
-    xi = np.asarray(rec["xi"])
-    u_c = np.asarray(rec["u_c"])
-    t_mon = t[mon_idx]
+    return RunningMetrics(params, settle_bound_rad=settle_bound_rad).feed(rec, changes).result()
 
-    n_samples = int(t.size)
-    n_mon = int(mon_idx.size)
-    t_ev = t_mon[event]
-    n_ev = int(t_ev.size)
-    iet = np.diff(mon_idx[event]) * dt  # from sample indices: no round-off of t
-    steady = t >= T - 0.5 * dt
 
-    q_bad = np.zeros(n_samples, dtype=bool)
-    dq_bad = np.zeros(n_samples, dtype=bool)
-    u_bad = np.zeros(n_samples, dtype=bool)
-    sat = np.zeros(n_mon, dtype=bool)
-    xi_norm = np.linalg.norm(xi, axis=1)
-    omega = np.empty(n_mon)
-    sets = [(0, params), *((int(j), p) for j, p in changes)]
-    for s, (j0, p) in enumerate(sets):
-        if p.law.T != T or p.dt != dt:
-            raise ValueError(f"retune {s}: T and dt apply on reset only")
-        j1 = sets[s + 1][0] if s + 1 < len(sets) else n_mon
-        j0, j1 = min(j0, n_mon), min(j1, n_mon)
-        k0 = 0 if s == 0 else (int(mon_idx[j0]) if j0 < n_mon else n_samples)
-        k1 = int(mon_idx[j1]) if j1 < n_mon else n_samples
+class RunningMetrics:
+    """:func:`summarize` of a run that grows: each :meth:`feed` reads only the rows added since the last.
+
+    A live run's metrics cost a pass over the whole record each time when
+    computed afresh (about 30 ms for 60 s at 1 kHz); fed as the run grows,
+    a refresh costs only its new rows. The sums, counts, extrema and
+    first/last times of :func:`summarize` are kept per row range; a result
+    equals :func:`summarize` of the rows fed so far (to rounding of the sums).
+
+    Args:
+        params: The run's parameters at its start (as :func:`summarize`).
+        settle_bound_rad: [rad] As :func:`summarize`.
+
+    Rows below the counts fed must not change (the run record's rows are
+    final once written). A retune that takes effect at a row already fed
+    with other parameters starts the sums over from the first row.
+    """
+
+    def __init__(self, params: PetcParams, *, settle_bound_rad: float = math.radians(1.0)) -> None:
+        self.params = params
+        self.settle_bound_rad = float(settle_bound_rad)
+        self._restart()
+
+    def _restart(self) -> None:
+        self._k = 0  # samples fed
+        self._j = 0  # monitoring rows fed
+        self._starts: list[tuple[int, int]] = []  # (first sample, first row) of each parameter set fed
+        self._rec: Mapping[str, np.ndarray] | None = None
+        self._noisy = False
+        self._n_ev = self._ev_transient = 0
+        self._last_ev = -1  # sample index of the last event
+        self._iet = [0, math.inf, -math.inf, 0.0]  # count, min, max, sum [s]
+        nq = 0
+        self._sq = {k: np.zeros(nq) for k in ("e", "de", "e_true", "de_true")}
+        self._n_steady = 0
+        self._bad = {k: [0, -1, -1] for k in ("q", "dq", "u", "breach", "sat")}  # count, first, last index
+        self._max_ratio = -math.inf
+        self._max_u: np.ndarray | None = None
+        self._max_e_steady = -math.inf
+        self._last_above = -1  # last sample with ||e|| > settle bound
+
+    def _sets(
+        self, mon_idx: np.ndarray, n_samples: int, changes: Sequence[tuple[int, PetcParams]]
+    ) -> list[tuple[int, int, PetcParams]]:
+        """(first sample, first row, parameters) of each parameter set, as :func:`summarize` splits them."""
+        n_mon = int(mon_idx.size)
+        T, dt = self.params.law.T, self.params.dt
+        out = [(0, 0, self.params)]
+        for s, (j, p) in enumerate(changes, start=1):
+            if p.law.T != T or p.dt != dt:
+                raise ValueError(f"retune {s}: T and dt apply on reset only")
+            j = min(int(j), n_mon)
+            out.append((int(mon_idx[j]) if j < n_mon else n_samples, j, p))
+        return out
+
+    def feed(self, rec: Mapping[str, np.ndarray], changes: Sequence[tuple[int, PetcParams]] = ()) -> RunningMetrics:
+        """Read the rows of ``rec`` (the run's arrays up to its counts) not read yet; returns self.
+
+        Args:
+            rec: As for :func:`summarize`: the same run, with as many or more rows than last time.
+            changes: Retunes, as for :func:`summarize` (all of them so far).
+        """
+        t = np.asarray(rec["t"])
+        mon_idx = np.asarray(rec["mon_idx"])
+        n_samples, n_mon = int(t.size), int(mon_idx.size)
+        if n_samples < self._k or n_mon < self._j or ("q_true" in rec) != self._noisy and self._k:
+            self._restart()  # another (shorter) record: not the run fed so far
+        sets = self._sets(mon_idx, n_samples, changes)
+        # A set whose start moved below what was fed (a retune dated into rows read with
+        # other limits) invalidates the sums: start over. Sets that start past the fed rows are new.
+        fed = [(k, j) for k, j, _ in sets if k < self._k or j < self._j]
+        if fed != self._starts:
+            self._restart()
+            sets = self._sets(mon_idx, n_samples, changes)
+        self._rec, self._noisy = rec, "q_true" in rec
+        k0, j0 = self._k, self._j
+        for s, (ks, js, p) in enumerate(sets):
+            ke = sets[s + 1][0] if s + 1 < len(sets) else n_samples
+            je = sets[s + 1][1] if s + 1 < len(sets) else n_mon
+            a, b = max(ks, k0), ke
+            if a < b:
+                self._samples(rec, a, b, p)
+            a, b = max(js, j0), je
+            if a < b:
+                self._rows(rec, a, b, p)
+        self._k, self._j = n_samples, n_mon
+        self._starts = [(k, j) for k, j, _ in sets if k < n_samples or j < n_mon]
+        return self
+
+    def _samples(self, rec: Mapping[str, np.ndarray], a: int, b: int, p: PetcParams) -> None:
+        """Sums over base samples [a, b), with the limits of ``p``."""
+        t = np.asarray(rec["t"])[a:b]
+        q, dq = np.asarray(rec["q"])[a:b], np.asarray(rec["dq"])[a:b]
+        q_true = np.asarray(rec["q_true"])[a:b] if "q_true" in rec else q
+        dq_true = np.asarray(rec["dq_true"])[a:b] if "dq_true" in rec else dq
+        q_ref, dq_ref = np.asarray(rec["q_ref"])[a:b], np.asarray(rec["dq_ref"])[a:b]
+        u = np.asarray(rec["u"])[a:b]
         lim = p.limits
-        ks = slice(k0, k1)
-        q_bad[ks] = np.any((q_true[ks] < lim.q_lo) | (q_true[ks] > lim.q_hi), axis=1)
-        dq_bad[ks] = np.any((dq_true[ks] < lim.dq_lo) | (dq_true[ks] > lim.dq_hi), axis=1)
-        u_bad[ks] = np.any((u[ks] < lim.u_lo - 1e-9) | (u[ks] > lim.u_hi + 1e-9), axis=1)
-        js = slice(j0, j1)
-        sat[js] = np.any((u_c[js] <= lim.u_lo + 1e-12) | (u_c[js] >= lim.u_hi - 1e-12), axis=1)
-        omega[js] = p.law.omega
-    breach = xi_norm >= omega
-    e_norm = np.linalg.norm(e, axis=1)
-    above = np.nonzero(e_norm > settle_bound_rad)[0]
-    if above.size == 0:
-        settle = 0.0
-    elif above[-1] + 1 < n_samples:
-        settle = float(t[above[-1] + 1])
-    else:
-        settle = None
+        self._count("q", a, np.any((q_true < lim.q_lo) | (q_true > lim.q_hi), axis=1))
+        self._count("dq", a, np.any((dq_true < lim.dq_lo) | (dq_true > lim.dq_hi), axis=1))
+        self._count("u", a, np.any((u < lim.u_lo - 1e-9) | (u > lim.u_hi + 1e-9), axis=1))
+        e, de = q - q_ref, dq - dq_ref
+        steady = t >= self.params.law.T - 0.5 * self.params.dt
+        ns = int(np.count_nonzero(steady))
+        if ns:
+            es = e[steady]
+            self._add_sq("e", es)
+            self._add_sq("de", de[steady])
+            if "q_true" in rec:
+                self._add_sq("e_true", (q_true - q_ref)[steady])
+                self._add_sq("de_true", (dq_true - dq_ref)[steady])
+            self._max_e_steady = max(self._max_e_steady, float(np.max(np.abs(es))))
+            self._n_steady += ns
+        mu = np.max(np.abs(u), axis=0)
+        self._max_u = mu if self._max_u is None else np.maximum(self._max_u, mu)
+        above = np.nonzero(np.linalg.norm(e, axis=1) > self.settle_bound_rad)[0]
+        if above.size:
+            self._last_above = a + int(above[-1])
 
-    out: dict[str, Any] = {
-        "samples": n_samples,
-        "monitoring_instants": n_mon,
-        "events": n_ev,
-        "transmission_pct": 100.0 * n_ev / n_samples if n_samples else float("nan"),
-        "events_per_monitoring_instant": n_ev / n_mon if n_mon else float("nan"),
-        "events_transient": int(np.count_nonzero(t_ev < T - 0.5 * dt)),
-        "events_steady": int(np.count_nonzero(t_ev >= T - 0.5 * dt)),
-        "iet_min_s": float(iet.min()) if iet.size else None,
-        "iet_mean_s": float(iet.mean()) if iet.size else None,
-        "iet_max_s": float(iet.max()) if iet.size else None,
-        "rmse_q_deg": rmse_deg(e, steady),
-        "rmse_dq_deg_s": rmse_deg(de, steady),
-        "violations": {
-            "q": int(np.count_nonzero(q_bad)),
-            "dq": int(np.count_nonzero(dq_bad)),
-            "u": int(np.count_nonzero(u_bad)),
-        },
-        "violation_times": {"q": _times(t, q_bad), "dq": _times(t, dq_bad), "u": _times(t, u_bad)},
-        "barrier_breaches": int(np.count_nonzero(breach)),
-        "barrier_breach_times": _times(t_mon, breach),
-        "saturated_instants": _times(t_mon, sat),
-        "max_xi_over_omega": float(np.max(xi_norm / omega)) if n_mon else float("nan"),
-        "max_abs_u": [float(v) for v in np.max(np.abs(u), axis=0)] if n_samples else [],
-        "max_abs_e_steady_deg": float(np.max(np.abs(e[steady])) * _DEG) if np.any(steady) else None,
-        "settle_bound_rad": settle_bound_rad,
-        "settle_s": settle,
-    }
-    if "q_true" in rec:
-        out["rmse_q_deg_true"] = rmse_deg(q_true - np.asarray(rec["q_ref"]), steady)
-        out["rmse_dq_deg_s_true"] = rmse_deg(dq_true - np.asarray(rec["dq_ref"]), steady)
-    return out
+    def _rows(self, rec: Mapping[str, np.ndarray], a: int, b: int, p: PetcParams) -> None:
+        """Sums over monitoring rows [a, b), with the limits and omega of ``p``."""
+        t = np.asarray(rec["t"])
+        mon_idx = np.asarray(rec["mon_idx"])[a:b]
+        event = np.asarray(rec["event"])[a:b].astype(bool)
+        xi_norm = np.linalg.norm(np.asarray(rec["xi"])[a:b], axis=1)
+        u_c = np.asarray(rec["u_c"])[a:b]
+        lim, omega = p.limits, p.law.omega
+        self._count("sat", a, np.any((u_c <= lim.u_lo + 1e-12) | (u_c >= lim.u_hi - 1e-12), axis=1))
+        self._count("breach", a, xi_norm >= omega)
+        self._max_ratio = max(self._max_ratio, float(np.max(xi_norm / omega)))
+        ev_idx = mon_idx[event]
+        if ev_idx.size:
+            dt, T = self.params.dt, self.params.law.T
+            self._n_ev += int(ev_idx.size)
+            self._ev_transient += int(np.count_nonzero(t[ev_idx] < T - 0.5 * dt))
+            chain = np.concatenate(([self._last_ev], ev_idx)) if self._last_ev >= 0 else ev_idx
+            iet = np.diff(chain) * dt  # from sample indices: no round-off of t
+            if iet.size:
+                c = self._iet
+                c[0] += int(iet.size)
+                c[1], c[2], c[3] = min(c[1], float(iet.min())), max(c[2], float(iet.max())), c[3] + float(np.sum(iet))
+            self._last_ev = int(ev_idx[-1])
+
+    def _count(self, key: str, offset: int, bad: np.ndarray) -> None:
+        idx = np.nonzero(bad)[0]
+        if idx.size:
+            c = self._bad[key]
+            c[0] += int(idx.size)
+            if c[1] < 0:
+                c[1] = offset + int(idx[0])
+            c[2] = offset + int(idx[-1])
+
+    def _add_sq(self, key: str, x: np.ndarray) -> None:
+        s = np.sum(x**2, axis=0)
+        self._sq[key] = s if self._sq[key].size == 0 else self._sq[key] + s
+
+    def _rmse(self, key: str, ncol: int) -> list[float]:
+        if self._n_steady == 0:
+            return [float("nan")] * ncol
+        return [float(v) for v in np.sqrt(self._sq[key] / self._n_steady) * _DEG]
+
+    def result(self) -> dict[str, Any]:
+        """The metrics of the rows fed so far (the dict of :func:`summarize`)."""
+        rec = self._rec
+        if rec is None:
+            raise ValueError("nothing fed yet")
+        t = np.asarray(rec["t"])
+        mon_idx = np.asarray(rec["mon_idx"])
+        n_samples, n_mon, n_ev = self._k, self._j, self._n_ev
+        ncol = int(np.asarray(rec["q"]).shape[1]) if np.ndim(rec["q"]) == 2 else 0
+
+        def times(key: str, rows: bool = False) -> dict[str, Any]:
+            c = self._bad[key]
+            first, last = (int(mon_idx[c[1]]), int(mon_idx[c[2]])) if rows and c[0] else (c[1], c[2])
+            return {
+                "count": c[0],
+                "first_s": float(t[first]) if c[0] else None,
+                "last_s": float(t[last]) if c[0] else None,
+            }
+
+        if self._last_above < 0:
+            settle: float | None = 0.0
+        elif self._last_above + 1 < n_samples:
+            settle = float(t[self._last_above + 1])
+        else:
+            settle = None
+        iet_n, iet_min, iet_max, iet_sum = self._iet
+        out: dict[str, Any] = {
+            "samples": n_samples,
+            "monitoring_instants": n_mon,
+            "events": n_ev,
+            "transmission_pct": 100.0 * n_ev / n_samples if n_samples else float("nan"),
+            "events_per_monitoring_instant": n_ev / n_mon if n_mon else float("nan"),
+            "events_transient": self._ev_transient,
+            "events_steady": n_ev - self._ev_transient,
+            "iet_min_s": float(iet_min) if iet_n else None,
+            "iet_mean_s": float(iet_sum / iet_n) if iet_n else None,
+            "iet_max_s": float(iet_max) if iet_n else None,
+            "rmse_q_deg": self._rmse("e", ncol),
+            "rmse_dq_deg_s": self._rmse("de", ncol),
+            "violations": {k: self._bad[k][0] for k in ("q", "dq", "u")},
+            "violation_times": {k: times(k) for k in ("q", "dq", "u")},
+            "barrier_breaches": self._bad["breach"][0],
+            "barrier_breach_times": times("breach", rows=True),
+            "saturated_instants": times("sat", rows=True),
+            "max_xi_over_omega": self._max_ratio if n_mon else float("nan"),
+            "max_abs_u": [float(v) for v in self._max_u] if n_samples and self._max_u is not None else [],
+            "max_abs_e_steady_deg": self._max_e_steady * _DEG if self._n_steady else None,
+            "settle_bound_rad": self.settle_bound_rad,
+            "settle_s": settle,
+        }
+        if self._noisy:
+            out["rmse_q_deg_true"] = self._rmse("e_true", ncol)
+            out["rmse_dq_deg_s_true"] = self._rmse("de_true", ncol)
+        return out

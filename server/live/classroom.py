@@ -109,7 +109,7 @@ class Classroom:
         idle_timeout_s: [s] A seat without a browser for this long is freed by :meth:`reap`.
         instructor_token: The instructor's secret; None: one is generated.
         session_factory: Makes a seat's session from a preset (tests pass a cheaper one);
-            default ``LiveSession(preset, speed=1.0)``, started.
+            default ``LiveSession(preset, speed=1.0, tick_s=SEAT_TICK_S)``, started.
     """
 
     def __init__(
@@ -361,8 +361,14 @@ class Classroom:
         self.end_all()
 
 
+SEAT_TICK_S = 0.04
+"""[s] A seat's loop segments this far apart in wall time (single-user: 0.01 s). Each segment
+costs a snapshot: 30 seats of ``fr3_paper_h1`` took 1.33 cores at 0.01 s and 0.63 at 0.04
+(``docs/classroom.md``), and the page draws at 10 Hz; a change still starts a segment at once."""
+
+
 def _default_session(preset: Preset) -> LiveSession:
-    s = LiveSession(preset, speed=1.0)
+    s = LiveSession(preset, speed=1.0, tick_s=SEAT_TICK_S)
     s.start()
     return s
 

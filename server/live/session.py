@@ -45,7 +45,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from controller.metrics import summarize
+from controller.metrics import RunningMetrics, summarize
 from server.engine.record import RunRecord
 from server.engine.simulation import Simulation, SimulationError
 from server.live.runs import NothingPinned, RunHistory, RunNotKept, RunSummary, settings_summary, trimmed_record
@@ -269,10 +269,18 @@ def check_lock_paths(paths: Sequence[str]) -> None:
 _MONITOR_KEYS = frozenset(("mon_idx", "u_c", "chi", "event", "xi", "psi_lo", "psi_hi"))
 
 
-def _metrics_of(sim: Simulation, view: Mapping[str, np.ndarray], n_monitor: int, t: float) -> dict[str, Any]:
-    """The metrics of ``sim``'s run over ``view`` (its first ``n_monitor`` instants), as :meth:`LiveSession.metrics` gives them."""
+def _metrics_of(
+    sim: Simulation, view: Mapping[str, np.ndarray], n_monitor: int, t: float, running: RunningMetrics | None = None
+) -> dict[str, Any]:
+    """The metrics of ``sim``'s run over ``view`` (its first ``n_monitor`` instants), as :meth:`LiveSession.metrics` gives them.
+
+    ``running``: the run's :class:`RunningMetrics`, fed with the rows added since it was last (None: all rows afresh).
+    """
     retunes = [(j, p) for j, p in list(sim.retunes) if j <= n_monitor]
-    m = summarize(view, sim.params0, changes=retunes)
+    if running is None:
+        m = summarize(view, sim.params0, changes=retunes)
+    else:
+        m = running.feed(view, retunes).result()
     m["evaluated_with"] = "the limits and omega in force at each instant"
     m["actuator_clips"] = int(sim.plant.clips)
     m["sim_s"] = t
@@ -331,6 +339,9 @@ class LiveSession:
         loop_runs: At the end of a run start a new one (True) or hold it, paused
             at its end with its metrics (False, the default); :meth:`set_loop_runs` changes it live.
         paused: Start paused.
+        tick_s: [s] Wall time between the loop's segments when paced (a change
+            that waits starts one at once). Each segment costs a snapshot, so
+            many sessions side by side (classroom mode) take a longer tick.
 
     The simulation thread (:meth:`start`) is the only writer of the run; all
     methods are thread-safe and return quickly (a reset is done by the thread).
@@ -344,8 +355,12 @@ class LiveSession:
         speed: float = 1.0,
         loop_runs: bool = False,
         paused: bool = False,
+        tick_s: float = _TICK_S,
     ) -> None:
         self._check_speed(speed)
+        if not 0.001 <= tick_s <= _MAX_CHUNK_S:
+            raise ValueError(f"tick_s must be in [0.001, {_MAX_CHUNK_S}] s, not {tick_s}")
+        self._tick_s = float(tick_s)
         check_live_run(preset)
         self.engine = engine
         self._loop_runs = bool(loop_runs)
@@ -369,6 +384,8 @@ class LiveSession:
         self._message = ""
         self.changes: list[AppliedChange] = []
         self._metrics_cache: tuple[tuple[int, int], float, dict[str, Any]] | None = None
+        self._metrics_lock = threading.Lock()
+        self._running_metrics: tuple[int, RunningMetrics] | None = None  # (run id, its metrics fed so far)
         self._mon_seen = 0
         self._events = 0
         self._last_event_t = math.nan
@@ -433,21 +450,30 @@ class LiveSession:
         """:func:`controller.metrics.summarize` of the run so far, cached for ``max_age_s``.
 
         Computed outside the loop's lock from a snapshot (the loop does not
-        wait for it), with the parameters in force now.
+        wait for it), with the parameters in force now; incrementally
+        (:class:`controller.metrics.RunningMetrics`: each call reads only
+        the rows added since the last), so a long run costs no more per
+        refresh than a short one.
         """
-        snap = self._snapshot
-        now = time.perf_counter()
-        c = self._metrics_cache
-        if c is not None and c[0] == (snap.run_id, snap.n_samples):
-            return c[2]
-        if c is not None and c[0][0] == snap.run_id and now - c[1] < max_age_s:
-            return c[2]
-        sim = self._sim
-        if self._snapshot.run_id != snap.run_id:  # a reset in between: start over
-            return self.metrics(max_age_s)
-        m = _metrics_of(sim, snap.view(), snap.n_monitor, snap.t)
-        self._metrics_cache = ((snap.run_id, snap.n_samples), now, m)
-        return m
+        with self._metrics_lock:
+            snap, sim = self._snapshot, self._sim
+            for _ in range(1000):  # a reset in between: the new run's snapshot follows at once
+                if sim.record is snap.record:
+                    break
+                time.sleep(0.001)
+                snap, sim = self._snapshot, self._sim
+            now = time.perf_counter()
+            c = self._metrics_cache
+            if c is not None and c[0] == (snap.run_id, snap.n_samples):
+                return c[2]
+            if c is not None and c[0][0] == snap.run_id and now - c[1] < max_age_s:
+                return c[2]
+            r = self._running_metrics
+            if r is None or r[0] != snap.run_id:
+                r = self._running_metrics = (snap.run_id, RunningMetrics(sim.params0))
+            m = _metrics_of(sim, snap.view(), snap.n_monitor, snap.t, running=r[1])
+            self._metrics_cache = ((snap.run_id, snap.n_samples), now, m)
+            return m
 
     # -- finished runs (A/B) ---------------------------------------------------
 
@@ -1039,11 +1065,11 @@ class LiveSession:
                 if lag > _BEHIND_S * max(speed, 1.0):  # too slow to keep up: stop trying to catch up
                     anchor_wall, anchor_t = now, t_sim
                     lag = 0.0
-                # Simulate in chunks of about _TICK_S of wall time (fewer, larger
+                # Simulate in chunks of about tick_s of wall time (fewer, larger
                 # segments cost less), but at once when a command waits (a retune, a kick).
                 urgent = bool(queued)
-                if lag < sim.dt * sim.steps_per_monitor or (lag < _TICK_S * speed and not urgent):
-                    self._wake.wait(max(_TICK_S - lag / speed, 0.0005))
+                if lag < sim.dt * sim.steps_per_monitor or (lag < self._tick_s * speed and not urgent):
+                    self._wake.wait(max(self._tick_s - lag / speed, 0.0005))
                     self._wake.clear()
                     continue
                 n = int(min(lag, _MAX_CHUNK_S * max(speed, 1.0)) / sim.dt)
