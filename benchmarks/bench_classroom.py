@@ -136,12 +136,15 @@ def main() -> None:
     time.sleep(5.0)  # past the start
     cmd.put("mark")
     b0 = q.get(timeout=60)
+    frames0 = {id(b.dashboard): b.dashboard.frames for b in page.browsers.values() if b.dashboard is not None}
     t0 = [s.session.snapshot().t for s in seats]
     w0, c0 = time.perf_counter(), time.process_time()
     time.sleep(args.seconds)
     t1 = [s.session.snapshot().t for s in seats]
     w1, c1 = time.perf_counter(), time.process_time()
     rss1 = _rss_mb()
+    frames1 = {id(b.dashboard): b.dashboard.frames for b in page.browsers.values() if b.dashboard is not None}
+    stats = [b.dashboard.frame_stats() for b in page.browsers.values() if b.dashboard is not None]
     cmd.put("mark")
     b1 = q.get(timeout=60)
     clients_now = len(page.browsers)
@@ -154,6 +157,13 @@ def main() -> None:
     print(f"{clients_now} clients still connected at the end of the measurement")
     print(f"worst RTF {min(rtf):.3f} (median {statistics.median(rtf):.3f}; target >= 0.95)")
     print(f"server CPU {(c1 - c0) / wall:.2f} cores (target <= 1.5)")
+    hz = [(frames1[k] - frames0[k]) / wall for k in frames1 if k in frames0]
+    print(
+        f"page refresh {statistics.median(hz):.1f} Hz median, {min(hz):.1f} Hz slowest (asked: 10 Hz); "
+        f"a frame {statistics.median(s['mean_ms'] for s in stats):.1f} ms wall, "
+        f"{statistics.median(s['cpu_mean_ms'] for s in stats):.1f} ms CPU (median over seats); "
+        f"pages' load {page.refresh.load_cores:.2f} cores, periods stretched x{page.refresh.stretch:.2f}"
+    )
     print(f"per client {statistics.median(kbps):.1f} KB/s median, {max(kbps):.1f} KB/s worst (target <= 100 KB/s)")
     print(f"memory {(rss1 - rss0) / max(1, len(seats)):.1f} MB per seat (RSS {rss0:.0f} -> {rss1:.0f} MB)")
     held = 0

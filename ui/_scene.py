@@ -16,8 +16,13 @@
   (:func:`margin_colors`);
 - an **end-effector marker** (site ``ee``) that flashes on each event and
   glows with the event rate, and an event counter label;
-- **trails** of the end effector, actual and reference, as line segments of
-  constant length (padded), which the browser needs to stay stable.
+- **trails** of the end effector, actual and reference, as line segments in
+  chunks of :data:`TRAIL_CHUNK` segments: a frame resends only the newest
+  chunk (padded to constant length, which the browser needs to stay stable);
+  full chunks stay as sent until the oldest is reused.
+
+Each frame sends only what changed (a pose, the ring colours, the marker's
+colour and size), in one ``atomic`` block of the caller's.
 
 mjviser edits ``model.vis`` and ``model`` stays the simulation's: the scene
 works on its own copy of the model. mjviser's ``Viewer`` is never used.
@@ -49,6 +54,8 @@ _PINNED_OPACITY = 0.45
 _TRAIL_ACTUAL_RGB = (235, 90, 40)
 _TRAIL_REF_RGB = (70, 140, 255)
 _TRAIL_THICKNESS = 0.004  # [m]
+TRAIL_CHUNK = 24
+"""Segments per trail chunk (a frame sends at most one chunk per trail: 24 x 24 bytes)."""
 _EE_RADIUS = 0.022  # [m]
 _EE_IDLE_RGB = np.array([200.0, 200.0, 210.0])
 _EE_FLASH_RGB = np.array([255.0, 225.0, 0.0])
@@ -128,7 +135,9 @@ class ArmScene:
     Args:
         server: The dashboard's viser server.
         model: The run's MuJoCo model (copied: mjviser edits ``model.vis``).
-        trail_points: Points per trail (constant; padded at the start).
+        trail_points: Points per trail, about (whole chunks of :data:`TRAIL_CHUNK` segments; the
+            oldest chunk is reused when the newest fills, so a trail holds between
+            ``trail_points - TRAIL_CHUNK`` and ``trail_points`` points).
 
     Attributes:
         model: The scene's copy of the model.
@@ -164,21 +173,24 @@ class ArmScene:
             "/petc/events", "events 0", position=(0.0, 0.0, top + 0.12), anchor="bottom-center", font_screen_scale=0.9
         )
         self._label_text = "events 0"
-        self._trail_n = int(trail_points)
-        self._trail_act = np.zeros((self._trail_n, 3))
-        self._trail_ref = np.zeros((self._trail_n, 3))
-        self._trail_count = 0
-        zeros = np.zeros((self._trail_n - 1, 2, 3), dtype=np.float32)
-        self._trail_act_h = server.scene.add_line_segments(
-            "/petc/trail_actual", zeros, _TRAIL_ACTUAL_RGB, thickness=_TRAIL_THICKNESS
-        )
-        self._trail_ref_h = server.scene.add_line_segments(
-            "/petc/trail_reference", zeros, _TRAIL_REF_RGB, thickness=_TRAIL_THICKNESS
-        )
+        self._trail_chunks = max(2, -(-(int(trail_points) - 1) // TRAIL_CHUNK))
+        zeros = np.zeros((TRAIL_CHUNK, 2, 3), dtype=np.float32)
+        self._trail_h = {
+            name: [
+                server.scene.add_line_segments(f"/petc/{name}/{i}", zeros, rgb, thickness=_TRAIL_THICKNESS)
+                for i in range(self._trail_chunks)
+            ]
+            for name, rgb in (("trail_actual", _TRAIL_ACTUAL_RGB), ("trail_reference", _TRAIL_REF_RGB))
+        }
+        self._trail_cur: dict[str, list[np.ndarray]] = {name: [] for name in self._trail_h}  # the newest chunk's points
+        self._trail_slot = 0  # the chunk being drawn
+        self._trail_stale = False  # chunks of an earlier run still drawn (cleared with the next point)
         self._last_q: np.ndarray | None = None
         self._last_qr: np.ndarray | None = None
         self._last_pulse = -1.0
         self._last_lim: tuple[np.ndarray, np.ndarray] | None = None  # q_lo, q_hi of the ring colours sent
+        self._last_colors: np.ndarray | None = None  # the ring colours sent
+        self._last_ee: tuple[tuple[int, ...], float] | None = None  # the marker's colour and scale sent
 
     # -- building -------------------------------------------------------------
 
@@ -292,27 +304,34 @@ class ArmScene:
         m, d, dr = self.model, self._data, self._ref
         with self.server.atomic():
             if moved:
+                arm_moved = self._last_q is None or not np.array_equal(q, self._last_q)
+                ref_moved = self._last_qr is None or not np.array_equal(q_ref, self._last_qr)
                 d.qpos[:] = q
                 dr.qpos[:] = q_ref
-                mujoco.mj_kinematics(m, d)
-                mujoco.mj_kinematics(m, dr)
-                self._mj.update_from_mjdata(d)
-                self._pose_ghost(dr, self._batches)
+                if arm_moved:
+                    mujoco.mj_kinematics(m, d)
+                    self._mj.update_from_mjdata(d)
+                    # Rings: at the joint anchors, around the joint axes.
+                    self._rings.batched_positions = d.xanchor[self._jnt]
+                    self._rings.batched_wxyzs = _z_to(d.xaxis[self._jnt])
+                    self._ee.position = self._ee_pos(d)
+                if ref_moved:  # the reference holds still past its end: its ghost is not resent
+                    mujoco.mj_kinematics(m, dr)
+                    self._pose_ghost(dr, self._batches)
                 self._append_trails()
                 self._last_q, self._last_qr = q.copy(), q_ref.copy()
-            # Rings: at the joint anchors, around the joint axes, coloured by margin (sent only when it changes).
-            if moved:
-                self._rings.batched_positions = d.xanchor[self._jnt]
-                self._rings.batched_wxyzs = _z_to(d.xaxis[self._jnt])
-            if len(q_lo) == len(self._jnt):
-                self._rings.batched_colors = margin_colors(q, np.asarray(q_lo), np.asarray(q_hi))
+            if len(q_lo) == len(self._jnt):  # coloured by margin: sent only when a colour changes
+                colors = margin_colors(q, np.asarray(q_lo), np.asarray(q_hi))
+                if self._last_colors is None or not np.array_equal(colors, self._last_colors):
+                    self._rings.batched_colors = colors
+                    self._last_colors = colors
             self._last_lim = (np.array(q_lo, dtype=float), np.array(q_hi, dtype=float))
-            if moved:
-                self._ee.position = self._ee_pos(d)
             rgb = _EE_IDLE_RGB + (_EE_FLASH_RGB - _EE_IDLE_RGB) * min(1.0, flash)
             rgb = rgb + (_EE_RATE_RGB - rgb) * min(1.0, rate)
-            self._ee.color = tuple(int(c) for c in rgb)
-            self._ee.scale = 1.0 + 0.8 * min(1.0, flash) + 1.2 * min(1.0, rate)
+            ee = (tuple(int(c) for c in rgb), 1.0 + 0.8 * min(1.0, flash) + 1.2 * min(1.0, rate))
+            if ee != self._last_ee:
+                self._ee.color, self._ee.scale = ee
+                self._last_ee = ee
             self._last_pulse = pulse
         return True
 
@@ -351,8 +370,11 @@ class ArmScene:
             self._label_text = text
 
     def clear_trails(self) -> None:
-        """Forget the trails (a new run)."""
-        self._trail_count = 0
+        """Forget the trails (a new run): they restart with the next frame."""
+        for pts in self._trail_cur.values():
+            pts.clear()
+        self._trail_slot = 0
+        self._trail_stale = True
         self._last_q = None
 
     def remove(self) -> None:
@@ -374,17 +396,23 @@ class ArmScene:
             b.handle.batched_wxyzs = vtf.SO3.from_matrix(R).wxyz
 
     def _append_trails(self) -> None:
-        n = self._trail_n
-        act, ref = self._ee_pos(self._data), self._ee_pos(self._ref)
-        # Shift-append: n <= a few hundred points, cheaper than bookkeeping a ring's order.
-        self._trail_act[:-1] = self._trail_act[1:]
-        self._trail_ref[:-1] = self._trail_ref[1:]
-        self._trail_act[-1] = act
-        self._trail_ref[-1] = ref
-        self._trail_count = min(n, self._trail_count + 1)
-        k = self._trail_count
-        for pts, h in ((self._trail_act, self._trail_act_h), (self._trail_ref, self._trail_ref_h)):
-            # Constant length: pad the unfilled start with the oldest point (zero-length segments).
-            p = pts.copy()
-            p[: n - k] = pts[n - k]
-            h.points = np.stack([p[:-1], p[1:]], axis=1).astype(np.float32)
+        """Add the end effector's point to each trail; send the newest chunk only."""
+        if self._trail_stale:  # a new run: empty every chunk once
+            empty = np.zeros((TRAIL_CHUNK, 2, 3), dtype=np.float32)
+            for handles in self._trail_h.values():
+                for h in handles:
+                    h.points = empty
+            self._trail_stale = False
+        full = False
+        for (name, handles), d in zip(self._trail_h.items(), (self._data, self._ref)):
+            pts = self._trail_cur[name]
+            pts.append(self._ee_pos(d).astype(np.float32))
+            p = np.array(pts)
+            if len(p) < TRAIL_CHUNK + 1:  # pad with the newest point (zero-length segments)
+                p = np.concatenate([p, np.repeat(p[-1:], TRAIL_CHUNK + 1 - len(p), axis=0)])
+            handles[self._trail_slot].points = np.stack([p[:-1], p[1:]], axis=1)
+            full = len(pts) == TRAIL_CHUNK + 1
+        if full:  # the next chunk (the oldest, reused) starts where this one ends
+            self._trail_slot = (self._trail_slot + 1) % self._trail_chunks
+            for pts in self._trail_cur.values():
+                del pts[:-1]

@@ -229,7 +229,7 @@ class DashboardServer:
 
     def _start_classroom(self, h: str, ports: dict[str, int]) -> dict[str, str]:
         """``--classroom``: the seats, their REST routes and the per-browser page (no rerun)."""
-        from server.live.classroom import Classroom
+        from server.live.classroom import SEAT_TICK_S, Classroom
         from server.schema.store import UserPresets
         from ui._viser_guard import guarded_viser_server
         from ui.classroom import ClassroomPage
@@ -237,7 +237,7 @@ class DashboardServer:
         c = self.config
 
         def seat_session(preset: Preset) -> LiveSession:
-            s = LiveSession(preset, engine=c.engine, speed=c.speed, loop_runs=c.loop_runs, paused=True)
+            s = LiveSession(preset, engine=c.engine, speed=c.speed, loop_runs=c.loop_runs, paused=True, tick_s=SEAT_TICK_S)
             s.start()
             return s
 

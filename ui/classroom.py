@@ -20,11 +20,15 @@ Per browser, the dashboard draws through a :class:`ClientSurface`: the
 server's, so the panels are the single-user page's, unchanged.
 
 Threading: viser runs the connect and disconnect callbacks in its thread
-pool; each dashboard has its own refresh thread.
+pool. One refresh thread (:class:`SharedRefresh`) draws every student's
+dashboard in turn, rather than a thread per dashboard: thirty refresh threads
+contend for the GIL with the seats' loops, and one thread bounds the pages'
+share of the machine to one core, whatever the class size.
 """
 
 from __future__ import annotations
 
+import collections
 import logging
 import threading
 import time
@@ -36,7 +40,7 @@ import viser
 from server.live.classroom import Classroom, ClassroomFull, Seat, SeatNotFound
 from server.schema.store import UserPresets
 
-__all__ = ["ClassroomPage", "ClientSurface", "TICKET_KEY", "INSTRUCTOR_KEY"]
+__all__ = ["ClassroomPage", "ClientSurface", "SharedRefresh", "PAGE_CORES", "TICKET_KEY", "INSTRUCTOR_KEY"]
 
 log = logging.getLogger(__name__)
 
@@ -108,6 +112,132 @@ class ClientSurface:
         self.client.send_file_download(filename, content, **kw)
 
 
+PAGE_CORES = 0.6
+"""The share of a core the students' pages may take together (:class:`SharedRefresh`)."""
+
+
+class SharedRefresh:
+    """One thread (or a few) that runs the refresh frames of many dashboards (:meth:`Dashboard.refresh_frame`).
+
+    Each dashboard is drawn once per its :attr:`~ui.dashboard.Dashboard.frame_period_s`
+    times :attr:`stretch`, by whichever of the ``threads`` is free (never by two at
+    once). The frames' CPU time is measured; when they would take more than
+    ``budget_cores`` (many students on a small machine), every page's frame
+    period is stretched alike, so the simulation loops keep real time and
+    every page still moves (``docs/classroom.md``).
+
+    Args:
+        threads: Refresh threads. One: measured with 30 seats, two threads drew each
+            page 3x less often (their frames wait for each other's GIL hand-overs).
+        budget_cores: The share of a core the frames may take.
+        max_stretch: The most the periods are stretched.
+    """
+
+    _WINDOW_S = 2.0  # [s] of frames the load is measured over
+
+    def __init__(self, *, threads: int = 1, budget_cores: float = PAGE_CORES, max_stretch: float = 20.0) -> None:
+        self.n_threads = int(threads)
+        self.budget_cores = float(budget_cores)
+        self.max_stretch = float(max_stretch)
+        self.stretch = 1.0
+        self._cond = threading.Condition()
+        self._due: dict[Any, float] = {}  # dashboard -> perf_counter() of its next frame
+        self._busy: set[Any] = set()  # dashboards whose frame runs now
+        self._cpu: collections.deque[tuple[float, float]] = collections.deque()  # (end of a frame, its CPU time)
+        self._cpu_sum = 0.0
+        self._adjusted = 0.0
+        self._stop = False
+        self._threads: list[threading.Thread] = []
+
+    def add(self, dashboard: Any) -> None:
+        """Draw ``dashboard`` from now on (starts the threads at the first)."""
+        with self._cond:
+            self._due[dashboard] = time.perf_counter()
+            if not self._threads:
+                self._stop = False
+                self._threads = [
+                    threading.Thread(target=self._loop, name=f"petc-classroom-refresh-{i}", daemon=True)
+                    for i in range(self.n_threads)
+                ]
+                for t in self._threads:
+                    t.start()
+            self._cond.notify_all()
+
+    def remove(self, dashboard: Any) -> None:
+        """Stop drawing ``dashboard`` (a frame of it in progress ends first)."""
+        with self._cond:
+            self._due.pop(dashboard, None)
+            self._cond.wait_for(lambda: dashboard not in self._busy, timeout=5.0)
+
+    def __len__(self) -> int:
+        with self._cond:
+            return len(self._due)
+
+    @property
+    def load_cores(self) -> float:
+        """The frames' CPU time over the last seconds, in cores."""
+        with self._cond:
+            return self._cpu_sum / self._WINDOW_S
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop the threads (the dashboards stay as they are)."""
+        with self._cond:
+            self._stop = True
+            self._cond.notify_all()
+            threads, self._threads = self._threads, []
+        for t in threads:
+            t.join(timeout)
+
+    def _account(self, now: float, cpu_s: float) -> None:
+        """Add one frame's CPU time; every half second, move :attr:`stretch` towards the budget (lock held)."""
+        self._cpu.append((now, cpu_s))
+        self._cpu_sum += cpu_s
+        while self._cpu and self._cpu[0][0] < now - self._WINDOW_S:
+            self._cpu_sum -= self._cpu.popleft()[1]
+        if now - self._adjusted < 0.5:
+            return
+        self._adjusted = now
+        want = self.stretch * (self._cpu_sum / self._WINDOW_S) / self.budget_cores  # meets the budget
+        self.stretch = min(self.max_stretch, max(1.0, 0.7 * self.stretch + 0.3 * want))
+
+    def _next(self) -> tuple[Any, float] | None:
+        """The free dashboard due first, marked busy; None when stopping (lock held; waits)."""
+        while not self._stop:
+            now = time.perf_counter()
+            free = [(t, i, d) for i, (d, t) in enumerate(self._due.items()) if d not in self._busy]
+            if free:
+                t_due, _, d = min(free, key=lambda x: (x[0], x[1]))
+                if t_due <= now:
+                    self._busy.add(d)
+                    return d, t_due
+                self._cond.wait(min(t_due - now, 1.0))
+            else:
+                self._cond.wait(1.0)
+        return None
+
+    def _loop(self) -> None:
+        while True:
+            with self._cond:
+                job = self._next()
+            if job is None:
+                return
+            d, t_due = job
+            c0 = time.thread_time()
+            try:
+                d.refresh_frame()
+            except Exception:  # a dashboard's frame does not raise; if one did, the others go on
+                log.exception("classroom refresh: a frame failed")
+            finally:
+                cpu = time.thread_time() - c0
+                with self._cond:
+                    now = time.perf_counter()
+                    self._busy.discard(d)
+                    self._account(now, cpu)
+                    if d in self._due:
+                        self._due[d] = max(t_due + d.frame_period_s * self.stretch, now)
+                    self._cond.notify_all()
+
+
 @dataclass
 class _Browser:
     """One connected browser: its join panel, or its seat and dashboard."""
@@ -143,8 +273,9 @@ class ClassroomPage:
         self.classroom = classroom
         self._api_url = api_url
         self._store = store
-        self._kw = {"scene_hz": 10.0, "plot_hz": 2.0, "metrics_hz": 1.0, **(dashboard_kw or {})}
+        self._kw = {"scene_hz": 10.0, "plot_hz": 2.0, "metrics_hz": 1.0, "max_points": 150, **(dashboard_kw or {})}
         self._lock = threading.Lock()
+        self.refresh = SharedRefresh()
         self.browsers: dict[int, _Browser] = {}
         self.instructors: dict[int, Any] = {}
         server.gui.configure_theme(control_width="large")
@@ -201,6 +332,7 @@ class ClassroomPage:
         if b is None:
             return
         if b.dashboard is not None:
+            self.refresh.remove(b.dashboard)
             b.dashboard.stop()
         if b.seat is not None:
             self.classroom.disconnected(b.seat)
@@ -276,7 +408,7 @@ class ClassroomPage:
             store=self._store,
             **self._kw,
         )
-        b.dashboard.start()
+        self.refresh.add(b.dashboard)
         seat.session.resume()  # paused while nobody looked
 
     # -- the instructor ------------------------------------------------------------------
@@ -296,6 +428,7 @@ class ClassroomPage:
         """Stop every dashboard's refresh (the seats are the classroom's to free)."""
         with self._lock:
             browsers, views = list(self.browsers.values()), list(self.instructors.values())
+        self.refresh.stop()
         for b in browsers:
             if b.dashboard is not None:
                 b.dashboard.stop()

@@ -160,6 +160,7 @@ class Dashboard:
         self._thread: threading.Thread | None = None
         self._frame_s: collections.deque[float] = collections.deque(maxlen=600)  # wall time per frame
         self._frame_cpu_s: collections.deque[float] = collections.deque(maxlen=600)  # this thread's CPU time per frame
+        self.frames = 0  # refresh frames run
 
         snap = session.snapshot()
         gui = server.gui
@@ -272,15 +273,31 @@ class Dashboard:
 
     def _loop(self) -> None:
         while not self._stop.is_set():
-            t0, c0 = time.perf_counter(), time.thread_time()
-            try:
-                self.update_once()
-            except Exception:  # keep refreshing; say what broke, but not 30 times a second
-                self._ctx.failed("dashboard refresh")
-            dt = time.perf_counter() - t0
-            self._frame_s.append(dt)
-            self._frame_cpu_s.append(time.thread_time() - c0)
+            dt = self.refresh_frame()
             self._stop.wait(max(0.0, self._scene_period - dt))
+
+    @property
+    def frame_period_s(self) -> float:
+        """[s] Wall time between refresh frames (1 / ``scene_hz``)."""
+        return self._scene_period
+
+    def refresh_frame(self) -> float:
+        """One refresh frame, timed (:meth:`frame_stats`) and never raising; returns its wall time [s].
+
+        The refresh thread calls it every :attr:`frame_period_s`; a caller that
+        drives many dashboards from one thread (the classroom) calls it
+        instead of :meth:`start`.
+        """
+        t0, c0 = time.perf_counter(), time.thread_time()
+        try:
+            self.update_once()
+        except Exception:  # keep refreshing; say what broke, but not 30 times a second
+            self._ctx.failed("dashboard refresh")
+        dt = time.perf_counter() - t0
+        self._frame_s.append(dt)
+        self._frame_cpu_s.append(time.thread_time() - c0)
+        self.frames += 1
+        return dt
 
     def _all_panels(self) -> list[Panel]:
         """The panels in page order, then the Concepts tab."""
@@ -312,10 +329,11 @@ class Dashboard:
             p.frame(snap)
         if not (force or not self._idle or self.server.get_clients()):
             return  # nobody is looking: keep the controls in sync, draw nothing
-        for p in panels:
-            if force or now >= self._due.get(p, 0.0):
-                self._due[p] = now + p.period_s
-                try:
-                    p.update(snap)
-                except Exception:
-                    ctx.failed(f"{p.name} update")
+        with self.server.atomic():  # the frame's messages in one window (one wake-up of viser's event loop)
+            for p in panels:
+                if force or now >= self._due.get(p, 0.0):
+                    self._due[p] = now + p.period_s
+                    try:
+                        p.update(snap)
+                    except Exception:
+                        ctx.failed(f"{p.name} update")

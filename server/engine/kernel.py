@@ -27,6 +27,7 @@ import numpy as np
 try:  # numba is a declared dependency; the reference loop is the fallback.
     import numba
     import numba.experimental.function_type  # noqa: F401  (registers first-class function types)
+    import numba.extending
     from numba import types as _nbt
 
     HAVE_NUMBA = True
@@ -72,6 +73,15 @@ if HAVE_NUMBA:
         def signature(self):
             # Pointers travel as intp: same ABI, and _address is an int.
             return _nbt.void(_nbt.intp, _nbt.intp)
+
+    @numba.extending.typeof_impl.register(_MjStep)
+    def _typeof_mj_step(val, c):
+        # numba would build this type anew at every call (about 20 us, holding the GIL): once is enough.
+        return _mj_step_type(val)
+
+    @lru_cache(maxsize=1)
+    def _mj_step_type(val):
+        return _nbt.FunctionType(val.signature())
 
 
 @lru_cache(maxsize=1)

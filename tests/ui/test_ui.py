@@ -29,7 +29,7 @@ from server.schema import MODEL_DOF, load_preset, preset_from_yaml
 from server.schema.store import UserPresets
 from ui._controls import field_meta, slider_span
 from ui._plots import LivePlots
-from ui._scene import margin_colors, model_fingerprint
+from ui._scene import TRAIL_CHUNK, margin_colors, model_fingerprint
 from ui.dashboard import Dashboard
 
 
@@ -421,6 +421,28 @@ def test_rings_recolour_after_a_limits_retune_while_paused(dash, session):
     assert scene.update(q, q_ref, *near)
     np.testing.assert_array_equal(scene._rings.batched_colors, margin_colors(q, *near))
     assert not np.array_equal(margin_colors(q, *near), margin_colors(q, lo, hi))
+
+
+def test_trails_send_only_their_newest_chunk_and_join_up(dash, session):
+    arm, snap = dash.panels.scene.arm, session.snapshot()
+    lo, hi = np.asarray(snap.preset.limits.q_lo), np.asarray(snap.preset.limits.q_hi)
+    handles = arm._trail_h["trail_actual"]
+    arm.clear_trails()
+    path = []
+    for i in range(2 * TRAIL_CHUNK + 5):
+        before = [h.points.copy() for h in handles]
+        arm.update(snap.q + 0.002 * i, snap.q_ref, lo, hi)
+        path.append(arm._ee_pos(arm._data).astype(np.float32).copy())
+        changed = [k for k, h in enumerate(handles) if not np.array_equal(h.points, before[k])]
+        assert len(changed) <= 1 and all(h.points.shape == (TRAIL_CHUNK, 2, 3) for h in handles)  # one chunk a frame
+    # The chunks, oldest first, hold the path: each starts where the one before ends.
+    drawn = np.concatenate([handles[k].points for k in range(3)])
+    drawn = drawn[np.any(drawn[:, 0] != drawn[:, 1], axis=1)]  # without the padding (zero-length segments)
+    np.testing.assert_array_equal(drawn[:, 0], np.array(path[:-1]))
+    np.testing.assert_array_equal(drawn[:, 1], np.array(path[1:]))
+    arm.clear_trails()  # a new run: every chunk emptied with the next frame
+    arm.update(snap.q, snap.q_ref, lo, hi)
+    assert all(not np.any(h.points[:, 0] != h.points[:, 1]) for h in handles)
 
 
 def test_metrics_note_what_they_were_evaluated_with(dash, session, monkeypatch):
