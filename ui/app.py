@@ -185,17 +185,12 @@ class DashboardServer:
         }
         rrd = None
         if c.rerun:
-            from server.live.telemetry import RerunStream, TelemetryPump, rrd_bytes
+            from server.live.telemetry import RerunStream, TelemetryPump, session_rrd
 
             self._rerun = RerunStream(host=c.host, grpc_port=ports["--rerun-port"], web_port=ports["--rerun-port"] + 1)
             self.urls["rerun_viewer"] = self._rerun.viewer_url
             self.urls["rerun_grpc"] = self._rerun.grpc_url
-            session = self.session
-
-            def rrd() -> bytes:
-                s = session.snapshot()
-                return rrd_bytes(s.record, s.preset, list(s.joint_names), f"run-{s.run_id}")
-
+            rrd = session_rrd
             self._pump = TelemetryPump(self._rerun, self.session.snapshot)
         from server.studies.bounds import LiveTheory
 
@@ -219,7 +214,7 @@ class DashboardServer:
                 self.session,
                 rerun_url=self.urls.get("rerun_viewer"),
                 api_url=f"http://{h}:{api_port}",
-                rrd_bytes=rrd,
+                rrd_bytes=(lambda: rrd(self.session)) if rrd is not None else None,
                 store=store,
                 theory=theory,
             )
@@ -258,14 +253,17 @@ class DashboardServer:
             "docs": f"http://{h}:{api_port}/docs",
         }
         policy = OriginPolicy.for_server(c.host, [c.port, api_port], c.allowed_hosts)
-        self.app = create_app(None, ApiConfig(urls=self.urls, store=store, policy=policy, classroom=self.classroom))
+        rrd = None
+        if c.rerun:  # each seat's run as a .rrd download; nothing streamed (docs/classroom.md)
+            from server.live.telemetry import session_rrd as rrd
+        self.app = create_app(None, ApiConfig(urls=self.urls, store=store, policy=policy, classroom=self.classroom, rrd=rrd))
         if c.ui:
             self._viser = guarded_viser_server(c.host, c.port, policy, verbose=False)
             if self._viser.get_port() != c.port:
                 got = self._viser.get_port()
                 self.stop()
                 raise PortError(f"--port: port {c.port} was taken (viser moved to {got}); choose another with --port P")
-            self._page = ClassroomPage(self._viser, self.classroom, api_url=f"http://{h}:{api_port}", store=store)
+            self._page = ClassroomPage(self._viser, self.classroom, api_url=f"http://{h}:{api_port}", store=store, rrd=rrd)
         self._start_uvicorn(c.host, api_port)
         reap_every = min(30.0, c.idle_timeout_s / 4)
 

@@ -32,12 +32,14 @@ import collections
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import viser
 
 from server.live.classroom import Classroom, ClassroomFull, Seat, SeatNotFound
+from server.live.session import LiveSession
 from server.schema.store import UserPresets
 
 __all__ = ["ClassroomPage", "ClientSurface", "SharedRefresh", "PAGE_CORES", "TICKET_KEY", "INSTRUCTOR_KEY"]
@@ -258,6 +260,7 @@ class ClassroomPage:
         api_url: The REST API's base URL (the page's link to its docs), or None.
         store: The user presets folder (shared by the class).
         dashboard_kw: Passed to each :class:`ui.dashboard.Dashboard` (refresh rates).
+        rrd: Builds a session's run as ``.rrd`` bytes (each student's "Download .rrd"), or None.
     """
 
     def __init__(
@@ -268,11 +271,13 @@ class ClassroomPage:
         api_url: str | None = None,
         store: UserPresets | None = None,
         dashboard_kw: dict[str, Any] | None = None,
+        rrd: Callable[[LiveSession], bytes] | None = None,
     ) -> None:
         self.server = server
         self.classroom = classroom
         self._api_url = api_url
         self._store = store
+        self._rrd = rrd
         self._kw = {"scene_hz": 10.0, "plot_hz": 2.0, "metrics_hz": 1.0, "max_points": 150, **(dashboard_kw or {})}
         self._lock = threading.Lock()
         self.refresh = SharedRefresh()
@@ -406,10 +411,15 @@ class ClassroomPage:
             seat.session,
             api_url=self._api_url,
             store=self._store,
+            rrd_bytes=self._seat_rrd(seat),
             **self._kw,
         )
         self.refresh.add(b.dashboard)
         seat.session.resume()  # paused while nobody looked
+
+    def _seat_rrd(self, seat: Seat) -> Callable[[], bytes] | None:
+        rrd = self._rrd
+        return None if rrd is None else lambda: rrd(seat.session)
 
     # -- the instructor ------------------------------------------------------------------
 

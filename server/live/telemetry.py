@@ -60,7 +60,7 @@ import time
 import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 from urllib.parse import quote
 
 import numpy as np
@@ -499,6 +499,12 @@ def _new_recording(run_id: str, preset: Preset) -> rr.RecordingStream:
     name = getattr(preset, "name", None)
     rec.send_recording_name(f"{name} ({run_id})" if name else run_id)
     return rec
+
+
+def session_rrd(session: Any) -> bytes:
+    """The current run of a ``LiveSession`` as ``.rrd`` bytes (from its snapshot; built in memory, nothing streamed)."""
+    s = session.snapshot()
+    return rrd_bytes(s.record, s.preset, list(s.joint_names), f"run-{s.run_id}")
 
 
 def rrd_bytes(record: RunRecord, preset: Preset, joint_names: Sequence[str], run_id: str) -> bytes:

@@ -25,7 +25,7 @@ API = "http://127.0.0.1:8081"  # a Host the API answers (TestClient's default, t
 def live(tmp_path, wait_for, live_session, iiwa_preset):
     session = live_session(iiwa_preset, speed=5.0, loop_runs=False)
     store = UserPresets(tmp_path / "user")
-    app = create_app(session, ApiConfig(urls={"dashboard": "http://127.0.0.1:8080/"}, store=store, rrd=lambda: b"RRF2 fake"))
+    app = create_app(session, ApiConfig(urls={"dashboard": "http://127.0.0.1:8080/"}, store=store, rrd=lambda s: b"RRF2 fake"))
     session.start()
     with TestClient(app, base_url=API) as client:
         wait_for(lambda: session.snapshot().t > 0.05)

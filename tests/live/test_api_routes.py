@@ -107,7 +107,7 @@ def test_theory_of_a_comparison_controller_is_a_409(live_session, wait_for):
 
 
 def test_an_unexpected_error_is_a_500_with_the_error_body(live_session):
-    def broken() -> bytes:
+    def broken(session) -> bytes:
         raise KeyError("boom")
 
     session = live_session("iiwa14_hold")

@@ -141,3 +141,30 @@ def test_without_classroom_the_classroom_routes_do_not_exist(live_session):
         assert client.post("/api/sessions").status_code in (404, 405)
         assert "/api/sessions" not in client.get("/openapi.json").json()["paths"]
         assert client.get("/api/state").status_code == 200
+
+
+def test_each_seat_downloads_its_own_run_as_rrd(wait_for, read_rrd):
+    """Each student's rerun recording: their own run's .rrd, behind their token (nothing streamed)."""
+    from server.live.telemetry import session_rrd
+
+    def factory(preset):
+        s = LiveSession(preset, speed=math.inf)
+        s.start()
+        return s
+
+    c = Classroom(load_preset("iiwa14_hold", ["simulation.duration=0.3"]), session_factory=factory, max_sessions=3)
+    try:
+        with TestClient(create_app(None, ApiConfig(classroom=c, rrd=session_rrd)), base_url=API) as client:
+            a, b = client.post("/api/sessions").json(), client.post("/api/sessions").json()
+            wait_for(lambda: all(c.seat(x["code"]).session.snapshot().done for x in (a, b)), what="both runs to end")
+            c.seat(b["code"]).session.reset()  # b starts over: a run of its own, shorter for now
+            r = client.get(f"/api/sessions/{a['code']}/run.rrd", headers=_bearer(a["token"]))
+            assert r.status_code == 200, r.text
+            assert r.headers["content-disposition"].endswith('_run0.rrd"')
+            got = read_rrd(r.content)
+            snap = c.seat(a["code"]).session.snapshot()
+            t, _ = next(v for k, v in got.series.items() if "events" in k or "error" in k)
+            assert got.application_id and t[-1] == pytest.approx(snap.record.arrays["t"][snap.n_samples - 1], abs=2e-3)
+            assert client.get(f"/api/sessions/{a['code']}/run.rrd", headers=_bearer(b["token"])).status_code == 403
+    finally:
+        c.close()

@@ -39,7 +39,7 @@ class ApiConfig:
     Attributes:
         urls: Name -> URL of every part (dashboard, api, docs, rerun_viewer, ...), for ``/api/health``.
         store: The user presets folder, or None.
-        rrd: Returns the current run as ``.rrd`` bytes (``server.live.telemetry``), or None.
+        rrd: Returns a session's current run as ``.rrd`` bytes (``server.live.telemetry.session_rrd``), or None.
         theory: Returns the paper's bounds beside the run's figures
             (``server.studies.bounds.LiveTheory``), or None.
         policy: The ``Host`` and ``Origin`` headers answered (``server.live.origins``);
@@ -49,7 +49,7 @@ class ApiConfig:
 
     urls: dict[str, str] = field(default_factory=dict)
     store: UserPresets | None = None
-    rrd: Callable[[], bytes] | None = None
+    rrd: Callable[[LiveSession], bytes] | None = None
     theory: Callable[[], dict[str, Any] | None] | None = None
     policy: OriginPolicy = field(default_factory=OriginPolicy)
     classroom: Classroom | None = None

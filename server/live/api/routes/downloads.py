@@ -42,4 +42,5 @@ def run_rrd(session: SessionDep, config: ConfigDep) -> Response:
     """The current run as a rerun recording (open it with ``rerun run.rrd``)."""
     if config.rrd is None:
         raise ApiError(503, "rerun is not enabled in this server")
-    return _attachment(session, config.rrd, "rrd")
+    rrd = config.rrd
+    return _attachment(session, lambda: rrd(session), "rrd")
