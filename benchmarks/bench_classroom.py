@@ -11,13 +11,16 @@ sessions run paced at 1x, and measures over ``--seconds``:
 - the worst seat's real-time factor (simulated over wall time; target >= 0.95);
 - the server process's CPU share in cores (process CPU time over wall time;
   target <= 1.5 on a 2-core machine);
+- how often each student's page was drawn (the classroom asks 10 Hz; one shared
+  refresh thread draws them all, so with many students each page is drawn less
+  often), and what a frame costs;
 - the bytes per second each client received (median and worst; target <= 100 KB/s);
 - the resident memory per seat (RSS growth over N).
 
 Then, without clients, how many ``iiwa14_paper`` sessions (0.1 ms loop) hold
 real time (worst RTF >= 0.95) side by side.
 
-    python benchmarks/bench_classroom.py [--sessions 30] [--seconds 60] [--iiwa-max 8]
+    python benchmarks/bench_classroom.py [--sessions 30] [--seconds 60] [--iiwa-max 16]
 
 The last line is ``ratio=<worst RTF>``.
 """
@@ -88,10 +91,11 @@ def _clients(url: str, origin: str, n: int, out: Any, cmd: Any) -> None:
 
 def _loops_hold(preset_name: str, n: int, seconds: float) -> float:
     """Worst RTF of n paced sessions (no clients) of a preset, over ``seconds``."""
+    from server.live.classroom import SEAT_TICK_S
     from server.live.session import LiveSession
 
     p = load_preset(preset_name, [f"simulation.duration={seconds + 10:g}"])
-    ss = [LiveSession(p, speed=1.0) for _ in range(n)]
+    ss = [LiveSession(p, speed=1.0, tick_s=SEAT_TICK_S) for _ in range(n)]  # as a seat's
     for s in ss:
         s.start()
     time.sleep(2.0)
@@ -107,7 +111,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sessions", type=int, default=30)
     ap.add_argument("--seconds", type=float, default=60.0)
-    ap.add_argument("--iiwa-max", type=int, default=8)
+    ap.add_argument("--iiwa-max", type=int, default=16)
     args = ap.parse_args()
     n = args.sessions
     base = free_port_block(4)
