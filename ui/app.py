@@ -223,7 +223,7 @@ class DashboardServer:
         return self.urls
 
     def _start_classroom(self, h: str, ports: dict[str, int]) -> dict[str, str]:
-        """``--classroom``: the seats, their REST routes and the per-browser page (no rerun)."""
+        """``--classroom``: the seats, their REST routes and the per-browser page (rerun: each seat's ``.rrd`` download, no stream)."""
         from server.live.classroom import SEAT_TICK_S, Classroom
         from server.schema.store import UserPresets
         from ui._viser_guard import guarded_viser_server

@@ -35,10 +35,12 @@ thread at ``scene_hz``: each frame syncs the panels with the configured
 settings when their version changed, runs every panel's cheap per-frame
 work, then updates each panel that is due (the plots at ``plot_hz``, the
 metrics and the user presets at ``metrics_hz``, the status at 5 Hz, the
-theory every 2 s). Control callbacks run in viser's thread pool and
-serialise on one lock, under which the refresh also reads the snapshot it
-syncs the controls from. Only the refresh thread touches the scene and the
-plots.
+theory every 2 s); :meth:`Dashboard.refresh_frame` is one such frame, which
+the classroom's shared refresh thread calls for every student's dashboard
+instead. Each frame's drawing goes out in one ``atomic`` window. Control
+callbacks run in viser's thread pool and serialise on one lock, under which
+the refresh also reads the snapshot it syncs the controls from. Only the
+refresh thread touches the scene and the plots.
 """
 
 from __future__ import annotations
