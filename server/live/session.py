@@ -446,6 +446,17 @@ class LiveSession:
         """The current run (read it only through :meth:`snapshot` from other threads)."""
         return self._sim
 
+    def _snapshot_and_run(self) -> tuple[Snapshot, Simulation]:
+        """The snapshot and the run it is of (read without the loop's lock: after a reset,
+        the new run's snapshot follows at once, so a mismatch is waited out)."""
+        snap, sim = self._snapshot, self._sim
+        for _ in range(1000):
+            if sim.record is snap.record:
+                break
+            time.sleep(0.001)
+            snap, sim = self._snapshot, self._sim
+        return snap, sim
+
     def metrics(self, max_age_s: float = 0.25) -> dict[str, Any]:
         """:func:`controller.metrics.summarize` of the run so far, cached for ``max_age_s``.
 
@@ -456,12 +467,7 @@ class LiveSession:
         refresh than a short one.
         """
         with self._metrics_lock:
-            snap, sim = self._snapshot, self._sim
-            for _ in range(1000):  # a reset in between: the new run's snapshot follows at once
-                if sim.record is snap.record:
-                    break
-                time.sleep(0.001)
-                snap, sim = self._snapshot, self._sim
+            snap, sim = self._snapshot_and_run()
             now = time.perf_counter()
             c = self._metrics_cache
             if c is not None and c[0] == (snap.run_id, snap.n_samples):
@@ -1140,12 +1146,7 @@ class LiveSession:
 
         lock = self.__dict__.setdefault("_health_lock", threading.Lock())
         with lock:
-            snap, sim = self._snapshot, self._sim
-            for _ in range(1000):  # a reset in between: its snapshot follows at once
-                if sim.record is snap.record:
-                    break
-                time.sleep(0.001)
-                snap, sim = self._snapshot, self._sim
+            snap, sim = self._snapshot_and_run()
             key = (snap.run_id, snap.n_samples, snap.n_monitor)
             state = getattr(self, "_health_state", None)
             if state is not None and state[0] == key:
