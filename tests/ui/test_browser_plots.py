@@ -37,7 +37,7 @@ _CHARTS_JS = """() => Object.values((window.__viserTestpoints || {}).uplots || {
 @pytest.fixture(scope="module")
 def plots_page(serve_page):
     # A run long enough to outlast the test: a run that ends holds, and its charts stop.
-    s = serve_page(load_preset("fr3_paper_h1", ["simulation.duration=120"]))
+    s = serve_page(load_preset("fr3_paper_h1", ["simulation.duration=300"]))  # longer than the test, on a loaded machine too
     return s.page, s.urls, s.errors
 
 
