@@ -95,8 +95,7 @@ class RunningMetrics:
         self._n_ev = self._ev_transient = 0
         self._last_ev = -1  # sample index of the last event
         self._iet = [0, math.inf, -math.inf, 0.0]  # count, min, max, sum [s]
-        nq = 0
-        self._sq = {k: np.zeros(nq) for k in ("e", "de", "e_true", "de_true")}
+        self._sq: dict[str, Any] = dict.fromkeys(("e", "de", "e_true", "de_true"), 0.0)  # per-joint sums of squares
         self._n_steady = 0
         self._bad = {k: [0, -1, -1] for k in ("q", "dq", "u", "breach", "sat")}  # count, first, last index
         self._max_ratio = -math.inf
@@ -216,8 +215,7 @@ class RunningMetrics:
             c[2] = offset + int(idx[-1])
 
     def _add_sq(self, key: str, x: np.ndarray) -> None:
-        s = np.sum(x**2, axis=0)
-        self._sq[key] = s if self._sq[key].size == 0 else self._sq[key] + s
+        self._sq[key] = self._sq[key] + np.sum(x**2, axis=0)
 
     def _rmse(self, key: str, ncol: int) -> list[float]:
         if self._n_steady == 0:

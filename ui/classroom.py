@@ -119,57 +119,51 @@ PAGE_CORES = 0.6
 
 
 class SharedRefresh:
-    """One thread (or a few) that runs the refresh frames of many dashboards (:meth:`Dashboard.refresh_frame`).
+    """One thread that runs the refresh frames of many dashboards (:meth:`Dashboard.refresh_frame`).
 
     Each dashboard is drawn once per its :attr:`~ui.dashboard.Dashboard.frame_period_s`
-    times :attr:`stretch`, by whichever of the ``threads`` is free (never by two at
-    once). The frames' CPU time is measured; when they would take more than
+    times :attr:`stretch`. One thread, from measurement: with 30 seats, two threads
+    drew each page 3x less often (their frames wait for each other's GIL
+    hand-overs). The frames' CPU time is measured; when they would take more than
     ``budget_cores`` (many students on a small machine), every page's frame
     period is stretched alike, so the simulation loops keep real time and
     every page still moves (``docs/classroom.md``).
 
     Args:
-        threads: Refresh threads. One: measured with 30 seats, two threads drew each
-            page 3x less often (their frames wait for each other's GIL hand-overs).
         budget_cores: The share of a core the frames may take.
         max_stretch: The most the periods are stretched.
     """
 
     _WINDOW_S = 2.0  # [s] of frames the load is measured over
 
-    def __init__(self, *, threads: int = 1, budget_cores: float = PAGE_CORES, max_stretch: float = 20.0) -> None:
-        self.n_threads = int(threads)
+    def __init__(self, *, budget_cores: float = PAGE_CORES, max_stretch: float = 20.0) -> None:
         self.budget_cores = float(budget_cores)
         self.max_stretch = float(max_stretch)
         self.stretch = 1.0
         self._cond = threading.Condition()
         self._due: dict[Any, float] = {}  # dashboard -> perf_counter() of its next frame
-        self._busy: set[Any] = set()  # dashboards whose frame runs now
+        self._busy: Any = None  # the dashboard whose frame runs now
         self._cpu: collections.deque[tuple[float, float]] = collections.deque()  # (end of a frame, its CPU time)
         self._cpu_sum = 0.0
         self._adjusted = 0.0
         self._stop = False
-        self._threads: list[threading.Thread] = []
+        self._thread: threading.Thread | None = None
 
     def add(self, dashboard: Any) -> None:
-        """Draw ``dashboard`` from now on (starts the threads at the first)."""
+        """Draw ``dashboard`` from now on (starts the thread at the first)."""
         with self._cond:
             self._due[dashboard] = time.perf_counter()
-            if not self._threads:
+            if self._thread is None:
                 self._stop = False
-                self._threads = [
-                    threading.Thread(target=self._loop, name=f"petc-classroom-refresh-{i}", daemon=True)
-                    for i in range(self.n_threads)
-                ]
-                for t in self._threads:
-                    t.start()
+                self._thread = threading.Thread(target=self._loop, name="petc-classroom-refresh", daemon=True)
+                self._thread.start()
             self._cond.notify_all()
 
     def remove(self, dashboard: Any) -> None:
         """Stop drawing ``dashboard`` (a frame of it in progress ends first)."""
         with self._cond:
             self._due.pop(dashboard, None)
-            self._cond.wait_for(lambda: dashboard not in self._busy, timeout=5.0)
+            self._cond.wait_for(lambda: self._busy is not dashboard, timeout=5.0)
 
     def __len__(self) -> int:
         with self._cond:
@@ -182,12 +176,12 @@ class SharedRefresh:
             return self._cpu_sum / self._WINDOW_S
 
     def stop(self, timeout: float = 5.0) -> None:
-        """Stop the threads (the dashboards stay as they are)."""
+        """Stop the thread (the dashboards stay as they are)."""
         with self._cond:
             self._stop = True
             self._cond.notify_all()
-            threads, self._threads = self._threads, []
-        for t in threads:
+            t, self._thread = self._thread, None
+        if t is not None:
             t.join(timeout)
 
     def _account(self, now: float, cpu_s: float) -> None:
@@ -203,14 +197,13 @@ class SharedRefresh:
         self.stretch = min(self.max_stretch, max(1.0, 0.7 * self.stretch + 0.3 * want))
 
     def _next(self) -> tuple[Any, float] | None:
-        """The free dashboard due first, marked busy; None when stopping (lock held; waits)."""
+        """The dashboard due first, marked busy; None when stopping (lock held; waits)."""
         while not self._stop:
             now = time.perf_counter()
-            free = [(t, i, d) for i, (d, t) in enumerate(self._due.items()) if d not in self._busy]
-            if free:
-                t_due, _, d = min(free, key=lambda x: (x[0], x[1]))
+            if self._due:
+                d, t_due = min(self._due.items(), key=lambda kv: kv[1])
                 if t_due <= now:
-                    self._busy.add(d)
+                    self._busy = d
                     return d, t_due
                 self._cond.wait(min(t_due - now, 1.0))
             else:
@@ -233,7 +226,7 @@ class SharedRefresh:
                 cpu = time.thread_time() - c0
                 with self._cond:
                     now = time.perf_counter()
-                    self._busy.discard(d)
+                    self._busy = None
                     self._account(now, cpu)
                     if d in self._due:
                         self._due[d] = max(t_due + d.frame_period_s * self.stretch, now)
