@@ -9,7 +9,11 @@ Pure functions of the run record's arrays (see ``server.engine.record``):
 - steady-state RMSE (t >= T) per joint of e in deg and of e' in deg/s,
   computed from what the controller measured (as on the robot);
 - violations of the real limits on q, dq (plant state) and u, barrier
-  breaches (||xi|| >= omega) and saturation, each with first and last time.
+  breaches (||xi|| >= omega) and saturation, each with first and last time;
+  the violations at t >= T alone (``violations_steady``: after the
+  prescribed-time transient);
+- the control effort ``u_energy`` = sum over base samples of ||u||^2 dt
+  [N^2 m^2 s].
 """
 
 from __future__ import annotations
@@ -98,6 +102,8 @@ class RunningMetrics:
         self._sq: dict[str, Any] = dict.fromkeys(("e", "de", "e_true", "de_true"), 0.0)  # per-joint sums of squares
         self._n_steady = 0
         self._bad = {k: [0, -1, -1] for k in ("q", "dq", "u", "breach", "sat")}  # count, first, last index
+        self._bad_steady = dict.fromkeys(("q", "dq", "u"), 0)  # samples at t >= T out of the limits
+        self._u_sq = 0.0  # sum over samples of ||u||^2
         self._max_ratio = -math.inf
         self._max_u: np.ndarray | None = None
         self._max_e_steady = -math.inf
@@ -160,11 +166,16 @@ class RunningMetrics:
         q_ref, dq_ref = np.asarray(rec["q_ref"])[a:b], np.asarray(rec["dq_ref"])[a:b]
         u = np.asarray(rec["u"])[a:b]
         lim = p.limits
-        self._count("q", a, np.any((q_true < lim.q_lo) | (q_true > lim.q_hi), axis=1))
-        self._count("dq", a, np.any((dq_true < lim.dq_lo) | (dq_true > lim.dq_hi), axis=1))
-        self._count("u", a, np.any((u < lim.u_lo - 1e-9) | (u > lim.u_hi + 1e-9), axis=1))
-        e, de = q - q_ref, dq - dq_ref
         steady = t >= self.params.law.T - 0.5 * self.params.dt
+        for key, bad in (
+            ("q", np.any((q_true < lim.q_lo) | (q_true > lim.q_hi), axis=1)),
+            ("dq", np.any((dq_true < lim.dq_lo) | (dq_true > lim.dq_hi), axis=1)),
+            ("u", np.any((u < lim.u_lo - 1e-9) | (u > lim.u_hi + 1e-9), axis=1)),
+        ):
+            self._count(key, a, bad)
+            self._bad_steady[key] += int(np.count_nonzero(bad & steady))
+        self._u_sq += float(np.sum(u * u))
+        e, de = q - q_ref, dq - dq_ref
         ns = int(np.count_nonzero(steady))
         if ns:
             es = e[steady]
@@ -262,11 +273,13 @@ class RunningMetrics:
             "rmse_q_deg": self._rmse("e", ncol),
             "rmse_dq_deg_s": self._rmse("de", ncol),
             "violations": {k: self._bad[k][0] for k in ("q", "dq", "u")},
+            "violations_steady": dict(self._bad_steady),
             "violation_times": {k: times(k) for k in ("q", "dq", "u")},
             "barrier_breaches": self._bad["breach"][0],
             "barrier_breach_times": times("breach", rows=True),
             "saturated_instants": times("sat", rows=True),
             "max_xi_over_omega": self._max_ratio if n_mon else float("nan"),
+            "u_energy": self._u_sq * self.params.dt,
             "max_abs_u": [float(v) for v in self._max_u] if n_samples and self._max_u is not None else [],
             "max_abs_e_steady_deg": self._max_e_steady * _DEG if self._n_steady else None,
             "settle_bound_rad": self.settle_bound_rad,

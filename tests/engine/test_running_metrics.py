@@ -107,3 +107,25 @@ def test_nothing_fed_is_an_error() -> None:
     sim = Simulation(load_preset("fr3_paper_h1", ["simulation.duration=0.1"]))  # its parameters only
     with pytest.raises(ValueError, match="nothing fed"):
         RunningMetrics(sim.params0).result()
+
+
+def test_violations_after_T_and_the_control_effort() -> None:
+    """``violations_steady`` counts only the samples at t >= T out of the limits; ``u_energy`` is sum ||u||^2 dt."""
+    sim = Simulation(load_preset("fr3_paper_h1", ["simulation.duration=6", "simulation.noise.q_std=0.0001"]))
+    sim.advance(sim.n_samples)
+    view = {k: a.copy() for k, a in sim.record.view().items()}
+    for k in (700, 3000, 3999):  # before T = 4 s (k = 4000 at 1 ms)
+        view["q_true"][k, 2] = 3.0
+    for k in (4000, 4500, 5900):
+        view["q_true"][k, 0] = -3.0
+        view["dq_true"][k + 1, 4] = -1.0
+    view["u"][5000, 1] = 7.0
+    m = summarize(view, sim.params0)
+    lim = sim.params0.limits
+    steady = view["t"] >= 4.0 - 0.5e-3
+    q_bad = np.any((view["q_true"] < lim.q_lo) | (view["q_true"] > lim.q_hi), axis=1)
+    assert m["violations"]["q"] == int(q_bad.sum()) >= 6
+    assert m["violations_steady"] == {"q": int((q_bad & steady).sum()), "dq": 3, "u": 1}
+    assert m["violations_steady"]["q"] >= 3 and m["violations_steady"]["q"] < m["violations"]["q"]
+    assert m["u_energy"] == pytest.approx(float(np.sum(view["u"] ** 2)) * 1e-3, rel=1e-12)
+    assert m["u_energy"] > summarize(sim.record.view(), sim.params0)["u_energy"]  # the planted 7 N m adds
