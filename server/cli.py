@@ -7,6 +7,8 @@
     petc serve [--preset NAME] [--host 127.0.0.1] [--port 8080]
                [--api-port P] [--rerun-port P] [--speed X] [--no-rerun] [--loop]
     petc compare a.npz b.npz [--out DIR]
+    petc tune --preset NAME [--trials N] [--space FILE] [--objectives transmission,rmse]
+              [--scenario FILE ...] [--jobs J] [--ray ADDRESS] [--storage PATH] [--seed S] [--out DIR]
 
 Bad input (an unknown preset, a value out of range, a malformed file) ends
 with a one-paragraph message on stderr and exit status 2, never a traceback.
@@ -433,6 +435,105 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_tune(args: argparse.Namespace) -> int:
+    """petc tune: a multi-objective study of the gains; trials.csv, pareto.csv, pareto.png, pareto/*.yaml."""
+    from pathlib import Path
+
+    from server.schema import PresetError, load_preset
+    from server.studies import tune
+
+    def bad(msg: str) -> int:
+        print(f"petc tune: {msg}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+    # Everything is checked before the storage or --out is touched: bad input writes nothing.
+    if not 1 <= args.trials <= 100_000:
+        return bad(f"--trials {args.trials} is outside the allowed range 1-100000")
+    if args.jobs is not None and not 1 <= args.jobs <= 1024:
+        return bad(f"--jobs {args.jobs} is outside the allowed range 1-1024")
+    if args.population is not None and not 2 <= args.population <= 10_000:
+        return bad(f"--population {args.population} is outside the allowed range 2-10000")
+    if not 0 <= args.seed <= 2**32 - 1:
+        return bad(f"--seed {args.seed} is outside the allowed range 0-4294967295")
+    if args.ray and args.jobs is not None:
+        return bad("--jobs counts local workers; with --ray the cluster's CPUs run the trials: drop one of them")
+    try:
+        preset = load_preset(args.preset, args.set or ())
+    except PresetError as e:
+        return bad(str(e))
+    try:
+        spec = tune.load_space_file(args.space) if args.space else None
+        space = tune.build_space(preset, spec, source=f"--space {args.space}" if args.space else "space")
+        objectives = tune.parse_objectives(args.objectives)
+        scenarios = [tune.load_scenario(f, preset, space) for f in args.scenario or ()]
+        if args.duration is not None and args.duration < float(preset.controller.T) + 10 * float(preset.simulation.dt):
+            return bad(f"--duration {args.duration:g} s ends before T = {preset.controller.T:g} s: no steady state to measure")
+        cfg = tune.TuneConfig(
+            preset=preset,
+            space=space,
+            objectives=objectives,
+            scenarios=scenarios,
+            trials=args.trials,
+            population=args.population,
+            sampler=args.sampler,
+            seed=args.seed,
+            jobs=args.jobs,
+            ray=args.ray,
+            storage=args.storage,
+            out=Path(args.out),
+            duration=args.duration,
+        )
+        pool = tune.make_pool(cfg)
+    except tune.TuneError as e:
+        return bad(str(e))
+    dt = float(preset.simulation.dt)
+    print(
+        f"petc tune {preset.name}: {cfg.trials} trials, {cfg.sampler} (population {cfg.batch}), seed {cfg.seed}, on {pool.where}"
+    )
+    for d in space:
+        print(f"  {d.describe(dt)}")
+    print(
+        f"  objectives: {', '.join(f'{o.name} ({o.direction})' for o in objectives)}; constraints: {', '.join(tune.CONSTRAINTS)} <= 0"
+    )
+    if scenarios:
+        print(f"  scenarios (worst kept): {', '.join(s.name for s in scenarios)}")
+    print(f"  study: {cfg.storage_url()}", flush=True)
+    bar = _Progress("tune", after_s=0.0)
+    try:
+        try:
+            result = tune.run_study(cfg, pool=pool, progress=lambda d, n: bar(d / n))
+        except tune.TuneError as e:
+            return bad(str(e))
+        finally:
+            bar.close()
+            pool.close()
+        try:
+            paths = tune.write_outputs(result)
+        except OSError as e:
+            return bad(f"cannot write into --out {args.out}: {e.strerror or e}")
+    except KeyboardInterrupt:  # a second Ctrl+C while telling or writing: the study keeps what it told
+        print("\npetc tune: interrupted; the study keeps its finished trials: run the same command to resume", file=sys.stderr)
+        return 130
+    n_ok = sum(1 for r in result.rows if r["state"] == "COMPLETE")
+    n_feas = sum(1 for r in result.rows if r["feasible"])
+    rate = result.trials_run / result.wall_s if result.wall_s > 0 else float("nan")
+    print(
+        f"{len(result.rows)} trials in the study ({result.trials_run} run now in {result.wall_s:.1f} s, {rate:.2f}/s): "
+        f"{n_ok} finished, {n_feas} feasible, {len(result.front)} on the front"
+    )
+    if result.start:
+        st = result.start
+        vals = ", ".join(f"{o.name} {st[o.name]:.4g}" for o in objectives) if not st.get("error") else st["error"]
+        print(f"starting preset: {vals}" + ("" if st.get("feasible", True) else " (infeasible)"))
+    if result.front:
+        print(tune.format_front(result))
+    print(f"wrote {paths[0].parent}/: trials.csv, pareto.csv, pareto.png, {len(paths) - 3} presets in pareto/")
+    if result.interrupted:
+        print("petc tune: interrupted; run the same command to resume the study", file=sys.stderr)
+        return 130
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from server.engine.simulation import ENGINES
 
@@ -553,6 +654,49 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("b", metavar="B.npz", help="record B")
     sc.add_argument("--out", metavar="DIR", help="write compare.md, compare.csv, compare_norms.png and compare_iet.png into DIR")
     sc.set_defaults(func=_cmd_compare)
+    st = sub.add_parser("tune", help="search the gains for the best trade-off (optuna): the Pareto front and its presets")
+    st.add_argument("--preset", required=True, metavar="NAME_OR_PATH", help="a shipped preset name or a YAML file")
+    st.add_argument(
+        "--set", action="append", metavar="KEY.PATH=VALUE", help="override a preset value in every trial (repeatable)"
+    )
+    st.add_argument(
+        "--trials", type=int, default=100, metavar="N", help="trials in the study (default 100; a rerun resumes to N)"
+    )
+    st.add_argument(
+        "--space", metavar="FILE", help="YAML: field -> [lo, hi] | {lo, hi, log} | fixed, narrowing or widening the default space"
+    )
+    st.add_argument(
+        "--objectives",
+        default="transmission,rmse",
+        metavar="A,B",
+        help=f"objectives by name (default transmission,rmse); allowed: {', '.join(['transmission', 'rmse', 'rmse_dq', 'iet', 'energy', 'settle', 'max_error'])}",
+    )
+    st.add_argument(
+        "--scenario",
+        action="append",
+        metavar="FILE",
+        help="YAML of field -> value (e.g. plant.payload_kg: 1.0): each trial runs every scenario, the worst kept (repeatable)",
+    )
+    st.add_argument("--jobs", type=int, metavar="J", help="local worker processes (default: all cores)")
+    st.add_argument(
+        "--ray", metavar="auto|ADDRESS", help="run the trials as Ray tasks on that cluster (pip install '.[cluster]')"
+    )
+    st.add_argument(
+        "--storage", metavar="PATH", help="the optuna storage: a journal file, or a .db for SQLite (default OUT/study.journal)"
+    )
+    st.add_argument("--seed", type=int, default=0, help="the sampler's seed (default 0)")
+    st.add_argument(
+        "--out",
+        default="out/tune",
+        metavar="DIR",
+        help="where trials.csv, pareto.csv, pareto.png and pareto/ go (default out/tune)",
+    )
+    st.add_argument("--sampler", choices=("nsga2", "tpe"), default="nsga2", help="optuna's sampler (default nsga2)")
+    st.add_argument(
+        "--population", type=int, metavar="N", help="trials asked at once, NSGA-II's population (default min(trials, 40))"
+    )
+    st.add_argument("--duration", type=_positive_duration, metavar="S", help="simulated time per run [s] (default: the preset's)")
+    st.set_defaults(func=_cmd_tune)
     return ap
 
 
