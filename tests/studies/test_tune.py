@@ -1,0 +1,281 @@
+"""petc tune (server/studies/tune.py): the space from the schema, the study's determinism on a local pool
+and on Ray, the Pareto presets that petc simulate reproduces, resume after a stop, and bad input."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import threading
+from pathlib import Path
+
+import pytest
+
+from server.cli import main
+from server.schema import load_preset
+from server.studies import tune
+
+# fr3 at 1 kHz, 5 s (T = 4 s): a trial is about 0.1 s of loop.
+SHORT = ["--preset", "fr3_paper_h1", "--duration", "5"]
+
+
+def _space_file(tmp_path: Path, text: str, name: str = "space.yaml") -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def _small_space(tmp_path: Path) -> Path:
+    return _space_file(
+        tmp_path,
+        "trigger.alpha: [0.005, 0.2]\ntrigger.h: [0.001, 0.004]\ncontroller.K: [0.5, 2]\n"
+        "trigger.beta0: fixed\ncontroller.rho: fixed\ncontroller.omega: fixed\ncontroller.gamma1: fixed\ncontroller.gamma2: fixed\n",
+    )
+
+
+def _trials(path: Path) -> list[dict[str, str]]:
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(path.open())]
+
+
+# -- the space ---------------------------------------------------------------
+
+
+def test_the_default_space_is_the_schemas_ranges() -> None:
+    p = load_preset("iiwa14_paper")
+    dims = {d.path: d for d in tune.build_space(p)}
+    assert list(dims) == list(tune.DEFAULT_FIELDS)
+    alpha = dims["trigger.alpha"]  # (0, 1): open at 0 -> OPEN_FLOOR x 1, open at 1 -> just below
+    assert alpha.lo == pytest.approx(tune.OPEN_FLOOR) and alpha.hi < 1 and alpha.log
+    h = dims["trigger.h"]  # (0, 1] s in whole multiples of dt = 1e-4 s
+    assert (h.kind, h.lo, h.hi, h.log) == ("steps", 1, 10000, True)
+    k = dims["controller.K"]  # per joint (0, 1e5]: a scale up to 1e5 / max K = 1e5 / 8000
+    assert k.kind == "scale" and k.hi == pytest.approx(12.5) and k.name == "controller.K_scale"
+    g2 = dims["controller.gamma2"]
+    assert g2.hi == pytest.approx(1 / math.sqrt(2))
+
+
+def test_a_space_file_narrows_widens_and_fixes(tmp_path: Path) -> None:
+    p = load_preset("fr3_paper_h1")
+    spec = tune.load_space_file(
+        _space_file(tmp_path, "trigger.alpha: [0.01, 0.05]\ncontroller.T: {lo: 2, hi: 6, log: false}\ncontroller.rho: fixed\n")
+    )
+    dims = {d.path: d for d in tune.build_space(p, spec)}
+    assert (dims["trigger.alpha"].lo, dims["trigger.alpha"].hi, dims["trigger.alpha"].log) == (0.01, 0.05, False)
+    assert "controller.rho" not in dims and dims["controller.T"].hi == 6
+    s = tune.settings_of(
+        list(dims.values()),
+        {"trigger.h_steps": 3, "controller.K_scale": 0.5, **{d.name: 1.0 for d in dims.values() if d.kind == "float"}},
+        p,
+    )
+    assert s["trigger.h"] == 0.003 and s["controller.K"] == [0.5 * k for k in p.controller.K]
+
+
+@pytest.mark.parametrize(
+    ("text", "says"),
+    [
+        ("trigger.alpah: [0.01, 0.1]\n", "unknown field 'trigger.alpah' (did you mean trigger.alpha?)"),
+        ("trigger.alpha: [0.01, 1.5]\n", "trigger.alpha: [0.01, 1.5] is outside the allowed range (0, 1)"),
+        ("controller.K: [0.5, 1000]\n", "controller.K: [0.5, 1000] is outside the allowed range"),
+        ("trigger.h: [0.0015, 0.003]\n", "must be whole multiples of dt = 0.001 s"),
+        ("limits.u_hi: [1, 2]\n", "limits.u_hi is not a searchable number"),
+        ("trigger.alpha: 0.1\n", "expected [lo, hi]"),
+    ],
+)
+def test_bad_space_files_exit_2_naming_the_field(tmp_path: Path, capsys, text: str, says: str) -> None:
+    out = tmp_path / "out"
+    rc = main(["tune", *SHORT, "--trials", "2", "--space", str(_space_file(tmp_path, text)), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and says in err and "Traceback" not in err
+    assert not out.exists()  # no half-written study
+
+
+@pytest.mark.parametrize(
+    ("args", "says"),
+    [
+        (["--objectives", "transmission,speed"], "unknown objective 'speed'; allowed: transmission, rmse"),
+        (["--ray", "127.0.0.1:1"], "--ray 127.0.0.1:1: no Ray cluster answers there"),
+        (["--trials", "0"], "--trials 0 is outside the allowed range 1-100000"),
+        (["--duration", "3"], "ends before T = 4 s"),
+    ],
+)
+def test_bad_flags_exit_2_and_write_nothing(tmp_path: Path, capsys, args: list[str], says: str) -> None:
+    out = tmp_path / "out"
+    base = ["tune", *SHORT, "--trials", "2", "--out", str(out)]
+    rc = main(
+        base + args
+        if "--duration" not in args
+        else ["tune", "--preset", "fr3_paper_h1", "--trials", "2", "--out", str(out), *args]
+    )
+    err = capsys.readouterr().err
+    assert rc == 2 and says in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_a_scenario_may_not_set_a_searched_field(tmp_path: Path, capsys) -> None:
+    sc = _space_file(tmp_path, "trigger.alpha: 0.1\n", "s.yaml")
+    rc = main(["tune", *SHORT, "--trials", "2", "--scenario", str(sc), "--out", str(tmp_path / "o")])
+    assert rc == 2 and "trigger.alpha is searched by the study" in capsys.readouterr().err
+    sc.write_text("plant.payload_kg: 50\n")
+    rc = main(["tune", *SHORT, "--trials", "2", "--scenario", str(sc), "--out", str(tmp_path / "o")])
+    assert rc == 2 and "payload_kg" in capsys.readouterr().err and not (tmp_path / "o").exists()
+
+
+def test_constraint_values_are_the_runs_limits_after_T() -> None:
+    m = {"violations_steady": {"q": 0, "dq": 3, "u": 0}, "barrier_breaches": 2, "iet_min_s": 0.001}
+    assert tune.constraint_values(m, 0.002) == [0.0, 3.0, 0.0, 2.0, pytest.approx(0.001)]
+    m = {"violations_steady": {"q": 0, "dq": 0, "u": 0}, "barrier_breaches": 0, "iet_min_s": None}
+    assert tune.constraint_values(m, 0.002) == [0.0] * 5
+
+
+# -- the study ----------------------------------------------------------------
+
+
+def _cfg(tmp_path: Path, name: str, **kw) -> tune.TuneConfig:
+    p = load_preset("fr3_paper_h1")
+    space = tune.build_space(p, tune.load_space_file(_small_space(tmp_path)))
+    kw.setdefault("trials", 8)
+    kw.setdefault("population", 4)
+    return tune.TuneConfig(preset=p, space=space, out=tmp_path / name, duration=5.0, **kw)
+
+
+def test_the_same_seed_gives_the_same_trials_on_any_number_of_workers(tmp_path: Path) -> None:
+    a = tune.run_study(_cfg(tmp_path, "a", jobs=2))
+    b = tune.run_study(_cfg(tmp_path, "b", jobs=1))
+    c = tune.run_study(_cfg(tmp_path, "c", jobs=1, seed=1))
+    key = lambda r: {k: v for k, v in r.items() if k != "wall_s"}  # noqa: E731
+    assert [key(r) for r in a.rows] == [key(r) for r in b.rows]
+    assert len(a.rows) == 8 and all(r["state"] == "COMPLETE" for r in a.rows)
+    assert len({r["trigger.alpha"] for r in a.rows[:4]}) == 4  # the first generation: four random draws
+    assert [r["trigger.alpha"] for r in a.rows] != [r["trigger.alpha"] for r in c.rows]  # the seed matters
+    # NSGA-II's second generation (trials 4-7) is bred from the first, not drawn at random
+    gens = [t.system_attrs.get("NSGAIISampler:generation") for t in a.study.trials]
+    assert gens == [0, 0, 0, 0, 1, 1, 1, 1]
+
+
+def test_ray_gives_the_same_trials_as_the_local_pool(tmp_path: Path) -> None:
+    ray = pytest.importorskip("ray")
+    local = tune.run_study(_cfg(tmp_path, "local", jobs=2))
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        cfg = _cfg(tmp_path, "ray", ray="auto")
+        pool = tune.make_pool(cfg)
+        assert pool.where == "Ray (2 CPUs)"
+        on_ray = tune.run_study(cfg, pool=pool)
+    finally:
+        ray.shutdown()
+    key = lambda r: {k: v for k, v in r.items() if k != "wall_s"}  # noqa: E731
+    assert [key(r) for r in on_ray.rows] == [key(r) for r in local.rows]
+
+
+def test_outputs_and_a_pareto_preset_reproduced_by_petc_simulate(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "out"
+    rc = main(
+        [
+            "tune",
+            *SHORT,
+            "--trials",
+            "8",
+            "--population",
+            "4",
+            "--jobs",
+            "2",
+            "--space",
+            str(_small_space(tmp_path)),
+            "--out",
+            str(out),
+        ]
+    )
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    rows = list(csv.DictReader((out / "trials.csv").open()))
+    front = list(csv.DictReader((out / "pareto.csv").open()))
+    assert len(rows) == 8 and front and all(r["feasible"] == "True" and r["pareto"] == "True" for r in front)
+    assert {
+        "trigger.alpha",
+        "trigger.h_steps",
+        "trigger.h",
+        "controller.K_scale",
+        "transmission",
+        "rmse",
+        *tune.CONSTRAINTS,
+    } <= set(rows[0])
+    assert (out / "pareto.png").stat().st_size > 10_000
+    # no point of the front is dominated by a feasible trial
+    feas = [(float(r["transmission"]), float(r["rmse"])) for r in rows if r["feasible"] == "True"]
+    for r in front:
+        t, e = float(r["transmission"]), float(r["rmse"])
+        assert not any(a <= t and b <= e and (a < t or b < e) for a, b in feas)
+    r = front[0]
+    yaml_path = out / "pareto" / f"fr3_paper_h1_t{r['number']}.yaml"
+    assert main(["simulate", "--preset", str(yaml_path), "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert m["transmission_pct"] == pytest.approx(float(r["transmission"]), rel=1e-12)
+    assert max(m["rmse_q_deg"]) == pytest.approx(float(r["rmse"]), rel=1e-12)
+    assert m["sim_s"] == pytest.approx(5.0)
+
+
+def test_a_stopped_study_keeps_its_trials_and_a_rerun_resumes_it(tmp_path: Path) -> None:
+    stop = threading.Event()
+    seen = []
+
+    def progress(done: int, total: int) -> None:
+        seen.append(done)
+        if done >= 5:
+            stop.set()
+
+    cfg = _cfg(tmp_path, "s", jobs=1, trials=12)
+    first = tune.run_study(cfg, progress=progress, stop=stop)
+    assert first.interrupted
+    told = [r for r in first.rows if r["state"] == "COMPLETE"]
+    assert 5 <= len(told) < 12
+    cut = [t for t in first.study.trials if t.user_attrs.get("interrupted")]
+    assert cut  # the rest of the round is marked, and does not count
+    again = tune.run_study(_cfg(tmp_path, "s", jobs=1, trials=12))
+    assert not again.interrupted
+    assert sum(1 for r in again.rows if r["state"] == "COMPLETE") == 12
+    assert [r["number"] for r in again.rows[: len(told)]] == [r["number"] for r in told]
+    with pytest.raises(tune.TuneError, match="holds a study of other settings .*seed"):
+        tune.run_study(_cfg(tmp_path, "s", jobs=1, trials=12, seed=5))
+
+
+def test_a_run_that_fails_is_a_failed_trial_with_its_error(tmp_path: Path) -> None:
+    p = load_preset("fr3_paper_h1")
+    bad = tune.evaluate(
+        {"base": p.model_dump(mode="json"), "settings": {"controller.omega": -1.0}, "scenarios": [], "duration": 5.0}
+    )
+    assert bad["runs"] == [] and "controller.omega" in bad["error"]
+
+    class Diverging(tune.LocalPool):  # the second trial of each round: as a run whose physics diverged
+        def map(self, tasks, on_done=None, stop=None):
+            out = super().map(tasks, on_done, stop)
+            if len(out) > 1:
+                out[1] = {"runs": [], "error": "the physics diverged at t = 0.1 s"}
+            return out
+
+    res = tune.run_study(_cfg(tmp_path, "d", trials=4), pool=Diverging(1))
+    assert [r["state"] for r in res.rows] == ["COMPLETE", "FAIL", "COMPLETE", "COMPLETE"]
+    assert res.rows[1]["error"] == "the physics diverged at t = 0.1 s" and not res.rows[1]["feasible"]
+    assert all(r["number"] != 1 for r in res.front)
+
+
+def test_scenarios_keep_the_worst(tmp_path: Path) -> None:
+    p = load_preset("fr3_paper_h1")
+    space = tune.build_space(p, tune.load_space_file(_small_space(tmp_path)))
+    heavy = tune.load_scenario(_space_file(tmp_path, "plant:\n  payload_kg: 2.0\n", "heavy.yaml"), p, space)
+    assert heavy == tune.Scenario("heavy", (("plant.payload_kg", 2.0),))
+    base = p.model_dump(mode="json")
+    settings = {"trigger.alpha": 0.03}
+    light = tune.evaluate({"base": base, "settings": settings, "scenarios": [], "duration": 5.0})["runs"][0]
+    both = tune.evaluate(
+        {
+            "base": base,
+            "settings": settings,
+            "scenarios": [["light", []], ["heavy", [["plant.payload_kg", 2.0]]]],
+            "duration": 5.0,
+        }
+    )["runs"]
+    assert both[0]["transmission_pct"] == light["transmission_pct"]
+    cfg = tune.TuneConfig(preset=p, space=space, scenarios=[tune.Scenario("light", ()), heavy], duration=5.0)
+    values, _ = tune._aggregate(cfg, {"runs": both}, 0.001)
+    assert values == [max(r["transmission_pct"] for r in both), max(max(r["rmse_q_deg"]) for r in both)]
+    assert both[1]["rmse_q_deg"] != both[0]["rmse_q_deg"]  # the payload changes the run
