@@ -241,6 +241,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         max_sessions=args.max_sessions,
         idle_timeout_s=60.0 * args.idle_timeout,
         instructor_token=args.instructor_token,
+        tune_dir=args.tune_dir,
     )
     if not args.classroom and (args.instructor_token or args.max_sessions != 40 or args.idle_timeout != 30.0):
         print("petc serve: --max-sessions, --idle-timeout and --instructor-token need --classroom", file=sys.stderr)
@@ -536,6 +537,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from server.engine.simulation import ENGINES
+    from server.studies.tune import OBJECTIVES
 
     ap = argparse.ArgumentParser(prog="petc", description="PETC prescribed-time control of 7-DoF arms: simulation and tuning")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -624,6 +626,11 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument(
         "--instructor-token", type=_token, metavar="TOKEN", help="with --classroom: the instructor's token (default: generated)"
     )
+    sv.add_argument(
+        "--tune-dir",
+        metavar="DIR",
+        help="where the Tune tab's studies go, one folder each (default $PETC_TUNE_DIR or ~/.local/share/petc-dashboard/tune)",
+    )
     sv.set_defaults(func=_cmd_serve)
     sw = sub.add_parser("sweep-h", help="sweep the monitoring period h (Remark rem:PETC): CSV, plot, table")
     sw.add_argument("--preset", required=True, metavar="NAME_OR_PATH", help="a shipped preset name or a YAML file")
@@ -669,7 +676,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--objectives",
         default="transmission,rmse",
         metavar="A,B",
-        help=f"objectives by name (default transmission,rmse); allowed: {', '.join(['transmission', 'rmse', 'rmse_dq', 'iet', 'energy', 'settle', 'max_error'])}",
+        help=f"objectives by name (default transmission,rmse); allowed: {', '.join(OBJECTIVES)}",
     )
     st.add_argument(
         "--scenario",

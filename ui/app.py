@@ -35,6 +35,7 @@ if TYPE_CHECKING:  # imported where they start: rerun and viser load only when a
 
     from server.live.classroom import Classroom
     from server.live.telemetry import RerunStream, TelemetryPump
+    from server.studies.tune import TuneJob
     from ui.classroom import ClassroomPage
     from ui.dashboard import Dashboard
 
@@ -68,6 +69,7 @@ class ServeConfig:
         max_sessions: Seats at most in classroom mode (``--max-sessions``).
         idle_timeout_s: [s] A seat without a browser for this long is freed (``--idle-timeout``).
         instructor_token: The instructor's token; None: generated at start (``--instructor-token``).
+        tune_dir: Where the Tune tab's studies go (``--tune-dir``); None: ``server.studies.tune.default_root()``.
     """
 
     host: str = "127.0.0.1"
@@ -85,6 +87,7 @@ class ServeConfig:
     max_sessions: int = 40
     idle_timeout_s: float = 1800.0
     instructor_token: str | None = None
+    tune_dir: Path | None = None
 
     @property
     def ports(self) -> dict[str, int]:
@@ -151,6 +154,7 @@ class DashboardServer:
         self._uvicorn_thread: threading.Thread | None = None
         self._rerun: RerunStream | None = None
         self._pump: TelemetryPump | None = None
+        self.tune: TuneJob | None = None
         self.app: FastAPI | None = None
         self.classroom: Classroom | None = None
         self._page: ClassroomPage | None = None
@@ -196,7 +200,12 @@ class DashboardServer:
 
         theory = LiveTheory(self.session)
         policy = OriginPolicy.for_server(c.host, ports.values(), c.allowed_hosts)
-        self.app = create_app(self.session, ApiConfig(urls=self.urls, store=store, rrd=rrd, theory=theory, policy=policy))
+        from server.studies.tune import TuneJob
+
+        self.tune = TuneJob(c.tune_dir)
+        self.app = create_app(
+            self.session, ApiConfig(urls=self.urls, store=store, rrd=rrd, theory=theory, policy=policy, tune=self.tune)
+        )
         self.session.start()
         if self._pump is not None:
             self._pump.start()
@@ -217,6 +226,7 @@ class DashboardServer:
                 rrd_bytes=(lambda: rrd(self.session)) if rrd is not None else None,
                 store=store,
                 theory=theory,
+                tune=self.tune,
             )
             self._ui.start()
         self._start_uvicorn(c.host, api_port)
@@ -299,6 +309,8 @@ class DashboardServer:
         if self._ui is not None:
             self._ui.stop()
             self._ui = None
+        if self.tune is not None:
+            self.tune.stop()  # its finished trials stay in its folder
         self._reaper_stop.set()
         if self._page is not None:
             self._page.stop()

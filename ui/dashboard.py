@@ -19,7 +19,9 @@
   (:class:`~ui.panels.runs.RunsPanel`: the finished runs, Pin as A, the A/B table)
   and "Concepts" (:class:`~ui.panels.concepts.ConceptsPanel`: the law and the
   trigger rule written out with the live values, the time-base generator and
-  beta(t), the scene's legend);
+  beta(t), the scene's legend), and with a tuner "Tune"
+  (:class:`~ui.panels.tune.TunePanel`: a background study, its front, a point
+  loaded as a new run with the replaced one pinned as A);
 - :class:`~ui.panels.scene.ScenePanel`: the 3D scene (the arm, a ghost at
   the reference, joint rings coloured by their margin to the limits, the
   end-effector marker that flashes with the trigger events, trails).
@@ -59,6 +61,7 @@ import viser
 
 from server.live.session import LiveSession
 from server.schema.store import UserPresets
+from server.studies.tune import TuneJob
 
 from .panels.base import Panel, PanelContext
 from .panels.comparison import ComparisonPanel
@@ -71,6 +74,7 @@ from .panels.run import SPEEDS, RunPanel
 from .panels.runs import RunsPanel
 from .panels.scene import ScenePanel
 from .panels.theory import TheoryPanel
+from .panels.tune import TunePanel
 
 __all__ = ["Dashboard", "Panels", "CONTROLLERS", "NUMBER_DEBOUNCE_S", "SPEEDS", "PAGE_TITLE"]
 
@@ -121,6 +125,8 @@ class Dashboard:
         store: The user presets; None: the default folder.
         theory: Returns the theory's figures of the current run
             (``server.studies.bounds.LiveTheory``); None: no Theory tab.
+        tune: The background study (``server.studies.tune.TuneJob``, shared with
+            ``/api/tune``); None: no Tune tab.
         scene_hz: [Hz] Refresh rate of the scene (and the thread's frame rate).
         plot_hz: [Hz] Refresh rate of the plots (<= scene_hz).
         metrics_hz: [Hz] Refresh rate of the metrics panel.
@@ -132,6 +138,7 @@ class Dashboard:
         panels: The page's panels.
         concepts: The Concepts tab (refreshed and torn down with the panels,
             after them; not in :attr:`panels`, whose list the page's tests pin).
+        tune: The Tune tab, or None (as :attr:`concepts`).
         controls: Setting controls by key (``"trigger.alpha"``, ``"controller.K[2]"``,
             ``"trigger.mode"``, ``"plant.model"``, ...).
     """
@@ -146,6 +153,7 @@ class Dashboard:
         rrd_bytes: Callable[[], bytes] | None = None,
         store: UserPresets | None = None,
         theory: Callable[[], dict[str, Any] | None] | None = None,
+        tune: TuneJob | None = None,
         scene_hz: float = 30.0,
         plot_hz: float = 30.0,
         metrics_hz: float = 2.0,
@@ -186,7 +194,8 @@ class Dashboard:
         theory_panel = TheoryPanel(ctx, self._side, theory) if theory is not None else None
         runs = RunsPanel(ctx, self._side, period_s=1.0 / metrics_hz)
         self.concepts = ConceptsPanel(ctx, self._side)
-        for p in (plots, metrics, theory_panel, runs, self.concepts):
+        self.tune = TunePanel(ctx, self._side, tune) if tune is not None else None
+        for p in (plots, metrics, theory_panel, runs, self.concepts, self.tune):
             if p is not None:
                 p.setup(gui, snap)
         self._side.dock_left()
@@ -302,8 +311,8 @@ class Dashboard:
         return dt
 
     def _all_panels(self) -> list[Panel]:
-        """The panels in page order, then the Concepts tab."""
-        return [*self.panels, self.concepts]
+        """The panels in page order, then the Concepts and Tune tabs."""
+        return [*self.panels, self.concepts, *((self.tune,) if self.tune is not None else ())]
 
     def update_once(self, *, force: bool = False) -> None:
         """One refresh frame (the refresh thread calls it; tests may too).

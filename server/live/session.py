@@ -591,6 +591,11 @@ class LiveSession:
             )
         return copy_.npz_bytes()
 
+    @property
+    def configured(self) -> Preset:
+        """The configured settings (what the next reset runs; live changes included)."""
+        return self._configured
+
     def export_yaml(self) -> str:
         """The configured settings as preset YAML (import it to run the same again)."""
         return self._configured.to_yaml()
@@ -699,6 +704,32 @@ class LiveSession:
             self._update_pending_reset()
             self._refresh_snapshot()
         self._wake.set()
+
+    def load_and_pin(self, preset: Preset, *, timeout_s: float = 5.0) -> int | None:
+        """:meth:`load` ``preset`` as a new run and pin the run it replaces as A (the A/B view).
+
+        Returns the pinned run's id; None when the replaced run had no samples
+        (nothing to keep) or was not kept within ``timeout_s`` (the loop keeps
+        it at the reset it runs).
+
+        Raises:
+            As :meth:`load`.
+        """
+        snap = self.snapshot()
+        rid = snap.run_id if snap.n_samples > 0 else None
+        self.load(preset)
+        if rid is None:
+            return None
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                self.pin(rid)
+                return rid
+            except RunNotKept:
+                if time.monotonic() > deadline:
+                    log.warning("run %d was not kept within %.1f s of a load: not pinned", rid, timeout_s)
+                    return None
+                time.sleep(0.02)
 
     def reset(self) -> None:
         """Start the run again from t = 0 with the configured settings (done by the loop).

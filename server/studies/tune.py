@@ -800,7 +800,11 @@ def collect(cfg: TuneConfig, study: optuna.Study) -> tuple[list[dict[str, Any]],
     front_ids = {t.number for t in best if t.constraints and all(c <= 0 for c in t.constraints.values())}
     rows = [_row(cfg, t, front_ids) for t in trials]
     front = sorted((r for r in rows if r["pareto"]), key=lambda r: [r[o.name] for o in cfg.objectives])
-    return rows, front, study.user_attrs.get("start")
+    start = study.user_attrs.get("start")
+    for r, t in zip(rows, trials):
+        if t.user_attrs.get("start"):
+            start = {**r, "number": t.number}
+    return rows, front, start
 
 
 def _task(cfg: TuneConfig, base: Mapping[str, Any], settings: Mapping[str, Any]) -> dict[str, Any]:
@@ -840,7 +844,7 @@ def run_study(
     from optuna.trial import TrialState
 
     study = open_study(cfg)
-    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING, TrialState.WAITING)):
+    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
         study._storage.set_trial_user_attr(t._trial_id, "interrupted", True)  # left by a study killed mid-round
         study.tell(t.number, state=TrialState.FAIL)
     base = cfg.preset.model_dump(mode="json")
@@ -860,12 +864,17 @@ def run_study(
             progress(min(finished[0], cfg.trials), cfg.trials)
 
     try:
-        if "start" not in study.user_attrs:
+        p0 = start_params(cfg)
+        if not study.get_trials(deepcopy=False) and p0 is not None:
+            study.enqueue_trial(p0, user_attrs={"start": True})  # trial 0: the preset as it is
+        elif p0 is None and "start" not in study.user_attrs:  # outside the space: run it apart, for the figure
             res = pool.map([_task(cfg, base, {})], stop=stop)[0]
             if res is not None:
                 study.set_user_attr("start", _start_row(cfg, res, h0))
         while _counted(study) < cfg.trials and not (stop is not None and stop.is_set()):
-            n = min(cfg.batch, cfg.trials - _counted(study))
+            # an enqueued trial (the preset itself) joins the round but not NSGA-II's population
+            queued = len(study.get_trials(deepcopy=False, states=(TrialState.WAITING,)))
+            n = min(cfg.batch + queued, cfg.trials - _counted(study))
             trials = [study.ask() for _ in range(n)]
             settings = [settings_of(cfg.space, {d.name: d.suggest(tr) for d in cfg.space}, cfg.preset) for tr in trials]
             try:
@@ -908,6 +917,23 @@ def run_study(
     return TuneResult(
         cfg, study, rows, front, start, time.perf_counter() - t0, run, pool.where, interrupted or bool(stop and stop.is_set())
     )
+
+
+def start_params(cfg: TuneConfig) -> dict[str, Any] | None:
+    """The optuna parameters of the preset as it is (trial 0 of a new study), or None if the space leaves it out."""
+    dt = float(cfg.preset.simulation.dt)
+    out: dict[str, Any] = {}
+    for d in cfg.space:
+        if d.kind == "steps":
+            v: float = int(round(float(cfg.preset.trigger.h) / dt))
+        elif d.kind == "scale":
+            v = 1.0
+        else:
+            v = float(read_path(cfg.preset, d.path))
+        if not d.lo <= v <= d.hi:
+            return None
+        out[d.name] = v
+    return out
 
 
 def _scenario_summary(cfg: TuneConfig, m: Mapping[str, Any]) -> dict[str, float]:
@@ -1016,13 +1042,13 @@ def paper_point(cfg: TuneConfig) -> list[float] | None:
     return [float(v) for v in vals] if len(vals) == 2 and all(v is not None for v in vals) else None
 
 
-def figure(result: TuneResult) -> Figure:
+def figure(result: TuneResult, *, size: tuple[float, float] = (8.0, 5.6), dpi: int = 130) -> Figure:
     """The first two objectives: the feasible Pareto front, dominated and infeasible trials apart, the start and the paper."""
     from matplotlib.figure import Figure
 
     cfg = result.config
     objs = cfg.objectives
-    fig = Figure(figsize=(8.0, 5.6), dpi=130, layout="constrained")
+    fig = Figure(figsize=size, dpi=dpi, layout="constrained")
     ax = fig.subplots()
     done = [r for r in result.rows if r["state"] == "COMPLETE"]
     failed = len(result.rows) - len(done)
@@ -1121,6 +1147,16 @@ def plot(result: TuneResult, path: str | os.PathLike[str]) -> Path:
     return path
 
 
+def figure_rgb(result: TuneResult, *, size: tuple[float, float] = (5.4, 4.2), dpi: int = 100) -> Any:
+    """:func:`figure` as an RGB image array (H, W, 3), uint8: the dashboard's picture of the front."""
+    import numpy as np
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = FigureCanvasAgg(figure(result, size=size, dpi=dpi))
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+
 def format_front(result: TuneResult, limit: int = 20) -> str:
     """The front as a table, sorted along the first objective."""
     cfg = result.config
@@ -1140,17 +1176,30 @@ def format_front(result: TuneResult, limit: int = 20) -> str:
 # A study in the background (the dashboard's Tune tab, REST /api/tune)
 
 
+def default_root() -> Path:
+    """Where the dashboard's studies go: ``$PETC_TUNE_DIR``, else ``tune/`` beside the user presets folder."""
+    env = os.environ.get("PETC_TUNE_DIR")
+    if env:
+        return Path(env).expanduser()
+    from server.schema.store import default_root as presets_root
+
+    return presets_root().parent / "tune"
+
+
 class TuneJob:
     """One study at a time, run in a background thread on niced worker processes.
 
     Args:
+        root: Where each study gets its folder (``<preset>-<date>-<time>``: the storage and the outputs).
         jobs: Worker processes (default: all cores but one, so that the live arm keeps real time).
         nice: Their niceness (default 10: the live loop comes first).
     """
 
-    def __init__(self, *, jobs: int | None = None, nice: int = 10) -> None:
+    def __init__(self, root: str | os.PathLike[str] | None = None, *, jobs: int | None = None, nice: int = 10) -> None:
+        self.root = Path(root) if root is not None else default_root()
         self.jobs = jobs or max(1, (os.cpu_count() or 2) - 1)
         self.nice = nice
+        self._image: Any = None
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -1165,6 +1214,45 @@ class TuneJob:
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
+    def configure(
+        self,
+        preset: Preset,
+        *,
+        fields: Sequence[str] | None = None,
+        space: Mapping[str, Any] | None = None,
+        objectives: str | Sequence[str] = "transmission,rmse",
+        trials: int = 100,
+        population: int | None = None,
+        seed: int = 0,
+        sampler: str = "nsga2",
+    ) -> TuneConfig:
+        """A study of ``preset`` in a new folder under :attr:`root` (raises :class:`TuneError` on bad input)."""
+        dims = build_space(preset, space, fields=fields)
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        out = self.root / f"{preset.name}-{stamp}"
+        k = 1
+        while out.exists():
+            k += 1
+            out = self.root / f"{preset.name}-{stamp}-{k}"
+        if sampler not in ("nsga2", "tpe"):
+            raise TuneError(f"sampler = {sampler!r}; allowed: nsga2, tpe")
+        return TuneConfig(
+            preset=preset,
+            space=dims,
+            objectives=parse_objectives(objectives),
+            trials=trials,
+            population=population,
+            seed=seed,
+            sampler=sampler,
+            jobs=self.jobs,
+            out=out,
+            nice=self.nice,
+        )
+
+    def image(self) -> Any:
+        """The front as an RGB array (:func:`figure_rgb`), redrawn after each round; None before the first."""
+        return self._image
+
     def start(self, cfg: TuneConfig) -> None:
         """Start ``cfg``'s study (its storage opened here: a bad one raises :class:`TuneError` now)."""
         with self._lock:
@@ -1173,7 +1261,7 @@ class TuneJob:
             cfg.nice, cfg.jobs = self.nice, cfg.jobs or self.jobs
             open_study(cfg)  # refuse a storage of other settings before starting
             self._stop = threading.Event()
-            self._config, self._result, self._error = cfg, None, ""
+            self._config, self._result, self._error, self._image = cfg, None, "", None
             self._done, self._total, self._state = 0, cfg.trials, "running"
             self._version += 1
             self._thread = threading.Thread(target=self._run, args=(cfg,), name="petc-tune", daemon=True)
@@ -1185,6 +1273,7 @@ class TuneJob:
 
         def on_batch(res: TuneResult) -> None:
             self._result = res
+            self._image = figure_rgb(res)
             self._version += 1
 
         try:
@@ -1194,6 +1283,7 @@ class TuneJob:
             finally:
                 pool.close()
             self._result = res
+            self._image = figure_rgb(res)
             try:
                 write_outputs(res)
             except OSError as e:

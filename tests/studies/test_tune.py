@@ -145,11 +145,13 @@ def test_the_same_seed_gives_the_same_trials_on_any_number_of_workers(tmp_path: 
     key = lambda r: {k: v for k, v in r.items() if k != "wall_s"}  # noqa: E731
     assert [key(r) for r in a.rows] == [key(r) for r in b.rows]
     assert len(a.rows) == 8 and all(r["state"] == "COMPLETE" for r in a.rows)
-    assert len({r["trigger.alpha"] for r in a.rows[:4]}) == 4  # the first generation: four random draws
-    assert [r["trigger.alpha"] for r in a.rows] != [r["trigger.alpha"] for r in c.rows]  # the seed matters
-    # NSGA-II's second generation (trials 4-7) is bred from the first, not drawn at random
+    # trial 0 is the preset as it is; then NSGA-II's first generation (four random draws), then its second
+    assert a.rows[0]["trigger.alpha"] == 0.03 and a.rows[0]["controller.K_scale"] == 1.0 and a.rows[0]["trigger.h_steps"] == 1
+    assert a.start["number"] == 0 and a.start["transmission"] == a.rows[0]["transmission"]
+    assert len({r["trigger.alpha"] for r in a.rows[1:5]}) == 4
+    assert [r["trigger.alpha"] for r in a.rows[1:]] != [r["trigger.alpha"] for r in c.rows[1:]]  # the seed matters
     gens = [t.system_attrs.get("NSGAIISampler:generation") for t in a.study.trials]
-    assert gens == [0, 0, 0, 0, 1, 1, 1, 1]
+    assert gens == [None, 0, 0, 0, 0, 1, 1, 1]
 
 
 def test_ray_gives_the_same_trials_as_the_local_pool(tmp_path: Path) -> None:
@@ -220,14 +222,14 @@ def test_a_stopped_study_keeps_its_trials_and_a_rerun_resumes_it(tmp_path: Path)
 
     def progress(done: int, total: int) -> None:
         seen.append(done)
-        if done >= 5:
+        if done >= 6:  # in the second round (the first is the preset and four draws)
             stop.set()
 
     cfg = _cfg(tmp_path, "s", jobs=1, trials=12)
     first = tune.run_study(cfg, progress=progress, stop=stop)
     assert first.interrupted
     told = [r for r in first.rows if r["state"] == "COMPLETE"]
-    assert 5 <= len(told) < 12
+    assert 6 <= len(told) < 12
     cut = [t for t in first.study.trials if t.user_attrs.get("interrupted")]
     assert cut  # the rest of the round is marked, and does not count
     again = tune.run_study(_cfg(tmp_path, "s", jobs=1, trials=12))

@@ -6,15 +6,27 @@ problem lines of a refused request read it (:data:`ALLOWED`).
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, model_validator
 
 from server.live.session import KICK_MAX_S, SPEED_MAX, SPEED_MIN, STEP_PERIODS_MAX
 from server.schema import MAX_YAML_BYTES, MODEL_DOF, TEXT_CHECK, Preset, Text
 from server.schema.store import NAME_PATTERN
+from server.studies.tune import OBJECTIVES, searchable_fields
 
-__all__ = ["SpeedBody", "KickBody", "SaveBody", "LoadBody", "LoopBody", "PinBody", "ALLOWED", "NAME_PATH", "patch_schema"]
+__all__ = [
+    "SpeedBody",
+    "KickBody",
+    "SaveBody",
+    "LoadBody",
+    "LoopBody",
+    "PinBody",
+    "TuneBody",
+    "ALLOWED",
+    "NAME_PATH",
+    "patch_schema",
+]
 
 _Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 _JOINTS = sorted(set(MODEL_DOF.values()))
@@ -93,9 +105,43 @@ class PinBody(_Body):
     )
 
 
+_TUNE_FIELDS = tuple(searchable_fields())
+_OBJECTIVES = tuple(OBJECTIVES)
+
+
+class TuneBody(_Body):
+    fields: list[Literal[_TUNE_FIELDS]] | None = Field(  # type: ignore[valid-type]
+        None,
+        description="the fields searched, each over its allowed range; null: alpha, beta0, h, K (a scale), rho, omega, gamma1, gamma2",
+        json_schema_extra={"allowed": f"a list of {', '.join(_TUNE_FIELDS)}, or null"},
+    )
+    space: dict[str, Any] | None = Field(
+        None,
+        description="ranges as in a petc tune --space file: field -> [lo, hi] | {lo, hi, log} | 'fixed'",
+        json_schema_extra={"allowed": "field -> [lo, hi], {lo, hi, log} or 'fixed', within the schema's ranges"},
+    )
+    objectives: Annotated[list[Literal[_OBJECTIVES]], Field(min_length=1, max_length=3)] = Field(  # type: ignore[valid-type]
+        ["transmission", "rmse"],
+        description="objectives by name (the first two are drawn)",
+        json_schema_extra={"allowed": f"1 to 3 of {', '.join(_OBJECTIVES)}"},
+    )
+    trials: Annotated[int, Field(strict=True, ge=2, le=5000)] = Field(
+        100, description="trials in the study", json_schema_extra={"allowed": "a whole number in [2, 5000]"}
+    )
+    population: Annotated[int, Field(strict=True, ge=2, le=1000)] | None = Field(
+        None,
+        description="trials asked at once (NSGA-II's population); null: min(trials, 40)",
+        json_schema_extra={"allowed": "a whole number in [2, 1000], or null"},
+    )
+    seed: Annotated[int, Field(strict=True, ge=0, le=2**32 - 1)] = Field(
+        0, description="the sampler's seed", json_schema_extra={"allowed": "a whole number in [0, 4294967295]"}
+    )
+    sampler: Literal["nsga2", "tpe"] = Field("nsga2", description="optuna's sampler", json_schema_extra={"allowed": "nsga2, tpe"})
+
+
 def _allowed_by_field() -> dict[str, str]:
     out = {"periods": f"a whole number in [1, {STEP_PERIODS_MAX}]", "overwrite": "true, false"}
-    for model in (SpeedBody, KickBody, SaveBody, LoadBody, LoopBody, PinBody):
+    for model in (SpeedBody, KickBody, SaveBody, LoadBody, LoopBody, PinBody, TuneBody):
         for name, fi in model.model_fields.items():
             extra = fi.json_schema_extra if isinstance(fi.json_schema_extra, dict) else {}
             if "allowed" in extra:

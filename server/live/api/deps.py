@@ -18,6 +18,7 @@ from server.live.classroom import Classroom
 from server.live.origins import OriginPolicy
 from server.live.session import LiveSession
 from server.schema.store import UserPresets
+from server.studies.tune import TuneJob
 
 __all__ = [
     "ApiConfig",
@@ -45,6 +46,7 @@ class ApiConfig:
         policy: The ``Host`` and ``Origin`` headers answered (``server.live.origins``);
             the default allows IP addresses and loopback names only.
         classroom: The classroom of ``petc serve --classroom`` (its routes under ``/api/sessions``), or None.
+        tune: The background study of ``/api/tune`` and the dashboard's Tune tab, or None.
     """
 
     urls: dict[str, str] = field(default_factory=dict)
@@ -53,6 +55,7 @@ class ApiConfig:
     theory: Callable[[], dict[str, Any] | None] | None = None
     policy: OriginPolicy = field(default_factory=OriginPolicy)
     classroom: Classroom | None = None
+    tune: TuneJob | None = None
 
 
 async def get_session(request: Request) -> LiveSession:

@@ -8,7 +8,7 @@ from __future__ import annotations
 from fastapi import APIRouter
 
 from server.live.api.guard import GUARDED
-from server.live.api.routes import downloads, params, presets, run, runs, sessions, status, theory
+from server.live.api.routes import downloads, params, presets, run, runs, sessions, status, theory, tune
 
 __all__ = ["api_router", "classroom_router"]
 
@@ -20,6 +20,7 @@ api_router.include_router(presets.router)
 api_router.include_router(theory.router)
 api_router.include_router(downloads.router)
 api_router.include_router(runs.router)
+api_router.include_router(tune.router)
 
 classroom_router = APIRouter()
 """``petc serve --classroom``: the instructor's routes and every student's own session (``/api/sessions``)."""
