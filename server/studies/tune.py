@@ -1133,8 +1133,8 @@ def figure(result: TuneResult, *, size: tuple[float, float] = (8.0, 5.6), dpi: i
     )
     if not done:
         ax.text(0.5, 0.5, "no finished trial yet", transform=ax.transAxes, ha="center", va="center", color="grey")
-    else:
-        ax.legend(loc="best", fontsize="small")
+    else:  # below the axes: the points reach every corner
+        fig.legend(loc="outside lower center", ncols=2, fontsize="small", frameon=False)
     return fig
 
 
@@ -1147,7 +1147,7 @@ def plot(result: TuneResult, path: str | os.PathLike[str]) -> Path:
     return path
 
 
-def figure_rgb(result: TuneResult, *, size: tuple[float, float] = (5.4, 4.2), dpi: int = 100) -> Any:
+def figure_rgb(result: TuneResult, *, size: tuple[float, float] = (6.0, 5.2), dpi: int = 90) -> Any:
     """:func:`figure` as an RGB image array (H, W, 3), uint8: the dashboard's picture of the front."""
     import numpy as np
     from matplotlib.backends.backend_agg import FigureCanvasAgg

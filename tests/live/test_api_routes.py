@@ -39,6 +39,10 @@ ROUTES = [
     ("POST", "/api/pin", ["runs"], ["200", "400", "403", "404", "413", "422"]),
     ("DELETE", "/api/pin", ["runs"], ["200", "403"]),
     ("GET", "/api/compare", ["runs"], ["200", "403", "409"]),
+    ("GET", "/api/tune", ["tune"], ["200", "403", "404"]),
+    ("POST", "/api/tune", ["tune"], ["202", "400", "403", "404", "409", "413", "422"]),
+    ("DELETE", "/api/tune", ["tune"], ["200", "403", "404"]),
+    ("POST", "/api/tune/trials/{number}/load", ["tune"], ["200", "400", "403", "404", "413", "422"]),
 ]
 
 PLAIN = {("GET", "/openapi.json"), ("GET", "/docs"), ("GET", "/docs/oauth2-redirect"), ("GET", "/redoc")}
