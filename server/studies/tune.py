@@ -499,6 +499,11 @@ def evaluate(task: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def _worker_init(nice: int) -> None:
+    import signal
+
+    # Ctrl+C reaches the whole process group: the study (the parent) stops the round and tells what
+    # finished; a worker that died of it would break the pool instead.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     if nice:
         with contextlib.suppress(OSError):
             os.nice(nice)

@@ -281,3 +281,49 @@ def test_scenarios_keep_the_worst(tmp_path: Path) -> None:
     values, _ = tune._aggregate(cfg, {"runs": both}, 0.001)
     assert values == [max(r["transmission_pct"] for r in both), max(max(r["rmse_q_deg"]) for r in both)]
     assert both[1]["rmse_q_deg"] != both[0]["rmse_q_deg"]  # the payload changes the run
+
+
+def test_ctrl_c_keeps_the_study_and_the_same_command_resumes_it(tmp_path: Path) -> None:
+    """SIGINT to the whole process group (a terminal's Ctrl+C) mid-study: exit 130, no traceback, the finished
+    trials kept in the journal; the same command then completes the study."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "out"
+    cmd = [
+        sys.executable,
+        "-m",
+        "server.cli",
+        "tune",
+        *SHORT,
+        "--trials",
+        "40",
+        "--population",
+        "4",
+        "--jobs",
+        "2",
+        "--space",
+        str(_small_space(tmp_path)),
+        "--out",
+        str(out),
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    journal = out / "study.journal"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and (not journal.exists() or journal.read_text().count('"state":1,') < 6):
+        time.sleep(0.2)  # six trials told (state 1 = COMPLETE in the journal)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "run the same command to resume" in err
+    cfg = _cfg(tmp_path, "out", trials=40)
+    cfg.out = out
+    kept = [t for t in tune.open_study(cfg).trials if t.state.name == "COMPLETE"]
+    assert 6 <= len(kept) < 40
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    rows = list(csv.DictReader((out / "trials.csv").open()))
+    assert sum(1 for r in rows if r["state"] == "COMPLETE") == 40
