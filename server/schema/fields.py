@@ -151,6 +151,7 @@ def param(
     gui: str | None = None,
     gui_order: int | None = None,
     allowed: str | None = None,
+    tune: bool = False,
     **kw: Any,
 ) -> Any:
     """The metadata of a numeric field: description, unit, range and allowed text from ``rng``.
@@ -164,6 +165,7 @@ def param(
         gui: The dashboard folder that shows the field as a control (None: none).
         gui_order: Its place in that folder (default: declaration order).
         allowed: The allowed text instead of ``rng.describe()``.
+        tune: ``petc tune`` searches the field by default (``server.studies.tune``).
         **kw: More ``Field`` arguments (``min_length``, ...).
     """
     text = doc if doc is not None else rng.doc
@@ -174,6 +176,8 @@ def param(
     }
     if per_joint:
         extra["per_joint"] = per_joint
+    if tune:
+        extra["tune"] = True
     extra.update(_when(live, gui, gui_order))
     return Field(default, description=f"{text} [{rng.unit}]" if rng.unit else text, json_schema_extra=extra, **kw)
 

@@ -246,6 +246,7 @@ class FieldMeta:
         choices: The allowed values of a choice (``Literal``) field, else ``()``.
         gui: The dashboard folder showing the field as a control, or None.
         gui_order: Its place in that folder (fields without one: declaration order).
+        tune: ``petc tune`` searches it by default (``server.studies.tune.DEFAULT_FIELDS``).
     """
 
     path: str
@@ -259,6 +260,7 @@ class FieldMeta:
     choices: tuple[str, ...] = ()
     gui: str | None = None
     gui_order: int = 0
+    tune: bool = False
 
     def label(self, name: str | None = None) -> str:
         """``name [unit]``, e.g. ``"h [s]"``; reset-only fields get a trailing ``⟲``."""
@@ -321,6 +323,7 @@ def _meta(path: str, fi: FieldInfo) -> FieldMeta:
         choices=_choices(fi),
         gui=extra.get("gui"),
         gui_order=int(extra.get("gui_order", 0)),
+        tune=bool(extra.get("tune", False)),
     )
 
 

@@ -147,11 +147,11 @@ class PlantSection(_Section):
 class ControllerSection(_Section):
     """Gains of the law (eq:petc_filter, eq:petc_control_policy, eq:petc_TBG); ranges from ``LawParams``."""
 
-    K: tuple[Annotated[float, InRange(_R_K)], ...] = param(_R_K, per_joint=True, live=True, gui="Controller")
-    rho: Annotated[float, InRange(_R_RHO)] = param(_R_RHO, live=True, gui="Controller")
-    omega: Annotated[float, InRange(_R_OMEGA)] = param(_R_OMEGA, live=True, gui="Controller")
-    gamma1: Annotated[float, InRange(_R_GAMMA1)] = param(_R_GAMMA1, live=True, gui="Controller")
-    gamma2: Annotated[float, InRange(_R_GAMMA2)] = param(_R_GAMMA2, live=True, gui="Controller")
+    K: tuple[Annotated[float, InRange(_R_K)], ...] = param(_R_K, per_joint=True, live=True, gui="Controller", tune=True)
+    rho: Annotated[float, InRange(_R_RHO)] = param(_R_RHO, live=True, gui="Controller", tune=True)
+    omega: Annotated[float, InRange(_R_OMEGA)] = param(_R_OMEGA, live=True, gui="Controller", tune=True)
+    gamma1: Annotated[float, InRange(_R_GAMMA1)] = param(_R_GAMMA1, live=True, gui="Controller", tune=True)
+    gamma2: Annotated[float, InRange(_R_GAMMA2)] = param(_R_GAMMA2, live=True, gui="Controller", tune=True)
     T: Annotated[float, InRange(_R_T)] = param(_R_T, gui="Controller")
 
 
@@ -164,9 +164,9 @@ class TriggerSection(_Section):
         live=True,
         gui="Trigger",
     )
-    h: Annotated[float, InRange(_R_H)] = param(_R_H, live=True, gui="Trigger")
-    alpha: Annotated[float, InRange(_R_ALPHA)] = param(_R_ALPHA, live=True, gui="Trigger")
-    beta0: Annotated[float, InRange(_R_BETA0)] = param(_R_BETA0, live=True, gui="Trigger")
+    h: Annotated[float, InRange(_R_H)] = param(_R_H, live=True, gui="Trigger", tune=True)
+    alpha: Annotated[float, InRange(_R_ALPHA)] = param(_R_ALPHA, live=True, gui="Trigger", tune=True)
+    beta0: Annotated[float, InRange(_R_BETA0)] = param(_R_BETA0, live=True, gui="Trigger", tune=True)
 
 
 _QVec = tuple[Annotated[float, InRange(_R_Q)], ...]

@@ -53,7 +53,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from server.schema import PresetError
-from server.schema.paths import PathError, field_meta, leaf_values, read_path, set_path
+from server.schema.paths import PathError, field_meta, leaf_values, read_path, set_path, split_path
 
 if TYPE_CHECKING:
     import optuna
@@ -88,17 +88,16 @@ __all__ = [
 
 STUDY_NAME = "petc-tune"
 
-DEFAULT_FIELDS = (
-    "trigger.alpha",
-    "trigger.beta0",
-    "trigger.h",
-    "controller.K",
-    "controller.rho",
-    "controller.omega",
-    "controller.gamma1",
-    "controller.gamma2",
-)
-"""The fields searched by default; ``controller.K`` is searched as one scale of the preset's per-joint K."""
+
+def _default_fields() -> tuple[str, ...]:
+    from server.schema.paths import iter_fields
+
+    return tuple(m.path for m in iter_fields() if m.tune)
+
+
+DEFAULT_FIELDS = _default_fields()
+"""The fields searched by default: those the schema marks ``tune`` (K, rho, omega, gamma1, gamma2, h, alpha,
+beta0); ``controller.K`` is searched as one scale of the preset's per-joint K."""
 
 OPEN_FLOOR = 1e-4
 """A range open at 0 (``trigger.alpha`` (0, 1), ``controller.rho`` (0, 1000]) is searched from
@@ -167,7 +166,7 @@ def _allowed_interval(path: str, preset: Preset) -> tuple[str, float, float, boo
     except KeyError:
         raise TuneError(f"unknown field {path!r}") from None
     rng = meta.range
-    if rng is None or meta.choices or path.split(".")[0] not in TUNABLE_SECTIONS:
+    if rng is None or meta.choices or split_path(path)[0] not in TUNABLE_SECTIONS:
         raise TuneError(f"{path} is not a searchable number")
     dt = float(preset.simulation.dt)
     if path == "trigger.h":
@@ -276,7 +275,7 @@ def searchable_fields() -> list[str]:
 
     out = []
     for m in iter_fields():
-        if m.path.split(".")[0] in TUNABLE_SECTIONS and m.range is not None and not m.choices:
+        if split_path(m.path)[0] in TUNABLE_SECTIONS and m.range is not None and not m.choices:
             if not m.per_joint or m.path == "controller.K":
                 out.append(m.path)
     return out

@@ -43,7 +43,11 @@ def _trials(path: Path) -> list[dict[str, str]]:
 def test_the_default_space_is_the_schemas_ranges() -> None:
     p = load_preset("iiwa14_paper")
     dims = {d.path: d for d in tune.build_space(p)}
-    assert list(dims) == list(tune.DEFAULT_FIELDS)
+    # the fields the schema marks tune=True, in the schema's order
+    assert list(dims) == list(tune.DEFAULT_FIELDS) == [
+        "controller.K", "controller.rho", "controller.omega", "controller.gamma1", "controller.gamma2",
+        "trigger.h", "trigger.alpha", "trigger.beta0",
+    ]  # fmt: skip
     alpha = dims["trigger.alpha"]  # (0, 1): open at 0 -> OPEN_FLOOR x 1, open at 1 -> just below
     assert alpha.lo == pytest.approx(tune.OPEN_FLOOR) and alpha.hi < 1 and alpha.log
     h = dims["trigger.h"]  # (0, 1] s in whole multiples of dt = 1e-4 s

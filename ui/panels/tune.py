@@ -16,6 +16,7 @@ from typing import Any
 import viser
 
 from server.live.session import Snapshot
+from server.schema.paths import field_meta
 from server.studies.tune import DEFAULT_FIELDS, TuneError, TuneJob
 
 from .base import Panel, PanelContext
@@ -23,14 +24,8 @@ from .base import Panel, PanelContext
 __all__ = ["TunePanel", "OBJECTIVE_CHOICES", "FIELD_LABELS", "TRIALS_RANGE", "point_label"]
 
 FIELD_LABELS = {
-    "trigger.alpha": "alpha",
-    "trigger.beta0": "beta0",
-    "trigger.h": "h (whole multiples of dt)",
-    "controller.K": "K (one scale of all joints)",
-    "controller.rho": "rho",
-    "controller.omega": "omega",
-    "controller.gamma1": "gamma1",
-    "controller.gamma2": "gamma2",
+    p: {"trigger.h": "h (whole multiples of dt)", "controller.K": "K (one scale of all joints)"}.get(p, field_meta(p).name)
+    for p in DEFAULT_FIELDS
 }
 """The checkboxes of the searched fields (:data:`server.studies.tune.DEFAULT_FIELDS`)."""
 
