@@ -33,6 +33,12 @@ def _small_space(tmp_path: Path) -> Path:
     )
 
 
+def _small_study(tmp_path: Path, out: Path, trials: int) -> list[str]:
+    """The flags of a small fr3 study (after ``tune``) on two workers."""
+    space = str(_small_space(tmp_path))
+    return [*SHORT, "--trials", str(trials), "--population", "4", "--jobs", "2", "--space", space, "--out", str(out)]
+
+
 def _trials(path: Path) -> list[dict[str, str]]:
     return [{k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(path.open())]
 
@@ -175,22 +181,7 @@ def test_ray_gives_the_same_trials_as_the_local_pool(tmp_path: Path) -> None:
 
 def test_outputs_and_a_pareto_preset_reproduced_by_petc_simulate(tmp_path: Path, capsys) -> None:
     out = tmp_path / "out"
-    rc = main(
-        [
-            "tune",
-            *SHORT,
-            "--trials",
-            "8",
-            "--population",
-            "4",
-            "--jobs",
-            "2",
-            "--space",
-            str(_small_space(tmp_path)),
-            "--out",
-            str(out),
-        ]
-    )
+    rc = main(["tune", *_small_study(tmp_path, out, 8)])
     text = capsys.readouterr().out
     assert rc == 0, text
     rows = list(csv.DictReader((out / "trials.csv").open()))
@@ -302,17 +293,7 @@ def test_ctrl_c_keeps_the_study_and_the_same_command_resumes_it(tmp_path: Path) 
         "-m",
         "server.cli",
         "tune",
-        *SHORT,
-        "--trials",
-        "40",
-        "--population",
-        "4",
-        "--jobs",
-        "2",
-        "--space",
-        str(_small_space(tmp_path)),
-        "--out",
-        str(out),
+        *_small_study(tmp_path, out, 40),
     ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     journal = out / "study.journal"
