@@ -438,6 +438,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 def _cmd_tune(args: argparse.Namespace) -> int:
     """petc tune: a multi-objective study of the gains; trials.csv, pareto.csv, pareto.png, pareto/*.yaml."""
+    import signal
+    import threading
     from pathlib import Path
 
     from server.schema import PresetError, load_preset
@@ -500,9 +502,21 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         print(f"  scenarios (worst kept): {', '.join(s.name for s in scenarios)}")
     print(f"  study: {cfg.storage_url()}", flush=True)
     bar = _Progress("tune", after_s=0.0)
+    # Ctrl+C stops the study at its next safe point (the trials running are cut short, what finished is
+    # kept): a KeyboardInterrupt raised inside a storage write could leave the journal's lock behind.
+    # A second Ctrl+C quits at once.
+    stop = threading.Event()
+
+    def on_sigint(signum: int, frame: Any) -> None:
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+        print("\npetc tune: stopping (Ctrl+C again to quit at once)", file=sys.stderr, flush=True)
+
+    old_handler = signal.signal(signal.SIGINT, on_sigint)
     try:
         try:
-            result = tune.run_study(cfg, pool=pool, progress=lambda d, n: bar(d / n))
+            result = tune.run_study(cfg, pool=pool, progress=lambda d, n: bar(d / n), stop=stop)
         except tune.TuneError as e:
             return bad(str(e))
         finally:
@@ -512,9 +526,11 @@ def _cmd_tune(args: argparse.Namespace) -> int:
             paths = tune.write_outputs(result)
         except OSError as e:
             return bad(f"cannot write into --out {args.out}: {e.strerror or e}")
-    except KeyboardInterrupt:  # a second Ctrl+C while telling or writing: the study keeps what it told
+    except KeyboardInterrupt:  # the second Ctrl+C: the store holds every trial told so far
         print("\npetc tune: interrupted; the study keeps its finished trials: run the same command to resume", file=sys.stderr)
         return 130
+    finally:
+        signal.signal(signal.SIGINT, old_handler)
     n_ok = sum(1 for r in result.rows if r["state"] == "COMPLETE")
     n_feas = sum(1 for r in result.rows if r["feasible"])
     rate = result.trials_run / result.wall_s if result.wall_s > 0 else float("nan")

@@ -310,7 +310,7 @@ class DashboardServer:
             self._ui.stop()
             self._ui = None
         if self.tune is not None:
-            self.tune.stop()  # its finished trials stay in its folder
+            self.tune.stop(terminate_after_s=15.0)  # its finished trials stay in its folder
         self._reaper_stop.set()
         if self._page is not None:
             self._page.stop()

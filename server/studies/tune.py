@@ -42,6 +42,8 @@ import csv
 import difflib
 import json
 import math
+import multiprocessing
+import multiprocessing.connection
 import os
 import socket
 import threading
@@ -83,6 +85,9 @@ __all__ = [
     "pareto_presets",
     "plot",
     "run_study",
+    "searchable_fields",
+    "summary",
+    "working_copy",
     "write_outputs",
 ]
 
@@ -316,6 +321,13 @@ class Objective:
     direction: str
     value: Callable[[Mapping[str, Any]], float]
 
+    def __reduce__(self) -> tuple[Any, ...]:  # by name: the study's process rebuilds it from OBJECTIVES
+        return (_objective, (self.name,))
+
+
+def _objective(name: str) -> Objective:
+    return OBJECTIVES[name]
+
 
 def _finite_max(xs: Sequence[float]) -> float:
     vals = [float(x) for x in xs if x is not None and math.isfinite(float(x))]
@@ -503,6 +515,16 @@ def _worker_init(nice: int) -> None:
     # Ctrl+C reaches the whole process group: the study (the parent) stops the round and tells what
     # finished; a worker that died of it would break the pool instead.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # A worker whose study process is gone (killed, or ended before the pool was shut down) exits
+    # instead of idling forever on its task queue.
+    parent = multiprocessing.parent_process()
+    if parent is not None:
+
+        def watch() -> None:
+            multiprocessing.connection.wait([parent.sentinel])
+            os._exit(0)
+
+        threading.Thread(target=watch, name="petc-tune-parent", daemon=True).start()
     if nice:
         with contextlib.suppress(OSError):
             os.nice(nice)
@@ -523,24 +545,31 @@ class LocalPool:
             )
 
     def map(
-        self, tasks: Sequence[Mapping[str, Any]], on_done: Callable[[], None] | None = None, stop: threading.Event | None = None
+        self,
+        tasks: Sequence[Mapping[str, Any]],
+        on_result: Callable[[int, dict[str, Any]], None] | None = None,
+        stop: threading.Event | None = None,
     ) -> list[dict[str, Any] | None]:
-        """The results of ``tasks`` in order; None for a task not run because ``stop`` was set."""
+        """The results of ``tasks`` in order; None for a task not run because ``stop`` was set.
+
+        ``on_result(i, result)`` is called in this thread as each task finishes (in the order they finish).
+        """
         if self._pool is None:
             out: list[dict[str, Any] | None] = []
-            for t in tasks:
+            for i, t in enumerate(tasks):
                 out.append(None if stop is not None and stop.is_set() else evaluate(t))
-                if on_done is not None and out[-1] is not None:
-                    on_done()
+                if on_result is not None and out[-1] is not None:
+                    on_result(i, out[-1])
             return out
         futures = [self._pool.submit(evaluate, t) for t in tasks]
+        index = {f: i for i, f in enumerate(futures)}
         pending = set(futures)
         try:
             while pending:
                 done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-                if on_done is not None:
-                    for _ in done:
-                        on_done()
+                if on_result is not None:
+                    for f in sorted(done, key=index.__getitem__):
+                        on_result(index[f], f.result())
                 if stop is not None and stop.is_set():
                     for f in pending:
                         f.cancel()
@@ -552,8 +581,9 @@ class LocalPool:
         return [f.result() if f.done() and not f.cancelled() else None for f in futures]
 
     def close(self) -> None:
+        """Stop the workers: queued trials are dropped, a running one is waited for (a trial lasts seconds)."""
         if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
 
 
@@ -599,27 +629,28 @@ class RayPool:
         self._remote = ray.remote(num_cpus=1)(evaluate)
 
     def map(
-        self, tasks: Sequence[Mapping[str, Any]], on_done: Callable[[], None] | None = None, stop: threading.Event | None = None
+        self,
+        tasks: Sequence[Mapping[str, Any]],
+        on_result: Callable[[int, dict[str, Any]], None] | None = None,
+        stop: threading.Event | None = None,
     ) -> list[dict[str, Any] | None]:
+        """As :meth:`LocalPool.map`."""
         ray = self._ray
         refs = [self._remote.remote(dict(t)) for t in tasks]
+        index = {r: i for i, r in enumerate(refs)}
+        results: list[dict[str, Any] | None] = [None] * len(refs)
         pending = list(refs)
         while pending:
-            done, pending = ray.wait(pending, num_returns=1, timeout=0.2)
-            if on_done is not None:
-                for _ in done:
-                    on_done()
+            done, pending = ray.wait(pending, num_returns=len(pending), timeout=0.2)
+            for r in sorted(done, key=index.__getitem__):
+                results[index[r]] = ray.get(r)
+                if on_result is not None:
+                    on_result(index[r], results[index[r]])
             if stop is not None and stop.is_set():
                 for r in pending:
                     ray.cancel(r, force=True)
                 break
-        out: list[dict[str, Any] | None] = []
-        for r in refs:
-            try:
-                out.append(ray.get(r, timeout=0) if r not in pending else None)
-            except Exception:
-                out.append(None)
-        return out
+        return results
 
     def close(self) -> None:
         if self._owned:
@@ -734,6 +765,28 @@ def open_study(cfg: TuneConfig) -> optuna.Study:
     return study
 
 
+def working_copy(cfg: TuneConfig, durable: optuna.Study) -> optuna.Study:
+    """An in-memory copy of the stored study, with its finished trials, that the rounds run in.
+
+    Each trial finished in the copy is appended to the stored study whole, in one write
+    (``durable.add_trial``): a journal write is a locked, fsync'ed append, and asking and
+    telling a trial in place takes about eighteen of them. The stored study holds every
+    finished trial, in order, so a rerun resumes from it.
+    """
+    import optuna
+
+    mem = optuna.create_study(
+        study_name=STUDY_NAME,
+        storage=optuna.storages.InMemoryStorage(),
+        sampler=_sampler(cfg),
+        directions=[o.direction for o in cfg.objectives],
+    )
+    for k, v in durable.user_attrs.items():
+        mem.set_user_attr(k, v)
+    mem.add_trials([t for t in durable.get_trials(deepcopy=False) if t.state.is_finished()])
+    return mem
+
+
 def _counted(study: optuna.Study) -> int:
     """Trials that count toward the budget: finished, and not stopped part way."""
     from optuna.trial import TrialState
@@ -799,7 +852,11 @@ def collect(cfg: TuneConfig, study: optuna.Study) -> tuple[list[dict[str, Any]],
     """(rows of every trial, the feasible Pareto front sorted along the first objective, the start's row)."""
     from optuna.trial import TrialState
 
-    trials = [t for t in study.get_trials(deepcopy=False) if t.state in (TrialState.COMPLETE, TrialState.FAIL)]
+    trials = [
+        t
+        for t in study.get_trials(deepcopy=False)
+        if t.state in (TrialState.COMPLETE, TrialState.FAIL) and not t.user_attrs.get("interrupted")
+    ]
     best = study.best_trials if any(t.state == TrialState.COMPLETE for t in trials) else []
     front_ids = {t.number for t in best if t.constraints and all(c <= 0 for c in t.constraints.values())}
     rows = [_row(cfg, t, front_ids) for t in trials]
@@ -842,15 +899,19 @@ def run_study(
     trials depend on the seed, not on the workers. ``progress(done, total)``
     is called as trials finish, ``on_batch(result so far)`` after each round.
     ``stop`` set (or Ctrl+C) ends the study after telling what finished; the
-    trials cut short are marked failed with ``interrupted`` and do not count.
+    trials cut short are marked failed with ``interrupted`` and do not count (nor are they
+    stored). The rounds run in an in-memory copy of the stored study
+    (:func:`working_copy`); each finished trial is appended to the store as it is told.
     A run whose physics diverged is a failed trial with its ``error``.
     """
     from optuna.trial import TrialState
 
-    study = open_study(cfg)
-    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-        study._storage.set_trial_user_attr(t._trial_id, "interrupted", True)  # left by a study killed mid-round
-        study.tell(t.number, state=TrialState.FAIL)
+    durable = open_study(cfg)
+    study = working_copy(cfg, durable)
+
+    def keep(number: int) -> None:
+        durable.add_trial(study.trials[number])
+
     base = cfg.preset.model_dump(mode="json")
     h0 = float(cfg.preset.trigger.h)
     own_pool = pool is None
@@ -875,38 +936,35 @@ def run_study(
             res = pool.map([_task(cfg, base, {})], stop=stop)[0]
             if res is not None:
                 study.set_user_attr("start", _start_row(cfg, res, h0))
+                durable.set_user_attr("start", study.user_attrs["start"])
         while _counted(study) < cfg.trials and not (stop is not None and stop.is_set()):
             # an enqueued trial (the preset itself) joins the round but not NSGA-II's population
             queued = len(study.get_trials(deepcopy=False, states=(TrialState.WAITING,)))
             n = min(cfg.batch + queued, cfg.trials - _counted(study))
             trials = [study.ask() for _ in range(n)]
             settings = [settings_of(cfg.space, {d.name: d.suggest(tr) for d in cfg.space}, cfg.preset) for tr in trials]
+            got: dict[int, dict[str, Any]] = {}
+            told = [0]
+
+            def on_result(i: int, res: dict[str, Any]) -> None:
+                # Told in trial order as soon as the trials before are in: the tells overlap the runs
+                # still going, and the order (what the sampler sees) does not depend on the workers.
+                got[i] = res
+                tick()
+                while told[0] < n and told[0] in got:
+                    k = told[0]
+                    _tell(cfg, study, trials[k], settings[k], got.pop(k), h0)
+                    keep(trials[k].number)
+                    told[0] += 1
+
             try:
-                results = pool.map([_task(cfg, base, s) for s in settings], on_done=tick, stop=stop)
+                pool.map([_task(cfg, base, s) for s in settings], on_result=on_result, stop=stop)
             except KeyboardInterrupt:
-                results = [None] * n
                 interrupted = True
-            for tr, s, res in zip(trials, settings, results):
-                if res is None:
-                    tr.set_user_attr("interrupted", True)
-                    study.tell(tr, state=TrialState.FAIL)
-                    continue
-                run += 1
-                tr.set_user_attr("wall_s", sum(m["wall_s"] for m in res["runs"]))
-                if res["error"]:
-                    tr.set_user_attr("error", res["error"][:500])
-                    study.tell(tr, state=TrialState.FAIL)
-                    continue
-                try:
-                    values, cons = _aggregate(cfg, res, s.get("trigger.h", h0))
-                except ValueError as e:
-                    tr.set_user_attr("error", str(e))
-                    study.tell(tr, state=TrialState.FAIL)
-                    continue
-                for name, c in zip(CONSTRAINTS, cons):
-                    tr.set_constraint(name, c)
-                tr.set_user_attr("scenarios", [_scenario_summary(cfg, m) for m in res["runs"]])
-                study.tell(tr, values)
+            run += told[0]
+            for tr in trials[told[0] :]:  # stopped, or after one that was not run: cut short
+                tr.set_user_attr("interrupted", True)
+                study.tell(tr, state=TrialState.FAIL)
             if interrupted:
                 break
             if on_batch is not None:
@@ -938,6 +996,30 @@ def start_params(cfg: TuneConfig) -> dict[str, Any] | None:
             return None
         out[d.name] = v
     return out
+
+
+def _tell(
+    cfg: TuneConfig, study: optuna.Study, tr: optuna.Trial, s: Mapping[str, Any], res: Mapping[str, Any], h0: float
+) -> None:
+    """Tell one trial: its objectives and constraints, or a failure with its error."""
+    from optuna.trial import TrialState
+
+    tr.set_user_attr("wall_s", sum(m["wall_s"] for m in res["runs"]))
+    if res["error"]:
+        tr.set_user_attr("error", res["error"][:500])
+        study.tell(tr, state=TrialState.FAIL)
+        return
+    try:
+        values, cons = _aggregate(cfg, res, s.get("trigger.h", h0))
+    except ValueError as e:
+        tr.set_user_attr("error", str(e))
+        study.tell(tr, state=TrialState.FAIL)
+        return
+    for name, c in zip(CONSTRAINTS, cons):
+        tr.set_constraint(name, c)
+    if cfg.scenarios:
+        tr.set_user_attr("scenarios", [_scenario_summary(cfg, m) for m in res["runs"]])
+    study.tell(tr, values)
 
 
 def _scenario_summary(cfg: TuneConfig, m: Mapping[str, Any]) -> dict[str, float]:
@@ -1190,8 +1272,58 @@ def default_root() -> Path:
     return presets_root().parent / "tune"
 
 
+def summary(result: TuneResult) -> dict[str, Any]:
+    """What the dashboard shows of a study (JSON-safe): counts, the front with each point's settings, the start."""
+    cfg = result.config
+    front = []
+    for r in result.front:
+        point = {"number": r["number"], **{o.name: r[o.name] for o in cfg.objectives}}
+        point["settings"] = {d.name: r[d.name] for d in cfg.space}
+        front.append(point)
+    return {
+        "trials": len(result.rows),
+        "feasible": sum(1 for r in result.rows if r["feasible"]),
+        "front": front,
+        "start": result.start,
+    }
+
+
+def _drive(cfg: TuneConfig, stop: Any, queue: Any) -> None:
+    """The study of a :class:`TuneJob`, in its own process: rounds, figures and outputs, reported on ``queue``."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the server's Ctrl+C stops it through ``stop``
+    _worker_init(cfg.nice)
+    pool = None
+    try:
+        pool = LocalPool(cfg.jobs or 1, nice=0, in_process=False)  # niced already: the workers inherit it
+        res = run_study(
+            cfg,
+            pool=pool,
+            progress=lambda done, total: queue.put(("progress", done, total)),
+            on_batch=lambda r: queue.put(("round", summary(r), figure_rgb(r))),
+            stop=stop,
+        )
+        error = ""
+        try:
+            write_outputs(res)
+        except OSError as e:
+            error = f"cannot write into {cfg.out}: {e.strerror or e}"
+        queue.put(("end", summary(res), figure_rgb(res), "stopped" if res.interrupted else "done", error))
+    except Exception as e:  # shown on the page and in GET /api/tune
+        queue.put(("end", None, None, "failed", f"{type(e).__name__}: {e}"))
+    finally:
+        if pool is not None:
+            pool.close()
+
+
 class TuneJob:
-    """One study at a time, run in a background thread on niced worker processes.
+    """One study at a time, driven by a child process on niced worker processes.
+
+    The study's asking, telling, storage writes and figures all run in the
+    child, so the server's live loop shares no interpreter lock with them;
+    the child reports its progress, each round's front and figure over a
+    queue, which a thread of this process reads.
 
     Args:
         root: Where each study gets its folder (``<preset>-<date>-<time>``: the storage and the outputs).
@@ -1203,14 +1335,15 @@ class TuneJob:
         self.root = Path(root) if root is not None else default_root()
         self.jobs = jobs or max(1, (os.cpu_count() or 2) - 1)
         self.nice = nice
-        self._image: Any = None
         self._lock = threading.Lock()
+        self._proc: Any = None
         self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
+        self._stop: Any = None
         self._state = "idle"
         self._error = ""
         self._done = self._total = 0
-        self._result: TuneResult | None = None
+        self._summary: dict[str, Any] | None = None
+        self._image: Any = None
         self._config: TuneConfig | None = None
         self._version = 0
 
@@ -1259,53 +1392,69 @@ class TuneJob:
 
     def start(self, cfg: TuneConfig) -> None:
         """Start ``cfg``'s study (its storage opened here: a bad one raises :class:`TuneError` now)."""
+        from server.studies.sweep import _mp_context
+
         with self._lock:
             if self.running:
                 raise TuneError("a study is running: stop it first (DELETE /api/tune, or Stop in the Tune tab)")
             cfg.nice, cfg.jobs = self.nice, cfg.jobs or self.jobs
             open_study(cfg)  # refuse a storage of other settings before starting
-            self._stop = threading.Event()
-            self._config, self._result, self._error, self._image = cfg, None, "", None
+            ctx = _mp_context()
+            self._stop, queue = ctx.Event(), ctx.Queue()
+            self._config, self._summary, self._error, self._image = cfg, None, "", None
             self._done, self._total, self._state = 0, cfg.trials, "running"
             self._version += 1
-            self._thread = threading.Thread(target=self._run, args=(cfg,), name="petc-tune", daemon=True)
+            # Not a daemon: the driver has worker processes of its own.
+            self._proc = ctx.Process(target=_drive, args=(cfg, self._stop, queue), name="petc-tune", daemon=False)
+            self._proc.start()
+            self._thread = threading.Thread(target=self._listen, args=(self._proc, queue), name="petc-tune-listen", daemon=True)
             self._thread.start()
 
-    def _run(self, cfg: TuneConfig) -> None:
-        def progress(done: int, total: int) -> None:
-            self._done, self._total = done, total
+    def _listen(self, proc: Any, queue: Any) -> None:
+        import queue as queue_mod
 
-        def on_batch(res: TuneResult) -> None:
-            self._result = res
-            self._image = figure_rgb(res)
-            self._version += 1
-
-        try:
-            pool = LocalPool(cfg.jobs or self.jobs, nice=cfg.nice, in_process=False)
+        ended = False
+        while not ended:
             try:
-                res = run_study(cfg, pool=pool, progress=progress, on_batch=on_batch, stop=self._stop)
-            finally:
-                pool.close()
-            self._result = res
-            self._image = figure_rgb(res)
-            try:
-                write_outputs(res)
-            except OSError as e:
-                self._error = f"cannot write into {cfg.out}: {e.strerror or e}"
-            self._state = "stopped" if res.interrupted else "done"
-        except Exception as e:  # shown on the page and in GET /api/tune
-            self._error = f"{type(e).__name__}: {e}"
+                msg = queue.get(timeout=0.5)
+            except queue_mod.Empty:
+                if not proc.is_alive():
+                    break
+                continue
+            if msg[0] == "progress":
+                self._done, self._total = msg[1], msg[2]
+            elif msg[0] == "round":
+                self._summary, self._image = msg[1], msg[2]
+                self._version += 1
+            elif msg[0] == "end":
+                if msg[1] is not None:
+                    self._summary, self._image = msg[1], msg[2]
+                self._state, self._error = msg[3], msg[4]
+                ended = True
+        if not ended:
             self._state = "failed"
-        finally:
-            self._version += 1
+            self._error = f"the study's process ended unexpectedly (exit code {proc.exitcode})"
+        proc.join(10.0)
+        self._version += 1
 
-    def stop(self, wait_s: float = 10.0) -> bool:
-        """Stop the running study (what finished is kept); False if none was running."""
-        t = self._thread
+    def stop(self, wait_s: float = 2.0, *, terminate_after_s: float | None = None) -> bool:
+        """Ask the running study to stop (what finished is kept); False if none was running.
+
+        Waits up to ``wait_s`` for it to end (the state reads ``stopping`` until
+        it has written its outputs). With ``terminate_after_s``, a study still
+        running after that long is terminated (its storage keeps what it told).
+        """
+        t, proc = self._thread, self._proc
         if t is None or not t.is_alive():
             return False
         self._stop.set()
-        t.join(wait_s)
+        if self._state == "running":
+            self._state = "stopping"
+            self._version += 1
+        t.join(wait_s if terminate_after_s is None else terminate_after_s)
+        if terminate_after_s is not None and proc is not None and proc.is_alive():
+            proc.terminate()
+            proc.join(5.0)
         return True
 
     @property
@@ -1315,8 +1464,8 @@ class TuneJob:
 
     def status(self) -> dict[str, Any]:
         """State, progress and the front (JSON-safe): what GET /api/tune answers."""
-        res, cfg = self._result, self._config
-        out: dict[str, Any] = {
+        cfg, summ = self._config, self._summary or {}
+        return {
             "state": self._state,
             "done": self._done,
             "total": self._total,
@@ -1325,20 +1474,11 @@ class TuneJob:
             "objectives": [o.name for o in cfg.objectives] if cfg else [],
             "fields": [d.path for d in cfg.space] if cfg else [],
             "out": str(cfg.out) if cfg else None,
-            "trials": len(res.rows) if res else 0,
-            "feasible": sum(1 for r in res.rows if r["feasible"]) if res else 0,
-            "front": [],
-            "start": res.start if res else None,
+            "trials": summ.get("trials", 0),
+            "feasible": summ.get("feasible", 0),
+            "front": summ.get("front", []),
+            "start": summ.get("start"),
         }
-        if res is not None and cfg is not None:
-            for r in res.front:
-                t = {"number": r["number"], **{o.name: r[o.name] for o in cfg.objectives}}
-                t["settings"] = {d.name: r[d.name] for d in cfg.space}
-                out["front"].append(t)
-        return out
-
-    def result(self) -> TuneResult | None:
-        return self._result
 
     def preset_of(self, number: int) -> Preset:
         """The starting preset with trial ``number``'s settings (a point of the front, or any finished trial).
@@ -1346,17 +1486,15 @@ class TuneJob:
         Raises:
             TuneError: no study, or no finished trial of that number.
         """
-        res = self._result
-        if res is None:
-            raise TuneError("no study has finished a round yet")
-        trials = {t.number: t for t in res.study.get_trials(deepcopy=False)}
-        t = trials.get(number)
         from optuna.trial import TrialState
 
+        cfg = self._config
+        if cfg is None:
+            raise TuneError("no study has been started")
+        t = next((t for t in open_study(cfg).get_trials(deepcopy=False) if t.number == number), None)
         if t is None or t.state != TrialState.COMPLETE:
-            done = [r["number"] for r in res.front]
+            done = [p["number"] for p in (self._summary or {}).get("front", [])]
             raise TuneError(f"trial {number} is not a finished trial of the study; the front's: {done}")
-        cfg = res.config
         s = settings_of(cfg.space, t.params, cfg.preset)
         if cfg.duration is not None:
             s["simulation.duration"] = float(cfg.duration)

@@ -77,7 +77,9 @@ def test_delete_stops_the_study_and_keeps_what_finished(client, wait_for) -> Non
     wait_for(lambda: c.get("/api/tune").json()["done"] >= 2, timeout=120.0, what="two trials done")
     r = c.delete("/api/tune")
     assert r.status_code == 200 and r.json()["stopped"] is True
-    st = wait_for(lambda: (s := c.get("/api/tune").json())["state"] != "running" and s, timeout=60.0, what="stopped")
+    st = wait_for(
+        lambda: (s := c.get("/api/tune").json())["state"] not in ("running", "stopping") and s, timeout=60.0, what="stopped"
+    )
     assert st["state"] == "stopped" and 2 <= st["trials"] < 400
     assert c.delete("/api/tune").json()["stopped"] is False
 

@@ -243,11 +243,11 @@ def test_a_run_that_fails_is_a_failed_trial_with_its_error(tmp_path: Path) -> No
     assert bad["runs"] == [] and "controller.omega" in bad["error"]
 
     class Diverging(tune.LocalPool):  # the second trial of each round: as a run whose physics diverged
-        def map(self, tasks, on_done=None, stop=None):
-            out = super().map(tasks, on_done, stop)
-            if len(out) > 1:
-                out[1] = {"runs": [], "error": "the physics diverged at t = 0.1 s"}
-            return out
+        def map(self, tasks, on_result=None, stop=None):
+            def hook(i, res):
+                on_result(i, {"runs": [], "error": "the physics diverged at t = 0.1 s"} if i == 1 else res)
+
+            return super().map(tasks, hook, stop)
 
     res = tune.run_study(_cfg(tmp_path, "d", trials=4), pool=Diverging(1))
     assert [r["state"] for r in res.rows] == ["COMPLETE", "FAIL", "COMPLETE", "COMPLETE"]
@@ -312,3 +312,34 @@ def test_ctrl_c_keeps_the_study_and_the_same_command_resumes_it(tmp_path: Path) 
     assert done.returncode == 0, done.stderr
     rows = list(csv.DictReader((out / "trials.csv").open()))
     assert sum(1 for r in rows if r["state"] == "COMPLETE") == 40
+
+
+def test_workers_exit_when_the_study_process_is_killed() -> None:
+    """A study process killed outright (kill -9, or a dashboard's driver terminated) leaves no worker behind."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    code = (
+        "import time\nfrom server.studies.tune import LocalPool\np = LocalPool(2, in_process=False)\n"
+        "[f.result() for f in [p._pool.submit(time.sleep, 0.5) for _ in range(2)]]\n"
+        "print(' '.join(str(pid) for pid in p._pool._processes), flush=True)\ntime.sleep(60)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    pids = [int(x) for x in proc.stdout.readline().split()]
+    assert len(pids) == 2
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+
+    def alive(pid: int) -> bool:
+        try:
+            return open(f"/proc/{pid}/stat").read().split()[2] != "Z"
+        except FileNotFoundError:
+            return False
+
+    deadline = time.monotonic() + 10
+    while any(alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(alive(p) for p in pids)

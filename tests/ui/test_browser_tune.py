@@ -72,7 +72,7 @@ def test_start_a_study_watch_the_front_and_load_a_point_as_b_against_a(serve_pag
     wait_for(lambda: panel.trials.value == 10, timeout=30.0, what="the trials box read")
     page.get_by_role("button", name="Start study").click(timeout=_SLOW_MS)
     st = wait_for(lambda: (s := api.get("/api/tune").json())["state"] == "running" and s, timeout=60.0, what="the study started")
-    assert st["fields"] == ["trigger.alpha", "trigger.h"] and st["total"] == 10
+    assert st["fields"] == ["trigger.h", "trigger.alpha"] and st["total"] == 10  # in the schema's order
     st = wait_for(lambda: (s := api.get("/api/tune").json())["state"] == "done" and s, timeout=240.0, what="the study done")
     assert st["front"], st
     wait_for(lambda: "Done" in page.locator("body").inner_text(), timeout=60.0, what="Done on the page")

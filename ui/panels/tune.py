@@ -167,7 +167,7 @@ class TunePanel(Panel):
     def _refresh(self) -> None:
         job = self.job
         st = job.status()
-        running = st["state"] == "running"
+        running = st["state"] in ("running", "stopping")
         if self.start_btn.disabled != running:
             self.start_btn.disabled = running
         if self.stop_btn.disabled == running:
@@ -208,6 +208,7 @@ def status_markdown(st: dict[str, Any]) -> str:
         return "_No study yet._"
     head = {
         "running": "**Running**",
+        "stopping": "**Stopping**: the trials running are cut short, the outputs written",
         "done": "**Done**",
         "stopped": "**Stopped** (what finished is kept)",
         "failed": "**Failed**",

@@ -36,7 +36,7 @@ def _job(config: ConfigDep) -> TuneJob:
 
 @router.get("/tune", responses={404: _NO_TUNER})
 def tune_status(config: ConfigDep) -> dict[str, Any]:
-    """The study's state (idle, running, done, stopped, failed), its progress, and the feasible Pareto front."""
+    """The study's state (idle, running, stopping, done, stopped, failed), its progress, and the feasible Pareto front."""
     return json_safe(_job(config).status())
 
 
@@ -69,7 +69,8 @@ def tune_start(body: TuneBody, session: SessionDep, config: ConfigDep) -> dict[s
 
 @router.delete("/tune", responses={404: _NO_TUNER})
 def tune_stop(config: ConfigDep) -> dict[str, Any]:
-    """Stop the running study (its finished trials and outputs are kept); nothing happens when none runs."""
+    """Stop the running study (its finished trials and outputs are kept; ``state`` reads stopping until it has
+    written them); nothing happens when none runs."""
     job = _job(config)
     stopped = job.stop()
     return {**json_safe(job.status()), "stopped": stopped}
