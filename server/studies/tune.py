@@ -910,7 +910,7 @@ def run_study(
     study = working_copy(cfg, durable)
 
     def keep(number: int) -> None:
-        durable.add_trial(study.trials[number])
+        durable.add_trial(study.get_trials(deepcopy=False)[number])  # (study.trials deep-copies them all)
 
     base = cfg.preset.model_dump(mode="json")
     h0 = float(cfg.preset.trigger.h)
