@@ -8,6 +8,7 @@ ENV PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PETC_PRESETS_DIR=/data/presets \
+    PETC_TUNE_DIR=/data/tune \
     NUMBA_CACHE_DIR=/tmp/numba-cache
 
 WORKDIR /app

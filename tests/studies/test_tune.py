@@ -343,3 +343,13 @@ def test_workers_exit_when_the_study_process_is_killed() -> None:
     while any(alive(p) for p in pids) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not any(alive(p) for p in pids)
+
+
+def test_the_dashboards_studies_go_beside_the_user_presets_unless_told(monkeypatch, tmp_path: Path) -> None:
+    monkeypatch.setenv("PETC_TUNE_DIR", str(tmp_path / "studies"))
+    assert tune.default_root() == tmp_path / "studies"
+    monkeypatch.delenv("PETC_TUNE_DIR")
+    monkeypatch.setenv("PETC_PRESETS_DIR", str(tmp_path / "presets"))
+    assert tune.default_root() == tmp_path / "tune"
+    cfg = tune.TuneJob(tmp_path / "root").configure(load_preset("fr3_paper_h1"), fields=["trigger.alpha"], trials=4)
+    assert cfg.out.parent == tmp_path / "root" and cfg.out.name.startswith("fr3_paper_h1-") and not cfg.out.exists()
