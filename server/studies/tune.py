@@ -1092,16 +1092,12 @@ def pareto_presets(result: TuneResult) -> list[tuple[str, Preset]]:
 
 def write_outputs(result: TuneResult, out: str | os.PathLike[str] | None = None) -> list[Path]:
     """trials.csv, pareto.csv, pareto.png and pareto/<preset>_t<N>.yaml in ``out`` (default the config's)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
     cfg = result.config
     out = Path(out if out is not None else cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     cols = _columns(cfg)
     paths = [_write_csv(out / "trials.csv", cols, result.rows), _write_csv(out / "pareto.csv", cols, result.front)]
-    png = out / "pareto.png"
-    FigureCanvasAgg(figure(result)).print_png(str(png))
-    paths.append(png)
+    paths.append(plot(result, out / "pareto.png"))
     pdir = out / "pareto"
     pdir.mkdir(exist_ok=True)
     for old in pdir.glob(f"{cfg.preset.name}_t*.yaml"):
