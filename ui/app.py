@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import errno
 import logging
+import random
 import socket
 import threading
 import time
@@ -116,13 +117,26 @@ def port_problem(host: str, port: int) -> str | None:
     return None
 
 
+def _ephemeral_low() -> int:
+    """The first port of the kernel's range for outgoing connections (32768 when it cannot be read)."""
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
 def free_port_block(count: int = 4, host: str = "127.0.0.1") -> int:
-    """A port p such that p, p + 1, ..., p + count - 1 are free on ``host`` now (for tests and benchmarks)."""
-    for _ in range(200):
-        with socket.socket() as s:
-            s.bind((host, 0))
-            p = s.getsockname()[1]
-        if p + count <= 65535 and all(port_problem(host, q) is None for q in range(p, p + count)):
+    """A port p such that p, p + 1, ..., p + count - 1 are free on ``host`` now (for tests and benchmarks).
+
+    The block lies below the range the kernel hands to outgoing connections: a port from
+    that range can be taken by any connection (the dashboard's own rerun client among
+    them) between this check and the bind, as a CI run once saw.
+    """
+    top = max(2000, _ephemeral_low()) - count
+    rng = random.Random()
+    for _ in range(500):
+        p = rng.randrange(1024 if top < 20000 else 20000, top)
+        if all(port_problem(host, q) is None for q in range(p, p + count)):
             return p
     raise PortError(f"no {count} consecutive free ports on {host}")
 

@@ -230,3 +230,14 @@ def test_the_page_and_its_websocket_refuse_other_sites_and_foreign_hosts(tmp_pat
         assert r.status_code == 403 and not server.session.snapshot().paused
     finally:
         server.stop()
+
+
+def test_a_free_port_block_lies_below_the_ports_of_outgoing_connections() -> None:
+    """A block from the ephemeral range could be taken by any outgoing connection before the dashboard binds it."""
+    from ui.app import _ephemeral_low
+
+    low = _ephemeral_low()
+    for _ in range(20):
+        p = free_port_block(4)
+        assert p + 3 < low
+        assert all(port_problem("127.0.0.1", q) is None for q in range(p, p + 4))
