@@ -87,6 +87,7 @@ __all__ = [
     "run_study",
     "searchable_fields",
     "summary",
+    "trial_preset",
     "working_copy",
     "write_outputs",
 ]
@@ -1078,16 +1079,22 @@ def pareto_presets(result: TuneResult) -> list[tuple[str, Preset]]:
     trials = {t.number: t for t in result.study.get_trials(deepcopy=False)}
     for r in result.front:
         t = trials[r["number"]]
-        settings = settings_of(cfg.space, t.params, cfg.preset)
-        if cfg.duration is not None:
-            settings["simulation.duration"] = float(cfg.duration)
-        name = f"{cfg.preset.name}_t{t.number}"[:64]
         what = ", ".join(f"{o.name} {r[o.name]:.4g}" for o in cfg.objectives)
         worst = f" (worst of {len(cfg.scenarios)} scenarios)" if cfg.scenarios else ""
-        settings["name"] = name
-        settings["description"] = f"petc tune of {cfg.preset.name}, trial {t.number}: {what}{worst}"[:200]
-        out.append((f"{name}.yaml", _preset_with(cfg.preset, None, settings)))
+        preset = trial_preset(cfg, t.number, t.params, f"petc tune of {cfg.preset.name}, trial {t.number}: {what}{worst}")
+        out.append((f"{preset.name}.yaml", preset))
     return out
+
+
+def trial_preset(cfg: TuneConfig, number: int, params: Mapping[str, Any], description: str | None = None) -> Preset:
+    """The starting preset with trial ``number``'s settings (and the study's run length), named ``<preset>_t<N>``."""
+    settings = settings_of(cfg.space, params, cfg.preset)
+    if cfg.duration is not None:
+        settings["simulation.duration"] = float(cfg.duration)
+    settings["name"] = f"{cfg.preset.name}_t{number}"[:64]
+    if description is not None:
+        settings["description"] = description[:200]
+    return _preset_with(cfg.preset, None, settings)
 
 
 def write_outputs(result: TuneResult, out: str | os.PathLike[str] | None = None) -> list[Path]:
@@ -1491,8 +1498,4 @@ class TuneJob:
         if t is None or t.state != TrialState.COMPLETE:
             done = [p["number"] for p in (self._summary or {}).get("front", [])]
             raise TuneError(f"trial {number} is not a finished trial of the study; the front's: {done}")
-        s = settings_of(cfg.space, t.params, cfg.preset)
-        if cfg.duration is not None:
-            s["simulation.duration"] = float(cfg.duration)
-        s["name"] = f"{cfg.preset.name}_t{number}"[:64]
-        return _preset_with(cfg.preset, None, s)
+        return trial_preset(cfg, number, t.params)
