@@ -1,4 +1,4 @@
-"""The plant: one MuJoCo arm behind a narrow interface.
+"""The plant: the arm a run drives, behind a narrow interface, and its MuJoCo implementation.
 
 The plant realises the robot side of eq:ptcuel_eom,
 
@@ -10,9 +10,14 @@ payload at the flange that the controller does not know about, and, as the
 real FR3's torque interface does, the gravity torque of the arm *without*
 payload added on top of the command.
 
-The fast loop (``server/engine/kernel.py``) steps :attr:`MujocoPlant.model` and
+:class:`Plant` is the interface a run (``server.engine.simulation.Simulation``)
+drives: reset to a state, apply a torque for n base periods, read q, dq and
+the time. :class:`MujocoPlant` is today's one implementation. A run of the
+paper's law on a :class:`MujocoPlant` may take the compiled fast path
+(``server/engine/kernel.py``), which steps :attr:`MujocoPlant.model` and
 :attr:`MujocoPlant.data` itself; :meth:`MujocoPlant.step` is the reference it
-must match, including the clip count (see :meth:`MujocoPlant.step`).
+must match, including the clip count (see :meth:`MujocoPlant.step`). Any other
+plant runs on the reference path, through :class:`Plant` alone.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import math
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 import mujoco
 import numpy as np
@@ -30,7 +36,7 @@ from server.engine import robots
 from server.engine.robots import mjcf_number as _num
 from server.engine.robots import mjcf_vector as _vec
 
-__all__ = ["INTEGRATORS", "PAYLOAD_RADIUS", "PlantConfig", "MujocoPlant", "plant_mjcf"]
+__all__ = ["INTEGRATORS", "PAYLOAD_RADIUS", "Plant", "SimulationError", "PlantConfig", "MujocoPlant", "plant_mjcf"]
 
 INTEGRATORS: dict[str, str] = {
     "euler": "Euler",
@@ -42,6 +48,99 @@ INTEGRATORS: dict[str, str] = {
 
 PAYLOAD_RADIUS = 0.04
 """[m] Radius of the payload sphere (its inertia is 2/5 m r^2)."""
+
+
+class SimulationError(RuntimeError):
+    """The plant cannot go on (the physics diverged; for a real arm, a fault or a lost link), or a run could not be set up.
+
+    The one error type of a run, whatever its plant (``server.engine.simulation`` re-exports it).
+    """
+
+
+@runtime_checkable
+class Plant(Protocol):
+    """The arm a run drives: torques in, sampled joint state out.
+
+    The contract (what a run relies on, whatever the arm behind it):
+
+    - **Who calls it.** One run (``server.engine.simulation.Simulation``) at a
+      time, from one thread: the live session's runner thread, or the thread
+      of ``petc simulate``. Nothing else writes it; other threads read only
+      the run's snapshots, never the plant.
+    - **At what rate.** :meth:`apply` once per monitoring period h of the
+      paper's law (the command is held between instants, eq:petc_mechanism), or
+      once per base period dt for the comparison controllers. A simulated plant
+      is called as fast as the run is computed (many times real time, in
+      segments of up to 0.1 s of simulated time); a real arm is called at its
+      own rate (1 kHz for the FR3) and paces the run itself.
+    - **What it may block on.** :meth:`reset` may take seconds (a real arm moves
+      to the start posture). :meth:`apply` returns when the n periods have been
+      applied: at once for a simulated plant, after about n dt of wall time for
+      a real one (it waits for the arm's state packets); between two calls a
+      real arm's driver holds the last command within its own control loop.
+      The live session's runner calls :meth:`apply` while it holds the
+      session's state lock, in segments of at most 0.05 s of simulated time at
+      1x (``server.live.session.runner``): a settings change waits for the
+      segment's end, and a plant that blocks for wall time makes it wait that long.
+    - **Errors.** :class:`SimulationError` from :meth:`check` (or from any call)
+      when the plant cannot go on; the run stops and says why.
+
+    Attributes:
+        n: Joints (= actuated dofs), base to flange.
+        joint_names: Joint names, base to flange.
+        dt: [s] The base period: one sample of the state, one held command.
+        torque_lo, torque_hi: [N m] The arm's total torque limits, shape (n,).
+        xml: The MJCF of the arm (for the reference's inverse kinematics, the
+            3D scene and pinocchio's bounds).
+        model: The ``mujoco.MjModel`` compiled from :attr:`xml` (the scene draws
+            it; only a simulated plant steps it).
+        clips: Base periods since :meth:`reset` in which the arm limited the
+            torque it applied.
+    """
+
+    n: int
+    joint_names: tuple[str, ...]
+    torque_lo: np.ndarray
+    torque_hi: np.ndarray
+    xml: str
+    model: mujoco.MjModel
+    clips: int
+
+    @property
+    def dt(self) -> float: ...
+
+    def reset(self, q0: np.ndarray, dq0: np.ndarray) -> None:
+        """Start over at (q0 [rad], dq0 [rad/s]), shape (n,) each, at time 0 with a zero command."""
+
+    def apply(self, u: np.ndarray, n_samples: int) -> tuple[np.ndarray, np.ndarray]:
+        """Hold the command ``u`` [N m], shape (n,), for ``n_samples`` base periods.
+
+        Returns:
+            q [rad] and dq [rad/s] after each period, shape (n_samples, n) each
+            (row i: the state at the start of period i + 1 after the call began).
+        """
+
+    @property
+    def q(self) -> np.ndarray:
+        """[rad] The joint positions now, shape (n,) (a copy)."""
+
+    @property
+    def dq(self) -> np.ndarray:
+        """[rad/s] The joint velocities now, shape (n,) (a copy)."""
+
+    @property
+    def time(self) -> float:
+        """[s] Time since :meth:`reset`: whole base periods applied times dt."""
+
+    def set_disturbance(self, d: np.ndarray | None, extra: np.ndarray | None = None) -> None:
+        """Add the constant disturbance d of eq:ptcuel_eom (and a transient ``extra``) from the next period on."""
+
+    def check(self) -> None:
+        """Raise :class:`SimulationError` if the plant cannot go on."""
+
+    @property
+    def warnings(self) -> dict[str, int]:
+        """The plant's own warnings since :meth:`reset`, by name (counts; empty if none)."""
 
 
 def _per_joint(name: str, value: float | Sequence[float] | None, n: int, model: str, *, allow_scalar: bool):
@@ -202,7 +301,7 @@ def plant_mjcf(config: PlantConfig, *, payload: bool = True) -> str:
 
 
 class MujocoPlant:
-    """One simulated arm: MuJoCo model and data, torque limits and a clip counter.
+    """One simulated arm (a :class:`Plant`): MuJoCo model and data, torque limits and a clip counter.
 
     Starts at the model's ``home`` keyframe, at rest. Not thread-safe: one
     writer (the simulation loop) at a time.
@@ -321,6 +420,52 @@ class MujocoPlant:
         tau = d.ctrl + d.qfrc_gravcomp if self.gravity_compensation else d.ctrl
         if np.any(tau < self.torque_lo) or np.any(tau > self.torque_hi):
             self.clips += 1
+
+    def apply(self, u, n_samples: int) -> tuple[np.ndarray, np.ndarray]:
+        """Hold ``ctrl = u`` for ``n_samples`` base periods (:meth:`step` each, same clip rule).
+
+        Args:
+            u: [N m] The command, shape (n,).
+            n_samples: Base periods, >= 1.
+
+        Returns:
+            q [rad] and dq [rad/s] after each period, shape (n_samples, n) each.
+        """
+        n_samples = int(n_samples)
+        if n_samples < 1:
+            raise ValueError(f"n_samples = {n_samples} must be >= 1")
+        d = self.data
+        q, dq = np.empty((n_samples, self.n)), np.empty((n_samples, self.n))
+        for i in range(n_samples):
+            self.step(u)
+            q[i] = d.qpos
+            dq[i] = d.qvel
+        return q, dq
+
+    @property
+    def dt(self) -> float:
+        """[s] The base period (MuJoCo's timestep)."""
+        return self.config.dt
+
+    def check(self) -> None:
+        """Raise :class:`SimulationError` if the physics diverged (MuJoCo reset a bad acceleration, or q is not finite)."""
+        d = self.data
+        bad = int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+        if bad or not np.all(np.isfinite(d.qpos)):
+            raise SimulationError(
+                f"the physics diverged at t = {d.time:.4f} s (MuJoCo reset the state {bad} times); "
+                "try a smaller simulation.dt, or gains that keep the loop stable"
+            )
+
+    @property
+    def warnings(self) -> dict[str, int]:
+        """MuJoCo's warnings since :meth:`reset` (``mjWARN_*`` name: count), those that occurred."""
+        warn = self.data.warning
+        return {
+            name: int(warn[int(w)].number)
+            for name, w in mujoco.mjtWarning.__members__.items()
+            if int(w) < len(warn) and warn[int(w)].number
+        }
 
     @property
     def q(self) -> np.ndarray:

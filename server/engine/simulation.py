@@ -8,7 +8,13 @@ record:
 - ``"compiled"``: ``server.engine.kernel.run_segment``, law + trigger + recording +
   ``mj_step`` in one numba kernel (fast; the default when numba is present);
 - ``"python"``: the reference, ``controller.core.step`` at every monitoring
-  instant and ``MujocoPlant.step`` at every base sample.
+  instant and the plant's :meth:`~server.engine.plant.Plant.apply` holding its
+  command until the next one.
+
+The run drives its plant through :class:`server.engine.plant.Plant` only; the
+compiled engine is the fast path of a :class:`~server.engine.plant.MujocoPlant`
+(it steps MuJoCo's model and data itself). Another plant (``Simulation(plant=...)``)
+runs on the reference path.
 
 Parameters may be replaced between segments (at a monitoring instant), which
 is what the dashboard does when a slider moves.
@@ -24,13 +30,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-import mujoco
 import numpy as np
 
 from controller import Observation, PetcParams, PetcState, initial_state, step
 from controller.metrics import summarize
 from server.engine import kernel as _kernel
-from server.engine.plant import MujocoPlant, PlantConfig
+from server.engine.plant import MujocoPlant, Plant, PlantConfig, SimulationError
 from server.engine.record import RunRecord
 from server.engine.trajectories import sample_reference
 from server.schema import Preset, baseline_params
@@ -38,10 +43,6 @@ from server.schema import Preset, baseline_params
 __all__ = ["SimulationError", "Simulation", "RunResult", "simulate", "ENGINES"]
 
 ENGINES = ("auto", "compiled", "python")
-
-
-class SimulationError(RuntimeError):
-    """The physics diverged or a run could not be set up."""
 
 
 @dataclass
@@ -106,11 +107,23 @@ class Simulation:
         preset: A validated preset.
         duration: [s] Overrides ``simulation.duration``.
         engine: One of :data:`ENGINES`.
+        plant: The arm to drive (:class:`~server.engine.plant.Plant`); None: the
+            :class:`~server.engine.plant.MujocoPlant` the preset describes. It is
+            reset to the run's initial state here.
     """
 
-    def __init__(self, preset: Preset, *, duration: float | None = None, engine: str = "auto") -> None:
+    def __init__(
+        self, preset: Preset, *, duration: float | None = None, engine: str = "auto", plant: Plant | None = None
+    ) -> None:
         if engine not in ENGINES:
             raise ValueError(f"engine = {engine!r} is not one of {', '.join(ENGINES)}")
+        if plant is not None and not isinstance(plant, MujocoPlant):
+            # The compiled kernel steps MuJoCo's model and data itself: other plants take the reference path.
+            if engine == "compiled":
+                raise SimulationError(
+                    f"engine 'compiled' steps a MuJoCo plant itself; a {type(plant).__name__} needs engine 'python'"
+                )
+            engine = "python"
         if preset.baseline is not None:
             # The comparison controllers run in the plain loop (controller.baselines).
             if engine == "compiled":
@@ -136,7 +149,7 @@ class Simulation:
         self.n_samples = int(round(self.duration / self.dt))
         if self.n_samples < 1:
             raise SimulationError(f"duration = {self.duration:g} s is shorter than one base period dt = {self.dt:g} s")
-        self.plant = MujocoPlant(plant_config(preset))
+        self.plant: Plant = MujocoPlant(plant_config(preset)) if plant is None else plant
         n = self.plant.n
         if n != self.params.n:
             raise SimulationError(f"the preset has {self.params.n} joints but plant.model {preset.plant.model!r} has {n}")
@@ -266,12 +279,14 @@ class Simulation:
         self.k = k1
         self.record.n_samples = k1
         self.record.n_monitor = int(self._counters[0])
-        self._check_physics()
+        self.plant.check()
 
     def _advance_compiled(self, k0: int, k1: int) -> None:
         p = self.params
         lp, tp, lim = p.law, p.trigger, p.limits
-        m, d = self.plant.model, self.plant.data
+        plant = self.plant
+        assert isinstance(plant, MujocoPlant)  # the engine is chosen so in __init__
+        m, d = plant.model, plant.data
         a = self.record.arrays
         _kernel.run_segment(
             _kernel.mj_step_function(),
@@ -302,9 +317,9 @@ class Simulation:
             lim.u_lo,
             lim.u_hi,
             float(lim.eta),
-            self.plant.torque_lo,
-            self.plant.torque_hi,
-            bool(self.plant.gravity_compensation),
+            plant.torque_lo,
+            plant.torque_hi,
+            bool(plant.gravity_compensation),
             self.q_ref,
             self.dq_ref,
             self.noise_q,
@@ -330,29 +345,36 @@ class Simulation:
             a["psi_hi"],
             self._counters,
         )
-        self.plant.clips = int(self._counters[1])
+        plant.clips = int(self._counters[1])
 
-    def _measure(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """What the controller sees at sample k (the plant's state, plus noise), recorded."""
+    def _measure(self, k: int, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """What the controller sees from sample k on (the plant's state ``q``, ``dq``, plus noise), recorded.
+
+        ``q`` and ``dq`` are one sample, shape (n,), or the samples k, k + 1, ..., shape (m, n).
+        """
         a = self.record.arrays
-        q, dq = self.plant.q, self.plant.dq
+        rows = slice(k, k + len(q)) if np.ndim(q) == 2 else k
         if self.use_noise:
-            a["q_true"][k] = q
-            a["dq_true"][k] = dq
-            q = q + self.noise_q[k]
-            dq = dq + self.noise_dq[k]
-        a["q"][k] = q
-        a["dq"][k] = dq
+            a["q_true"][rows] = q
+            a["dq_true"][rows] = dq
+            q = q + self.noise_q[rows]
+            dq = dq + self.noise_dq[rows]
+        a["q"][rows] = q
+        a["dq"][rows] = dq
         return q, dq
 
     def _advance_python(self, k0: int, k1: int) -> None:
+        """The reference loop: the law at each monitoring instant, its command held by the plant until the next."""
         p = self.params
         spm = p.steps_per_monitor
         a = self.record.arrays
         plant = self.plant
-        for k in range(k0, k1):
-            q, dq = self._measure(k)
-            if (k - self.k_phase) % spm == 0:
+        q_k, dq_k = plant.q, plant.dq
+        k = k0
+        while k < k1:
+            q, dq = self._measure(k, q_k, dq_k)
+            phase = (k - self.k_phase) % spm
+            if phase == 0:
                 obs = Observation(k * self.dt, q, dq, self.q_ref[k], self.dq_ref[k])
                 if k == 0:
                     self._state = initial_state(p, obs)
@@ -367,8 +389,13 @@ class Simulation:
                 a["psi_hi"][row] = out.psi_hi
                 self._counters[0] = row + 1
                 self._u[:] = out.u
-            a["u"][k] = self._u
-            plant.step(self._u)
+            n = min(spm - phase, k1 - k)  # to the next instant, or the segment's end
+            a["u"][k : k + n] = self._u
+            qs, dqs = plant.apply(self._u, n)
+            if n > 1:
+                self._measure(k + 1, qs[:-1], dqs[:-1])
+            q_k, dq_k = qs[-1], dqs[-1]
+            k += n
         self._counters[1] = plant.clips
 
     def _advance_baseline(self, k0: int, k1: int) -> None:
@@ -385,8 +412,9 @@ class Simulation:
         a = self.record.arrays
         plant = self.plant
         lim = self.params.limits
+        q_k, dq_k = plant.q, plant.dq
         for k in range(k0, k1):
-            q, dq = self._measure(k)
+            q, dq = self._measure(k, q_k, dq_k)
             obs = Observation(k * self.dt, q, dq, self.q_ref[k], self.dq_ref[k])
             if self._bstate is None:
                 self._bstate = mod.initial_state(bp, obs)
@@ -399,17 +427,9 @@ class Simulation:
                 self._counters[0] = row + 1
             self._u[:] = out.u
             a["u"][k] = self._u
-            plant.step(self._u)
+            qs, dqs = plant.apply(self._u, 1)
+            q_k, dq_k = qs[0], dqs[0]
         self._counters[1] = plant.clips
-
-    def _check_physics(self) -> None:
-        d = self.plant.data
-        bad = int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
-        if bad or not np.all(np.isfinite(d.qpos)):
-            raise SimulationError(
-                f"the physics diverged at t = {d.time:.4f} s (MuJoCo reset the state {bad} times); "
-                "try a smaller simulation.dt, or gains that keep the loop stable"
-            )
 
     def run(self, *, progress: Callable[[float], None] | None = None, chunk_s: float = 0.25) -> RunResult:
         """Simulate to the end; ``progress(fraction)`` is called after each chunk."""
@@ -428,12 +448,7 @@ class Simulation:
         m["sim_s"] = self.k * self.dt
         m["setup_s"] = self.setup_s
         m["engine"] = self.engine
-        warn = self.plant.data.warning
-        m["mujoco_warnings"] = {
-            name: int(warn[int(w)].number)
-            for name, w in mujoco.mjtWarning.__members__.items()
-            if int(w) < len(warn) and warn[int(w)].number
-        }
+        m["mujoco_warnings"] = self.plant.warnings
         return m
 
     def result(self) -> RunResult:
