@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from .params import PetcParams
+from .scan import NewRows, RunScan, Span
 
 __all__ = ["summarize", "RunningMetrics", "rmse_deg"]
 
@@ -88,12 +89,11 @@ class RunningMetrics:
     def __init__(self, params: PetcParams, *, settle_bound_rad: float = math.radians(1.0)) -> None:
         self.params = params
         self.settle_bound_rad = float(settle_bound_rad)
-        self._restart()
+        self._scan = RunScan(params)  # for feed(); take() reads another's
+        self._zero()
 
-    def _restart(self) -> None:
-        self._k = 0  # samples fed
-        self._j = 0  # monitoring rows fed
-        self._starts: list[tuple[int, int]] = []  # (first sample, first row) of each parameter set fed
+    def _zero(self) -> None:
+        self._k = self._j = 0  # samples and monitoring rows read
         self._rec: Mapping[str, np.ndarray] | None = None
         self._noisy = False
         self._n_ev = self._ev_transient = 0
@@ -109,20 +109,6 @@ class RunningMetrics:
         self._max_e_steady = -math.inf
         self._last_above = -1  # last sample with ||e|| > settle bound
 
-    def _sets(
-        self, mon_idx: np.ndarray, n_samples: int, changes: Sequence[tuple[int, PetcParams]]
-    ) -> list[tuple[int, int, PetcParams]]:
-        """(first sample, first row, parameters) of each parameter set, as :func:`summarize` splits them."""
-        n_mon = int(mon_idx.size)
-        T, dt = self.params.law.T, self.params.dt
-        out = [(0, 0, self.params)]
-        for s, (j, p) in enumerate(changes, start=1):
-            if p.law.T != T or p.dt != dt:
-                raise ValueError(f"retune {s}: T and dt apply on reset only")
-            j = min(int(j), n_mon)
-            out.append((int(mon_idx[j]) if j < n_mon else n_samples, j, p))
-        return out
-
     def feed(self, rec: Mapping[str, np.ndarray], changes: Sequence[tuple[int, PetcParams]] = ()) -> RunningMetrics:
         """Read the rows of ``rec`` (the run's arrays up to its counts) not read yet; returns self.
 
@@ -130,48 +116,34 @@ class RunningMetrics:
             rec: As for :func:`summarize`: the same run, with as many or more rows than last time.
             changes: Retunes, as for :func:`summarize` (all of them so far).
         """
-        t = np.asarray(rec["t"])
-        mon_idx = np.asarray(rec["mon_idx"])
-        n_samples, n_mon = int(t.size), int(mon_idx.size)
-        if n_samples < self._k or n_mon < self._j or ("q_true" in rec) != self._noisy and self._k:
-            self._restart()  # another (shorter) record: not the run fed so far
-        sets = self._sets(mon_idx, n_samples, changes)
-        # A set whose start moved below what was fed (a retune dated into rows read with
-        # other limits) invalidates the sums: start over. Sets that start past the fed rows are new.
-        fed = [(k, j) for k, j, _ in sets if k < self._k or j < self._j]
-        if fed != self._starts:
-            self._restart()
-            sets = self._sets(mon_idx, n_samples, changes)
+        return self.take(rec, self._scan.feed(rec, changes))
+
+    def take(self, rec: Mapping[str, np.ndarray], new: NewRows) -> RunningMetrics:
+        """Add the rows a :class:`~controller.scan.RunScan` of this run read from ``rec``; returns self.
+
+        For readers that share one scan (the live session's metrics and health
+        verdict read each new row once); :meth:`feed` is this with a scan of its own.
+        """
+        if new.restarted:
+            self._zero()
         self._rec, self._noisy = rec, "q_true" in rec
-        k0, j0 = self._k, self._j
-        for s, (ks, js, p) in enumerate(sets):
-            ke = sets[s + 1][0] if s + 1 < len(sets) else n_samples
-            je = sets[s + 1][1] if s + 1 < len(sets) else n_mon
-            a, b = max(ks, k0), ke
-            if a < b:
-                self._samples(rec, a, b, p)
-            a, b = max(js, j0), je
-            if a < b:
-                self._rows(rec, a, b, p)
-        self._k, self._j = n_samples, n_mon
-        self._starts = [(k, j) for k, j, _ in sets if k < n_samples or j < n_mon]
+        self._k, self._j = new.n_samples, new.n_monitor
+        for sp in new.spans:
+            if sp.k1 > sp.k0:
+                self._samples(rec, sp)
+            if sp.j1 > sp.j0:
+                self._rows(rec, sp)
         return self
 
-    def _samples(self, rec: Mapping[str, np.ndarray], a: int, b: int, p: PetcParams) -> None:
-        """Sums over base samples [a, b), with the limits of ``p``."""
-        t = np.asarray(rec["t"])[a:b]
+    def _samples(self, rec: Mapping[str, np.ndarray], sp: Span) -> None:
+        """Sums over the span's base samples."""
+        a, b = sp.k0, sp.k1
         q, dq = np.asarray(rec["q"])[a:b], np.asarray(rec["dq"])[a:b]
-        q_true = np.asarray(rec["q_true"])[a:b] if "q_true" in rec else q
-        dq_true = np.asarray(rec["dq_true"])[a:b] if "dq_true" in rec else dq
         q_ref, dq_ref = np.asarray(rec["q_ref"])[a:b], np.asarray(rec["dq_ref"])[a:b]
         u = np.asarray(rec["u"])[a:b]
-        lim = p.limits
-        steady = t >= self.params.law.T - 0.5 * self.params.dt
-        for key, bad in (
-            ("q", np.any((q_true < lim.q_lo) | (q_true > lim.q_hi), axis=1)),
-            ("dq", np.any((dq_true < lim.dq_lo) | (dq_true > lim.dq_hi), axis=1)),
-            ("u", np.any((u < lim.u_lo - 1e-9) | (u > lim.u_hi + 1e-9), axis=1)),
-        ):
+        steady = sp.steady
+        for key in ("q", "dq", "u"):
+            bad = sp.outside[key]
             self._count(key, a, bad)
             self._bad_steady[key] += int(np.count_nonzero(bad & steady))
         self._u_sq += float(np.sum(u * u))
@@ -182,8 +154,8 @@ class RunningMetrics:
             self._add_sq("e", es)
             self._add_sq("de", de[steady])
             if "q_true" in rec:
-                self._add_sq("e_true", (q_true - q_ref)[steady])
-                self._add_sq("de_true", (dq_true - dq_ref)[steady])
+                self._add_sq("e_true", (np.asarray(rec["q_true"])[a:b] - q_ref)[steady])
+                self._add_sq("de_true", (np.asarray(rec["dq_true"])[a:b] - dq_ref)[steady])
             self._max_e_steady = max(self._max_e_steady, float(np.max(np.abs(es))))
             self._n_steady += ns
         mu = np.max(np.abs(u), axis=0)
@@ -192,17 +164,15 @@ class RunningMetrics:
         if above.size:
             self._last_above = a + int(above[-1])
 
-    def _rows(self, rec: Mapping[str, np.ndarray], a: int, b: int, p: PetcParams) -> None:
-        """Sums over monitoring rows [a, b), with the limits and omega of ``p``."""
+    def _rows(self, rec: Mapping[str, np.ndarray], sp: Span) -> None:
+        """Sums over the span's monitoring rows."""
+        a, b = sp.j0, sp.j1
         t = np.asarray(rec["t"])
         mon_idx = np.asarray(rec["mon_idx"])[a:b]
         event = np.asarray(rec["event"])[a:b].astype(bool)
-        xi_norm = np.linalg.norm(np.asarray(rec["xi"])[a:b], axis=1)
-        u_c = np.asarray(rec["u_c"])[a:b]
-        lim, omega = p.limits, p.law.omega
-        self._count("sat", a, np.any((u_c <= lim.u_lo + 1e-12) | (u_c >= lim.u_hi - 1e-12), axis=1))
-        self._count("breach", a, xi_norm >= omega)
-        self._max_ratio = max(self._max_ratio, float(np.max(xi_norm / omega)))
+        self._count("sat", a, sp.saturated)
+        self._count("breach", a, sp.xi_ratio >= 1.0)
+        self._max_ratio = max(self._max_ratio, float(np.max(sp.xi_ratio)))
         ev_idx = mon_idx[event]
         if ev_idx.size:
             dt, T = self.params.dt, self.params.law.T

@@ -39,8 +39,10 @@ red finding (earliest first time) and the settings:
    controller (it has no barrier or state constraint of its own).
 
 :class:`HealthMonitor` reads a record incrementally (only the rows added
-since its last call: the live session uses it once per snapshot);
-:func:`health` is one monitor fed once.
+since its last call); the rows are split by parameter set and tested against
+the limit boxes by ``controller.scan.RunScan``, the same pass the metrics
+read (the live session feeds one scan per run to both); :func:`health` is
+one monitor fed once.
 """
 
 from __future__ import annotations
@@ -48,12 +50,13 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
 
 from controller.params import PetcParams
+from controller.scan import NewRows, RunScan
 
 __all__ = ["Finding", "Health", "HealthMonitor", "health", "LEVELS", "CHATTER_WINDOW_S", "CHATTER_FRACTION", "XI_NEAR"]
 
@@ -204,62 +207,61 @@ class HealthMonitor:
     _t_end: float = 0.0
     _arrays: Mapping[str, np.ndarray] = field(default_factory=dict)
     _share: tuple[float, float] | None = None
+    _scan: RunScan | None = None  # for feed(); take() reads another's
 
     def _sets(self) -> list[tuple[int, PetcParams]]:
         return [(0, self.params), *((int(j), p) for j, p in self.changes)]
 
     def feed(self, arrays: Mapping[str, np.ndarray], n_samples: int | None = None, n_monitor: int | None = None) -> HealthMonitor:
         """Read the rows added since the last call (rows below ``n_samples`` / ``n_monitor`` must be final)."""
-        t = np.asarray(arrays["t"])
-        mon_idx = np.asarray(arrays["mon_idx"])
-        ns = int(t.size if n_samples is None else n_samples)
-        nm = int(mon_idx.size if n_monitor is None else n_monitor)
+        ns = int(np.asarray(arrays["t"]).size if n_samples is None else n_samples)
+        nm = int(np.asarray(arrays["mon_idx"]).size if n_monitor is None else n_monitor)
         if ns < self._k or nm < self._j:
             raise ValueError("the record shrank: feed a new HealthMonitor for a new run")
-        dt, T = self.params.dt, self.params.law.T
-        t_T = T - 0.5 * dt
-        sets = self._sets()
-        q = np.asarray(arrays["q_true"] if "q_true" in arrays else arrays["q"])
-        dq = np.asarray(arrays["dq_true"] if "dq_true" in arrays else arrays["dq"])
-        u, u_c, xi, event = arrays["u"], arrays["u_c"], arrays["xi"], arrays["event"]
-        for s, (j0, p) in enumerate(sets):
-            j1 = sets[s + 1][0] if s + 1 < len(sets) else nm
-            j0, j1 = min(j0, nm), min(j1, nm)
-            k0 = 0 if s == 0 else (int(mon_idx[j0]) if j0 < nm else ns)
-            k1 = int(mon_idx[j1]) if j1 < nm else ns
-            k0, k1 = max(k0, self._k), min(k1, ns)
-            lim = p.limits
-            if k1 > k0:
-                ts = t[k0:k1]
-                steady = ts >= t_T
-                for name, x, lo, hi, tol in (
-                    ("q", q, lim.q_lo, lim.q_hi, 0.0),
-                    ("dq", dq, lim.dq_lo, lim.dq_hi, 0.0),
-                    ("u", u, lim.u_lo, lim.u_hi, 1e-9),
-                ):
-                    xs = x[k0:k1]
-                    bad = np.any((xs < lo - tol) | (xs > hi + tol), axis=1)
+        if self._scan is None:
+            self._scan = RunScan(self.params)
+        return self.take(arrays, self._scan.feed(arrays, self.changes, ns, nm))
+
+    def take(self, arrays: Mapping[str, np.ndarray], new: NewRows) -> HealthMonitor:
+        """Add the rows a :class:`~controller.scan.RunScan` of this run read from ``arrays``; returns self.
+
+        For readers that share one scan (the live session's metrics and this
+        verdict read each new row once); :meth:`feed` is this with a scan of its own.
+        """
+        if new.restarted:  # a retune dated into rows already judged: judge them all again
+            self._zero()
+        t = np.asarray(arrays["t"])
+        for sp in new.spans:
+            if sp.k1 > sp.k0:
+                ts = t[sp.k0 : sp.k1]
+                for name in ("q", "dq", "u"):
+                    bad = sp.outside[name]
                     if bad.any():
-                        self._viol[name]["transient"].add(ts, bad & ~steady)
-                        self._viol[name]["steady"].add(ts, bad & steady)
-            a0, a1 = max(j0, self._j), j1
-            if a1 > a0:
-                tm = t[mon_idx[a0:a1]]
-                steady = tm >= t_T
-                uc = u_c[a0:a1]
-                sat = np.any((uc <= lim.u_lo + 1e-12) | (uc >= lim.u_hi - 1e-12), axis=1)
-                self._sat["transient"].add(tm, sat & ~steady)
-                self._sat["steady"].add(tm, sat & steady)
-                ratio = np.linalg.norm(xi[a0:a1], axis=1) / p.law.omega
+                        self._viol[name]["transient"].add(ts, bad & ~sp.steady)
+                        self._viol[name]["steady"].add(ts, bad & sp.steady)
+            if sp.j1 > sp.j0:
+                tm = t[np.asarray(arrays["mon_idx"])[sp.j0 : sp.j1]]
+                steady, ratio = sp.steady_rows, sp.xi_ratio
+                self._sat["transient"].add(tm, sp.saturated & ~steady)
+                self._sat["steady"].add(tm, sp.saturated & steady)
                 self._breach.add(tm, ratio >= 1.0)
                 self._near.add(tm, (ratio >= XI_NEAR) & (ratio < 1.0))
                 self._xi_max = max(self._xi_max, float(ratio.max()))
+        ns, nm = new.n_samples, new.n_monitor
         if nm > self._j:
-            self._chattering(t, mon_idx, np.asarray(event), self._j, nm, t_T)
+            t_T = self.params.law.T - 0.5 * self.params.dt
+            self._chattering(t, np.asarray(arrays["mon_idx"]), np.asarray(arrays["event"]), self._j, nm, t_T)
         self._k, self._j = ns, nm
-        self._t_end = float(t[ns - 1] + dt) if ns else 0.0
+        self._t_end = float(t[ns - 1] + self.params.dt) if ns else 0.0
         self._arrays = arrays
         return self
+
+    def _zero(self) -> None:
+        """Forget every row read (the scan starts over)."""
+        fresh = HealthMonitor(self.params)
+        for f in fields(self):
+            if f.name.startswith("_") and f.name != "_scan":
+                setattr(self, f.name, getattr(fresh, f.name))
 
     def _chattering(self, t: np.ndarray, mon_idx: np.ndarray, event: np.ndarray, j0: int, j1: int, t_T: float) -> None:
         """The 1 s windows ending at the new instants j0..j1-1 and lying after T (reads only those rows and one window before)."""
