@@ -75,11 +75,12 @@ def test_a_seat_without_a_browser_pauses_at_once_and_is_freed_after_the_idle_tim
     c.disconnected(a)
     assert a.session.snapshot().paused and not b.session.snapshot().paused
     assert c.reap(now=a.last_seen + 59.0) == []  # not yet
-    assert c.reap(now=a.last_seen + 60.0) == [a.code]  # b still has its browser
+    # 60 s later, to the microsecond: (t + 60.0) - t rounds below 60.0 for some clock readings t.
+    assert c.reap(now=a.last_seen + 60.000001) == [a.code]  # b still has its browser
     assert [s.code for s in c.seats()] == [b.code]
     with pytest.raises(SeatNotFound):
         c.seat_for(a.code, a.token)
-    assert not a.session._thread  # stopped: its memory goes
+    assert not a.session.thread_alive  # stopped: its memory goes
     assert c.join() is not None  # the freed seat can be taken again
 
 
@@ -137,7 +138,7 @@ def test_a_crash_of_one_seats_simulation_stays_in_that_seat(classroom, wait_for,
     def diverge(n):
         raise SimulationError("state is not finite (nan) at t = 0.03 s: the plant diverged")
 
-    monkeypatch.setattr(a.session._sim, "advance", diverge)
+    monkeypatch.setattr(a.session.simulation, "advance", diverge)
     wait_for(lambda: "diverged" in a.session.snapshot().message, what="seat a's message")
     assert a.session.snapshot().paused
     t = b.session.snapshot().t

@@ -147,7 +147,7 @@ def test_a_breached_barrier_does_not_block_other_changes(wait_for):
         s.step(50)
         wait_for(lambda: s.snapshot().n_monitor == 50)
         omega = s.snapshot().xi_norm * 0.9  # as if the run had breached the barrier
-        s._running = s._configured = load_preset("iiwa14_paper", [f"controller.omega={omega}"])
+        s._settings.running = s._settings.configured = load_preset("iiwa14_paper", [f"controller.omega={omega}"])
         s.patch({"trigger": {"alpha": 0.02}})  # not refused: omega does not change
         with pytest.raises(PresetError, match="must exceed"):
             s.patch({"controller": {"omega": omega * 1.01}})  # still below ||xi||
@@ -361,12 +361,12 @@ def test_a_null_disturbance_resets_and_runs(wait_for, sim_time_passes):
         s.reset()
         wait_for(lambda: s.snapshot().run_id == 1, what="the reset")
         sim_time_passes(s)
-        assert s.snapshot().message == "" and s._thread.is_alive()
+        assert s.snapshot().message == "" and s.thread_alive
 
 
 def test_an_unexpected_error_pauses_the_run_and_the_loop_goes_on(monkeypatch, wait_for, sim_time_passes):
     """A bug in a segment or a reset must not end the simulation thread (the API would show a frozen run)."""
-    import server.live.session as live_module
+    import server.live.session.runner as live_module
 
     s = LiveSession(load_preset("iiwa14_hold"), speed=5.0)
     with s:
@@ -382,7 +382,7 @@ def test_an_unexpected_error_pauses_the_run_and_the_loop_goes_on(monkeypatch, wa
         monkeypatch.setattr(s.simulation, "advance", broken)
         wait_for(lambda: s.snapshot().paused, what="the pause after the error")
         assert "internal error" in s.snapshot().message and "a bug" in s.snapshot().message
-        assert s._thread.is_alive()
+        assert s.thread_alive
         s.resume()
         sim_time_passes(s)
 
@@ -390,7 +390,7 @@ def test_an_unexpected_error_pauses_the_run_and_the_loop_goes_on(monkeypatch, wa
         run = s.snapshot().run_id
         s.reset()
         wait_for(lambda: "reset failed" in s.snapshot().message, what="the refused reset")
-        assert s.snapshot().run_id == run and "another bug" in s.snapshot().message and s._thread.is_alive()
+        assert s.snapshot().run_id == run and "another bug" in s.snapshot().message and s.thread_alive
 
 
 # -- commands to the loop: a queue of typed requests ------------------------------------------

@@ -48,14 +48,14 @@ def test_the_loop_toggle_starts_the_held_run_again_and_can_be_turned_off(live_se
 def test_the_loop_toggle_turned_on_while_the_end_is_kept_starts_the_next_run(live_session, wait_for):
     """The race of a click at the end: the toggle goes on while the loop keeps the finished run (its metrics)."""
     s = live_session(short(), speed=math.inf)
-    keep = s._archive
+    keep = s._archive.keep
 
     def archive_then_toggle(*args):
         keep(*args)
         if s.snapshot().run_id == 0:
             s.set_loop_runs(True)
 
-    s._archive = archive_then_toggle  # type: ignore[method-assign]
+    s._archive.keep = archive_then_toggle  # type: ignore[method-assign]
     s.start()
     wait_for(lambda: s.snapshot().run_id >= 2, what="the next runs to start (the end must not re-pause the loop)")
     assert s.snapshot().loop_runs

@@ -59,7 +59,7 @@ def test_every_part_listens_on_loopback_and_stop_frees_every_port(tmp_path, read
     while any(port_problem("127.0.0.1", p) for p in range(base, base + 4)) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert [port_problem("127.0.0.1", p) for p in range(base, base + 4)] == [None] * 4
-    assert not server.session._thread
+    assert not server.session.thread_alive
 
 
 def test_a_taken_port_is_refused_before_anything_starts(tmp_path):

@@ -1,0 +1,126 @@
+"""The live session's finished runs: kept as each ends, one pinned as A, compared with B.
+
+The runner hands a run to :meth:`RunArchive.keep` when it ends at its
+duration, or when a reset or a loaded preset replaces it after it produced
+samples; the list itself (last 20, records under a memory budget) is
+:class:`server.live.runs.RunHistory`. B of the A/B view is the running run
+while it has samples, else the last finished.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from typing import Any
+
+from server.engine.record import RunRecord
+from server.engine.simulation import Simulation
+from server.live.runs import NothingPinned, RunHistory, RunNotKept, RunSummary, settings_summary, trimmed_record
+from server.live.session.reading import metrics_of
+from server.schema import Preset
+from server.studies.compare import compare_metrics
+
+__all__ = ["RunArchive", "RunB"]
+
+log = logging.getLogger(__name__)
+
+RunB = tuple[dict[str, Any], str, int, str]
+"""(metrics, preset name, run id, which) of the run compared as B; ``which``: ``"running"`` or ``"last finished"``."""
+
+
+class RunArchive:
+    """The kept runs of one live session and the one pinned as A.
+
+    Thread-safe: :class:`~server.live.runs.RunHistory` has its own lock; only
+    the runner's thread calls :meth:`keep`.
+    """
+
+    def __init__(self) -> None:
+        self.runs = RunHistory()
+        """The last finished runs (:mod:`server.live.runs`) and the one pinned as A."""
+        self.kept_id = -1
+        """The run id last kept (or given up on): each run is kept once."""
+
+    def keep(self, sim: Simulation, preset: Preset, ended: str, run_id: int) -> None:
+        """Keep ``sim``'s run (once per run id; not a run without samples). Runner thread.
+
+        Args:
+            sim: The run.
+            preset: The settings in force at its end.
+            ended: ``"end"``, ``"reset"`` or ``"replaced"``.
+            run_id: Its id.
+        """
+        rec = sim.record
+        if run_id == self.kept_id or rec.n_samples == 0:
+            return
+        try:
+            m = metrics_of(sim, rec.view(), rec.n_monitor, sim.k * sim.dt)
+            summary = RunSummary(
+                run_id=run_id,
+                preset=preset.name,
+                settings=settings_summary(preset),
+                ended=ended,
+                end_time=time.time(),
+                sim_s=sim.k * sim.dt,
+                metrics=m,
+                record=trimmed_record(rec),
+            )
+        except Exception:  # keeping a finished run must never stop the loop
+            log.exception("keeping run %d in the run list failed", run_id)
+            return
+        self.kept_id = run_id
+        self.runs.add(summary)
+
+    def pin(self, run_id: int) -> RunSummary:
+        """Pin the kept run ``run_id`` as A.
+
+        Raises:
+            RunNotKept: no kept run has that id (the message lists the kept ones).
+        """
+        if isinstance(run_id, bool) or not isinstance(run_id, int):
+            raise RunNotKept(f"run_id = {run_id!r} must be a whole number (a run_id of GET /api/runs)")
+        return self.runs.pin(run_id)
+
+    def unpin(self) -> None:
+        self.runs.unpin()
+
+    @property
+    def pinned(self) -> RunSummary | None:
+        """The run pinned as A (its summary, metrics and record), or None."""
+        return self.runs.pinned
+
+    def pinned_record(self) -> RunRecord | None:
+        """The record of the run pinned as A (filled part only), or None."""
+        run = self.runs.pinned
+        return run.record if run is not None else None
+
+    def last_finished(self) -> RunB | None:
+        """B as the last finished run, or None when none finished."""
+        last = self.runs.latest()
+        if last is None:
+            return None
+        return last.metrics, last.preset, last.run_id, "last finished"
+
+    def compare(self, run_b: Callable[[], RunB | None]) -> dict[str, Any]:
+        """The A/B table: the pinned run (A) against ``run_b()``, one row per metric (``compare_metrics``).
+
+        Raises:
+            NothingPinned: no run is pinned as A.
+        """
+        a = self.runs.pinned
+        if a is None:
+            raise NothingPinned(
+                "no run is pinned as A: pin a kept run first (POST /api/runs/{run_id}/pin, or the Runs tab's Pin as A); "
+                "GET /api/runs lists them"
+            )
+        b = run_b()
+        if b is None:  # A is a kept run, so there is always a last finished one
+            b = (a.metrics, a.preset, a.run_id, "last finished")
+        m_b, preset_b, id_b, which = b
+        return {
+            "a": {"run_id": a.run_id, "preset": a.preset, "settings": a.settings},
+            "b": {"run_id": id_b, "preset": preset_b, "which": which},
+            "same_run": id_b == a.run_id,
+            "rows": compare_metrics(a.metrics, m_b),
+        }

@@ -1,0 +1,539 @@
+"""The live session's runner: the one thread that advances the run, paced to the wall clock.
+
+The runner owns the run being simulated (a
+:class:`server.engine.simulation.Simulation`, which drives its plant through
+:class:`server.engine.plant.Plant`) and is its only writer. It drains the
+:class:`~server.live.session.commands.CommandQueue` at the monitoring
+instant it next simulates from (a reset at once), simulates in segments of
+about ``tick_s`` of wall time (at most :data:`MAX_CHUNK_S` of simulated time
+at 1x), paces them to the target speed, measures the achieved real-time
+factor, and publishes a :class:`~server.live.session.snapshot.Snapshot`
+after each segment. A run that ends holds at its end (paused, metrics kept)
+or, with ``loop_runs``, starts again; either way it is kept in the
+:class:`~server.live.session.archive.RunArchive`.
+
+Pause, resume, step, the speed, a kick and the loop toggle are set here; the
+settings (what a reset runs, what a live change puts in force) come from
+:class:`~server.live.session.settings.Settings`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from server.engine.plant import Plant
+from server.engine.simulation import Simulation, SimulationError
+from server.live.session.archive import RunArchive
+from server.live.session.commands import (
+    KICK_MAX_S,
+    STEP_PERIODS_MAX,
+    AppliedChange,
+    ApplyLive,
+    CommandQueue,
+    Kick,
+    Reset,
+    Step,
+    check_speed,
+)
+from server.live.session.settings import Settings, changed_paths
+from server.live.session.snapshot import EventCount, Snapshot, take_snapshot
+from server.schema import Preset, is_live_path
+
+__all__ = ["Runner", "PlantFactory", "TICK_S", "MAX_CHUNK_S"]
+
+log = logging.getLogger(__name__)
+
+TICK_S = 0.01
+"""[s] Wall time between loop segments when paced, by default (a change waiting starts one at once)."""
+MAX_CHUNK_S = 0.05
+"""[s] Simulated time per paced segment at most (times the speed above 1x)."""
+_FAST_CHUNK_S = 0.1  # [s] per iteration when unpaced: few GIL hand-overs per simulated second
+_BEHIND_S = 0.25  # [s] of lag after which pacing gives up catching up
+_RTF_WINDOW_S = 0.5  # [s] of wall time per real-time-factor measurement
+_KICK_FRACTION = 0.25  # default kick: this share of each joint's torque limit
+
+PlantFactory = Callable[[Preset], Plant]
+"""Builds the plant of a run from its settings; called at every reset (it may hand back the same plant)."""
+
+
+class Runner:
+    """The simulation thread of one live session and the loop state it reads.
+
+    Args:
+        preset: The settings of the first run (built here, in the caller's thread).
+        settings: The session's settings (read at a reset and a retune).
+        archive: Where finished runs are kept.
+        lock: The session's state lock (the settings, the queue and the loop state share it).
+        engine: The :class:`~server.engine.simulation.Simulation` engine.
+        plant: Builds each run's plant; None: the MuJoCo plant the preset describes.
+        speed, loop_runs, paused, tick_s: As for :class:`~server.live.session.LiveSession`.
+        on_new_run: Called (lock held) when a reset built a new run.
+
+    The thread (:meth:`start`) is the only writer of the run; the methods
+    that change the loop state take the lock and return at once.
+    """
+
+    def __init__(
+        self,
+        preset: Preset,
+        settings: Settings,
+        archive: RunArchive,
+        lock: threading.RLock,
+        *,
+        engine: str,
+        plant: PlantFactory | None,
+        speed: float,
+        loop_runs: bool,
+        paused: bool,
+        tick_s: float,
+        on_new_run: Callable[[], None] = lambda: None,
+    ) -> None:
+        self.settings = settings
+        self.archive = archive
+        self.engine = engine
+        self._plant = plant
+        self._lock = lock
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._on_new_run = on_new_run
+        self._tick_s = float(tick_s)
+        self.sim = self._build(preset)
+        self.queue = CommandQueue()
+        """The commands waiting for the loop (lock held)."""
+        # The loop's own state (only the simulation thread touches it):
+        self._steps = 0  # monitoring periods still to step
+        self._kick: tuple[np.ndarray, int] | None = None  # (torque, samples left)
+        self._applied: tuple[ApplyLive, int] | None = None  # retuned at monitoring row j, logged after the segment
+        # The loop state (lock held):
+        self.paused = paused
+        self.speed = float(speed)
+        self.loop_runs = bool(loop_runs)
+        self.rtf = 0.0
+        self.version = 0
+        self.run_id = 0
+        self.message = ""
+        self.held = False  # the run ended and holds (paused by its end, not by the user)
+        self.changes: list[AppliedChange] = []
+        """The retunes as applied (the last 1000), for the latency benchmark."""
+        self._events = EventCount()
+        self._snapshot = self._take()
+
+    def _build(self, preset: Preset) -> Simulation:
+        plant = None if self._plant is None else self._plant(preset)
+        return Simulation(preset, engine=self.engine, plant=plant)
+
+    # -- lifecycle -----------------------------------------------------------
+
+    def start(self) -> None:
+        """Start the simulation thread (idempotent)."""
+        with self._lock:
+            if self._thread is not None:
+                return
+            self._thread = threading.Thread(target=self._loop, name="petc-sim", daemon=True)
+            self._thread.start()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop the simulation thread and wait for it."""
+        self._stop.set()
+        self._wake.set()
+        t = self._thread
+        if t is not None:
+            t.join(timeout)
+        self._thread = None
+
+    @property
+    def thread_alive(self) -> bool:
+        """Whether the simulation thread runs (started, not stopped, not ended)."""
+        t = self._thread
+        return t is not None and t.is_alive()
+
+    # -- the published state ---------------------------------------------------
+
+    @property
+    def snapshot(self) -> Snapshot:
+        """The run as of the loop's last segment (no lock)."""
+        return self._snapshot
+
+    def _take(self) -> Snapshot:
+        s = self.settings
+        return take_snapshot(
+            self.sim,
+            self._events,
+            run_id=self.run_id,
+            version=self.version,
+            preset=s.running,
+            configured=s.configured,
+            pending_reset=s.pending_reset,
+            paused=self.paused,
+            speed=self.speed,
+            rtf=self.rtf,
+            message=self.message,
+            loop_runs=self.loop_runs,
+        )
+
+    def publish(self) -> None:
+        """Take a new snapshot (lock held)."""
+        self._snapshot = self._take()
+
+    def bump(self) -> None:
+        """A new version of the state, published (lock held)."""
+        self.version += 1
+        self.publish()
+
+    def wake(self) -> None:
+        """Let the loop look at the queue and the loop state now."""
+        self._wake.set()
+
+    def accepted(self, in_force: Preset | None, since: float) -> None:
+        """A settings change was accepted (lock held): a new version, and its live part queued.
+
+        Args:
+            in_force: What the change puts in force at the next monitoring instant (None: nothing live).
+            since: [s] ``time.perf_counter()`` when it was accepted.
+        """
+        self.version += 1
+        if in_force is not None:
+            self.queue.drop(ApplyLive)  # the new one holds its changes too (it was built on it)
+            self.queue.append(ApplyLive(in_force, self.version, since))
+        self.settings.update_pending_reset(self.queue.pending_live)
+        self.publish()
+        self._wake.set()
+
+    # -- the loop state, set from other threads --------------------------------
+
+    def set_loop_runs(self, on: bool) -> None:
+        """Loop runs (a finished run starts again) or hold each at its end; turned on while a run holds, the next starts."""
+        if not isinstance(on, bool):
+            raise ValueError(f"loop = {on!r} must be true or false")
+        with self._lock:
+            self.loop_runs = on
+            if on and self.sim.done and self.held:
+                self.paused = False  # the loop starts the next run
+            self.bump()
+        self._wake.set()
+
+    def reset(self) -> None:
+        """Start the run again from t = 0 with the configured settings (done by the loop)."""
+        with self._lock:
+            self.queue.queue_reset()
+        self._wake.set()
+
+    def pause(self) -> None:
+        with self._lock:
+            self.held = False
+            self.paused = True
+            self.bump()
+
+    def resume(self) -> None:
+        """Run on, paced at the target speed; a run that ended and holds starts again (a reset)."""
+        with self._lock:
+            if self.sim.done:
+                self.queue.queue_reset()
+            self.paused = False
+            self.bump()
+        self._wake.set()
+
+    def step(self, periods: int = 1) -> None:
+        """While paused, advance ``periods`` monitoring periods (pauses if running)."""
+        if not (isinstance(periods, int) and 1 <= periods <= STEP_PERIODS_MAX):
+            raise ValueError(f"periods = {periods!r} must be a whole number in [1, {STEP_PERIODS_MAX}]")
+        with self._lock:
+            self.paused = True
+            self.queue.append(Step(periods))
+        self._wake.set()
+
+    def set_speed(self, speed: float) -> None:
+        """Target real-time factor: [0.1, 100], or ``math.inf`` for as fast as possible."""
+        check_speed(speed)
+        with self._lock:
+            self.speed = float(speed)
+            self.bump()
+        self._wake.set()
+
+    def kick(self, torque: Sequence[float] | None = None, duration_s: float = 0.05) -> None:
+        """Add a short torque impulse to the disturbance (see :meth:`LiveSession.kick`)."""
+        plant = self.sim.plant
+        n = plant.n
+        if torque is None:
+            sign = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
+            tau = _KICK_FRACTION * plant.torque_hi * sign
+        else:
+            tau = np.asarray(torque, dtype=float)
+            if tau.shape != (n,) or not np.all(np.isfinite(tau)):
+                raise ValueError(f"kick torque must be {n} finite numbers [N m], got {list(np.ravel(tau))}")
+            lim = np.maximum(np.abs(plant.torque_lo), np.abs(plant.torque_hi))
+            if np.any(np.abs(tau) > lim):
+                raise ValueError(f"kick torque must stay within the torque limits ±{lim.tolist()} N m")
+        if not (isinstance(duration_s, (int, float)) and 0 < duration_s <= KICK_MAX_S):
+            raise ValueError(f"kick duration_s = {duration_s!r} must be in (0, {KICK_MAX_S:g}] s")
+        with self._lock:
+            self.queue.append(Kick(tuple(float(x) for x in tau), float(duration_s)))
+        self._wake.set()
+
+    # -- the loop (simulation thread) ------------------------------------------
+
+    def _apply_commands(self) -> bool:
+        """Take the queued commands and apply them in order, at the instant the loop is at.
+
+        A :class:`Step` adds to the periods still to step, a :class:`Kick`
+        starts (replacing one under way), an :class:`ApplyLive` retunes the
+        run from this instant (it waits for the next one if the run is not at
+        an instant), a :class:`Reset` builds the new run. A live change
+        queued after a reset that was built is in the new run's settings
+        already (the reset reads the configured ones). Commands that come
+        in meanwhile wait for the next instant. Returns whether a reset was
+        among them (the caller then begins its iteration again).
+        """
+        with self._lock:
+            batch = self.queue.take_all()
+        met_reset = built = False
+        kept: ApplyLive | None = None
+        for cmd in batch:
+            if isinstance(cmd, Reset):  # outside the lock: building a run takes a while
+                met_reset = True
+                if self._do_reset():
+                    built, kept = True, None
+                continue
+            with self._lock:
+                if isinstance(cmd, Step):
+                    self._steps += cmd.periods
+                elif isinstance(cmd, Kick):
+                    self._kick = (np.asarray(cmd.tau, dtype=float), max(1, int(round(cmd.duration_s / self.sim.dt))))
+                elif not built:
+                    kept = self._retune(cmd)
+        if kept is not None:
+            with self._lock:
+                if self.queue.pending_live is None:  # else a newer one, built on it, came in
+                    self.queue.put_back(kept)
+        return met_reset
+
+    def _retune(self, cmd: ApplyLive) -> ApplyLive | None:
+        """Put ``cmd`` in force from this instant (lock held); returns it back if the run is not at an instant."""
+        sim = self.sim
+        if not sim.at_instant:
+            return cmd
+        try:
+            j = sim.retune(cmd.preset)
+        except ValueError as e:  # cannot happen with a validated preset; keep running
+            self.message = f"retune refused: {e}"
+            log.warning("retune refused: %s", e)
+            return None
+        self.settings.running = cmd.preset
+        self._applied = (cmd, j)
+        return None
+
+    def _drop_steps(self) -> None:
+        """Forget the periods still to step, queued ones included."""
+        with self._lock:
+            self._steps = 0
+            self.queue.drop(Step)
+
+    def _do_reset(self) -> bool:
+        """Start a new run with the configured settings; returns whether it was built."""
+        with self._lock:
+            preset = self.settings.configured
+        try:
+            sim = self._build(preset)
+        except Exception as e:  # a bad run (or a bug) must not end the previous one
+            with self._lock:
+                self.message = f"reset failed, the previous run goes on: {e}"
+                self.paused = True
+                self.publish()
+            if isinstance(e, (SimulationError, ValueError)):
+                log.warning("reset failed: %s", e)
+            else:
+                log.exception("reset failed")
+            return False
+        old, running = self.sim, self.settings.running
+        self.archive.keep(
+            old, running, "end" if old.done else ("replaced" if preset.name != running.name else "reset"), self.run_id
+        )
+        with self._lock:
+            self.sim = sim
+            self.settings.running = preset
+            # A queued live change was built on the previous run's settings; the new run has the
+            # configured ones. One accepted while the run was built is not in it: build again.
+            self.queue.drop(ApplyLive)
+            configured = self.settings.configured
+            rebuild = configured is not preset and not self.queue.has(Reset)
+            if rebuild and any(is_live_path(p) for p in changed_paths(preset, configured)):
+                self.queue.put_back(Reset())
+            self._steps = 0
+            self._kick = None
+            self._applied = None
+            if self.held:  # the run held at its end: the new one runs
+                self.held, self.paused = False, False
+            self.run_id += 1
+            self.version += 1
+            self.message = ""
+            self._on_new_run()
+            self._events.restart()
+            self.settings.update_pending_reset(self.queue.pending_live)
+            self.publish()
+        return True
+
+    def _loop(self) -> None:
+        """The simulation thread: :meth:`_run`, restarted paused after an unexpected error.
+
+        An error that escaped would end the thread while the page and the API
+        went on showing a run that never moves; instead it is logged, shown
+        in ``message``, and the run pauses (resume or reset goes on).
+        """
+        while not self._stop.is_set():
+            try:
+                self._run()
+            except Exception as e:
+                log.exception("simulation loop: unexpected error; the run is paused")
+                with self._lock:
+                    self.message = f"internal error, the run is paused: {type(e).__name__}: {e}"
+                    self.paused = True
+                    self._drop_steps()
+                    self._applied = None
+                    self.publish()
+                self._stop.wait(0.2)  # an error that repeats does not spin
+
+    def _at_end(self, sim: Simulation, paused: bool) -> None:
+        """The run is at its end: hold it (paused, kept in the archive) or, with ``loop_runs``, start the next.
+
+        ``paused``: the pause as this iteration of the loop read it.
+        """
+        if self.loop_runs and not paused:
+            self.archive.keep(sim, self.settings.running, "end", self.run_id)
+            self.reset()
+            return
+        # The loop toggle is read under the lock, not from the top of the iteration: turned on
+        # meanwhile (set_loop_runs unpauses a held run), the next iteration starts the next run.
+        if self.archive.kept_id != self.run_id:  # just ended: hold first, then keep it in the list
+            with self._lock:
+                if not self.loop_runs:
+                    if not self.paused:
+                        self.held = True  # paused by the end, not by the user: a reset or resume runs on
+                        self.version += 1  # the page shows the new state (Resume)
+                    self.paused = True
+                self._drop_steps()
+                self.rtf = 0.0
+                self.publish()
+            self.archive.keep(sim, self.settings.running, "end", self.run_id)
+            if self.archive.kept_id != self.run_id:  # keeping it failed (logged): do not try every 0.1 s
+                self.archive.kept_id = self.run_id
+        with self._lock:
+            if not self.loop_runs:
+                self.paused = True
+            self._drop_steps()
+            self.rtf = 0.0
+            self.publish()
+        self._wake.wait(0.1)
+        self._wake.clear()
+
+    def _run(self) -> None:
+        anchor_wall = time.perf_counter()
+        anchor_t = self.sim.k * self.sim.dt
+        # The achieved real-time factor: simulated seconds over wall seconds in a window of
+        # _RTF_WINDOW_S. The window runs on across resets (runs shorter than it would
+        # otherwise never complete one), and restarts at a pause or a change of speed.
+        win_wall, win_sim = anchor_wall, 0.0
+        last_speed = self.speed
+        while not self._stop.is_set():
+            with self._lock:
+                queued = tuple(self.queue)
+                paused, speed = self.paused, self.speed
+            if any(isinstance(c, Reset) for c in queued):
+                self._apply_commands()
+                anchor_wall, anchor_t = time.perf_counter(), self.sim.k * self.sim.dt
+                continue
+            sim = self.sim
+            steps = self._steps + sum(c.periods for c in queued if isinstance(c, Step))
+            if sim.done:
+                self._at_end(sim, paused)
+                continue
+            now = time.perf_counter()
+            if paused and steps == 0:  # the queued commands wait for the next step or the resume
+                if self.rtf != 0.0:
+                    with self._lock:
+                        self.rtf = 0.0
+                        self.publish()
+                self._wake.wait(0.1)
+                self._wake.clear()
+                anchor_wall, anchor_t = time.perf_counter(), sim.k * sim.dt
+                win_wall, win_sim = anchor_wall, 0.0
+                continue
+            t_sim = sim.k * sim.dt
+            if speed != last_speed:  # pace (and measure) the new speed from here, not from the start
+                anchor_wall, anchor_t, last_speed = now, t_sim, speed
+                win_wall, win_sim = now, 0.0
+            if steps:
+                n = 0  # one monitoring period, below
+            elif math.isinf(speed):
+                n = int(round(_FAST_CHUNK_S / sim.dt))
+            else:
+                due = anchor_t + speed * (now - anchor_wall)
+                lag = due - t_sim
+                if lag > _BEHIND_S * max(speed, 1.0):  # too slow to keep up: stop trying to catch up
+                    anchor_wall, anchor_t = now, t_sim
+                    lag = 0.0
+                # Simulate in chunks of about tick_s of wall time (fewer, larger
+                # segments cost less), but at once when a command waits (a retune, a kick).
+                urgent = bool(queued)
+                if lag < sim.dt * sim.steps_per_monitor or (lag < self._tick_s * speed and not urgent):
+                    self._wake.wait(max(self._tick_s - lag / speed, 0.0005))
+                    self._wake.clear()
+                    continue
+                n = int(min(lag, MAX_CHUNK_S * max(speed, 1.0)) / sim.dt)
+            if self._apply_commands():  # a reset came in meanwhile: begin again with the new run
+                anchor_wall, anchor_t = time.perf_counter(), self.sim.k * self.sim.dt
+                continue
+            one_period = self._steps > 0
+            k0 = sim.k
+            self._segment(n, one_period=one_period)
+            win_sim += (sim.k - k0) * sim.dt
+            if one_period:
+                self._steps = max(0, self._steps - 1)
+            now = time.perf_counter()
+            if now - win_wall >= _RTF_WINDOW_S:
+                with self._lock:
+                    self.rtf = win_sim / (now - win_wall)
+                win_wall, win_sim = now, 0.0
+
+    def _segment(self, n: int, *, one_period: bool) -> None:
+        """Simulate one segment from the instant the loop is at (its commands already applied)."""
+        sim = self.sim
+        n = sim.steps_to_instant(n if not one_period else 1)
+        kick = self._kick
+        if kick is not None:
+            tau, left = kick
+            n = min(n, sim.steps_to_instant(left)) if left > 0 else n
+            sim.plant.set_disturbance(self.settings.running.resolved()["disturbance"]["d"], tau)
+        try:
+            with self._lock:
+                sim.advance(n)
+        except SimulationError as e:
+            with self._lock:
+                self.message = str(e)
+                self.paused = True
+                self._applied = None
+                self.publish()
+            log.warning("%s", e)
+            return
+        with self._lock:
+            if kick is not None:
+                tau, left = kick
+                left -= n
+                if left <= 0:
+                    sim.plant.set_disturbance(self.settings.running.resolved()["disturbance"]["d"])
+                    self._kick = None
+                else:
+                    self._kick = (tau, left)
+            if self._applied is not None:
+                cmd, j = self._applied
+                self._applied = None
+                t_j = float(sim.t[sim.record.arrays["mon_idx"][j]])
+                self.changes.append(AppliedChange(cmd.version, j, t_j, cmd.requested_wall, time.perf_counter()))
+                del self.changes[:-1000]
+            self.publish()
