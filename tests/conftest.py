@@ -1,4 +1,4 @@
-"""Fixtures shared by the tests: presets, a live session factory, ``wait_for`` and ``read_rrd``.
+"""Fixtures shared by the tests: presets, a live session factory, ``wait_for``, ``read_rrd``, ``LoggedPlant``.
 
 The tests stand in folders that mirror the packages (``controller/``,
 ``schema/``, ``engine/``, ``studies/``, ``live/``, ``ui/``); the CLI's tests
@@ -8,6 +8,7 @@ are at the top.
 from __future__ import annotations
 
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -17,6 +18,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+from server.engine.plant import MujocoPlant, PlantConfig
+from server.engine.simulation import plant_config
 from server.live.telemetry import TIMELINE
 from server.schema import Preset, load_preset
 
@@ -134,3 +137,69 @@ def read_rrd_bytes(data: bytes) -> RrdContents:
 def read_rrd() -> Callable[[bytes], RrdContents]:
     """``read_rrd(data)``: the .rrd bytes as :class:`RrdContents`."""
     return read_rrd_bytes
+
+
+class LoggedPlant:
+    """A ``server.engine.plant.Plant`` that is not a ``MujocoPlant``: it drives one through the interface and logs each call.
+
+    What a second kind of plant (a real arm over a network) looks like to a
+    run: a run on it takes the reference path, through the interface alone.
+    ``calls`` holds (verb, sample before, periods, thread name) of each call.
+    """
+
+    def __init__(self, config: PlantConfig) -> None:
+        self._arm = MujocoPlant(config)
+        self.calls: list[tuple[str, int, int, str]] = []  # (verb, sample before, periods, thread)
+        self._k = 0
+
+    def _log(self, verb: str, n: int = 0) -> None:
+        self.calls.append((verb, self._k, n, threading.current_thread().name))
+
+    # what a run reads
+    n = property(lambda self: self._arm.n)
+    joint_names = property(lambda self: self._arm.joint_names)
+    dt = property(lambda self: self._arm.dt)
+    torque_lo = property(lambda self: self._arm.torque_lo)
+    torque_hi = property(lambda self: self._arm.torque_hi)
+    xml = property(lambda self: self._arm.xml)
+    model = property(lambda self: self._arm.model)
+    q = property(lambda self: self._arm.q)
+    dq = property(lambda self: self._arm.dq)
+    time = property(lambda self: self._arm.time)
+    warnings = property(lambda self: self._arm.warnings)
+
+    @property
+    def clips(self) -> int:
+        return self._arm.clips
+
+    # what a run does
+    def reset(self, q0, dq0) -> None:
+        self._log("reset")
+        self._k = 0
+        self._arm.reset(q0, dq0)
+
+    def apply(self, u, n_samples):
+        self._log("apply", n_samples)
+        self._k += n_samples
+        return self._arm.apply(u, n_samples)
+
+    def set_disturbance(self, d, extra=None) -> None:
+        self._log("set_disturbance")
+        self._arm.set_disturbance(d, extra)
+
+    def check(self) -> None:
+        self._arm.check()
+
+
+@pytest.fixture
+def logged_plants() -> Callable[[Preset], LoggedPlant]:
+    """A plant factory for ``LiveSession(plant=...)`` / ``Simulation(plant=...)``: a :class:`LoggedPlant` per call,
+    the ones built in its ``built`` list."""
+    built: list[LoggedPlant] = []
+
+    def make(preset: Preset) -> LoggedPlant:
+        built.append(LoggedPlant(plant_config(preset)))
+        return built[-1]
+
+    make.built = built  # type: ignore[attr-defined]
+    return make

@@ -483,3 +483,27 @@ def test_a_live_change_queued_after_a_load_is_in_the_new_run_not_a_retune(wait_f
         assert snap.preset.name == "iiwa14_paper" and snap.preset.trigger.alpha == 0.01
         assert snap.preset == snap.configured and snap.record.param_changes == [] and snap.pending_reset == ()
         assert snap.message == ""
+
+
+def test_a_session_on_another_plant_runs_retunes_resets_and_keeps_its_runs(logged_plants, wait_for):
+    """``LiveSession(plant=...)``: a plant that is not MuJoCo's takes its place; the settings, the archive,
+    the metrics and the verdict work as they do on MuJoCo, and the plant is driven as its contract says."""
+    preset = load_preset("iiwa14_hold", ["simulation.duration=0.4"])
+    s = LiveSession(preset, plant=logged_plants, speed=math.inf)
+    with s:
+        wait_for(lambda: s.snapshot().t > 0.1, what="the run on the other plant")
+        s.patch({"trigger": {"alpha": 0.03}})
+        wait_for(lambda: s.snapshot().preset.trigger.alpha == 0.03, what="the live change in force")
+        wait_for(lambda: s.snapshot().done, what="the end of the run")
+        assert s.simulation.engine == "python" and s.metrics()["events"] == s.snapshot().events > 0
+        assert s.health().level in ("green", "amber", "red")
+        s.patch({"simulation": {"duration": 0.3}})  # reset-only: the next plant is built for it
+        s.reset()
+        wait_for(lambda: s.snapshot().run_id == 1, what="the reset")
+    first, second = logged_plants.built
+    assert s.runs.list()[0].run_id == 0 and s.runs.list()[0].metrics["retunes"] == 1
+    assert s.simulation.plant is second and s.simulation.duration == 0.3
+    # The first plant was reset in the caller's thread, then driven by the loop thread alone.
+    assert first.calls[0][0] == "reset" and first.calls[0][3] == threading.current_thread().name
+    assert {c[3] for c in first.calls[1:]} == {"petc-sim"}
+    assert sum(c[2] for c in first.calls if c[0] == "apply") == round(0.4 / preset.simulation.dt)
