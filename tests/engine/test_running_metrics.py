@@ -1,4 +1,5 @@
-"""``RunningMetrics`` (the live session's metrics, fed as the run grows) equals ``summarize`` of the same rows."""
+"""``RunningMetrics`` (the live session's metrics, fed as the run grows) equals ``summarize`` of the same rows;
+with the health verdict it reads one ``RunScan`` of the run."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ import numpy as np
 import pytest
 
 from controller.metrics import RunningMetrics, summarize
+from controller.scan import RunScan
+from server.engine.health import HealthMonitor, health
 from server.engine.record import MONITOR_ARRAYS
 from server.engine.simulation import Simulation
 from server.schema import load_preset
@@ -129,3 +132,37 @@ def test_violations_after_T_and_the_control_effort() -> None:
     assert m["violations_steady"]["q"] >= 3 and m["violations_steady"]["q"] < m["violations"]["q"]
     assert m["u_energy"] == pytest.approx(float(np.sum(view["u"] ** 2)) * 1e-3, rel=1e-12)
     assert m["u_energy"] > summarize(sim.record.view(), sim.params0)["u_energy"]  # the planted 7 N m adds
+
+
+def test_one_scan_read_by_the_metrics_and_the_verdict_equals_each_alone(retuned_run) -> None:
+    """The live session's read side: one pass over each new row, read by both (``controller.scan``)."""
+    sim = retuned_run
+    view = sim.view
+    scan, running, monitor = RunScan(sim.params0), RunningMetrics(sim.params0), HealthMonitor(sim.params0)
+    k_read = j_read = 0
+    for k in (1, 1499, 1500, 1501, 3333, 5000, view["t"].size):
+        part, j = _cut(view, k)
+        changes = [(jj, p) for jj, p in sim.retunes if jj <= j]
+        new = scan.feed(part, changes)
+        assert (new.n_samples, new.n_monitor) == (k, j) and not new.restarted
+        # Only the new rows, each once.
+        assert sum(sp.k1 - sp.k0 for sp in new.spans) == k - k_read and sum(sp.j1 - sp.j0 for sp in new.spans) == j - j_read
+        k_read, j_read = k, j
+        monitor.changes = changes
+        running.take(part, new)
+        monitor.take(part, new)
+        _same(summarize(part, sim.params0, changes=changes), running.result(), f"@{k}")
+        assert monitor.verdict() == health(part, sim.params0, changes=changes), f"@{k}"
+    assert scan.feed(view, sim.retunes).spans == ()  # nothing new: nothing read
+
+
+def test_a_scan_splits_the_rows_at_each_retune(retuned_run) -> None:
+    sim = retuned_run
+    new = RunScan(sim.params0).feed(sim.view, sim.retunes)
+    assert [sp.params for sp in new.spans] == [sim.params0, *(p for _, p in sim.retunes)]
+    mon = sim.view["mon_idx"]
+    for sp, (j, _) in zip(new.spans[1:], sim.retunes):
+        assert sp.j0 == j and sp.k0 == mon[j]  # a set starts at its first monitoring row's sample
+    assert new.spans[-1].k1 == sim.view["t"].size and new.spans[-1].j1 == mon.size
+    # The tighter dq limit of the first retune finds what the first set's limits let pass.
+    assert any(sp.outside["dq"].any() for sp in new.spans[1:])

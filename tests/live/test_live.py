@@ -507,3 +507,29 @@ def test_a_session_on_another_plant_runs_retunes_resets_and_keeps_its_runs(logge
     assert first.calls[0][0] == "reset" and first.calls[0][3] == threading.current_thread().name
     assert {c[3] for c in first.calls[1:]} == {"petc-sim"}
     assert sum(c[2] for c in first.calls if c[0] == "apply") == round(0.4 / preset.simulation.dt)
+
+
+def test_the_metrics_and_the_verdict_read_each_new_row_once(live_session, wait_for, monkeypatch):
+    from controller.scan import RunScan
+
+    fed: list[tuple[int, int]] = []
+    real_feed = RunScan.feed
+
+    def counted(self, rec, changes=(), n_samples=None, n_monitor=None):
+        new = real_feed(self, rec, changes, n_samples, n_monitor)
+        fed.append((sum(sp.k1 - sp.k0 for sp in new.spans), new.n_samples))
+        return new
+
+    monkeypatch.setattr(RunScan, "feed", counted)
+    s = live_session("iiwa14_hold", start=True, paused=True)
+    s.step(50)
+    wait_for(lambda: s.snapshot().n_monitor == 50, what="50 periods")
+    n = s.snapshot().n_samples
+    m, v = s.metrics(), s.health()
+    assert fed == [(n, n)] and m["samples"] == n and v.t_s > 0  # one pass, read by both
+    s.step(10)
+    wait_for(lambda: s.snapshot().n_monitor == 60, what="10 more")
+    n2 = s.snapshot().n_samples
+    s.health()
+    s.metrics(max_age_s=0.0)
+    assert fed == [(n, n), (n2 - n, n2)]  # only the new rows, once
