@@ -20,9 +20,7 @@ from __future__ import annotations
 
 import csv
 import math
-import multiprocessing
 import os
-import sys
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -31,6 +29,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from server.schema.units import as_float
+from server.studies._pool import mp_context
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -208,17 +207,6 @@ def _run_one(preset_name: str, overrides: tuple[str, ...], h: float, duration: f
     return _row(h, m)
 
 
-def _mp_context() -> multiprocessing.context.BaseContext:
-    # Forking a process that has threads (numba's, BLAS's, a server's) can
-    # deadlock the child; the forkserver forks from a clean single-threaded
-    # process that has imported the simulator once.
-    if sys.platform.startswith("linux") and "forkserver" in multiprocessing.get_all_start_methods():
-        ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(["server.engine.simulation"])
-        return ctx
-    return multiprocessing.get_context("spawn")
-
-
 def sweep_h(
     preset_name: str,
     hs: Sequence[float],
@@ -266,7 +254,7 @@ def sweep_h(
             if progress is not None:
                 progress((i + 1) / len(hs))
     else:
-        with ProcessPoolExecutor(max_workers=n_jobs, mp_context=_mp_context()) as pool:
+        with ProcessPoolExecutor(max_workers=n_jobs, mp_context=mp_context()) as pool:
             # the longest runs (small h: most events) first, so the tail is short
             futures = {pool.submit(_run_one, preset_name, overrides, h, duration): h for h in hs}
             pending = set(futures)

@@ -535,14 +535,14 @@ class LocalPool:
     """Trials on ``jobs`` local worker processes (1: in this process), at niceness ``nice``."""
 
     def __init__(self, jobs: int, *, nice: int = 0, in_process: bool = True) -> None:
-        from server.studies.sweep import _mp_context
+        from server.studies._pool import mp_context
 
         self.jobs = max(1, int(jobs))
         self.where = f"{self.jobs} local worker{'s' if self.jobs > 1 else ''}"
         self._pool = None
         if self.jobs > 1 or not in_process:
             self._pool = ProcessPoolExecutor(
-                max_workers=self.jobs, mp_context=_mp_context(), initializer=_worker_init, initargs=(nice,)
+                max_workers=self.jobs, mp_context=mp_context(), initializer=_worker_init, initargs=(nice,)
             )
 
     def map(
@@ -1395,14 +1395,14 @@ class TuneJob:
 
     def start(self, cfg: TuneConfig) -> None:
         """Start ``cfg``'s study (its storage opened here: a bad one raises :class:`TuneError` now)."""
-        from server.studies.sweep import _mp_context
+        from server.studies._pool import mp_context
 
         with self._lock:
             if self.running:
                 raise TuneError("a study is running: stop it first (DELETE /api/tune, or Stop in the Tune tab)")
             cfg.nice, cfg.jobs = self.nice, cfg.jobs or self.jobs
             open_study(cfg)  # refuse a storage of other settings before starting
-            ctx = _mp_context()
+            ctx = mp_context()
             self._stop, queue = ctx.Event(), ctx.Queue()
             self._config, self._summary, self._error, self._image = cfg, None, "", None
             self._done, self._total, self._state = 0, cfg.trials, "running"
