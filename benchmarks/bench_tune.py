@@ -38,6 +38,7 @@ import httpx
 
 from server.schema import load_preset
 from server.studies import tune
+from server.studies.tune.study import _task
 from ui.app import DashboardServer, ServeConfig, free_port_block
 
 
@@ -49,7 +50,7 @@ def study_rate(jobs: int, trials: int, population: int, tmp: Path, k: int) -> fl
     )
     pool = tune.LocalPool(jobs, in_process=False)
     try:
-        warm = [tune._task(cfg, p.model_dump(mode="json"), {}) for _ in range(jobs)]
+        warm = [_task(cfg, p.model_dump(mode="json"), {}) for _ in range(jobs)]
         pool.map(warm)  # every worker has loaded the kernel and the reference
         t0 = time.perf_counter()
         res = tune.run_study(cfg, pool=pool)

@@ -1,4 +1,4 @@
-"""petc tune (server/studies/tune.py): the space from the schema, the study's determinism on a local pool
+"""petc tune (server/studies/tune/): the space from the schema, the study's determinism on a local pool
 and on Ray, the Pareto presets that petc simulate reproduces, resume after a stop, and bad input."""
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import pytest
 from server.cli import main
 from server.schema import load_preset
 from server.studies import tune
+from server.studies.tune.study import _aggregate
 
 # fr3 at 1 kHz, 5 s (T = 4 s): a trial is about 0.1 s of loop.
 SHORT = ["--preset", "fr3_paper_h1", "--duration", "5"]
@@ -273,7 +274,7 @@ def test_scenarios_keep_the_worst(tmp_path: Path) -> None:
     )["runs"]
     assert both[0]["transmission_pct"] == light["transmission_pct"]
     cfg = tune.TuneConfig(preset=p, space=space, scenarios=[tune.Scenario("light", ()), heavy], duration=5.0)
-    values, _ = tune._aggregate(cfg, {"runs": both}, 0.001)
+    values, _ = _aggregate(cfg, {"runs": both}, 0.001)
     assert values == [max(r["transmission_pct"] for r in both), max(max(r["rmse_q_deg"]) for r in both)]
     assert both[1]["rmse_q_deg"] != both[0]["rmse_q_deg"]  # the payload changes the run
 

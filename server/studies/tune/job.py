@@ -1,0 +1,247 @@
+"""A study in the background: the dashboard's Tune tab and REST ``/api/tune`` share one :class:`TuneJob`.
+
+The study runs in a child process (:func:`_drive`) on niced worker
+processes, so the server's live loop shares no interpreter lock with its
+asking, telling, storage writes and figures; the child reports its progress,
+each round's front and figure over a queue. The studies go under
+:func:`default_root`, one folder each.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from server.studies._pool import mp_context
+from server.studies.tune.errors import TuneError
+from server.studies.tune.figures import figure_rgb
+from server.studies.tune.objectives import parse_objectives
+from server.studies.tune.outputs import summary, trial_preset, write_outputs
+from server.studies.tune.pools import LocalPool, _worker_init
+from server.studies.tune.space import build_space
+from server.studies.tune.study import TuneConfig, open_study, run_study
+
+if TYPE_CHECKING:
+    from server.schema import Preset
+
+
+def default_root() -> Path:
+    """Where the dashboard's studies go: ``$PETC_TUNE_DIR``, else ``tune/`` beside the user presets folder."""
+    env = os.environ.get("PETC_TUNE_DIR")
+    if env:
+        return Path(env).expanduser()
+    from server.schema.store import default_root as presets_root
+
+    return presets_root().parent / "tune"
+
+
+def _drive(cfg: TuneConfig, stop: Any, queue: Any) -> None:
+    """The study of a :class:`TuneJob`, in its own process: rounds, figures and outputs, reported on ``queue``."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the server's Ctrl+C stops it through ``stop``
+    _worker_init(cfg.nice)
+    pool = None
+    try:
+        pool = LocalPool(cfg.jobs or 1, nice=0, in_process=False)  # niced already: the workers inherit it
+        res = run_study(
+            cfg,
+            pool=pool,
+            progress=lambda done, total: queue.put(("progress", done, total)),
+            on_batch=lambda r: queue.put(("round", summary(r), figure_rgb(r))),
+            stop=stop,
+        )
+        error = ""
+        try:
+            write_outputs(res)
+        except OSError as e:
+            error = f"cannot write into {cfg.out}: {e.strerror or e}"
+        queue.put(("end", summary(res), figure_rgb(res), "stopped" if res.interrupted else "done", error))
+    except Exception as e:  # shown on the page and in GET /api/tune
+        queue.put(("end", None, None, "failed", f"{type(e).__name__}: {e}"))
+    finally:
+        if pool is not None:
+            pool.close()
+
+
+class TuneJob:
+    """One study at a time, driven by a child process on niced worker processes.
+
+    The study's asking, telling, storage writes and figures all run in the
+    child, so the server's live loop shares no interpreter lock with them;
+    the child reports its progress, each round's front and figure over a
+    queue, which a thread of this process reads.
+
+    Args:
+        root: Where each study gets its folder (``<preset>-<date>-<time>``: the storage and the outputs).
+        jobs: Worker processes (default: all cores but one, so that the live arm keeps real time).
+        nice: Their niceness (default 10: the live loop comes first).
+    """
+
+    def __init__(self, root: str | os.PathLike[str] | None = None, *, jobs: int | None = None, nice: int = 10) -> None:
+        self.root = Path(root) if root is not None else default_root()
+        self.jobs = jobs or max(1, (os.cpu_count() or 2) - 1)
+        self.nice = nice
+        self._lock = threading.Lock()
+        self._proc: Any = None
+        self._thread: threading.Thread | None = None
+        self._stop: Any = None
+        self._state = "idle"
+        self._error = ""
+        self._done = self._total = 0
+        self._summary: dict[str, Any] | None = None
+        self._image: Any = None
+        self._config: TuneConfig | None = None
+        self._version = 0
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def configure(
+        self,
+        preset: Preset,
+        *,
+        fields: Sequence[str] | None = None,
+        space: Mapping[str, Any] | None = None,
+        objectives: str | Sequence[str] = "transmission,rmse",
+        trials: int = 100,
+        population: int | None = None,
+        seed: int = 0,
+        sampler: str = "nsga2",
+    ) -> TuneConfig:
+        """A study of ``preset`` in a new folder under :attr:`root` (raises :class:`TuneError` on bad input)."""
+        dims = build_space(preset, space, fields=fields)
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        out = self.root / f"{preset.name}-{stamp}"
+        k = 1
+        while out.exists():
+            k += 1
+            out = self.root / f"{preset.name}-{stamp}-{k}"
+        if sampler not in ("nsga2", "tpe"):
+            raise TuneError(f"sampler = {sampler!r}; allowed: nsga2, tpe")
+        return TuneConfig(
+            preset=preset,
+            space=dims,
+            objectives=parse_objectives(objectives),
+            trials=trials,
+            population=population,
+            seed=seed,
+            sampler=sampler,
+            jobs=self.jobs,
+            out=out,
+            nice=self.nice,
+        )
+
+    def image(self) -> Any:
+        """The front as an RGB array (:func:`figure_rgb`), redrawn after each round; None before the first."""
+        return self._image
+
+    def start(self, cfg: TuneConfig) -> None:
+        """Start ``cfg``'s study (its storage opened here: a bad one raises :class:`TuneError` now)."""
+        with self._lock:
+            if self.running:
+                raise TuneError("a study is running: stop it first (DELETE /api/tune, or Stop in the Tune tab)")
+            cfg.nice, cfg.jobs = self.nice, cfg.jobs or self.jobs
+            open_study(cfg)  # refuse a storage of other settings before starting
+            ctx = mp_context()
+            self._stop, queue = ctx.Event(), ctx.Queue()
+            self._config, self._summary, self._error, self._image = cfg, None, "", None
+            self._done, self._total, self._state = 0, cfg.trials, "running"
+            self._version += 1
+            # Not a daemon: the driver has worker processes of its own.
+            self._proc = ctx.Process(target=_drive, args=(cfg, self._stop, queue), name="petc-tune", daemon=False)
+            self._proc.start()
+            self._thread = threading.Thread(target=self._listen, args=(self._proc, queue), name="petc-tune-listen", daemon=True)
+            self._thread.start()
+
+    def _listen(self, proc: Any, queue: Any) -> None:
+        import queue as queue_mod
+
+        ended = False
+        while not ended:
+            try:
+                msg = queue.get(timeout=0.5)
+            except queue_mod.Empty:
+                if not proc.is_alive():
+                    break
+                continue
+            if msg[0] == "progress":
+                self._done, self._total = msg[1], msg[2]
+            elif msg[0] == "round":
+                self._summary, self._image = msg[1], msg[2]
+                self._version += 1
+            elif msg[0] == "end":
+                if msg[1] is not None:
+                    self._summary, self._image = msg[1], msg[2]
+                self._state, self._error = msg[3], msg[4]
+                ended = True
+        if not ended:
+            self._state = "failed"
+            self._error = f"the study's process ended unexpectedly (exit code {proc.exitcode})"
+        proc.join(10.0)
+        self._version += 1
+
+    def stop(self, wait_s: float = 2.0, *, terminate_after_s: float | None = None) -> bool:
+        """Ask the running study to stop (what finished is kept); False if none was running.
+
+        Waits up to ``wait_s`` for it to end (the state reads ``stopping`` until
+        it has written its outputs). With ``terminate_after_s``, a study still
+        running after that long is terminated (its storage keeps what it told).
+        """
+        t, proc = self._thread, self._proc
+        if t is None or not t.is_alive():
+            return False
+        self._stop.set()
+        if self._state == "running":
+            self._state = "stopping"
+            self._version += 1
+        t.join(wait_s if terminate_after_s is None else terminate_after_s)
+        if terminate_after_s is not None and proc is not None and proc.is_alive():
+            proc.terminate()
+            proc.join(5.0)
+        return True
+
+    @property
+    def version(self) -> int:
+        """Changes when the state or the front changes."""
+        return self._version
+
+    def status(self) -> dict[str, Any]:
+        """State, progress and the front (JSON-safe): what GET /api/tune answers."""
+        cfg, summ = self._config, self._summary or {}
+        return {
+            "state": self._state,
+            "done": self._done,
+            "total": self._total,
+            "error": self._error,
+            "preset": cfg.preset.name if cfg else None,
+            "objectives": [o.name for o in cfg.objectives] if cfg else [],
+            "fields": [d.path for d in cfg.space] if cfg else [],
+            "out": str(cfg.out) if cfg else None,
+            "trials": summ.get("trials", 0),
+            "feasible": summ.get("feasible", 0),
+            "front": summ.get("front", []),
+            "start": summ.get("start"),
+        }
+
+    def preset_of(self, number: int) -> Preset:
+        """The starting preset with trial ``number``'s settings (a point of the front, or any finished trial).
+
+        Raises:
+            TuneError: no study, or no finished trial of that number.
+        """
+        from optuna.trial import TrialState
+
+        cfg = self._config
+        if cfg is None:
+            raise TuneError("no study has been started")
+        t = next((t for t in open_study(cfg).get_trials(deepcopy=False) if t.number == number), None)
+        if t is None or t.state != TrialState.COMPLETE:
+            done = [p["number"] for p in (self._summary or {}).get("front", [])]
+            raise TuneError(f"trial {number} is not a finished trial of the study; the front's: {done}")
+        return trial_preset(cfg, number, t.params)

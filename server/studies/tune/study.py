@@ -1,0 +1,361 @@
+"""A study: what it is (:class:`TuneConfig`), where it is stored, and its rounds (:func:`run_study`).
+
+A study searches the gains with optuna (NSGA-II by default, its TPE as an
+option). :func:`run_study` asks a whole population (:attr:`TuneConfig.batch`
+trials), runs it on a pool (:mod:`server.studies.tune.pools`) and tells the
+results in trial-number order, so for a seed the trials are the same on any
+pool, with any number of workers. Trial 0 of a new study is the preset as it
+is (:func:`start_params`). A trial's objectives and constraints are the
+worst over its scenarios.
+
+The study is kept in an optuna storage (:func:`open_study`: a journal file,
+or SQLite for a ``.db`` path): an interrupted study keeps its finished
+trials, and a rerun with the same settings (:meth:`TuneConfig.identity`)
+resumes it. The rounds run in an in-memory copy of the stored study
+(:func:`working_copy`), each finished trial appended to the store whole.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from server.schema.paths import read_path
+from server.studies.tune.errors import TuneError
+from server.studies.tune.objectives import CONSTRAINTS, Objective, constraint_values, parse_objectives
+from server.studies.tune.pools import make_pool
+from server.studies.tune.results import TuneResult, collect
+from server.studies.tune.space import settings_of
+
+if TYPE_CHECKING:
+    import optuna
+
+    from server.schema import Preset
+    from server.studies.tune.pools import LocalPool, RayPool
+    from server.studies.tune.scenarios import Scenario
+    from server.studies.tune.space import Dim
+
+
+STUDY_NAME = "petc-tune"
+"""The optuna study's name in its storage."""
+
+
+@dataclass
+class TuneConfig:
+    """What a study is: the preset, the space, objectives, scenarios, budget, sampler and where it lives."""
+
+    preset: Preset
+    space: list[Dim]
+    objectives: list[Objective] = field(default_factory=lambda: parse_objectives("transmission,rmse"))
+    scenarios: list[Scenario] = field(default_factory=list)
+    trials: int = 100
+    population: int | None = None
+    sampler: str = "nsga2"
+    seed: int = 0
+    jobs: int | None = None
+    ray: str | None = None
+    storage: str | None = None
+    out: Path = Path("out/tune")
+    duration: float | None = None
+    nice: int = 0
+
+    @property
+    def batch(self) -> int:
+        """Trials asked at once: NSGA-II's population (default min(trials, 40)); independent of the workers."""
+        return max(2, min(self.population or 40, self.trials))
+
+    def identity(self) -> dict[str, Any]:
+        """What must match for a rerun to resume a stored study."""
+        return {
+            "preset": self.preset.model_dump(mode="json"),
+            "space": [d.as_dict() for d in self.space],
+            "objectives": [o.name for o in self.objectives],
+            "scenarios": [[s.name, [list(v) for v in s.values]] for s in self.scenarios],
+            "sampler": self.sampler,
+            "seed": self.seed,
+            "batch": self.batch,
+            "duration": self.duration,
+        }
+
+    def storage_url(self) -> str:
+        return self.storage or str(Path(self.out) / "study.journal")
+
+
+def _storage(url: str) -> Any:
+
+    if url.startswith(("sqlite:", "postgresql:", "mysql:")):
+        return url
+    if url.endswith((".db", ".sqlite", ".sqlite3")):
+        return f"sqlite:///{Path(url).resolve()}"
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend
+
+    Path(url).parent.mkdir(parents=True, exist_ok=True)
+    return JournalStorage(JournalFileBackend(str(url)))
+
+
+def _sampler(cfg: TuneConfig) -> Any:
+    import optuna
+
+    # The constraints are the trials' own (Trial.set_constraint): both samplers read them.
+    if cfg.sampler == "nsga2":
+        return optuna.samplers.NSGAIISampler(population_size=cfg.batch, seed=cfg.seed)
+    if cfg.sampler == "tpe":
+        return optuna.samplers.TPESampler(seed=cfg.seed, multivariate=True)
+    raise TuneError(f"--sampler {cfg.sampler!r}; allowed: nsga2, tpe")
+
+
+def _diff(a: Mapping[str, Any], b: Mapping[str, Any]) -> list[str]:
+    return [k for k in sorted(set(a) | set(b)) if json.dumps(a.get(k), sort_keys=True) != json.dumps(b.get(k), sort_keys=True)]
+
+
+def open_study(cfg: TuneConfig) -> optuna.Study:
+    """The study in ``cfg``'s storage: created, or the stored one if it was made with the same settings.
+
+    Raises:
+        TuneError: the storage holds a study of other settings, or cannot be opened.
+    """
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    url = cfg.storage_url()
+    try:
+        storage = _storage(url)
+        study = optuna.create_study(
+            study_name=STUDY_NAME,
+            storage=storage,
+            sampler=_sampler(cfg),
+            directions=[o.direction for o in cfg.objectives],
+            load_if_exists=True,
+        )
+    except (OSError, ValueError, ImportError) as e:
+        if isinstance(e, TuneError):
+            raise
+        raise TuneError(f"--storage {url}: cannot open it ({type(e).__name__}: {str(e).splitlines()[0][:200]})") from None
+    ident = cfg.identity()
+    stored = study.user_attrs.get("petc_tune")
+    if stored is None:
+        study.set_user_attr("petc_tune", ident)
+    elif stored != json.loads(json.dumps(ident)):
+        raise TuneError(
+            f"--storage {url} holds a study of other settings (they differ in: {', '.join(_diff(stored, ident))}); "
+            "give another --storage (or --out), or the same settings to resume it"
+        )
+    return study
+
+
+def working_copy(cfg: TuneConfig, durable: optuna.Study) -> optuna.Study:
+    """An in-memory copy of the stored study, with its finished trials, that the rounds run in.
+
+    Each trial finished in the copy is appended to the stored study whole, in one write
+    (``durable.add_trial``): a journal write is a locked, fsync'ed append, and asking and
+    telling a trial in place takes about eighteen of them. The stored study holds every
+    finished trial, in order, so a rerun resumes from it.
+    """
+    import optuna
+
+    mem = optuna.create_study(
+        study_name=STUDY_NAME,
+        storage=optuna.storages.InMemoryStorage(),
+        sampler=_sampler(cfg),
+        directions=[o.direction for o in cfg.objectives],
+    )
+    for k, v in durable.user_attrs.items():
+        mem.set_user_attr(k, v)
+    mem.add_trials([t for t in durable.get_trials(deepcopy=False) if t.state.is_finished()])
+    return mem
+
+
+def _counted(study: optuna.Study) -> int:
+    """Trials that count toward the budget: finished, and not stopped part way."""
+    from optuna.trial import TrialState
+
+    return sum(
+        1
+        for t in study.get_trials(deepcopy=False)
+        if t.state in (TrialState.COMPLETE, TrialState.FAIL) and not t.user_attrs.get("interrupted")
+    )
+
+
+def _aggregate(cfg: TuneConfig, res: Mapping[str, Any], h: float) -> tuple[list[float], list[float]]:
+    """(objective values, constraint values) of a trial: the worst over its scenarios."""
+    values, cons = [], [0.0] * len(CONSTRAINTS)
+    for o in cfg.objectives:
+        per = [o.value(m) for m in res["runs"]]
+        if any(not math.isfinite(v) for v in per):
+            raise ValueError(f"{o.name} is undefined (a run ends before T = {cfg.preset.controller.T:g} s?)")
+        values.append(max(per) if o.direction == "minimize" else min(per))
+    for m in res["runs"]:
+        cons = [max(a, b) for a, b in zip(cons, constraint_values(m, h))]
+    return values, cons
+
+
+def _task(cfg: TuneConfig, base: Mapping[str, Any], settings: Mapping[str, Any]) -> dict[str, Any]:
+    return {
+        "base": base,
+        "settings": dict(settings),
+        "scenarios": [[s.name, [list(v) for v in s.values]] for s in cfg.scenarios],
+        "duration": cfg.duration,
+    }
+
+
+def run_study(
+    cfg: TuneConfig,
+    *,
+    pool: LocalPool | RayPool | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    on_batch: Callable[[TuneResult], None] | None = None,
+    stop: threading.Event | None = None,
+) -> TuneResult:
+    """Run ``cfg``'s study up to ``cfg.trials`` counted trials (resuming a stored one).
+
+    Each round asks :attr:`TuneConfig.batch` trials, runs them on ``pool``
+    (default :func:`make_pool`), and tells them in trial-number order: the
+    trials depend on the seed, not on the workers. ``progress(done, total)``
+    is called as trials finish, ``on_batch(result so far)`` after each round.
+    ``stop`` set (or Ctrl+C) ends the study after telling what finished; the
+    trials cut short are marked failed with ``interrupted`` and do not count (nor are they
+    stored). The rounds run in an in-memory copy of the stored study
+    (:func:`working_copy`); each finished trial is appended to the store as it is told.
+    A run whose physics diverged is a failed trial with its ``error``.
+    """
+    from optuna.trial import TrialState
+
+    durable = open_study(cfg)
+    study = working_copy(cfg, durable)
+
+    def keep(number: int) -> None:
+        durable.add_trial(study.get_trials(deepcopy=False)[number])  # (study.trials deep-copies them all)
+
+    base = cfg.preset.model_dump(mode="json")
+    h0 = float(cfg.preset.trigger.h)
+    own_pool = pool is None
+    if pool is None:
+        pool = make_pool(cfg)
+    t0 = time.perf_counter()
+    run = 0
+    interrupted = False
+    done_before = _counted(study)
+    finished = [done_before]
+
+    def tick() -> None:
+        finished[0] += 1
+        if progress is not None:
+            progress(min(finished[0], cfg.trials), cfg.trials)
+
+    try:
+        p0 = start_params(cfg)
+        if not study.get_trials(deepcopy=False) and p0 is not None:
+            study.enqueue_trial(p0, user_attrs={"start": True})  # trial 0: the preset as it is
+        elif p0 is None and "start" not in study.user_attrs:  # outside the space: run it apart, for the figure
+            res = pool.map([_task(cfg, base, {})], stop=stop)[0]
+            if res is not None:
+                study.set_user_attr("start", _start_row(cfg, res, h0))
+                durable.set_user_attr("start", study.user_attrs["start"])
+        while _counted(study) < cfg.trials and not (stop is not None and stop.is_set()):
+            # an enqueued trial (the preset itself) joins the round but not NSGA-II's population
+            queued = len(study.get_trials(deepcopy=False, states=(TrialState.WAITING,)))
+            n = min(cfg.batch + queued, cfg.trials - _counted(study))
+            trials = [study.ask() for _ in range(n)]
+            settings = [settings_of(cfg.space, {d.name: d.suggest(tr) for d in cfg.space}, cfg.preset) for tr in trials]
+            got: dict[int, dict[str, Any]] = {}
+            told = [0]
+
+            def on_result(i: int, res: dict[str, Any]) -> None:
+                # Told in trial order as soon as the trials before are in: the tells overlap the runs
+                # still going, and the order (what the sampler sees) does not depend on the workers.
+                got[i] = res
+                tick()
+                while told[0] < n and told[0] in got:
+                    k = told[0]
+                    _tell(cfg, study, trials[k], settings[k], got.pop(k), h0)
+                    keep(trials[k].number)
+                    told[0] += 1
+
+            try:
+                pool.map([_task(cfg, base, s) for s in settings], on_result=on_result, stop=stop)
+            except KeyboardInterrupt:
+                interrupted = True
+            run += told[0]
+            for tr in trials[told[0] :]:  # stopped, or after one that was not run: cut short
+                tr.set_user_attr("interrupted", True)
+                study.tell(tr, state=TrialState.FAIL)
+            if interrupted:
+                break
+            if on_batch is not None:
+                rows, front, start = collect(cfg, study)
+                on_batch(TuneResult(cfg, study, rows, front, start, time.perf_counter() - t0, run, pool.where))
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        if own_pool:
+            pool.close()
+    rows, front, start = collect(cfg, study)
+    return TuneResult(
+        cfg, study, rows, front, start, time.perf_counter() - t0, run, pool.where, interrupted or bool(stop and stop.is_set())
+    )
+
+
+def start_params(cfg: TuneConfig) -> dict[str, Any] | None:
+    """The optuna parameters of the preset as it is (trial 0 of a new study), or None if the space leaves it out."""
+    dt = float(cfg.preset.simulation.dt)
+    out: dict[str, Any] = {}
+    for d in cfg.space:
+        if d.kind == "steps":
+            v: float = int(round(float(cfg.preset.trigger.h) / dt))
+        elif d.kind == "scale":
+            v = 1.0
+        else:
+            v = float(read_path(cfg.preset, d.path))
+        if not d.lo <= v <= d.hi:
+            return None
+        out[d.name] = v
+    return out
+
+
+def _tell(
+    cfg: TuneConfig, study: optuna.Study, tr: optuna.Trial, s: Mapping[str, Any], res: Mapping[str, Any], h0: float
+) -> None:
+    """Tell one trial: its objectives and constraints, or a failure with its error."""
+    from optuna.trial import TrialState
+
+    tr.set_user_attr("wall_s", sum(m["wall_s"] for m in res["runs"]))
+    if res["error"]:
+        tr.set_user_attr("error", res["error"][:500])
+        study.tell(tr, state=TrialState.FAIL)
+        return
+    try:
+        values, cons = _aggregate(cfg, res, s.get("trigger.h", h0))
+    except ValueError as e:
+        tr.set_user_attr("error", str(e))
+        study.tell(tr, state=TrialState.FAIL)
+        return
+    for name, c in zip(CONSTRAINTS, cons):
+        tr.set_constraint(name, c)
+    if cfg.scenarios:
+        tr.set_user_attr("scenarios", [_scenario_summary(cfg, m) for m in res["runs"]])
+    study.tell(tr, values)
+
+
+def _scenario_summary(cfg: TuneConfig, m: Mapping[str, Any]) -> dict[str, float]:
+    return {o.name: o.value(m) for o in cfg.objectives}
+
+
+def _start_row(cfg: TuneConfig, res: Mapping[str, Any], h: float) -> dict[str, Any]:
+    if res["error"]:
+        return {"error": res["error"][:500]}
+    try:
+        values, cons = _aggregate(cfg, res, h)
+    except ValueError as e:
+        return {"error": str(e)}
+    out: dict[str, Any] = {o.name: v for o, v in zip(cfg.objectives, values)}
+    out.update(zip(CONSTRAINTS, cons))
+    out["feasible"] = all(c <= 0 for c in cons)
+    out["error"] = ""
+    return out
