@@ -1,9 +1,10 @@
 """Runs rerun's viewer server as a child that cannot outlive the dashboard.
 
 ``python -I -S _rerun_watchdog.py RERUN_EXE ARGS...``, started by
-:class:`server.live.telemetry.RerunStream`. It imports nothing of the project (the
-interpreter runs it without site-packages), so it starts in a few
-milliseconds. It starts ``RERUN_EXE ARGS...`` and:
+:func:`server.live.telemetry.viewer.start_viewer` for
+:class:`server.live.telemetry.RerunStream`. It imports nothing of the
+project (the interpreter runs it without site-packages), so it starts in a
+few milliseconds. It starts ``RERUN_EXE ARGS...`` and:
 
 - ends it when the dashboard process (this script's parent) is gone, however
   it died (SIGKILL included): it polls its parent every 0.1 s;

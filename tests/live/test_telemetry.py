@@ -408,9 +408,9 @@ def test_the_live_stream_leaves_no_static_data_per_run(run, monkeypatch, read_rr
     assert set(tm.entity_paths(len(names))) <= read_rrd(tm.rrd_bytes(record, preset, names, "file")).static_paths
 
     sent = []
-    real = tm.rerun_bindings.connect_grpc
+    real = tm.stream.rerun_bindings.connect_grpc
     monkeypatch.setattr(
-        tm.rerun_bindings, "connect_grpc", lambda **kw: (sent.append(kw["default_blueprint"] is not None), real(**kw))
+        tm.stream.rerun_bindings, "connect_grpc", lambda **kw: (sent.append(kw["default_blueprint"] is not None), real(**kw))
     )
     served = tm.RerunStream(grpc_port=_free_port(), web_port=_free_port())
     try:
@@ -423,7 +423,7 @@ def test_the_live_stream_leaves_no_static_data_per_run(run, monkeypatch, read_rr
 
 def test_the_viewer_opens_on_the_simulation_timeline_following_the_newest_row():
     """rerun's default timeline (log_time) holds none of the run's rows: the layout names ours."""
-    bp = tm._blueprint(7)
+    bp = tm.layout._blueprint(7)
     tp = bp.time_panel
     assert tp.timeline == tm.TIMELINE == "sim_time"
     assert tp.play_state == "following" and tp.state == "collapsed"  # the simplified panel, as with collapse_panels

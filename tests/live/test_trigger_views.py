@@ -86,7 +86,7 @@ def _spy(monkeypatch, module) -> list[int]:
 def test_the_telemetrys_trigger_test_is_controller_triggers(recorded, expected, monkeypatch):
     sim, T = recorded
     a = sim.record.view()
-    calls = _spy(monkeypatch, tm)
+    calls = _spy(monkeypatch, tm.rows)
     n = a["u_c"].shape[1]
     tr = tm.trigger_rows(
         expected["t"], a["u_c"], a["event"], tm.TriggerCarry.initial(n), alpha=expected["alpha"], beta0=expected["beta0"], T=T

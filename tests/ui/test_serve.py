@@ -163,7 +163,7 @@ def test_sigkill_of_petc_serve_leaves_no_viewer_and_the_next_one_starts_on_the_s
 @pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="reads /proc")
 def test_a_viewer_left_by_a_dead_dashboard_is_replaced_and_one_of_a_live_dashboard_is_not(tmp_path):
     """A stale viewer server (from a server that died before this fix, say) is recognised by its parent's pid and start time."""
-    from server.live import telemetry as tm
+    from server.live.telemetry import viewer as tm
 
     base = free_port_block(4)
     exe = tm._rerun_cli()
