@@ -212,7 +212,7 @@ def test_live_paths_is_not_a_hand_list_anywhere_in_the_schema_or_the_ui():
 # Splits on "." that are not a walk of a dotted key path, or not yet moved to server.schema.paths.
 _ALLOWED_SPLITS = {
     "server/schema/paths.py": "the one walk (split_path)",
-    "server/studies/reproduce.py": "counts the decimals of a number written as text, not a key path",
+    "server/studies/reproduce/differences.py": "counts the decimals of a number written as text, not a key path",
     "server/schema/store.py": "splits file names (a .yaml suffix, a device name, a temporary file's parts), not key paths",
 }
 

@@ -203,9 +203,9 @@ def test_differences_flag_factor_two_either_way():
 
 
 def test_plan_marks_an_unknown_preset_not_available(monkeypatch):
-    monkeypatch.setattr(R, "IIWA_CASES", (("proposed", "iiwa14_paper", None), ("nope", "no_such_preset_xyz", "wang2022")))
-    monkeypatch.setattr(R, "FR3_CASES", ())
-    cs = R._plan(quick=True)
+    monkeypatch.setattr(R.cases, "IIWA_CASES", (("proposed", "iiwa14_paper", None), ("nope", "no_such_preset_xyz", "wang2022")))
+    monkeypatch.setattr(R.cases, "FR3_CASES", ())
+    cs = R.cases._plan(quick=True)
     assert [c.status for c in cs] == ["ok", "not available"]
     assert cs[0].duration_s == R.QUICK_DURATION_S["iiwa"] and cs[0].paper["transmission_pct"] == pytest.approx(6.2)
     assert "unknown preset" in cs[1].note and "re-implemented" in cs[1].label
@@ -295,7 +295,7 @@ def test_quick_end_to_end(tmp_path):
         assert m and m.group(1) in allowed, (n, m and m.group(1))
     for m, n in baselines:
         if shipped(n):
-            label = R._baseline_label(m)
+            label = R.cases._baseline_label(m)
             assert "re-implemented" in label and label in report
         else:
             assert f"preset {n} is not shipped" in report and "not available" in report
