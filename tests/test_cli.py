@@ -131,7 +131,7 @@ class _FakeTTY:
 
 
 def test_progress_bar_only_on_a_terminal_and_only_for_long_runs():
-    from server.cli import _Progress
+    from server.cli.common import _Progress
 
     tty = _FakeTTY()
     bar = _Progress("run", after_s=0.0, stream=tty)

@@ -7,7 +7,7 @@
 - The packages stand in layers (``docs/design.md``, "Layers"): each module imports
   only its own layer or those below it, ``controller/`` imports no simulator,
   GUI, web or robotics library, and ``server/`` keeps only ``__init__.py`` and
-  ``cli.py`` at its top.
+  the ``cli`` package at its top.
 """
 
 from __future__ import annotations
@@ -197,6 +197,6 @@ def test_controller_imports_no_simulator_gui_web_or_robotics_library():
 def test_server_top_holds_only_the_package_file_and_the_cli():
     entries = [p for p in (ROOT / "server").iterdir() if not p.name.startswith(".") and p.name != "__pycache__"]
     top = sorted(p.name for p in entries if p.is_file() and p.suffix != ".pyc")
-    assert top == ["__init__.py", "cli.py"]
+    assert top == ["__init__.py"]
     subs = sorted(p.name for p in entries if p.is_dir())
-    assert subs == ["engine", "live", "schema", "studies"]
+    assert subs == ["cli", "engine", "live", "schema", "studies"]

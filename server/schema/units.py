@@ -1,7 +1,7 @@
 """Numbers and units as shown to a reader: the small formatters of tables and reports.
 
 Pure (stdlib and ``controller.params`` only). The CLI's run summary
-(``server/cli.py``), ``petc reproduce`` and ``petc sweep-h`` print through
+(``server/cli/run_commands.py``), ``petc reproduce`` and ``petc sweep-h`` print through
 these, so a missing or undefined figure reads the same everywhere: ``-``.
 Messages about parameter ranges use :func:`format_number` (``%g``, with
 ``inf``/``-inf``), the one ``controller.params`` defines.
