@@ -30,7 +30,7 @@ if TYPE_CHECKING:
 log = logging.getLogger(__package__)  # the package's one logger, "server.live.telemetry"
 
 _FLUSH_TIMEOUT_S = 2.0
-"""[s] How long ending a run waits for its recording to reach the viewer server."""
+"""[s] How long ending a run waits for its recording to flush (to the viewer server, or the memory sink)."""
 
 
 class RerunStream:
@@ -85,10 +85,10 @@ class RerunStream:
 
     def _start_servers(self) -> None:
         self._proc = start_viewer(self.host, self.grpc_port, self.web_port)
-        browser_host = self._browser_host()
-        self.grpc_url = f"rerun+http://{browser_host}:{self.grpc_port}/proxy"
+        reach = self._browser_host()
+        self.grpc_url = f"rerun+http://{reach}:{self.grpc_port}/proxy"
         # The viewer connects to the data source named in ?url=.
-        self.viewer_url = f"http://{browser_host}:{self.web_port}/?url={quote(self.grpc_url, safe=':/')}"
+        self.viewer_url = f"http://{reach}:{self.web_port}/?url={quote(self.grpc_url, safe=':/')}"
 
     def _stop_proc(self) -> str:
         """End the child viewer server (if any); returns what it wrote on stderr."""

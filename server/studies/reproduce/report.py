@@ -23,6 +23,7 @@ from server.studies.reproduce.cases import FAILED, NOT_AVAILABLE, QUICK_DURATION
 from server.studies.reproduce.claims import FALSE, Claim
 from server.studies.reproduce.differences import _differences
 
+#: Joints of the arms compared: the per-joint columns of the CSVs and tables.
 N_JOINTS = 7
 _METRIC_COLUMNS = (
     "transmission_pct",
