@@ -1,8 +1,9 @@
 """The multiprocessing context that the studies' worker pools start their processes with.
 
-``petc sweep-h`` (:mod:`server.studies.sweep`) and ``petc tune``
-(:mod:`server.studies.tune`) run closed-loop simulations in worker
-processes; both take the context from :func:`mp_context`, so that they start
+``petc sweep-h`` (:mod:`server.studies.sweep`), ``petc tune``
+(:mod:`server.studies.tune`) and ``petc reproduce``
+(:mod:`server.studies.reproduce`) run closed-loop simulations in worker
+processes; all take the context from :func:`mp_context`, so that they start
 workers the same way.
 """
 

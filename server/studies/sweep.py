@@ -13,7 +13,7 @@ included), in parallel worker processes, and :func:`write_csv` and
     write_csv(result, "out/sweep_h_iiwa14_paper.csv")
     plot(result, "out/sweep_h_iiwa14_paper.png")
 
-The command line is ``petc sweep-h`` (server/cli.py).
+The command line is ``petc sweep-h`` (server/cli/study_commands.py).
 """
 
 from __future__ import annotations

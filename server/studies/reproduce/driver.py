@@ -1,6 +1,6 @@
 """``reproduce()``: every case run in worker processes, then the CSVs, the figures and ``report.md``.
 
-The runs share a pool of worker processes (:func:`_mp_context`), the slow
+The runs share a pool of worker processes (``server.studies._pool.mp_context``), the slow
 pure-Python baselines first; the claims are checked
 (:mod:`server.studies.reproduce.claims`) and the outputs written
 (:mod:`server.studies.reproduce.report`, :mod:`server.studies.reproduce.figures`)
@@ -10,29 +10,21 @@ once every run is back.
 from __future__ import annotations
 
 import math
-import multiprocessing
 import os
-import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Any
 
+from server.studies._pool import mp_context
 from server.studies.reproduce.cases import FAILED, OK, Case, _plan, _run_case
 from server.studies.reproduce.claims import check_claims
 from server.studies.reproduce.figures import _combined_figures
 from server.studies.reproduce.report import ReproduceResult, write_csvs, write_report
 
-
-def _mp_context() -> multiprocessing.context.BaseContext:
-    # As server/studies/sweep.py: fork from a clean single-threaded forkserver that has
-    # imported the simulator (and here matplotlib) once.
-    if sys.platform.startswith("linux") and "forkserver" in multiprocessing.get_all_start_methods():
-        ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(["server.engine.simulation", "matplotlib.figure", "matplotlib.backends.backend_agg"])
-        return ctx
-    return multiprocessing.get_context("spawn")
+_PRELOAD = ("server.engine.simulation", "matplotlib.figure", "matplotlib.backends.backend_agg")
+"""What the workers import once, in the forkserver: the simulator, and the figure code each run draws with."""
 
 
 def reproduce(
@@ -76,7 +68,7 @@ def reproduce(
             if progress is not None:
                 progress((i + 1) / steps)
     else:
-        with ProcessPoolExecutor(max_workers=n_jobs, mp_context=_mp_context()) as pool:
+        with ProcessPoolExecutor(max_workers=n_jobs, mp_context=mp_context(_PRELOAD)) as pool:
             futures = {pool.submit(_run_case, *a): c for c, a in zip(todo, args)}
             pending = set(futures)
             done_n = 0

@@ -44,7 +44,7 @@ The pieces, one module each:
 - :mod:`~server.studies.tune.errors`: :class:`TuneError`, bad input named in
   its message.
 
-The command line is ``petc tune`` (server/cli.py). Every public name of the
+The command line is ``petc tune`` (server/cli/study_commands.py). Every public name of the
 modules above is re-exported here: import them from :mod:`server.studies.tune`.
 """
 
