@@ -489,11 +489,14 @@ def test_a_session_on_another_plant_runs_retunes_resets_and_keeps_its_runs(logge
     """``LiveSession(plant=...)``: a plant that is not MuJoCo's takes its place; the settings, the archive,
     the metrics and the verdict work as they do on MuJoCo, and the plant is driven as its contract says."""
     preset = load_preset("iiwa14_hold", ["simulation.duration=0.4"])
-    s = LiveSession(preset, plant=logged_plants, speed=math.inf)
+    s = LiveSession(preset, plant=logged_plants, speed=math.inf, paused=True)
     with s:
-        wait_for(lambda: s.snapshot().t > 0.1, what="the run on the other plant")
+        s.step(100)
+        wait_for(lambda: s.snapshot().n_monitor == 100, what="the run on the other plant")
         s.patch({"trigger": {"alpha": 0.03}})
+        s.step(1)
         wait_for(lambda: s.snapshot().preset.trigger.alpha == 0.03, what="the live change in force")
+        s.resume()
         wait_for(lambda: s.snapshot().done, what="the end of the run")
         assert s.simulation.engine == "python" and s.metrics()["events"] == s.snapshot().events > 0
         assert s.health().level in ("green", "amber", "red")
