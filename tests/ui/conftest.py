@@ -6,7 +6,13 @@ Playwright (``executable_path`` only: never ``playwright install``, which
 downloads a browser and fails offline). Without ``/usr/bin/chromium`` or
 playwright they are skipped, unless ``PETC_REQUIRE_BROWSER=1`` (CI sets it),
 which turns the skip into a failure. Screenshots go to ``out/e2e/`` for a
-person to look at.
+person to look at (take them with the ``screenshot`` fixture).
+
+One Chromium serves the whole test session; each page gets a browser context
+of its own (:func:`new_page`). The pages open with the 3D scene drawn at
+:data:`SCENE_DPR`: the tests read the page's GUI, charts and the REST API,
+never the scene's pixels, and on a CI machine without a GPU the scene's
+software WebGL at full resolution took most of the page's time.
 """
 
 from __future__ import annotations
@@ -33,6 +39,54 @@ CHROMIUM_ARGS = [
     "--no-first-run",
 ]
 SHOTS = Path(__file__).resolve().parents[2] / "out" / "e2e"
+SCENE_DPR = 0.25
+"""The 3D scene's pixel ratio in the tests' pages (viser's ``fixedDpr`` dev setting).
+
+Headless Chromium without a GPU renders the scene's WebGL in software
+(SwiftShader); at the page's own ratio (0.75-1, viser's adaptive DPR) that
+rendering took the GPU process half a core and made every click on the page
+wait seconds on a loaded 2-core machine. At 0.25 the scene has 1/9-1/16 of the
+pixels and is otherwise the same (same meshes, same updates, same canvas size
+in the layout). :func:`screenshot` draws it at full resolution for the picture.
+"""
+
+
+def _page_url(url: str) -> str:
+    """``url`` with viser's ``fixedDpr=SCENE_DPR`` added to its query (the dashboard's, the instructor's page)."""
+    return f"{url}{'&' if '?' in url else '?'}fixedDpr={SCENE_DPR}"
+
+
+_SET_DPR_JS = """(dpr) => {
+    const tp = window.__viserTestpoints || {};
+    if (!tp.devSettings || !tp.rendererInfo) return -1;
+    const frame = tp.rendererInfo.render.frame;
+    tp.devSettings.set({fixedDpr: dpr});
+    return frame;
+}"""
+
+_DRAWN_AT_JS = """([dpr, frame]) => {
+    const tp = window.__viserTestpoints || {};
+    const c = (window.__viserMutable || {}).canvas;  // the scene's canvas (the charts have canvases too)
+    return !!c && c.clientWidth > 0 && Math.abs(c.width - Math.round(c.clientWidth * dpr)) <= 1
+        && tp.rendererInfo.render.frame >= frame + 2;
+}"""
+
+
+def _screenshot(page: Any, path: Path | str, **kw: Any) -> Path:
+    """``page.screenshot(path=path, **kw)`` with the 3D scene at the browser's full pixel ratio, then back to
+    :data:`SCENE_DPR`; the scene is redrawn at full resolution first (two frames after the canvas took its size)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    full = page.evaluate("() => window.devicePixelRatio")
+    frame = page.evaluate(_SET_DPR_JS, full)
+    try:
+        if frame >= 0:  # a page with a viser scene
+            page.wait_for_function(_DRAWN_AT_JS, arg=[full, frame], timeout=60_000, polling=100)
+        page.screenshot(path=str(path), **kw)
+    finally:
+        if frame >= 0:
+            page.evaluate(_SET_DPR_JS, SCENE_DPR)
+    return path
 
 
 def _port_free(port: int) -> bool:
@@ -109,16 +163,15 @@ class Served:
 
     def screenshot(self, name: str, **kw: Any) -> Path:
         """``out/e2e/<name>.png``; checked not to be blank-sized."""
-        SHOTS.mkdir(parents=True, exist_ok=True)
-        path = SHOTS / f"{name}.png"
-        self.page.screenshot(path=str(path), **kw)
+        path = _screenshot(self.page, SHOTS / f"{name}.png", **kw)
         assert path.stat().st_size > 20_000, f"{path} is suspiciously small"
         return path
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def chromium() -> Iterator[Any]:
-    """Headless Chromium (Playwright's ``Browser``) for the test module; skipped without it (see :func:`need_browser`)."""
+    """Headless Chromium (Playwright's ``Browser``), one for the test session (each page gets its own context);
+    skipped without it (see :func:`need_browser`)."""
     need_browser()
     from playwright.sync_api import sync_playwright
 
@@ -131,9 +184,37 @@ def chromium() -> Iterator[Any]:
         pw.stop()
 
 
+@pytest.fixture
+def screenshot() -> Callable[..., Path]:
+    """``screenshot(page, path, **page.screenshot options)``: the page with its 3D scene at full resolution."""
+    return _screenshot
+
+
 @pytest.fixture(scope="module")
-def serve_page(tmp_path_factory, chromium) -> Iterator[Callable[..., Served]]:
-    """``serve_page(preset, viewport=(1440, 900), **ServeConfig fields)``: start ``petc serve`` and open its page.
+def new_page(chromium) -> Iterator[Callable[..., Any]]:
+    """``new_page(url, viewport=(1440, 900), errors=None)``: a Playwright page on ``url``, the scene at
+    :data:`SCENE_DPR`, in a browser context of its own (its own localStorage: another user); the page's
+    JavaScript errors are appended to ``errors``. The contexts are closed at the end of the test module."""
+    contexts: list[Any] = []
+
+    def open_page(url: str, *, viewport: tuple[int, int] = (1440, 900), errors: list[str] | None = None) -> Any:
+        context = chromium.new_context(viewport={"width": viewport[0], "height": viewport[1]})
+        contexts.append(context)
+        page = context.new_page()
+        if errors is not None:
+            page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(_page_url(url))
+        return page
+
+    yield open_page
+    for context in reversed(contexts):
+        context.close()
+
+
+@pytest.fixture(scope="module")
+def serve_page(tmp_path_factory, new_page) -> Iterator[Callable[..., Served]]:
+    """``serve_page(preset, viewport=(1440, 900), **ServeConfig fields)``: start ``petc serve`` and open its page
+    (see :func:`new_page`).
 
     Everything it started is stopped at the end of the test module.
     """
@@ -148,12 +229,9 @@ def serve_page(tmp_path_factory, chromium) -> Iterator[Callable[..., Served]]:
         server = DashboardServer(preset, cfg)
         urls = server.start()
         started.append(server)
-        context = chromium.new_context(viewport={"width": viewport[0], "height": viewport[1]})
-        page = context.new_page()
-        served = Served(page, urls, server, user)
-        page.on("pageerror", lambda e: served.errors.append(str(e)))
-        page.goto(urls["dashboard"])
-        return served
+        errors: list[str] = []
+        page = new_page(urls["dashboard"], viewport=viewport, errors=errors)
+        return Served(page, urls, server, user, errors)
 
     yield open_page
     for server in reversed(started):

@@ -53,7 +53,7 @@ def test_the_page_shows_the_arm_plots_and_controls(dashboard, wait_for):
     assert not errors, errors
 
 
-def test_moving_the_alpha_slider_retunes_the_run_and_events_keep_counting(dashboard, wait_for):
+def test_moving_the_alpha_slider_retunes_the_run_and_events_keep_counting(dashboard, wait_for, screenshot):
     page, urls, server, errors = dashboard
     api = _api(urls)
     alpha0 = api.get("/api/params").json()["trigger"]["alpha"]
@@ -85,9 +85,8 @@ def test_moving_the_alpha_slider_retunes_the_run_and_events_keep_counting(dashbo
         timeout=30.0,
         what="the slider to follow the PATCH",
     )
-    SHOTS.mkdir(parents=True, exist_ok=True)
     time.sleep(1.0)  # a few plot refreshes after the change
-    page.screenshot(path=str(SHOTS / "dashboard.png"))
+    screenshot(page, SHOTS / "dashboard.png")
     assert (SHOTS / "dashboard.png").stat().st_size > 20_000
     assert not errors, errors
 

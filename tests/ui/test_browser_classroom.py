@@ -26,7 +26,7 @@ _SLOW_MS = 120_000
 
 
 @pytest.fixture(scope="module")
-def classroom(chromium, tmp_path_factory):
+def classroom(new_page, tmp_path_factory):
     base = free_port_block(4)
     cfg = ServeConfig(
         port=base,
@@ -39,20 +39,9 @@ def classroom(chromium, tmp_path_factory):
     )
     server = DashboardServer(load_preset("fr3_paper_h1", ["simulation.duration=300"]), cfg)
     urls = server.start()
-    contexts = []
-
-    def open_page(url: str):
-        ctx = chromium.new_context(viewport={"width": 1440, "height": 900})  # its own localStorage: another student
-        contexts.append(ctx)
-        page = ctx.new_page()
-        page.goto(url)
-        return page
-
     try:
-        yield server, urls, open_page
+        yield server, urls, new_page  # each page in a browser context of its own: its own localStorage, another student
     finally:
-        for ctx in contexts:
-            ctx.close()
         server.stop()
 
 
@@ -69,7 +58,7 @@ def _slider(page, label: str):
     return lab.locator("xpath=ancestor::div[contains(@class, 'mantine-Flex-root')][1]").locator("[role=slider]").first
 
 
-def test_two_students_a_reload_a_broadcast_and_a_lock(classroom, wait_for):
+def test_two_students_a_reload_a_broadcast_and_a_lock(classroom, wait_for, screenshot):
     server, urls, open_page = classroom
     c = server.classroom
     api = httpx.Client(base_url=urls["api"].rsplit("/api", 1)[0], timeout=10.0)
@@ -110,21 +99,20 @@ def test_two_students_a_reload_a_broadcast_and_a_lock(classroom, wait_for):
         f"/api/sessions/{code1}/params", json={"trigger": {"alpha": 0.02}}, headers={"Authorization": f"Bearer {seat1.token}"}
     )
     assert r.status_code == 403 and "locked by the instructor" in r.json()["detail"]["message"]
-    SHOTS.mkdir(parents=True, exist_ok=True)
     p1.evaluate("() => document.querySelectorAll('.mantine-Notification-closeButton').forEach(b => b.click())")
     time.sleep(1.0)
-    p1.screenshot(path=str(SHOTS / "classroom.png"))
+    screenshot(p1, SHOTS / "classroom.png")
     # The instructor's page: the table of both sessions.
     pi = open_page(urls["instructor"])
     row = pi.locator("tr").filter(has_text=code1).first
     try:
         row.wait_for(timeout=_SLOW_MS)
     except Exception:
-        pi.screenshot(path=str(SHOTS / "instructor_failed.png"))
+        screenshot(pi, SHOTS / "instructor_failed.png")
         raise
     assert pi.locator("tr").filter(has_text=code2).count() == 1
     assert "trigger.beta0 = 0.03" in row.inner_text()  # the last change: the broadcast
     pi.evaluate("() => document.querySelectorAll('.mantine-Notification-closeButton').forEach(b => b.click())")
     time.sleep(1.0)
-    pi.screenshot(path=str(SHOTS / "instructor.png"))
+    screenshot(pi, SHOTS / "instructor.png")
     assert math.isfinite(s1.snapshot().t)

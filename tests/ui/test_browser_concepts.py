@@ -59,7 +59,7 @@ def test_the_page_title_is_the_dashboards(concepts_page, wait_for):
     assert PAGE_TITLE == "PETC dashboard"
 
 
-def test_the_concepts_tab_shows_the_trigger_test_the_api_has(concepts_page, wait_for):
+def test_the_concepts_tab_shows_the_trigger_test_the_api_has(concepts_page, wait_for, screenshot):
     page, urls, server, errors = concepts_page
     api = _api(urls)
     wait_for(lambda: api.get("/api/state").json()["t"] > 0.5, 60.0, "half a second of sim time", 0.05)
@@ -108,17 +108,16 @@ def test_the_concepts_tab_shows_the_trigger_test_the_api_has(concepts_page, wait
     assert page.get_by_text("The trigger rule").count() >= 1 and page.get_by_text("The scene").count() >= 1
     assert page.locator(".uplot").filter(has_text="Time-base generator").count() == 1
     assert page.locator(".uplot").filter(has_text="beta(t)").count() >= 1
-    SHOTS.mkdir(parents=True, exist_ok=True)
     # Headless Chromium's "Software WebGL rendering detected" notification would cover the scene.
     page.evaluate("() => document.querySelectorAll('.mantine-Notification-closeButton').forEach(b => b.click())")
     time.sleep(1.0)  # its exit transition
-    page.screenshot(path=str(SHOTS / "concepts.png"), full_page=True)
+    screenshot(page, SHOTS / "concepts.png", full_page=True)
     assert (SHOTS / "concepts.png").stat().st_size > 20_000
     api.post("/api/resume")
     assert not errors, errors
 
 
-def test_the_theory_tab_names_each_bound(concepts_page, wait_for):
+def test_the_theory_tab_names_each_bound(concepts_page, wait_for, screenshot):
     page, urls, server, errors = concepts_page
     page.get_by_role("tab", name="Theory").click(timeout=90_000)
     wait_for(lambda: page.get_by_text("prescribed error bound").count() >= 1, 30.0, "the Theory table", 0.1)
@@ -126,5 +125,5 @@ def test_the_theory_tab_names_each_bound(concepts_page, wait_for):
         assert page.get_by_text(name).count() >= 1, name
     assert page.get_by_text("thm:petc_stab").count() >= 1  # the paper's label beside the name
     assert page.get_by_text(re.compile("sufficient.*very conservative")).count() >= 1
-    page.screenshot(path=str(SHOTS / "theory_names.png"))
+    screenshot(page, SHOTS / "theory_names.png")
     assert not errors, errors

@@ -93,7 +93,7 @@ def test_the_papers_default_stays_green_past_T(dashboard, wait_for):
     assert not errors, errors
 
 
-def test_h_1ms_turns_the_verdict_red_within_2_s_of_sim_time(dashboard, wait_for):
+def test_h_1ms_turns_the_verdict_red_within_2_s_of_sim_time(dashboard, wait_for, screenshot):
     page, urls, server, errors = dashboard
     api = _api(urls)
     run0 = server.session.snapshot().run_id
@@ -129,9 +129,8 @@ def test_h_1ms_turns_the_verdict_red_within_2_s_of_sim_time(dashboard, wait_for)
     )
     v = server.session.health()
     assert v.level == "red" and v.worst is not None and v.worst.kind == "breach"
-    SHOTS.mkdir(parents=True, exist_ok=True)
     _close_notifications(page)
     time.sleep(1.0)  # the notification's exit transition
-    page.screenshot(path=str(SHOTS / "verdict.png"))
+    screenshot(page, SHOTS / "verdict.png")
     assert (SHOTS / "verdict.png").stat().st_size > 20_000
     assert not errors, errors

@@ -109,7 +109,7 @@ def test_letters_in_an_exact_box_keep_the_last_value_and_say_what_is_allowed(das
     assert not errors, errors
 
 
-def test_save_as_an_existing_name_offers_overwrite(dashboard, wait_for):
+def test_save_as_an_existing_name_offers_overwrite(dashboard, wait_for, screenshot):
     page, urls, user, errors = dashboard
     api = _api(urls)
     name = _input_of(page, "save as")
@@ -127,6 +127,5 @@ def test_save_as_an_existing_name_offers_overwrite(dashboard, wait_for):
     _click(overwrite)
     _click(save)
     wait_for(lambda: UserPresets(user).load("my_case").trigger.alpha == 0.006, 20.0, "the overwrite")
-    SHOTS.mkdir(parents=True, exist_ok=True)
-    page.screenshot(path=str(SHOTS / "inputs.png"))
+    screenshot(page, SHOTS / "inputs.png")
     assert not errors, errors

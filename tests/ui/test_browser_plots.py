@@ -107,7 +107,7 @@ def test_plots_draw_the_current_window_after_every_tab_switch(plots_page):
     assert not errors, errors
 
 
-def test_the_joint_selector_changes_the_joint_charts(plots_page):
+def test_the_joint_selector_changes_the_joint_charts(plots_page, screenshot):
     page, urls, errors = plots_page
     page.wait_for_function("() => Object.keys((window.__viserTestpoints || {}).uplots || {}).length >= 5", timeout=90_000)
     _wait_drawn(page, urls, "before choosing a joint")
@@ -130,6 +130,5 @@ def test_the_joint_selector_changes_the_joint_charts(plots_page):
         .find(c => (c.root.querySelector('.u-title') || {}).textContent.includes('joint J4'));
         c && c.root.scrollIntoView({block: 'center'}); }""")  # the chart may be rebuilt meanwhile: no locator
     time.sleep(1.0)
-    SHOTS.mkdir(parents=True, exist_ok=True)
-    page.screenshot(path=str(SHOTS / "plots.png"))
+    screenshot(page, SHOTS / "plots.png")
     assert not errors, errors

@@ -99,7 +99,7 @@ def test_a_run_ends_and_stays_in_the_run_list_with_its_metrics(dashboard, wait_f
     assert not errors, errors
 
 
-def test_pin_a_change_alpha_reset_and_read_the_ab_table(dashboard, wait_for):
+def test_pin_a_change_alpha_reset_and_read_the_ab_table(dashboard, wait_for, screenshot):
     page, urls, server, errors = dashboard
     api = _api(urls)
     _runs_tab(page)
@@ -123,7 +123,6 @@ def test_pin_a_change_alpha_reset_and_read_the_ab_table(dashboard, wait_for):
     arm = server._ui.panels.scene.arm
     wait_for(lambda: arm._last_qa is not None, timeout=30.0, what="A's ghost drawn")
     assert all(b.handle.visible for b in arm._pin_batches)
-    SHOTS.mkdir(parents=True, exist_ok=True)
     _close_notifications(page)
     # The plots: A's traces beside B's, in the charts' legends as the browser shows them.
     page.get_by_role("tab", name="Plots").click(timeout=_SLOW_MS)
@@ -131,7 +130,7 @@ def test_pin_a_change_alpha_reset_and_read_the_ab_table(dashboard, wait_for):
     legend.wait_for(timeout=_SLOW_MS)
     page.locator(".u-legend").filter(has_text="A ||u|| [N m]").first.wait_for(timeout=_SLOW_MS)
     time.sleep(0.5)
-    page.screenshot(path=str(SHOTS / "ab_plots.png"))
+    screenshot(page, SHOTS / "ab_plots.png")
     # Unpinned: A's traces and ghost go.
     assert api.delete("/api/pin").status_code == 200
     wait_for(
@@ -164,7 +163,7 @@ def test_pin_a_change_alpha_reset_and_read_the_ab_table(dashboard, wait_for):
     )
     _close_notifications(page)
     time.sleep(1.0)  # the notifications' exit transition
-    page.screenshot(path=str(SHOTS / "ab.png"))
+    screenshot(page, SHOTS / "ab.png")
     assert (SHOTS / "ab.png").stat().st_size > 20_000
     assert not errors, errors
 
