@@ -43,11 +43,12 @@ SCENE_DPR = 0.25
 """The 3D scene's pixel ratio in the tests' pages (viser's ``fixedDpr`` dev setting).
 
 Headless Chromium without a GPU renders the scene's WebGL in software
-(SwiftShader); at the page's own ratio (0.75-1, viser's adaptive DPR) that
-rendering took the GPU process half a core and made every click on the page
-wait seconds on a loaded 2-core machine. At 0.25 the scene has 1/9-1/16 of the
-pixels and is otherwise the same (same meshes, same updates, same canvas size
-in the layout). :func:`screenshot` draws it at full resolution for the picture.
+(SwiftShader); at the page's own ratio (1: viser's adaptive ratio stays there)
+it drew about 1.5 frames a second, took the GPU process half a core, and every
+click on the page waited seconds for it on a loaded 2-core machine. At 0.25 the
+scene has 1/16 of the pixels and is otherwise the same (same meshes, same
+updates, same canvas size in the layout). The ``screenshot`` fixture draws it
+at the page's own ratio for the picture.
 """
 
 
@@ -56,36 +57,36 @@ def _page_url(url: str) -> str:
     return f"{url}{'&' if '?' in url else '?'}fixedDpr={SCENE_DPR}"
 
 
-_SET_DPR_JS = """(dpr) => {
-    const tp = window.__viserTestpoints || {};
-    if (!tp.devSettings || !tp.rendererInfo) return -1;
-    const frame = tp.rendererInfo.render.frame;
+_SCENE_AT_JS = """async (dpr) => {
+    // The scene at pixel ratio dpr: set it, wait for the canvas to take its size, then for a frame drawn at it.
+    const tp = window.__viserTestpoints || {}, c = (window.__viserMutable || {}).canvas;  // (the charts have canvases too)
+    if (!tp.devSettings || !tp.rendererInfo || !c) return false;  // no viser scene on this page
     tp.devSettings.set({fixedDpr: dpr});
-    return frame;
-}"""
-
-_DRAWN_AT_JS = """([dpr, frame]) => {
-    const tp = window.__viserTestpoints || {};
-    const c = (window.__viserMutable || {}).canvas;  // the scene's canvas (the charts have canvases too)
-    return !!c && c.clientWidth > 0 && Math.abs(c.width - Math.round(c.clientWidth * dpr)) <= 1
-        && tp.rendererInfo.render.frame >= frame + 2;
+    const end = performance.now() + 60000, tick = () => new Promise((r) => setTimeout(r, 50));
+    while (!(c.clientWidth > 0 && Math.abs(c.width - Math.round(c.clientWidth * dpr)) <= 1)) {
+        if (performance.now() > end) throw new Error(`the scene's canvas is ${c.width} px wide at ratio ${dpr}`);
+        await tick();
+    }
+    const frame = tp.rendererInfo.render.frame;
+    while (tp.rendererInfo.render.frame <= frame) {
+        if (performance.now() > end) throw new Error(`no frame drawn at ratio ${dpr}`);
+        await tick();
+    }
+    return true;
 }"""
 
 
 def _screenshot(page: Any, path: Path | str, **kw: Any) -> Path:
-    """``page.screenshot(path=path, **kw)`` with the 3D scene at the browser's full pixel ratio, then back to
-    :data:`SCENE_DPR`; the scene is redrawn at full resolution first (two frames after the canvas took its size)."""
+    """``page.screenshot(path=path, **kw)`` with the 3D scene drawn at the browser's own pixel ratio (the
+    page's default, as the pictures were always taken), then back to :data:`SCENE_DPR`."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    full = page.evaluate("() => window.devicePixelRatio")
-    frame = page.evaluate(_SET_DPR_JS, full)
+    scene = page.evaluate(_SCENE_AT_JS, page.evaluate("() => window.devicePixelRatio"))
     try:
-        if frame >= 0:  # a page with a viser scene
-            page.wait_for_function(_DRAWN_AT_JS, arg=[full, frame], timeout=60_000, polling=100)
         page.screenshot(path=str(path), **kw)
     finally:
-        if frame >= 0:
-            page.evaluate(_SET_DPR_JS, SCENE_DPR)
+        if scene:
+            page.evaluate("(dpr) => window.__viserTestpoints.devSettings.set({fixedDpr: dpr})", SCENE_DPR)
     return path
 
 
