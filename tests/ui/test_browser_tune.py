@@ -54,9 +54,11 @@ def test_the_tune_tab_refuses_bad_choices_and_starts_nothing(live_session, tmp_p
 
 
 def test_start_a_study_watch_the_front_and_load_a_point_as_b_against_a(serve_page, wait_for, tmp_path) -> None:
-    served = serve_page(
-        load_preset("fr3_paper_h1", ["simulation.duration=20"]), rerun=False, tune_dir=tmp_path / "tune"
-    )  # no loop: the run holds at its end, so the run the load replaces is the one read before it
+    # No loop: the run holds at its end, so the run the load replaces is the one read before it. The study's
+    # trials run the configured preset for its duration: 5 s (past T = 4 s, after which the objectives are
+    # measured; tests/studies and tests/live/test_api_tune use 5 s too) costs a quarter of the 20 s it was.
+    # The live run ends before the study does, as the 20 s one did.
+    served = serve_page(load_preset("fr3_paper_h1", ["simulation.duration=5"]), rerun=False, tune_dir=tmp_path / "tune")
     page = served.page
     api = httpx.Client(base_url=served.urls["api"].rsplit("/api", 1)[0], timeout=10.0)
     tab = page.get_by_role("tab", name="Tune")
