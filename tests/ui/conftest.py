@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import os
 import socket
+import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,33 +61,40 @@ def _page_url(url: str) -> str:
 _SCENE_AT_JS = """async (dpr) => {
     // The scene at pixel ratio dpr: set it, wait for the canvas to take its size, then for a frame drawn at it.
     const tp = window.__viserTestpoints || {}, c = (window.__viserMutable || {}).canvas;  // (the charts have canvases too)
-    if (!tp.devSettings || !tp.rendererInfo || !c) return false;  // no viser scene on this page
+    if (!tp.devSettings || !tp.rendererInfo || !c) return "";  // no viser scene on this page
     tp.devSettings.set({fixedDpr: dpr});
-    const end = performance.now() + 60000, tick = () => new Promise((r) => setTimeout(r, 50));
+    const end = performance.now() + 20000, tick = () => new Promise((r) => setTimeout(r, 50));
     while (!(c.clientWidth > 0 && Math.abs(c.width - Math.round(c.clientWidth * dpr)) <= 1)) {
-        if (performance.now() > end) throw new Error(`the scene's canvas is ${c.width} px wide at ratio ${dpr}`);
+        if (performance.now() > end) return `the scene's canvas is ${c.width} px wide, not ${c.clientWidth * dpr}`;
         await tick();
     }
     const frame = tp.rendererInfo.render.frame;
     while (tp.rendererInfo.render.frame <= frame) {
-        if (performance.now() > end) throw new Error(`no frame drawn at ratio ${dpr}`);
+        if (performance.now() > end) return "no frame drawn at that size";
         await tick();
     }
-    return true;
+    return "";
 }"""
 
 
 def _screenshot(page: Any, path: Path | str, **kw: Any) -> Path:
     """``page.screenshot(path=path, **kw)`` with the 3D scene drawn at the browser's own pixel ratio (the
-    page's default, as the pictures were always taken), then back to :data:`SCENE_DPR`."""
+    page's default, as the pictures were always taken), then back to :data:`SCENE_DPR`.
+
+    A scene that does not redraw within 20 s is taken as it is (a warning says so): the picture is for a
+    person, not what the test checks."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    scene = page.evaluate(_SCENE_AT_JS, page.evaluate("() => window.devicePixelRatio"))
+    why = page.evaluate(_SCENE_AT_JS, page.evaluate("() => window.devicePixelRatio"))
+    if why:
+        warnings.warn(f"{path.name}: the scene is not redrawn at full resolution ({why})", stacklevel=2)
     try:
         page.screenshot(path=str(path), **kw)
     finally:
-        if scene:
-            page.evaluate("(dpr) => window.__viserTestpoints.devSettings.set({fixedDpr: dpr})", SCENE_DPR)
+        page.evaluate(
+            "(dpr) => { const tp = window.__viserTestpoints; tp && tp.devSettings && tp.devSettings.set({fixedDpr: dpr}); }",
+            SCENE_DPR,
+        )
     return path
 
 
