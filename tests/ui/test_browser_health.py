@@ -85,7 +85,11 @@ def test_the_papers_default_stays_green_past_T(dashboard, wait_for):
     wait_for(lambda: _verdict(page).startswith("● healthy"), 10.0, "the verdict after the pause", 0.1)
     wait_for(lambda: _label(server).startswith("HEALTHY · "), 10.0, "the verdict over the arm", 0.1)
     # The label's transmission is the Metrics tab's (events over base samples), and it holds while paused.
-    m = api.get("/api/state").json()["metrics"]
+    # The metrics are cached for a quarter of a second: read them once they are the paused run's.
+    st = wait_for(
+        lambda: (st := api.get("/api/state").json())["metrics"]["sim_s"] == st["t"] and st, 10.0, "the paused run's metrics"
+    )
+    m = st["metrics"]
     want = f"{fmt(m['transmission_pct'], '%', 4)} of samples"
     wait_for(lambda: _label(server).endswith(want), 10.0, f"the label to read {want}", 0.1)
     time.sleep(1.0)
