@@ -320,10 +320,9 @@ class LiveSession:
                 settings.check_locks(preset)
             settings.configured = preset
             runner.queue.drop(ApplyLive)  # the reset runs the new settings whole
-            runner.version += 1
             runner.queue.queue_reset()
             settings.update_pending_reset(runner.queue.pending_live)
-            runner.publish()
+            runner.bump()
         runner.wake()
 
     def load_and_pin(self, preset: Preset, *, timeout_s: float = 5.0) -> int | None:

@@ -84,10 +84,6 @@ class RunReader:
         self._metrics: tuple[tuple[int, int], float, dict[str, Any]] | None = None  # ((run, samples), when, metrics)
         self._verdict: tuple[tuple[int, int, int], Health] | None = None  # ((run, samples, rows), verdict)
 
-    def forget(self) -> None:
-        """A new run started: the cached metrics are of the previous one."""
-        self._metrics = None
-
     def _read(self, snap: Snapshot, sim: Simulation) -> _RunRead:
         """Feed the rows of ``snap`` not read yet to the run's scan, and from it to both readers (lock held)."""
         r = self._run

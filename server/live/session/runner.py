@@ -73,7 +73,6 @@ class Runner:
         engine: The :class:`~server.engine.simulation.Simulation` engine.
         plant: Builds each run's plant; None: the MuJoCo plant the preset describes.
         speed, loop_runs, paused, tick_s: As for :class:`~server.live.session.LiveSession`.
-        on_new_run: Called (lock held) when a reset built a new run.
 
     The thread (:meth:`start`) is the only writer of the run; the methods
     that change the loop state take the lock and return at once.
@@ -92,7 +91,6 @@ class Runner:
         loop_runs: bool,
         paused: bool,
         tick_s: float,
-        on_new_run: Callable[[], None] = lambda: None,
     ) -> None:
         self.settings = settings
         self.archive = archive
@@ -102,7 +100,6 @@ class Runner:
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._on_new_run = on_new_run
         self._tick_s = float(tick_s)
         self.sim = self._build(preset)
         self.queue = CommandQueue()
@@ -373,7 +370,6 @@ class Runner:
             self.run_id += 1
             self.version += 1
             self.message = ""
-            self._on_new_run()
             self._events.restart()
             self.settings.update_pending_reset(self.queue.pending_live)
             self.publish()
