@@ -54,6 +54,8 @@ def test_the_tune_tab_refuses_bad_choices_and_starts_nothing(live_session, tmp_p
 
 
 def test_start_a_study_watch_the_front_and_load_a_point_as_b_against_a(serve_page, wait_for, tmp_path) -> None:
+    from playwright.sync_api import expect
+
     # No loop: the run holds at its end, so the run the load replaces is the one read before it. The study's
     # trials run the configured preset for its duration: 5 s (past T = 4 s, after which the objectives are
     # measured; tests/studies and tests/live/test_api_tune use 5 s too) costs a quarter of the 20 s it was.
@@ -65,12 +67,17 @@ def test_start_a_study_watch_the_front_and_load_a_point_as_b_against_a(serve_pag
     tab.wait_for(timeout=_SLOW_MS)
     tab.click(timeout=_SLOW_MS)
     page.get_by_text("Fields searched").click(timeout=_SLOW_MS)  # open the folder
+    panel = served.server._ui.tune
     for label in ("beta0", "K (one scale of all joints)", "rho", "omega", "gamma1", "gamma2"):
-        page.get_by_label(label, exact=True).uncheck(timeout=_SLOW_MS)
+        # viser's checkbox shows the server's value: a click changes it after the round trip, which Playwright's
+        # uncheck() does not wait for (it reads the box at once and, on a loaded machine, finds it still ticked)
+        box = page.get_by_label(label, exact=True)
+        box.click(timeout=_SLOW_MS)
+        expect(box).not_to_be_checked(timeout=_SLOW_MS)
+    wait_for(lambda: sum(b.value for b in panel.field_boxes.values()) == 2, timeout=30.0, what="two fields ticked")
     trials = page.get_by_label("trials", exact=True)
     trials.fill("10")
     trials.press("Enter")
-    panel = served.server._ui.tune
     wait_for(lambda: panel.trials.value == 10, timeout=30.0, what="the trials box read")
     page.get_by_role("button", name="Start study").click(timeout=_SLOW_MS)
     st = wait_for(lambda: (s := api.get("/api/tune").json())["state"] == "running" and s, timeout=60.0, what="the study started")
