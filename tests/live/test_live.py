@@ -135,6 +135,9 @@ def test_a_refused_change_loses_nothing_and_the_loop_runs_on(paper, body, fragme
 def test_omega_below_the_current_barrier_level_is_refused_with_the_margin(paper, wait_for):
     s = paper
     wait_for(lambda: s.snapshot().n_monitor > 10 and s.snapshot().xi_norm > 0)
+    # Paused, ||xi|| holds still: running, it could fall below half the value read before the patch is checked.
+    s.pause()
+    wait_for(lambda: s.snapshot().paused, what="paused")
     xi = s.snapshot().xi_norm
     with pytest.raises(PresetError, match="must exceed the current"):
         s.patch({"controller": {"omega": xi * 0.5}})
