@@ -49,6 +49,9 @@ def test_health_lists_the_urls(live):
     r = client.get("/api/health")
     assert r.status_code == 200
     assert r.json()["urls"]["dashboard"] == "http://127.0.0.1:8080/"
+    body = r.json()
+    assert {"status", "run_id", "t", "urls"} <= set(body)  # the fields a probe already reads
+    assert (body["mode"], body["seats_in_use"], body["max_sessions"]) == ("single", 1, 1)
 
 
 def test_state_has_the_health_verdict_and_the_loop_setting(live, wait_for):

@@ -125,6 +125,23 @@ def test_the_classroom_full_is_a_clear_503_and_single_user_routes_say_where_to_g
     assert r.status_code == 404 and "/api/sessions/{code}/" in r.json()["detail"]["message"]
 
 
+def test_health_answers_200_in_a_classroom_with_the_seats_in_use_and_the_limit(app):
+    """A container's probe reads ``/api/health``: a classroom is alive too, whatever its seats."""
+    client, c = app
+    r = client.get("/api/health")
+    assert r.status_code == 200, r.text
+    assert r.json() | {"urls": None} == {"status": "ok", "mode": "classroom", "seats_in_use": 0, "max_sessions": 3, "urls": None}
+    a = client.post("/api/sessions").json()
+    client.post("/api/sessions")
+    assert client.get("/api/health").json()["seats_in_use"] == 2
+    c.end(a["code"])
+    assert client.get("/api/health").json()["seats_in_use"] == 1
+    # A seat's own health names its run, as the single-user server's does.
+    b = c.seats()[0]
+    r = client.get(f"/api/sessions/{b.code}/health", headers=_bearer(b.token))
+    assert r.status_code == 200 and r.json()["run_id"] == b.session.snapshot().run_id and r.json()["mode"] == "classroom"
+
+
 def test_openapi_documents_the_classroom_routes_and_their_token(app):
     client, _ = app
     doc = client.get("/openapi.json").json()

@@ -23,10 +23,12 @@ from server.studies.tune import TuneJob
 __all__ = [
     "ApiConfig",
     "SessionDep",
+    "OptionalSessionDep",
     "ConfigDep",
     "StoreDep",
     "ClassroomDep",
     "get_session",
+    "get_optional_session",
     "get_config",
     "get_store",
     "get_classroom",
@@ -58,13 +60,18 @@ class ApiConfig:
     tune: TuneJob | None = None
 
 
-async def get_session(request: Request) -> LiveSession:
+async def get_optional_session(request: Request) -> LiveSession | None:
     """The live session a route acts on: a classroom seat's (resolved with its token by the seat routes' own
-    dependency, ``server.live.api.routes.sessions``), else the one the app serves."""
+    dependency, ``server.live.api.routes.sessions``), else the one the app serves; None on a classroom's
+    own paths (``/api/health`` answers there too)."""
     seat_session = getattr(request.state, "session", None)
     if seat_session is not None:
         return seat_session
-    session = request.app.state.session
+    return request.app.state.session
+
+
+async def get_session(session: Annotated[LiveSession | None, Depends(get_optional_session)]) -> LiveSession:
+    """The live session a route acts on (:func:`get_optional_session`); 404 on a classroom's own paths."""
     if session is None:
         raise ApiError(
             404,
@@ -92,6 +99,7 @@ async def get_classroom(config: Annotated[ApiConfig, Depends(get_config)]) -> Cl
 
 
 SessionDep = Annotated[LiveSession, Depends(get_session)]
+OptionalSessionDep = Annotated[LiveSession | None, Depends(get_optional_session)]
 ClassroomDep = Annotated[Classroom, Depends(get_classroom)]
 ConfigDep = Annotated[ApiConfig, Depends(get_config)]
 StoreDep = Annotated[UserPresets | None, Depends(get_store)]

@@ -8,17 +8,34 @@ from typing import Any
 from fastapi import APIRouter
 
 from server.engine.record import json_safe
-from server.live.api.deps import ConfigDep, SessionDep
+from server.live.api.deps import ApiConfig, ConfigDep, OptionalSessionDep, SessionDep
 from server.live.session import LiveSession
 
 router = APIRouter(tags=["status"])
 
 
 @router.get("/health")
-def health(session: SessionDep, config: ConfigDep) -> dict[str, Any]:
-    """Liveness, and the URL of every part of the dashboard."""
-    s = session.snapshot()
-    return {"status": "ok", "run_id": s.run_id, "t": s.t, "urls": config.urls}
+def health(session: OptionalSessionDep, config: ConfigDep) -> dict[str, Any]:
+    """Liveness in every mode (a container's probe reads it), and the URL of every part of the dashboard.
+
+    ``mode`` is ``"single"`` (``petc serve``: one session, ``seats_in_use`` and ``max_sessions`` both 1)
+    or ``"classroom"`` (``petc serve --classroom``: the seats taken and ``--max-sessions``). Where a
+    session answers (the single-user server, or a seat's ``/api/sessions/{code}/health``), its ``run_id``
+    and simulated time ``t`` [s] too.
+    """
+    body: dict[str, Any] = {"status": "ok", **_mode_of(config)}
+    if session is not None:
+        s = session.snapshot()
+        body |= {"run_id": s.run_id, "t": s.t}
+    return body | {"urls": config.urls}
+
+
+def _mode_of(config: ApiConfig) -> dict[str, Any]:
+    """The server's mode, the seats in use and their limit."""
+    classroom = config.classroom
+    if classroom is None:
+        return {"mode": "single", "seats_in_use": 1, "max_sessions": 1}
+    return {"mode": "classroom", "seats_in_use": len(classroom.seats()), "max_sessions": classroom.max_sessions}
 
 
 @router.get("/state")
