@@ -119,3 +119,27 @@ def test_an_unexpected_error_is_a_500_with_the_error_body(live_session):
         r = client.get("/api/run.rrd")
     assert r.status_code == 500
     assert r.json()["detail"]["message"] == "internal error: KeyError; the simulation goes on"
+
+
+@pytest.mark.parametrize(("page", "assets"), [("/docs", {".js", ".css", ".png"}), ("/redoc", {".js", ".png"})])
+def test_the_docs_pages_load_only_this_servers_own_files(app, page, assets):
+    """``/docs`` and ``/redoc`` work offline (the README promises no network after install): every script,
+    style and icon they name is a path of this server, and each answers 200 with its file."""
+    import re
+
+    with TestClient(app, base_url=API) as client:
+        r = client.get(page)
+        assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
+        assert "://" not in r.text, "the page names another host"
+        urls = re.findall(r"""(?:src|href)=["']([^"']+)["']""", r.text)
+        assert {u[u.rindex(".") :] for u in urls} == assets, urls
+        kinds = {".js": "text/javascript", ".css": "text/css", ".png": "image/png"}
+        for url in urls:
+            assert url.startswith("/docs/assets/"), url
+            got = client.get(url)
+            assert got.status_code == 200 and got.headers["content-type"].startswith(kinds[url[url.rindex(".") :]]), url
+            assert len(got.content) > 1000, url  # the file, not an error page
+        if page == "/redoc":  # ReDoc's sidebar shows its maker's logo from their CDN: the policy keeps it unasked
+            assert "img-src 'self' data: blob:" == r.headers["content-security-policy"]
+        spec = re.search(r"""(?:url: |spec-url=)["']([^"']+)["']""", r.text)
+        assert spec and spec.group(1) == "/openapi.json" and client.get(spec.group(1)).status_code == 200
