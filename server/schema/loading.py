@@ -10,6 +10,7 @@ import difflib
 import importlib.resources
 import os
 import stat
+import threading
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -48,14 +49,35 @@ def _shipped() -> dict[str, Traversable]:
     return {e.name[: -len(".yaml")]: e for e in shipped_dir().iterdir() if e.name.endswith(".yaml") and e.is_file()}
 
 
+_descriptions: dict[str, tuple[tuple[int, int, int], str]] = {}  # file -> (its stat key, its description)
+_descriptions_lock = threading.Lock()
+
+
 def list_presets() -> list[tuple[str, str]]:
-    """(name, description) of every shipped preset, sorted by name."""
-    out = []
-    for name, entry in _shipped().items():
-        data = parse_yaml(entry.read_text(encoding="utf-8"), f"presets/{entry.name}")
-        desc = data.get("description", "") if isinstance(data, Mapping) else ""
-        out.append((name, str(desc or "")))
-    return sorted(out)
+    """(name, description) of every shipped preset, sorted by name.
+
+    A file on disk is parsed once, again only when its inode, modification time or size changes
+    (``GET /api/presets`` lists them at every call).
+    """
+    return sorted((name, _description(entry)) for name, entry in _shipped().items())
+
+
+def _description(entry: Traversable) -> str:
+    """A shipped preset's ``description``, from the cache while its file is unchanged."""
+    key = None
+    if isinstance(entry, os.PathLike):  # not inside a zip
+        st = os.stat(entry)
+        key = (st.st_ino, st.st_mtime_ns, st.st_size)
+        with _descriptions_lock:
+            hit = _descriptions.get(os.fspath(entry))
+        if hit is not None and hit[0] == key:
+            return hit[1]
+    data = parse_yaml(entry.read_text(encoding="utf-8"), f"presets/{entry.name}")
+    desc = str((data.get("description", "") if isinstance(data, Mapping) else "") or "")
+    if key is not None:
+        with _descriptions_lock:
+            _descriptions[os.fspath(entry)] = (key, desc)
+    return desc
 
 
 def preset_from_dict(data: Mapping[str, Any], *, source: str = "<dict>") -> Preset:

@@ -19,6 +19,11 @@ Typical use::
     store.list()                                # [("iiwa14_soft", "..."), ...]
     p = load_any("iiwa14_soft", store, ["trigger.alpha=0.01"])
 
+:meth:`UserPresets.list` reads and validates a file once: it keeps each
+file's description with the file's inode, modification time and size, reads
+it again only when one of them changes, and forgets a file that is gone (500
+presets listed in milliseconds, not seconds).
+
 Every method raises :class:`~server.schema.PresetError` (or one of the
 subclasses here, which say which HTTP status fits) with a one-line message.
 Saving is atomic: a temporary file in the folder, then ``os.replace``, so a
@@ -35,9 +40,11 @@ import os
 import re
 import stat
 import tempfile
+import threading
 import time
 import unicodedata
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from server.schema.errors import PresetError
@@ -113,6 +120,22 @@ def _shipped_path() -> Path | None:
         return None
 
 
+def _shipped_clash(name: str, shipped: Sequence[str]) -> str | None:
+    """Why ``name`` may not name a user preset because a shipped preset has it (case-insensitively), or None."""
+    folded = name.casefold()
+    clash = [n for n in shipped if n.casefold() == folded]
+    return f"name = {name!r}: {clash[0]!r} is a shipped preset; choose another name" if clash else None
+
+
+@dataclass(frozen=True)
+class _Listed:
+    """What :meth:`UserPresets.list` keeps of a file it read: the stat it read it at, and its description
+    (None: the file is not a valid preset, and that was logged once)."""
+
+    key: tuple[int, int, int]  # (st_ino, st_mtime_ns, st_size): an atomic save changes the inode too
+    description: str | None
+
+
 def _name_problem(name: object) -> str | None:
     """Why ``name`` is not a valid store name, or None."""
     if not isinstance(name, str):
@@ -159,6 +182,8 @@ class UserPresets:
     def __init__(self, root: Path | str | os.PathLike[str] | None = None) -> None:
         self._root = Path(root).expanduser() if root is not None else default_root()
         self._root = Path(os.path.abspath(self._root))
+        self._listed: dict[str, _Listed] = {}  # list()'s cache, by name
+        self._listed_lock = threading.Lock()
         shipped = _shipped_path()
         real = self._real_root()
         if shipped is not None and (real == shipped or real.is_relative_to(shipped)):
@@ -190,15 +215,9 @@ class UserPresets:
             PresetNameError: the name breaks :data:`NAME_PATTERN` or its extra
                 rules, or is a shipped preset's name (case-insensitively).
         """
-        problem = _name_problem(name)
+        problem = _name_problem(name) or _shipped_clash(name, _shipped_names())
         if problem:
             raise PresetNameError.one(problem, source=str(self._root))
-        folded = name.casefold()
-        clash = [s for s in _shipped_names() if s.casefold() == folded]
-        if clash:
-            raise PresetNameError.one(
-                f"name = {name!r}: {clash[0]!r} is a shipped preset; choose another name", source=str(self._root)
-            )
         return name
 
     def path(self, name: str) -> Path:
@@ -241,6 +260,14 @@ class UserPresets:
         shipped name, a symlink outside the folder) are skipped and logged;
         the contents are not read (:meth:`list` does that).
         """
+        return [name for name, _ in self._scan()]
+
+    def _scan(self) -> builtins.list[tuple[str, os.stat_result]]:
+        """(name, the file's stat) of every file that may be a user preset (:meth:`names`), sorted by name.
+
+        A plain file in the folder needs only its name checked; a symlink or anything else gets all of
+        :meth:`path`'s checks (inside the folder, a regular file).
+        """
         try:
             entries = builtins.list(os.scandir(self._real_root()))
         except FileNotFoundError:
@@ -248,32 +275,54 @@ class UserPresets:
         except OSError as e:
             _log.warning("user presets folder %s cannot be listed: %s", self._root, e)
             return []
+        shipped = _shipped_names()
         out = []
         for entry in entries:
             if not entry.name.endswith(_SUFFIX) or entry.name.startswith("."):
                 continue  # our own temporary files are ".<name>.*.tmp"
             stem = entry.name[: -len(_SUFFIX)]
             try:
-                self.path(stem)
+                if entry.is_symlink() or not entry.is_file(follow_symlinks=False):
+                    self.path(stem)
+                elif problem := _name_problem(stem) or _shipped_clash(stem, shipped):
+                    raise PresetNameError.one(problem, source=str(self._root))
+                out.append((stem, entry.stat()))
             except PresetError as e:
                 _log.warning("skipping %s: %s", entry.path, e)
-                continue
-            out.append(stem)
-        return sorted(out)
+            except OSError as e:  # gone or unreadable since the folder was listed
+                _log.warning("skipping %s: %s", entry.path, e)
+        return sorted(out, key=lambda item: item[0])
 
-    def list(self) -> list[tuple[str, str]]:
+    def list(self) -> builtins.list[tuple[str, str]]:
         """(name, description) of every user preset that loads, sorted by name.
 
         A file that cannot be read or is not a valid preset is skipped and
         logged (with the reason), so one bad file never hides the others.
+        Each file is read and validated once: again only when its inode,
+        modification time or size changed (a save replaces the file); a
+        file that is gone is forgotten.
         """
-        out = []
-        for name in self.names():
-            try:
-                out.append((name, self.load(name).description))
-            except PresetError as e:
-                _log.warning("skipping user preset %s: %s", name, " / ".join(str(e).splitlines()))
-        return out
+        scanned = self._scan()
+        with self._listed_lock:
+            known = dict(self._listed)
+        listed: dict[str, _Listed] = {}
+        for name, st in scanned:
+            key = (st.st_ino, st.st_mtime_ns, st.st_size)
+            entry = known.get(name)
+            if entry is None or entry.key != key:
+                entry = _Listed(key, self._description(name))
+            listed[name] = entry
+        with self._listed_lock:
+            self._listed = listed
+        return [(name, e.description) for name, e in listed.items() if e.description is not None]
+
+    def _description(self, name: str) -> str | None:
+        """The description of user preset ``name``, read and validated; None (logged) when it does not load."""
+        try:
+            return self.load(name).description
+        except PresetError as e:
+            _log.warning("skipping user preset %s: %s", name, " / ".join(str(e).splitlines()))
+            return None
 
     def __contains__(self, name: object) -> bool:
         return isinstance(name, str) and self._valid(name) and self.path(name).is_file()

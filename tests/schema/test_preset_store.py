@@ -395,6 +395,70 @@ def test_list_skips_and_logs_bad_files(store, preset, caplog):
     assert store.names() == sorted(["good", "broken", "latin1", "invalid", "bomb", "huge"])
 
 
+@pytest.fixture
+def reads(monkeypatch) -> list[str]:
+    """The user preset files read and validated (each call of ``preset_from_file`` in the store)."""
+    seen: list[str] = []
+    real = S.preset_from_file
+
+    def counted(path, **kw):
+        seen.append(Path(path).stem)
+        return real(path, **kw)
+
+    monkeypatch.setattr(S, "preset_from_file", counted)
+    return seen
+
+
+def test_list_validates_a_file_once_and_again_only_when_it_changes(store, preset, reads):
+    first = preset.model_copy(update={"description": "first version"})
+    for name in ("a", "b", "c"):
+        store.save(first, name)
+    assert store.list() == [(n, "first version") for n in "abc"] and sorted(reads) == ["a", "b", "c"]
+    reads.clear()
+    assert store.list() == [(n, "first version") for n in "abc"] and reads == []  # nothing changed: nothing read
+    # A save over b (a new file, same size), an edit in place of c (same inode, same size), a deletion of a.
+    store.save(preset.model_copy(update={"description": "saved version"}), "b", overwrite=True)
+    path_c = store.path("c")
+    st = path_c.stat()
+    with open(path_c, "r+", encoding="utf-8") as f:
+        text = f.read()
+        f.seek(0)
+        f.write(text.replace("first version", "later version"))
+    assert (path_c.stat().st_ino, path_c.stat().st_size) == (st.st_ino, st.st_size)
+    os.utime(path_c, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))  # a later time, even on a coarse clock
+    os.unlink(store.path("a"))
+    assert store.list() == [("b", "saved version"), ("c", "later version")]
+    assert sorted(reads) == ["b", "c"]
+    reads.clear()
+    store.save(preset, "a")  # back under a forgotten name: read again
+    assert [n for n, _ in store.list()] == ["a", "b", "c"] and reads == ["a"]
+
+
+def test_a_bad_file_is_logged_once_until_it_changes(store, preset, reads, caplog):
+    store.save(preset, "good")
+    (store.root / "invalid.yaml").write_text(preset.to_yaml().replace("alpha: 0.0029", "alpha: 1.5"), encoding="utf-8")
+    with caplog.at_level(logging.WARNING, logger="server.schema.store"):
+        assert store.list() == store.list() == [("good", preset.description)]
+    assert caplog.text.count("trigger.alpha = 1.5") == 1 and sorted(reads) == ["good", "invalid"]
+    store.save(preset, "invalid", overwrite=True)  # fixed
+    assert [n for n, _ in store.list()] == ["good", "invalid"]
+
+
+def test_shipped_descriptions_are_read_once_per_change(monkeypatch, tmp_path):
+    from server.schema import loading as L
+
+    folder = tmp_path / "presets"
+    folder.mkdir()
+    (folder / "one.yaml").write_text("description: first\n", encoding="utf-8")
+    monkeypatch.setattr(L, "shipped_dir", lambda: folder)
+    parsed: list[str] = []
+    real = L.parse_yaml
+    monkeypatch.setattr(L, "parse_yaml", lambda text, source: parsed.append(source) or real(text, source))
+    assert L.list_presets() == L.list_presets() == [("one", "first")] and parsed == ["presets/one.yaml"]
+    (folder / "one.yaml").write_text("description: second, longer\n", encoding="utf-8")
+    assert L.list_presets() == [("one", "second, longer")] and len(parsed) == 2
+
+
 @pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="POSIX FIFOs")
 def test_a_fifo_in_the_folder_does_not_hang_list(store, preset):
     store.save(preset, "good")
