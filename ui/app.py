@@ -9,7 +9,8 @@ Ports (all on ``host``, loopback unless the user asks otherwise):
 Threads: the simulation loop (``server.live.session``, the only writer of the run),
 viser's own server thread, the dashboard refresh (``ui.dashboard``), uvicorn,
 and the rerun pump (``server.live.telemetry``). :meth:`DashboardServer.stop` stops
-them in reverse order and frees the ports; the main thread waits for Ctrl+C.
+them in reverse order and frees the ports; the main thread waits for Ctrl+C or SIGTERM
+(:meth:`DashboardServer.serve_forever`), and ignores both once it is stopping.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from __future__ import annotations
 import errno
 import logging
 import random
+import signal
 import socket
 import threading
 import time
@@ -43,6 +45,21 @@ if TYPE_CHECKING:  # imported where they start: rerun and viser load only when a
 __all__ = ["ServeConfig", "DashboardServer", "PortError", "port_problem", "free_port_block"]
 
 log = logging.getLogger(__name__)
+
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+"""Ctrl+C, and the signal a container runtime (``docker stop``) or a service manager sends to stop."""
+
+
+def _stop_once(signum: int, frame: object) -> None:
+    """The first stop signal: stop (a ``KeyboardInterrupt`` in the main thread, as Ctrl+C), and ignore any later one.
+
+    A second signal while the server stops raised ``KeyboardInterrupt`` inside :meth:`DashboardServer.stop`
+    (a traceback, the stop left half done); one during the interpreter's exit killed it with the signal's
+    status. Ignored from here on, the stop goes to its end and the exit status is that of one signal.
+    """
+    for s in _STOP_SIGNALS:
+        signal.signal(s, signal.SIG_IGN)
+    raise KeyboardInterrupt
 
 
 class PortError(RuntimeError):
@@ -344,8 +361,16 @@ class DashboardServer:
             self._rerun = None
 
     def serve_forever(self) -> None:
-        """Block until Ctrl+C (KeyboardInterrupt in the main thread), then stop."""
+        """Block until Ctrl+C or SIGTERM, then stop.
+
+        In the main thread (``petc serve``), the first of those signals stops the server and any later one is
+        ignored until the process has exited (:func:`_stop_once`); the handlers stay so, for the process is on
+        its way out. Elsewhere, until a ``KeyboardInterrupt``.
+        """
         try:
+            if threading.current_thread() is threading.main_thread():
+                for s in _STOP_SIGNALS:
+                    signal.signal(s, _stop_once)
             while True:
                 time.sleep(0.5)
         except KeyboardInterrupt:

@@ -117,8 +117,6 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
-    import signal
-
     from server.schema import PresetError
     from server.schema.store import UserPresets, load_any
     from ui.app import DashboardServer, PortError, ServeConfig
@@ -153,8 +151,6 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     except (PortError, PresetError) as e:  # a port taken, or a run too long to hold live
         print(f"petc serve: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    # Docker stops containers with SIGTERM: stop as cleanly as for Ctrl+C.
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     print(f"petc serve: {preset.name} running" + (" (classroom: one session per browser)" if args.classroom else ""), flush=True)
     print(f"  dashboard     {urls['dashboard']}" + ("  (students open this)" if args.classroom else ""))
     if "instructor" in urls:
@@ -165,6 +161,6 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"  note: listening on {args.host}: the dashboard is reachable from the network")
     print("Ctrl+C stops.", flush=True)
-    server.serve_forever()
+    server.serve_forever()  # Ctrl+C or SIGTERM (Docker stops containers with it) stops it; a second one is ignored
     print("petc serve: stopped", flush=True)
     return 0

@@ -160,6 +160,30 @@ def test_sigkill_of_petc_serve_leaves_no_viewer_and_the_next_one_starts_on_the_s
     assert _gone(_viewer_pids(base + 2))
 
 
+@pytest.mark.parametrize("signals", [1, 4])
+def test_more_sigterms_while_petc_serve_stops_change_nothing(tmp_path, signals):
+    """A second SIGTERM (or Ctrl+C) while the server stopped raised KeyboardInterrupt inside its stop: a
+    traceback, and a status of a process killed by a signal. Now any further one is ignored: the same quiet stop
+    and exit status 0 as for one."""
+    base = free_port_block(4)
+    proc = _serve(base, tmp_path)
+    try:
+        assert _healthy(base, proc), proc.stdout.read1().decode() if proc.stdout else ""
+        for gap_s in (0.0, 0.05, 0.3, 1.0)[:signals]:  # during the stop, and during the interpreter's exit
+            time.sleep(gap_s)
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    text = out.decode(errors="replace")
+    assert "Traceback" not in text and "KeyboardInterrupt" not in text, text[-3000:]
+    assert proc.returncode == 0 and text.rstrip().endswith("petc serve: stopped"), (proc.returncode, text[-1000:])
+    assert [port_problem("127.0.0.1", p) for p in range(base, base + 4)] == [None] * 4
+
+
 @pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="reads /proc")
 def test_a_viewer_left_by_a_dead_dashboard_is_replaced_and_one_of_a_live_dashboard_is_not(tmp_path):
     """A stale viewer server (from a server that died before this fix, say) is recognised by its parent's pid and start time."""
