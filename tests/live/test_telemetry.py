@@ -129,10 +129,30 @@ def test_rrd_bytes_is_a_complete_rrd_of_the_run(run, read_rrd):
     np.testing.assert_array_equal(c.series["torques/j3/u_c"][1], a["u_c"][:, 2])
 
     keep = tm.decimated_indices(0, record.n_samples, tm.decimation_stride(preset.simulation.dt))
-    t_e, e = c.series["errors/e_norm"]
+    t_e, e = c.series["errors/e_norm_deg"]
     np.testing.assert_allclose(t_e, a["t"][keep], atol=1e-9)
-    np.testing.assert_allclose(e, np.linalg.norm(a["q"][keep] - a["q_ref"][keep], axis=1))
-    np.testing.assert_array_equal(c.series["joints/j2/q_hi"][1], [preset.limits.q_hi[1]] * 2)
+    np.testing.assert_allclose(e, np.degrees(np.linalg.norm(a["q"][keep] - a["q_ref"][keep], axis=1)))
+    np.testing.assert_allclose(c.series["joints/j2/q_hi_deg"][1], [np.degrees(preset.limits.q_hi[1])] * 2)
+
+
+def test_rerun_draws_angles_in_degrees_as_the_page_does_and_the_record_keeps_rad(run, read_rrd):
+    """One unit for angles on every screen: the page's charts draw degrees (``ui/_plots.py``), so rerun does too,
+    each angle path ending in its unit; torques and times stay as recorded (N m, s)."""
+    record, preset, names = run
+    c = read_rrd(tm.rrd_bytes(record, preset, names, "run-units"))
+    a = record.view()
+    keep = tm.decimated_indices(0, record.n_samples, tm.decimation_stride(preset.simulation.dt))
+    for i, k in enumerate(tm.rows._joint_keys(len(names))):
+        np.testing.assert_allclose(c.series[f"joints/{k}/q_deg"][1], np.degrees(a["q"][keep, i]), err_msg=k)
+        np.testing.assert_allclose(c.series[f"joints/{k}/q_ref_deg"][1], np.degrees(a["q_ref"][keep, i]), err_msg=k)
+        np.testing.assert_allclose(c.series[f"joints/{k}/q_lo_deg"][1], np.degrees(preset.limits.q_lo[i]), err_msg=k)
+        np.testing.assert_array_equal(c.series[f"torques/{k}/u"][1], a["u"][keep, i], err_msg=k)
+    dq_err = np.linalg.norm(a["dq"][keep] - a["dq_ref"][keep], axis=1)
+    np.testing.assert_allclose(c.series["errors/de_norm_deg_s"][1], np.degrees(dq_err))
+    angle_paths = [p for p in tm.entity_paths(len(names)) if p.startswith(("joints/", "errors/"))]
+    assert angle_paths and all(p.endswith(("_deg", "_deg_s")) for p in angle_paths)
+    assert not any(p.split("/")[-1] in ("q", "q_ref", "e_norm") for p in c.series)  # no angle left in rad
+    assert float(np.abs(a["q"]).max()) < 2 * np.pi  # the record itself stays in rad (SI)
 
 
 def test_pushes_in_pieces_send_what_one_push_sends(run, read_rrd):
@@ -149,8 +169,8 @@ def test_pushes_in_pieces_send_what_one_push_sends(run, read_rrd):
     assert pieces.recording_id == "run-pieces"
     assert set(pieces.series) == set(whole.series)
     for path in (
-        "errors/e_norm",
-        "joints/j4/q",
+        "errors/e_norm_deg",
+        "joints/j4/q_deg",
         "torques/j4/u",
         "torques/j4/u_c",
         "trigger/gap",
@@ -404,7 +424,7 @@ def test_the_live_stream_leaves_no_static_data_per_run(run, monkeypatch, read_rr
         stream.close()
     # Only the recording's name and start (rerun's own, a few kB): styles are data at t = 0, dropped with the run.
     assert live.static_paths == frozenset({"__properties"}), live.static_paths
-    assert "errors/e_norm" in live.series and live.n_blueprints == 1
+    assert "errors/e_norm_deg" in live.series and live.n_blueprints == 1
     assert set(tm.entity_paths(len(names))) <= read_rrd(tm.rrd_bytes(record, preset, names, "file")).static_paths
 
     sent = []

@@ -22,24 +22,26 @@ module          holds
 
 What is sent (timeline ``sim_time``, a duration in seconds; ``jX`` is the
 joint's position in the arm, ``j1`` at the base, and the joint's own name is
-the series label):
+the series label). Angles are in degrees, as the page's charts draw them, and
+their paths end in their unit (``_deg``, ``_deg_s``); the record and the REST
+API keep rad (SI). Torques are in N m and times in s, in both:
 
-========================  =====================================================
-entity                    what
-========================  =====================================================
-``errors/e_norm``         [rad] ||q - q_r||, base samples decimated to <= 1 kHz
-``errors/de_norm``        [rad/s] ||dq - dq_r||, same rows
-``joints/jX/q``           [rad] q_i (what the law saw), same rows
-``joints/jX/q_ref``       [rad] the reference q_r,i, same rows
-``joints/jX/q_lo|q_hi``   [rad] the preset's position limits, a line over the run
-``torques/jX/u``          [N m] the applied (held) command, decimated rows
-``torques/jX/u_c``        [N m] the law's output, every monitoring instant
-``torques/jX/u_lo|u_hi``  [N m] the preset's torque limits, a line over the run
-``trigger/gap``           [N m] ||u_c(lh) - u|| of eq:petc_mechanism, every instant
-``trigger/threshold``     [N m] alpha ||u|| + beta(lh) of eq:petc_mechanism
-``trigger/events``        [N m] one point per event, at its gap
-``trigger/iet``           [s] one point per event: time since the previous event
-========================  =====================================================
+================================  =============================================
+entity                            what
+================================  =============================================
+``errors/e_norm_deg``             [deg] ||q - q_r||, base samples decimated to <= 1 kHz
+``errors/de_norm_deg_s``          [deg/s] ||dq - dq_r||, same rows
+``joints/jX/q_deg``               [deg] q_i (what the law saw), same rows
+``joints/jX/q_ref_deg``           [deg] the reference q_r,i, same rows
+``joints/jX/q_lo_deg|q_hi_deg``   [deg] the preset's position limits, a line over the run
+``torques/jX/u``                  [N m] the applied (held) command, decimated rows
+``torques/jX/u_c``                [N m] the law's output, every monitoring instant
+``torques/jX/u_lo|u_hi``          [N m] the preset's torque limits, a line over the run
+``trigger/gap``                   [N m] ||u_c(lh) - u|| of eq:petc_mechanism, every instant
+``trigger/threshold``             [N m] alpha ||u|| + beta(lh) of eq:petc_mechanism
+``trigger/events``                [N m] one point per event, at its gap
+``trigger/iet``                   [s] one point per event: time since the previous event
+================================  =============================================
 
 The run record (:mod:`server.engine.record`) is the only data source; the
 simulation loop only appends to it, so the rows below ``n_samples`` and

@@ -30,7 +30,7 @@ def _blueprint(n: int) -> rrb.Blueprint:
         rrb.Tabs(
             rrb.TimeSeriesView(origin="/errors", name="errors"),
             rrb.Grid(
-                *[rrb.TimeSeriesView(origin=f"/joints/{k}", name=f"{k} q [rad]") for k in keys],
+                *[rrb.TimeSeriesView(origin=f"/joints/{k}", name=f"{k} q [deg]") for k in keys],
                 name="joints",
             ),
             rrb.Grid(

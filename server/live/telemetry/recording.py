@@ -23,6 +23,7 @@ from server.engine.record import RunRecord
 from server.live.telemetry.layout import _send_layout
 from server.live.telemetry.rows import (
     APPLICATION_ID,
+    DEG,
     TIMELINE,
     TriggerCarry,
     _joint_keys,
@@ -72,17 +73,20 @@ class _RunWriter:
     def _styles(self) -> list[tuple[str, rr.AsComponents]]:
         """(entity path, its style): the names and colours of the series."""
         out: list[tuple[str, rr.AsComponents]] = [
-            ("errors/e_norm", rr.SeriesLines(colors=[_BLUE], names=["||e|| [rad]"])),
-            ("errors/de_norm", rr.SeriesLines(colors=[_ORANGE], names=["||de|| [rad/s]"])),
+            ("errors/e_norm_deg", rr.SeriesLines(colors=[_BLUE], names=["||e|| [deg]"])),
+            ("errors/de_norm_deg_s", rr.SeriesLines(colors=[_ORANGE], names=["||de|| [deg/s]"])),
         ]
         for k, nm in zip(self.keys, self.joint_names):
             out += [
-                (f"joints/{k}/q", rr.SeriesLines(colors=[_BLUE], names=[f"q {nm}"])),
-                (f"joints/{k}/q_ref", rr.SeriesLines(colors=[_GREEN], widths=[1.0], names=[f"q_ref {nm}"])),
+                (f"joints/{k}/q_deg", rr.SeriesLines(colors=[_BLUE], names=[f"q {nm} [deg]"])),
+                (f"joints/{k}/q_ref_deg", rr.SeriesLines(colors=[_GREEN], widths=[1.0], names=[f"q_ref {nm} [deg]"])),
                 (f"torques/{k}/u", rr.SeriesLines(colors=[_BLUE], names=[f"u {nm} (held)"], interpolation_mode="StepAfter")),
                 (f"torques/{k}/u_c", rr.SeriesLines(colors=[_ORANGE], widths=[1.0], names=[f"u_c {nm}"])),
             ]
-            out += [(f"joints/{k}/{s}", rr.SeriesLines(colors=[_RED], widths=[1.0], names=[s])) for s in ("q_lo", "q_hi")]
+            out += [
+                (f"joints/{k}/{s}_deg", rr.SeriesLines(colors=[_RED], widths=[1.0], names=[f"{s} [deg]"]))
+                for s in ("q_lo", "q_hi")
+            ]
             out += [(f"torques/{k}/{s}", rr.SeriesLines(colors=[_RED], widths=[1.0], names=[s])) for s in ("u_lo", "u_hi")]
         return out + [
             ("trigger/gap", rr.SeriesLines(colors=[_BLUE], widths=[1.0], names=["||u_c - u||"])),
@@ -134,8 +138,8 @@ class _RunWriter:
             t = t_all[idx]
             q, dq, u = a["q"][idx], a["dq"][idx], a["u"][idx]
             q_ref, dq_ref = a["q_ref"][idx], a["dq_ref"][idx]
-            self._send("errors/e_norm", t, np.linalg.norm(q - q_ref, axis=1))
-            self._send("errors/de_norm", t, np.linalg.norm(dq - dq_ref, axis=1))
+            self._send("errors/e_norm_deg", t, np.linalg.norm(q - q_ref, axis=1) * DEG)
+            self._send("errors/de_norm_deg_s", t, np.linalg.norm(dq - dq_ref, axis=1) * DEG)
             # The limits in force (they may be retuned live): drawn at the ends of each
             # push and on both sides of each retune inside it, so the lines step there.
             mon = a["mon_idx"][: record.n_monitor]
@@ -144,13 +148,18 @@ class _RunWriter:
             inside = k_change[(k_change > idx[0]) & (k_change <= idx[-1])]
             ends = np.unique(np.concatenate([idx[[0, -1]], inside - 1, inside]))
             rows = np.maximum(np.searchsorted(mon, ends, side="right") - 1, 0)
-            for name, group in (("q_lo", "joints"), ("q_hi", "joints"), ("u_lo", "torques"), ("u_hi", "torques")):
-                lim = record.in_force(rows, "limits", name)
+            for name, path, scale in (
+                ("q_lo", "joints/{k}/q_lo_deg", DEG),
+                ("q_hi", "joints/{k}/q_hi_deg", DEG),
+                ("u_lo", "torques/{k}/u_lo", 1.0),
+                ("u_hi", "torques/{k}/u_hi", 1.0),
+            ):
+                lim = record.in_force(rows, "limits", name) * scale
                 for i, k in enumerate(self.keys):
-                    self._send(f"{group}/{k}/{name}", t_all[ends], lim[:, i])
+                    self._send(path.format(k=k), t_all[ends], lim[:, i])
             for i, k in enumerate(self.keys):
-                self._send(f"joints/{k}/q", t, q[:, i])
-                self._send(f"joints/{k}/q_ref", t, q_ref[:, i])
+                self._send(f"joints/{k}/q_deg", t, q[:, i] * DEG)
+                self._send(f"joints/{k}/q_ref_deg", t, q_ref[:, i] * DEG)
                 self._send(f"torques/{k}/u", t, u[:, i])
 
         if m1 > m0:

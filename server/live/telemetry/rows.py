@@ -3,7 +3,9 @@
 - the names every recording shares: :data:`APPLICATION_ID` and the timeline
   :data:`TIMELINE` (simulated time [s]);
 - the entity paths of an n-joint run (:func:`entity_paths`), its joints
-  keyed ``j1`` (base) to ``jn``;
+  keyed ``j1`` (base) to ``jn``; angles go out in degrees, as the page draws
+  them, and their paths say so (``q_deg``, ``e_norm_deg``, ``de_norm_deg_s``:
+  :data:`DEG`); torques in N m and times in s, as recorded;
 - the decimation of the base-rate signals to <= :data:`CONTINUOUS_RATE_HZ`
   [Hz], aligned on the absolute sample index (:func:`decimation_stride`,
   :func:`decimated_indices`);
@@ -27,6 +29,9 @@ APPLICATION_ID = "petc_dashboard"
 
 TIMELINE = "sim_time"
 """The timeline: simulated time, a duration [s]."""
+
+DEG = 180.0 / np.pi
+"""Degrees per radian: the record keeps angles in rad (SI), rerun shows them in degrees, as the page does."""
 
 CONTINUOUS_RATE_HZ = 1000.0
 """[Hz] At most this rate is streamed for the base-rate (continuous) signals."""
@@ -175,11 +180,15 @@ def _joint_keys(n: int) -> list[str]:
     return [f"j{i + 1}" for i in range(n)]
 
 
+ANGLE_SERIES = ("q_deg", "q_ref_deg", "q_lo_deg", "q_hi_deg")
+"""A joint's angle series under ``joints/jX/``, in degrees: q, the reference q_r, the position limits."""
+
+
 def entity_paths(n: int) -> list[str]:
     """Every entity path a run of an n-joint arm sends data to (without the leading slash)."""
-    paths = ["errors/e_norm", "errors/de_norm"]
+    paths = ["errors/e_norm_deg", "errors/de_norm_deg_s"]
     for j in _joint_keys(n):
-        paths += [f"joints/{j}/{s}" for s in ("q", "q_ref", "q_lo", "q_hi")]
+        paths += [f"joints/{j}/{s}" for s in ANGLE_SERIES]
     for j in _joint_keys(n):
         paths += [f"torques/{j}/{s}" for s in ("u", "u_c", "u_lo", "u_hi")]
     paths += ["trigger/gap", "trigger/threshold", "trigger/events", "trigger/iet"]
