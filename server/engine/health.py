@@ -16,6 +16,7 @@ kind           what                                                          lev
 ``chattering`` events at more than 90 % of the instants of a 1 s window      amber
                lying after T
 ``xi_near``    0.9 <= ||xi|| / omega < 1                                     amber
+``before_T``   the run ends before T: nothing after T is checked             amber
 ============== ============================================================ ===============================
 
 Saturation before T is shown but does not colour the verdict: the law's
@@ -23,6 +24,11 @@ saturation (eq:petc_saturation_function) is part of its design, and the
 paper's own cases saturate in their first fraction of a second while the
 time-base generator is steep. Violations before T ("the start-up
 transient", the prescribed-time convergence of eq:petc_TBG) are amber.
+
+A run that ends before T (a 2 s run of a case with T = 4 s) has no steady
+state: "no limit violation, no saturation after T" would be true of nothing,
+so such a run is amber, saying it ended before T and that nothing after T
+was checked (:attr:`HealthMonitor.duration` tells the monitor when the run ends).
 
 A red verdict names the setting that most likely caused it, from the first
 red finding (earliest first time) and the settings:
@@ -80,10 +86,10 @@ class Finding:
     """One thing the verdict found.
 
     Attributes:
-        kind: ``breach``, ``q``, ``dq``, ``u``, ``saturation``, ``chattering``, ``xi_near``.
+        kind: ``breach``, ``q``, ``dq``, ``u``, ``saturation``, ``chattering``, ``xi_near``, ``before_T``.
         level: ``red``, ``amber`` or ``info`` (shown, does not colour the verdict).
-        count: Base samples (``q``, ``dq``, ``u``) or monitoring instants (the others).
-        first_s: [s] Simulated time of the first one.
+        count: Base samples (``q``, ``dq``, ``u``) or monitoring instants (the others; 0 for ``before_T``).
+        first_s: [s] Simulated time of the first one (``before_T``: when the run ends).
         text: One line for a reader.
         phase: ``steady`` (t >= T), ``transient`` (t < T) or ``run`` (either).
     """
@@ -189,12 +195,15 @@ class HealthMonitor:
             (named in the cause of a red verdict).
         baseline: The comparison controller that runs (``wang2022``, ``chen2023``), or None for
             the paper's law: its record has no ||xi|| and its cause names it instead of the settings.
+        duration: [s] When the run ends (its simulated duration), or None if unknown. Before T:
+            the ``before_T`` finding (amber), from the start, since nothing after T will be checked.
     """
 
     params: PetcParams
     changes: Sequence[tuple[int, PetcParams]] = ()
     paper_h: float | None = None
     baseline: str | None = None
+    duration: float | None = None
     _k: int = 0  # samples read
     _j: int = 0  # monitoring instants read
     _viol: dict[str, dict[str, _Tally]] = field(default_factory=lambda: {k: _tallies() for k in ("q", "dq", "u")})
@@ -358,10 +367,31 @@ class HealthMonitor:
                     "xi_near", "amber", n.count, n.first_s, f"‖xi‖ close to omega = {omega:g}: up to {self._xi_max:.2f} omega"
                 )
             )
+        short = self._before_T()
+        if short is not None:
+            found.append(short)
         found.sort(key=lambda f: (-_SEVERITY[f.level], f.first_s))
         level = max((f.level for f in found if f.level != "info"), key=_SEVERITY.__getitem__, default="green")
         cause = self._cause([f for f in found if f.level == "red"]) if level == "red" else ""
         return Health(level=level, findings=tuple(found), cause=cause, t_s=self._t_end)
+
+    def _before_T(self) -> Finding | None:
+        """The ``before_T`` finding when the run ends before T (None otherwise, or when its end is unknown)."""
+        T, end = self.params.law.T, self.duration
+        if end is None or end >= T - 0.5 * self.params.dt:
+            return None
+        ended = self._t_end >= end - 0.5 * self.params.dt
+        done = "ended" if ended else "ends"
+        checked = "was" if ended else "will be"
+        return Finding(
+            "before_T",
+            "amber",
+            0,
+            float(end),
+            f"the run {done} before T (at t = {end:g} s, T = {T:g} s): nothing after T {checked} checked "
+            "(limits and saturation in the steady state, chattering)",
+            "steady",
+        )
 
     def _current(self) -> PetcParams:
         sets = self._sets()
@@ -414,6 +444,7 @@ def health(
     changes: Sequence[tuple[int, PetcParams]] | None = None,
     paper_h: float | None = None,
     baseline: str | None = None,
+    duration: float | None = None,
 ) -> Health:
     """The verdict of a run record.
 
@@ -426,6 +457,8 @@ def health(
             ``param_changes`` if it has them.
         paper_h: [s] The paper's h for this case, named in a red verdict's cause.
         baseline: The comparison controller of the run, if one ran (see :class:`HealthMonitor`).
+        duration: [s] When the run ends (see :class:`HealthMonitor`); None: unknown (a record's filled
+            part may be a run still going).
     """
     arrays: Mapping[str, np.ndarray]
     rec_changes: list[dict[str, Any]] = []
@@ -445,7 +478,7 @@ def health(
     if t_now is not None:
         ns = int(np.searchsorted(t, t_now - 0.5 * params.dt, side="left"))
         nm = int(np.searchsorted(np.asarray(arrays["mon_idx"])[:nm], ns, side="left"))
-    return HealthMonitor(params, changes, paper_h, baseline).feed(arrays, ns, nm).verdict()
+    return HealthMonitor(params, changes, paper_h, baseline, duration).feed(arrays, ns, nm).verdict()
 
 
 def _changes_of(param_changes: list[dict[str, Any]]) -> list[tuple[int, PetcParams]]:

@@ -108,6 +108,48 @@ def test_saturation_and_limits_after_T_are_red_with_their_causes(iiwa_default: R
     assert "q limits left after T" in v.cause
 
 
+@pytest.fixture(scope="module")
+def short_default() -> RunResult:
+    """The teacher's case: the paper's iiwa case (T = 4 s, healthy) run for 2 s only."""
+    return simulate(load_preset("iiwa14_paper"), duration=2.0)
+
+
+def test_a_run_that_ends_before_T_is_amber_and_says_nothing_after_T_was_checked(short_default: RunResult) -> None:
+    rec, params = short_default.record, short_default.preset.to_params()
+    assert params.law.T == 4.0
+    assert health(rec, params).level == "green"  # its end unknown: nothing wrong in what was read
+    v = health(rec, params, duration=2.0)
+    assert v.level == "amber" and v.worst is not None and v.worst.kind == "before_T" and v.cause == ""
+    assert v.headline() == (
+        "🟠 amber: the run ended before T (at t = 2 s, T = 4 s): nothing after T was checked "
+        "(limits and saturation in the steady state, chattering)"
+    )
+    assert "healthy" not in v.headline() and v.short() == "the run ended before T"
+    assert v.as_dict()["findings"][0]["kind"] == "before_T"
+    # While it runs, the verdict says so from the start: the run will end before T.
+    a = rec.view()
+    mon = HealthMonitor(params, duration=2.0).feed(a, 5000, int(np.searchsorted(a["mon_idx"], 5000, side="left")))
+    going = mon.verdict()
+    assert going.level == "amber" and going.worst is not None and "the run ends before T" in going.worst.text
+    assert "nothing after T will be checked" in going.worst.text
+    # A run that goes past T is not marked, even while it is still before T.
+    assert HealthMonitor(params, duration=4.0).feed(a).verdict().level == "green"
+    # A real finding still comes first: the short run's note follows it.
+    b = {k: v.copy() for k, v in a.items()}
+    b["q"][b["t"] >= 1.0, 3] = params.limits.q_hi[3] + 0.01
+    both = health(b, params, duration=2.0)
+    assert [f.kind for f in both.findings if f.level != "info"] == ["q", "before_T"]
+
+
+def test_the_live_session_of_a_run_shorter_than_T_ends_amber(live_session, wait_for) -> None:
+    """``LiveSession.health()`` knows when its run ends: a 2 s run of the iiwa case (T = 4 s) is amber, not green."""
+    s = live_session(_with("iiwa14_paper", simulation={"duration": 2.0}), speed=float("inf"), loop_runs=False, start=True)
+    wait_for(lambda: s.snapshot().done, 120.0, what="the 2 s run to end")
+    v = s.health()
+    assert v.level == "amber" and v.worst is not None and v.worst.kind == "before_T", v.headline()
+    assert "the run ended before T (at t = 2 s, T = 4 s): nothing after T was checked" in v.headline()
+
+
 def test_the_live_sessions_verdict_is_the_records(live_session, wait_for) -> None:
     """``LiveSession.health()``: read incrementally as the run goes, equal to one reading of its record; a reset starts over."""
     s = live_session(_with("iiwa14_paper", trigger={"h": 0.001}), paused=True, loop_runs=False)

@@ -252,3 +252,27 @@ def test_the_comparison_panel_with_a_controller_shown_tears_down_to_nothing(serv
     assert panel.kind == "wang2022"
     panel.teardown()
     assert _gui_state(server) == before
+
+
+def test_the_verdict_of_a_run_that_ends_before_T_says_so_without_a_first_time():
+    """The Run panel's line and the label over the arm for a 2 s run of a case with T = 4 s: amber, the run ended
+    before T, no "first at" (the finding is the run's end, not an event); another finding keeps its time."""
+    from server.engine.health import Finding, Health
+    from ui.panels.run import verdict_markdown
+    from ui.panels.scene import scene_label
+
+    short = Finding("before_T", "amber", 0, 2.0, "the run ended before T (at t = 2 s, T = 4 s): nothing after T was checked")
+    md = verdict_markdown(Health("amber", (short,), t_s=2.0))
+    assert "**amber**: the run ended before T (at t = 2 s, T = 4 s): nothing after T was checked" in md
+    assert "first at" not in md and "healthy" not in md
+    dq = Finding("dq", "amber", 12, 0.05, "12 velocity-limit violations [samples] before T = 4 s", "transient")
+    md = verdict_markdown(Health("amber", (dq, short), t_s=2.0))
+    assert "first at t = 0.05 s" in md and md.endswith(
+        "also: the run ended before T (at t = 2 s, T = 4 s): nothing after T was checked"
+    )
+
+    class Snap:  # what the label reads of a snapshot
+        events, n_samples = 0, 0
+
+    label = scene_label(Snap(), Health("amber", (short,), t_s=2.0))  # type: ignore[arg-type]
+    assert label.startswith("AMBER: the run ended before T · ")

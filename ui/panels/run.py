@@ -6,7 +6,7 @@ import math
 
 import viser
 
-from server.engine.health import Health
+from server.engine.health import Finding, Health
 from server.live.session import Snapshot
 from server.schema import Preset
 from server.schema.comparisons import label_of
@@ -172,19 +172,25 @@ def verdict_dot(level: str) -> str:
     return f'<span style="color: {_DOT_COLOURS[level]}; font-size: 1.2em">●</span>'
 
 
+def _when(f: Finding, form: str) -> str:
+    """``form`` with the finding's first time; "" for ``before_T``, whose text says when the run ends."""
+    return "" if f.kind == "before_T" else form.format(f.first_s)
+
+
 def verdict_markdown(v: Health) -> str:
     """The verdict line: the dot, the worst finding with its count and first time, and for red the likely cause.
 
-    Green names what was checked; info findings (saturation before T, by design) are not shown.
+    Green names what was checked; info findings (saturation before T, by design) are not shown. A run that
+    ends before T is amber and says so (the ``before_T`` finding: a time of its own, no "first at").
     """
     w = v.worst
     dot = verdict_dot(v.level)
     if w is None:
         return f"{dot} **healthy**: no barrier breach, no limit violation, no saturation after T, no chattering"
-    md = f"{dot} **{v.level}**: {w.text}, first at t = {w.first_s:.3g} s"
+    md = f"{dot} **{v.level}**: {w.text}" + _when(w, ", first at t = {:.3g} s")
     others = [f for f in v.findings[1:] if f.level != "info"]
     if others:
-        md += "  \nalso: " + "; ".join(f"{f.text} (from {f.first_s:.3g} s)" for f in others[:2])
+        md += "  \nalso: " + "; ".join(f.text + _when(f, " (from {:.3g} s)") for f in others[:2])
         if len(others) > 2:
             md += f"; +{len(others) - 2} more"
     if v.cause:

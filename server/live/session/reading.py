@@ -93,7 +93,7 @@ class RunReader:
                 snap.run_id,
                 RunScan(sim.params0),
                 RunningMetrics(sim.params0),
-                HealthMonitor(sim.params0, paper_h=_paper_h(snap), baseline=baseline),
+                HealthMonitor(sim.params0, paper_h=_paper_h(snap), baseline=baseline, duration=sim.duration),
             )
         key = (snap.n_samples, snap.n_monitor)
         if r.key != key:
