@@ -30,6 +30,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import mujoco
 import numpy as np
 
 from controller import Observation, PetcParams, PetcState, initial_state, step
@@ -37,7 +38,7 @@ from controller.metrics import summarize
 from server.engine import kernel as _kernel
 from server.engine.plant import MujocoPlant, Plant, PlantConfig, SimulationError
 from server.engine.record import RunRecord
-from server.engine.trajectories import sample_reference
+from server.engine.trajectories import EE_NAME, sample_reference
 from server.schema import Preset, baseline_params
 
 __all__ = ["SimulationError", "Simulation", "RunResult", "simulate", "ENGINES"]
@@ -66,15 +67,43 @@ _REFERENCE_CACHE: OrderedDict[tuple[str, float, int, str], tuple[np.ndarray, np.
 _REFERENCE_CACHE_SIZE = 4
 
 
-def _reference(spec: dict[str, Any], dt: float, n_samples: int, xml: str) -> tuple[np.ndarray, np.ndarray]:
-    """q_r, dq_r on the grid k dt, read-only; the last few are kept, since the
-    tricuspid's IK takes about a second and the dashboard restarts runs often."""
-    key = (json.dumps(spec, sort_keys=True), float(dt), int(n_samples), hashlib.sha1(xml.encode()).hexdigest())
+def _kinematics_digest(plant: Plant) -> str:
+    """A digest of what the reference's inverse kinematics reads of the arm.
+
+    The tricuspid's IK sees the kinematic chain from the base to the ``ee``
+    site only: each body's placement and its joints' type, axis and anchor.
+    Damping, armature, a payload (a body hung after the site), gravity
+    compensation, the integrator and dt leave it as it is, so a reset after
+    changing one of them finds the reference computed already. Without an
+    ``ee`` site: the digest of the whole MJCF text.
+    """
+    m = plant.model
+    sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, EE_NAME)
+    h = hashlib.sha1()
+    if sid < 0:
+        h.update(plant.xml.encode())
+        return h.hexdigest()
+    h.update(np.int64(m.nq).tobytes())
+    h.update(m.site_pos[sid].tobytes() + m.site_quat[sid].tobytes())
+    b = int(m.site_bodyid[sid])
+    while b > 0:
+        h.update(m.body_pos[b].tobytes() + m.body_quat[b].tobytes())
+        for j in range(int(m.body_jntadr[b]), int(m.body_jntadr[b] + m.body_jntnum[b])):
+            h.update(np.int64(m.jnt_type[j]).tobytes() + m.jnt_axis[j].tobytes() + m.jnt_pos[j].tobytes())
+        b = int(m.body_parentid[b])
+    return h.hexdigest()
+
+
+def _reference(spec: dict[str, Any], dt: float, n_samples: int, plant: Plant) -> tuple[np.ndarray, np.ndarray]:
+    """q_r, dq_r on the grid k dt, read-only; the last few are kept (by the
+    arm's kinematics, :func:`_kinematics_digest`), since the tricuspid's IK
+    takes about a second and the dashboard restarts runs often."""
+    key = (json.dumps(spec, sort_keys=True), float(dt), int(n_samples), _kinematics_digest(plant))
     hit = _REFERENCE_CACHE.get(key)
     if hit is not None:
         _REFERENCE_CACHE.move_to_end(key)
         return hit
-    q_ref, dq_ref = sample_reference(spec, np.arange(n_samples) * dt, xml=xml)
+    q_ref, dq_ref = sample_reference(spec, np.arange(n_samples) * dt, xml=plant.xml)
     q_ref = np.ascontiguousarray(q_ref, dtype=float)
     dq_ref = np.ascontiguousarray(dq_ref, dtype=float)
     q_ref.setflags(write=False)
@@ -109,11 +138,19 @@ class Simulation:
         engine: One of :data:`ENGINES`.
         plant: The arm to drive (:class:`~server.engine.plant.Plant`); None: the
             :class:`~server.engine.plant.MujocoPlant` the preset describes. It is
-            reset to the run's initial state here.
+            reset to the run's initial state here, unless ``reset_plant`` is False.
+        reset_plant: False: leave the plant as it is until :meth:`begin` (a run
+            built ahead, off the loop thread, while another run still drives that plant).
     """
 
     def __init__(
-        self, preset: Preset, *, duration: float | None = None, engine: str = "auto", plant: Plant | None = None
+        self,
+        preset: Preset,
+        *,
+        duration: float | None = None,
+        engine: str = "auto",
+        plant: Plant | None = None,
+        reset_plant: bool = True,
     ) -> None:
         if engine not in ENGINES:
             raise ValueError(f"engine = {engine!r} is not one of {', '.join(ENGINES)}")
@@ -155,12 +192,15 @@ class Simulation:
             raise SimulationError(f"the preset has {self.params.n} joints but plant.model {preset.plant.model!r} has {n}")
         self.n = n
         self.t = np.arange(self.n_samples) * self.dt
-        self.q_ref, self.dq_ref = _reference(preset.reference.model_dump(mode="json"), self.dt, self.n_samples, self.plant.xml)
-        q0 = self.q_ref[0] + np.broadcast_to(np.asarray(preset.initial.offset, dtype=float), (n,))
-        dq0 = (
+        self.q_ref, self.dq_ref = _reference(preset.reference.model_dump(mode="json"), self.dt, self.n_samples, self.plant)
+        self.q0 = self.q_ref[0] + np.broadcast_to(np.asarray(preset.initial.offset, dtype=float), (n,))
+        """[rad] The initial joint positions (q_r(0) plus the preset's offset)."""
+        self.dq0 = (
             np.zeros(n) if preset.initial.dq is None else np.broadcast_to(np.asarray(preset.initial.dq, dtype=float), (n,)).copy()
         )
-        self.plant.reset(q0, dq0)
+        """[rad/s] The initial joint velocities."""
+        if reset_plant:
+            self.begin()
 
         noise = sim.noise
         self.use_noise = noise.q_std > 0 or noise.dq_std > 0
@@ -194,11 +234,17 @@ class Simulation:
         self.k = 0
         self.k_phase = 0  # the sample where the current monitoring period began
         if engine == "compiled":
+            clips = self.plant.clips
             self._advance_compiled(0, 0)  # compile or load the cached kernel now, not in the timed loop
+            self.plant.clips = clips  # (a plant another run still drives keeps its count)
         self.setup_s = time.perf_counter() - t0
         self.wall_s = 0.0
 
     # -- the loop ---------------------------------------------------------
+
+    def begin(self) -> None:
+        """Put the plant at the run's initial state (:attr:`q0`, :attr:`dq0`); the constructor does it unless told not to."""
+        self.plant.reset(self.q0, self.dq0)
 
     @property
     def done(self) -> bool:

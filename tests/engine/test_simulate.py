@@ -168,3 +168,43 @@ def test_a_baseline_preset_runs_its_own_controller_on_the_same_harness(kind):
     assert set(changes) <= set(ev)
     with pytest.raises(ValueError, match="comparison controller"):
         check_record(a, res.record.params, res.record.param_changes)
+
+
+def test_a_run_built_with_reset_plant_false_leaves_its_plant_until_begin():
+    """A run built ahead, off the loop thread, must not move the arm another run still drives."""
+    from server.engine.plant import MujocoPlant
+    from server.engine.simulation import plant_config
+
+    preset = load_preset("iiwa14_hold", ["simulation.duration=0.05"])
+    plant = MujocoPlant(plant_config(preset))
+    driving = Simulation(preset, plant=plant)
+    driving.advance(100)
+    q, t, clips = plant.q.copy(), plant.time, plant.clips
+    ahead = Simulation(preset, plant=plant, reset_plant=False)
+    np.testing.assert_array_equal(plant.q, q)
+    assert plant.time == t and plant.clips == clips
+    ahead.begin()
+    np.testing.assert_array_equal(plant.q, ahead.q0)
+    assert plant.time == 0.0
+    ahead.advance(100)
+    np.testing.assert_array_equal(ahead.record.arrays["q"][:100], driving.record.arrays["q"][:100])
+
+
+def test_the_reference_is_reused_when_only_the_arms_dynamics_change():
+    """The tricuspid's IK reads the kinematic chain only: a reset after a change of damping, payload or
+    inertial set finds it computed already, and it is the very one a fresh IK gives."""
+    from server.engine import simulation as sim_module
+    from server.engine.plant import MujocoPlant
+    from server.engine.simulation import plant_config
+    from server.engine.trajectories import sample_reference
+
+    base = ["simulation.duration=0.2"]
+    first = Simulation(load_preset("iiwa14_paper", base))
+    for change in ("plant.damping=3.0", "plant.payload_kg=2.0", "plant.model=iiwa14"):
+        other = Simulation(load_preset("iiwa14_paper", [*base, change]))
+        assert other.q_ref is first.q_ref, change
+        fresh, _ = sample_reference(other.preset.reference.model_dump(mode="json"), other.t, xml=other.plant.xml)
+        np.testing.assert_array_equal(fresh, other.q_ref)
+    # Another chain is another key.
+    fr3 = MujocoPlant(plant_config(load_preset("fr3_paper_h1")))
+    assert sim_module._kinematics_digest(fr3) != sim_module._kinematics_digest(first.plant)

@@ -503,6 +503,7 @@ def test_a_session_on_another_plant_runs_retunes_resets_and_keeps_its_runs(logge
         s.patch({"simulation": {"duration": 0.3}})  # reset-only: the next plant is built for it
         s.reset()
         wait_for(lambda: s.snapshot().run_id == 1, what="the reset")
+        wait_for(lambda: s.runs.list(), what="the replaced run kept")  # by the keeper's thread, just after
     first, second = logged_plants.built
     assert s.runs.list()[0].run_id == 0 and s.runs.list()[0].metrics["retunes"] == 1
     assert s.simulation.plant is second and s.simulation.duration == 0.3

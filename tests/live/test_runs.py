@@ -111,6 +111,7 @@ def test_a_reset_after_samples_keeps_the_run_and_its_changed_settings(live_sessi
     wait_for(lambda: s.snapshot().n_monitor >= 20, what="20 periods")
     s.reset()
     wait_for(lambda: s.snapshot().run_id == 2, what="the reset")
+    wait_for(lambda: s.runs.list(), what="the replaced run kept")  # by the keeper's thread, just after
     (run,) = s.runs.list()
     assert run.run_id == 1 and run.ended == "reset" and run.metrics["monitoring_instants"] == 20
     changed = run.settings["changed"]

@@ -146,7 +146,10 @@ class RunPanel(Panel):
 
 
 def status_markdown(snap: Snapshot, a: float | None) -> str:
-    """The status line; ``a``: the theory's bound on ||xi|| / omega, or None."""
+    """The status line; ``a``: the theory's bound on ||xi|| / omega, or None.
+
+    While a reset's new run is being built (``snap.starting``) it says "starting" under the old run's figures.
+    """
     duration = snap.preset.simulation.duration
     state = "done" if snap.done else ("paused" if snap.paused else "running")
     speed = "max" if math.isinf(snap.speed) else f"{snap.speed:g}x"
@@ -159,6 +162,8 @@ def status_markdown(snap: Snapshot, a: float | None) -> str:
         + (f"; theory: < a = {a:.4g} omega" if a is not None else "")
         + ")"
     )
+    if snap.starting:
+        md += "  \n⏳ **starting** the new run (this one goes on until it is ready)"
     if snap.message:
         md += f"  \n⚠ {snap.message}"
     return md

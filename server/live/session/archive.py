@@ -2,7 +2,9 @@
 
 The runner hands a run to :meth:`RunArchive.keep` when it ends at its
 duration, or when a reset or a loaded preset replaces it after it produced
-samples; the list itself (last 20, records under a memory budget) is
+samples (in the runner's keeper thread, one run after another, so that
+the next run need not wait for the last one's metrics); the list itself
+(last 20, records under a memory budget) is
 :class:`server.live.runs.RunHistory`. B of the A/B view is the running run
 while it has samples, else the last finished.
 """

@@ -375,8 +375,12 @@ class LiveSession:
     def reset(self) -> None:
         """Start the run again from t = 0 with the configured settings (done by the loop).
 
-        The run it ends enters :attr:`runs` if it has samples. A run that held
-        at its end runs on after the reset; one the user paused stays paused.
+        The new run is built off the loop thread: the old one goes on until it
+        is ready (its snapshot says ``starting``), then the two are swapped at
+        once; a reset asked again meanwhile builds the latest settings, once.
+        The run it ends enters :attr:`runs` if it has samples (moments after
+        the new one starts). A run that held at its end runs on after the
+        reset; one the user paused stays paused.
         """
         self._runner.reset()
 

@@ -10,7 +10,15 @@ at 1x), paces them to the target speed, measures the achieved real-time
 factor, and publishes a :class:`~server.live.session.snapshot.Snapshot`
 after each segment. A run that ends holds at its end (paused, metrics kept)
 or, with ``loop_runs``, starts again; either way it is kept in the
-:class:`~server.live.session.archive.RunArchive`.
+:class:`~server.live.session.archive.RunArchive` (by a thread of its own,
+so that the next run need not wait for the metrics of the last).
+
+A reset does not stand the arm still: the new run is built off the loop
+thread (:class:`~server.live.session.building.RunBuilder`, the latest
+settings winning), the old run goes on meanwhile (its snapshot says
+``starting``), and the two are swapped at once when the new one is ready;
+the commands queued after the reset wait for the new run. With
+``loop_runs`` the next run is built ahead, shortly before the end.
 
 Pause, resume, step, the speed, a kick and the loop toggle are set here; the
 settings (what a reset runs, what a live change puts in force) come from
@@ -24,12 +32,14 @@ import math
 import threading
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from server.engine.plant import Plant
 from server.engine.simulation import Simulation, SimulationError
 from server.live.session.archive import RunArchive
+from server.live.session.building import Built, RunBuilder
 from server.live.session.commands import (
     KICK_MAX_S,
     STEP_PERIODS_MAX,
@@ -57,6 +67,7 @@ _FAST_CHUNK_S = 0.1  # [s] per iteration when unpaced: few GIL hand-overs per si
 _BEHIND_S = 0.25  # [s] of lag after which pacing gives up catching up
 _RTF_WINDOW_S = 0.5  # [s] of wall time per real-time-factor measurement
 _KICK_FRACTION = 0.25  # default kick: this share of each joint's torque limit
+_AHEAD_S = 1.0  # [s] of wall time before a run's end (at least twice the last build's) to build the next with loop_runs
 
 PlantFactory = Callable[[Preset], Plant]
 """Builds the plant of a run from its settings; called at every reset (it may hand back the same plant)."""
@@ -101,7 +112,9 @@ class Runner:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._tick_s = float(tick_s)
-        self.sim = self._build(preset)
+        self.sim = self._build(preset, reset_plant=True)
+        self._builder = RunBuilder(self._build, self._wake.set)
+        self._keeper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="petc-keep")  # runs enter the archive in order
         self.queue = CommandQueue()
         """The commands waiting for the loop (lock held)."""
         # The loop's own state (only the simulation thread touches it):
@@ -117,14 +130,20 @@ class Runner:
         self.run_id = 0
         self.message = ""
         self.held = False  # the run ended and holds (paused by its end, not by the user)
+        self.starting = False  # a reset waits for its new run to be built (the loop thread sets it)
         self.changes: list[AppliedChange] = []
         """The retunes as applied (the last 1000), for the latency benchmark."""
         self._events = EventCount()
         self._snapshot = self._take()
 
-    def _build(self, preset: Preset) -> Simulation:
+    def _build(self, preset: Preset, *, reset_plant: bool = False) -> Simulation:
+        """A run of ``preset`` (the builder's thread; the first run in the caller's).
+
+        ``reset_plant`` False: the plant is put at the run's start when the run starts
+        (:meth:`Simulation.begin`), since the factory may hand back the plant the old run still drives.
+        """
         plant = None if self._plant is None else self._plant(preset)
-        return Simulation(preset, engine=self.engine, plant=plant)
+        return Simulation(preset, engine=self.engine, plant=plant, reset_plant=reset_plant)
 
     # -- lifecycle -----------------------------------------------------------
 
@@ -173,6 +192,7 @@ class Runner:
             rtf=self.rtf,
             message=self.message,
             loop_runs=self.loop_runs,
+            starting=self.starting,
         )
 
     def publish(self) -> None:
@@ -200,6 +220,8 @@ class Runner:
             self.queue.drop(ApplyLive)  # the new one holds its changes too (it was built on it)
             self.queue.append(ApplyLive(in_force, self.version, since))
         self.settings.update_pending_reset(self.queue.pending_live)
+        if self.starting or self._builder.wanted is not None:  # a run being built: the latest settings win
+            self._builder.request(self.settings.configured)
         self.publish()
         self._wake.set()
 
@@ -213,6 +235,8 @@ class Runner:
             self.loop_runs = on
             if on and self.sim.done and self.held:
                 self.paused = False  # the loop starts the next run
+            if not on and not self.starting:
+                self._builder.discard()  # a run built ahead is not needed
             self.bump()
         self._wake.set()
 
@@ -282,34 +306,33 @@ class Runner:
         A :class:`Step` adds to the periods still to step, a :class:`Kick`
         starts (replacing one under way), an :class:`ApplyLive` retunes the
         run from this instant (it waits for the next one if the run is not at
-        an instant), a :class:`Reset` builds the new run. A live change
-        queued after a reset that was built is in the new run's settings
-        already (the reset reads the configured ones). Commands that come
-        in meanwhile wait for the next instant. Returns whether a reset was
-        among them (the caller then begins its iteration again).
+        an instant), a :class:`Reset` asks for the new run (:meth:`_do_reset`);
+        the commands after it wait in the queue for the new run. Commands
+        that come in meanwhile wait for the next instant. Returns whether a
+        reset was among them (the caller then begins its iteration again).
         """
         with self._lock:
             batch = self.queue.take_all()
-        met_reset = built = False
         kept: ApplyLive | None = None
-        for cmd in batch:
-            if isinstance(cmd, Reset):  # outside the lock: building a run takes a while
-                met_reset = True
-                if self._do_reset():
-                    built, kept = True, None
-                continue
+        for i, cmd in enumerate(batch):
+            if isinstance(cmd, Reset):
+                self._do_reset()
+                with self._lock:
+                    for later in reversed(batch[i + 1 :]):
+                        self.queue.put_back(later)
+                return True
             with self._lock:
                 if isinstance(cmd, Step):
                     self._steps += cmd.periods
                 elif isinstance(cmd, Kick):
                     self._kick = (np.asarray(cmd.tau, dtype=float), max(1, int(round(cmd.duration_s / self.sim.dt))))
-                elif not built:
+                else:
                     kept = self._retune(cmd)
         if kept is not None:
             with self._lock:
                 if self.queue.pending_live is None:  # else a newer one, built on it, came in
                     self.queue.put_back(kept)
-        return met_reset
+        return False
 
     def _retune(self, cmd: ApplyLive) -> ApplyLive | None:
         """Put ``cmd`` in force from this instant (lock held); returns it back if the run is not at an instant."""
@@ -332,27 +355,46 @@ class Runner:
             self._steps = 0
             self.queue.drop(Step)
 
-    def _do_reset(self) -> bool:
-        """Start a new run with the configured settings; returns whether it was built."""
+    def _do_reset(self) -> None:
+        """Ask for a new run with the configured settings (loop thread).
+
+        It is built off the loop thread (:class:`RunBuilder`; asked again,
+        the latest settings win) and started by :meth:`_start_built`; the
+        old run goes on meanwhile and the snapshot says ``starting``.
+        """
         with self._lock:
-            preset = self.settings.configured
-        try:
-            sim = self._build(preset)
-        except Exception as e:  # a bad run (or a bug) must not end the previous one
-            with self._lock:
-                self.message = f"reset failed, the previous run goes on: {e}"
-                self.paused = True
+            self._builder.request(self.settings.configured)
+            if not self.starting:
+                self.starting = True
                 self.publish()
-            if isinstance(e, (SimulationError, ValueError)):
-                log.warning("reset failed: %s", e)
-            else:
-                log.exception("reset failed")
+
+    def _build_ahead(self, sim: Simulation, speed: float) -> None:
+        """With ``loop_runs``, build the next run shortly before this one ends (loop thread)."""
+        if not self.loop_runs or self.starting or self._builder.wanted is not None:
+            return
+        rate = speed if not math.isinf(speed) else max(self.rtf, 1.0)
+        left_s = (sim.n_samples - sim.k) * sim.dt / rate
+        if left_s <= max(_AHEAD_S, 2.0 * self._builder.last_wall_s):
+            self._builder.request(self.settings.configured)
+
+    def _start_built(self) -> bool:
+        """Start the new run if the builder has finished it (loop thread); returns whether the run changed.
+
+        A build that failed leaves the previous run going, paused, with the message.
+        """
+        if not self.starting:  # a run built ahead waits for the end of this one
             return False
-        old, running = self.sim, self.settings.running
-        self.archive.keep(
-            old, running, "end" if old.done else ("replaced" if preset.name != running.name else "reset"), self.run_id
-        )
+        built = self._builder.take()
+        if built is None:
+            return False
+        if built.sim is None:
+            self._build_failed(built)
+            return False
+        sim, preset = built.sim, built.preset
+        old, running, old_id = self.sim, self.settings.running, self.run_id
+        ended = "end" if old.done else ("replaced" if preset.name != running.name else "reset")
         with self._lock:
+            sim.begin()  # the old run drives its plant no more (the factory may have handed back the same)
             self.sim = sim
             self.settings.running = preset
             # A queued live change was built on the previous run's settings; the new run has the
@@ -367,13 +409,34 @@ class Runner:
             self._applied = None
             if self.held:  # the run held at its end: the new one runs
                 self.held, self.paused = False, False
+            self.starting = False
             self.run_id += 1
             self.version += 1
             self.message = ""
             self._events.restart()
             self.settings.update_pending_reset(self.queue.pending_live)
             self.publish()
+        self._keep(old, running, ended, old_id)
         return True
+
+    def _build_failed(self, built: Built) -> None:
+        """A new run could not be built: the previous one goes on (paused), with the message."""
+        e = built.error
+        with self._lock:
+            self.starting = False
+            self.message = f"reset failed, the previous run goes on: {e}"
+            self.paused = True
+            self.publish()
+        if isinstance(e, (SimulationError, ValueError)):
+            log.warning("reset failed: %s", e)
+        else:
+            log.error("reset failed", exc_info=e)
+
+    def _keep(self, sim: Simulation, preset: Preset, ended: str, run_id: int, *, wait: bool = False) -> None:
+        """Keep a run in the archive, in the keeper's thread (one after another, in order); ``wait``: until it is kept."""
+        future = self._keeper.submit(self.archive.keep, sim, preset, ended, run_id)
+        if wait:
+            future.result()
 
     def _loop(self) -> None:
         """The simulation thread: :meth:`_run`, restarted paused after an unexpected error.
@@ -398,11 +461,17 @@ class Runner:
     def _at_end(self, sim: Simulation, paused: bool) -> None:
         """The run is at its end: hold it (paused, kept in the archive) or, with ``loop_runs``, start the next.
 
-        ``paused``: the pause as this iteration of the loop read it.
+        ``paused``: the pause as this iteration of the loop read it. With
+        ``loop_runs`` the next run (built ahead, most often) starts at once and
+        the ended one is kept as it is replaced; while it is still being
+        built, the ended run holds its last sample.
         """
         if self.loop_runs and not paused:
-            self.archive.keep(sim, self.settings.running, "end", self.run_id)
-            self.reset()
+            if not self.starting:
+                self.reset()
+            else:
+                self._wake.wait(0.1)
+                self._wake.clear()
             return
         # The loop toggle is read under the lock, not from the top of the iteration: turned on
         # meanwhile (set_loop_runs unpauses a held run), the next iteration starts the next run.
@@ -416,7 +485,7 @@ class Runner:
                 self._drop_steps()
                 self.rtf = 0.0
                 self.publish()
-            self.archive.keep(sim, self.settings.running, "end", self.run_id)
+            self._keep(sim, self.settings.running, "end", self.run_id, wait=True)
             if self.archive.kept_id != self.run_id:  # keeping it failed (logged): do not try every 0.1 s
                 self.archive.kept_id = self.run_id
         with self._lock:
@@ -437,13 +506,17 @@ class Runner:
         win_wall, win_sim = anchor_wall, 0.0
         last_speed = self.speed
         while not self._stop.is_set():
+            if self._start_built():
+                anchor_wall, anchor_t = time.perf_counter(), 0.0
+                continue
             with self._lock:
                 queued = tuple(self.queue)
-                paused, speed = self.paused, self.speed
+                paused, speed, starting = self.paused, self.speed, self.starting
             if any(isinstance(c, Reset) for c in queued):
                 self._apply_commands()
-                anchor_wall, anchor_t = time.perf_counter(), self.sim.k * self.sim.dt
                 continue
+            if starting:
+                queued = ()  # they wait for the new run; the old one goes on meanwhile
             sim = self.sim
             steps = self._steps + sum(c.periods for c in queued if isinstance(c, Step))
             if sim.done:
@@ -482,9 +555,9 @@ class Runner:
                     self._wake.clear()
                     continue
                 n = int(min(lag, MAX_CHUNK_S * max(speed, 1.0)) / sim.dt)
-            if self._apply_commands():  # a reset came in meanwhile: begin again with the new run
-                anchor_wall, anchor_t = time.perf_counter(), self.sim.k * self.sim.dt
+            if not starting and self._apply_commands():  # a reset came in meanwhile: begin the iteration again
                 continue
+            self._build_ahead(sim, speed)
             one_period = self._steps > 0
             k0 = sim.k
             self._segment(n, one_period=one_period)

@@ -46,6 +46,8 @@ class Snapshot:
         joint_names: Joint names, base to flange.
         message: The last problem the loop met (empty if none).
         loop_runs: A finished run starts again (True) or holds at its end (False).
+        starting: A reset waits for its new run to be built (off the loop thread); meanwhile
+            this is the run it replaces, still going (or holding at its end).
     """
 
     run_id: int
@@ -71,6 +73,7 @@ class Snapshot:
     joint_names: tuple[str, ...]
     message: str = ""
     loop_runs: bool = False
+    starting: bool = False
 
     @property
     def qpos_ref(self) -> np.ndarray:
@@ -131,6 +134,7 @@ def take_snapshot(
     rtf: float,
     message: str,
     loop_runs: bool,
+    starting: bool = False,
 ) -> Snapshot:
     """The :class:`Snapshot` of the run ``sim`` now (its latest sample and counts), with the loop's state given."""
     rec = sim.record
@@ -161,4 +165,5 @@ def take_snapshot(
         joint_names=tuple(sim.plant.joint_names),
         message=message,
         loop_runs=loop_runs,
+        starting=starting,
     )

@@ -49,5 +49,6 @@ def state_of(session: LiveSession) -> dict[str, Any]:
             "metrics": session.metrics(),
             "health": session.health().as_dict(),
             "loop": s.loop_runs,
+            "starting": s.starting,
         }
     )

@@ -1,0 +1,136 @@
+"""No freeze at a reset: how long the page's run stands still while the next run is built.
+
+Starts the dashboard (``ui.app.DashboardServer``: simulation thread, viser
+page, REST API; rerun off) on free loopback ports with ``iiwa14_paper``
+(dt = 0.1 ms, a 10-s run) paced at 1x, connects one websocket client of
+viser's protocol (it sends a camera message, as a browser does, so the page
+counts as watched and is drawn), and resets the run ``--resets`` times (20),
+``--interval`` seconds apart (1 s), as the page's Reset button does
+(``LiveSession.reset``). Each time the page's scene is drawn from a snapshot
+of another run or another simulated time than the last it drew, that is a
+refresh of the page's run; the benchmark logs the wall time of each.
+
+It prints, over the whole series of resets:
+
+- the median gap between two refreshes of the page's run (the page draws
+  its scene at 30 Hz: about 0.033 s);
+- the time from each reset to the first frame of the new run (median, worst);
+- last, ``worst_gap_s=<value>``: the longest wall-clock gap between two
+  refreshes (target <= 0.1 s: the arm never stands still at a reset).
+
+    python benchmarks/bench_reset.py [--resets 20] [--interval 1.0] [--preset iiwa14_paper]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import threading
+import time
+from typing import Any
+
+from server.schema import load_preset
+from ui.app import DashboardServer, ServeConfig, free_port_block
+
+
+class ViserClient:
+    """A websocket client of viser's protocol that says hello (a camera message) and reads every message."""
+
+    def __init__(self, url: str, origin: str) -> None:
+        import msgspec.msgpack
+        from viser._messages import ViewerCameraMessage
+        from websockets.sync.client import connect
+
+        self._ws = connect(url, subprotocols=["viser-v1.1.1"], origin=origin, max_size=None, open_timeout=60)
+        hello = ViewerCameraMessage(
+            wxyz=(1.0, 0.0, 0.0, 0.0),
+            position=(1.6, -1.0, 1.05),
+            fov=0.9,
+            near=0.01,
+            far=1000.0,
+            image_height=900,
+            image_width=1440,
+            look_at=(0.6, 0.55, 0.5),
+            up_direction=(0.0, 0.0, 1.0),
+        )
+        self._ws.send(msgspec.msgpack.encode(hello.as_serializable_dict()))
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._read, daemon=True)
+        self._t.start()
+
+    def _read(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self._ws.recv(timeout=0.5)
+            except TimeoutError:
+                continue
+            except Exception:
+                return
+
+    def close(self) -> None:
+        self._stop.set()
+        self._ws.close()
+
+
+class RefreshLog:
+    """Wraps a panel's ``update``: the wall time, run id and simulated time of each frame that drew a new snapshot."""
+
+    def __init__(self, panel: Any) -> None:
+        self.frames: list[tuple[float, int, float]] = []
+        real = panel.update
+
+        def update(snap: Any) -> None:
+            real(snap)
+            if not self.frames or self.frames[-1][1:] != (snap.run_id, snap.t):
+                self.frames.append((time.perf_counter(), snap.run_id, snap.t))
+
+        panel.update = update
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--resets", type=int, default=20)
+    ap.add_argument("--interval", type=float, default=1.0, help="[s] between two resets")
+    ap.add_argument("--preset", default="iiwa14_paper")
+    args = ap.parse_args()
+
+    base = free_port_block(4)
+    server = DashboardServer(load_preset(args.preset), ServeConfig(port=base, api_port=base + 1, rerun=False, speed=1.0))
+    server.start()
+    session, dash = server.session, server._ui
+    assert session is not None and dash is not None
+    log = RefreshLog(dash.panels.scene)
+    client = ViserClient(f"ws://127.0.0.1:{base}", f"http://127.0.0.1:{base}")
+    resets: list[tuple[float, int]] = []  # (wall time, run id it replaced)
+    try:
+        time.sleep(3.0)  # the page connects and settles; the first run gets going
+        t_start = time.perf_counter()
+        for _ in range(args.resets):
+            resets.append((time.perf_counter(), session.snapshot().run_id))
+            session.reset()
+            time.sleep(args.interval)
+        t_end = time.perf_counter()
+    finally:
+        client.close()
+        server.stop()
+
+    frames = [f for f in log.frames if t_start <= f[0] <= t_end]
+    gaps = [b[0] - a[0] for a, b in zip(frames, frames[1:])]
+    to_new = []
+    for wall, rid in resets:
+        first = next((f[0] for f in log.frames if f[0] >= wall and f[1] > rid), None)
+        if first is not None:
+            to_new.append(first - wall)
+    print(
+        f"preset {args.preset} at 1x, {len(resets)} resets {args.interval:g} s apart, "
+        f"{len(frames)} refreshes of the page's run in {t_end - t_start:.1f} s"
+    )
+    print(f"new runs drawn: {len(to_new)} of {len(resets)}")
+    if to_new:
+        print(f"reset to the new run's first frame: median {statistics.median(to_new):.3f} s, worst {max(to_new):.3f} s")
+    print(f"gap between refreshes: median {statistics.median(gaps):.3f} s")
+    print(f"worst_gap_s={max(gaps):.3f}")
+
+
+if __name__ == "__main__":
+    main()
