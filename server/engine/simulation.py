@@ -41,7 +41,7 @@ from server.engine.record import RunRecord
 from server.engine.trajectories import EE_NAME, sample_reference
 from server.schema import Preset, baseline_params
 
-__all__ = ["SimulationError", "Simulation", "RunResult", "simulate", "ENGINES"]
+__all__ = ["SimulationError", "Simulation", "RunResult", "simulate", "ENGINES", "reference_inputs", "store_reference"]
 
 ENGINES = ("auto", "compiled", "python")
 
@@ -94,24 +94,54 @@ def _kinematics_digest(plant: Plant) -> str:
     return h.hexdigest()
 
 
-def _reference(spec: dict[str, Any], dt: float, n_samples: int, plant: Plant) -> tuple[np.ndarray, np.ndarray]:
-    """q_r, dq_r on the grid k dt, read-only; the last few are kept (by the
-    arm's kinematics, :func:`_kinematics_digest`), since the tricuspid's IK
-    takes about a second and the dashboard restarts runs often."""
-    key = (json.dumps(spec, sort_keys=True), float(dt), int(n_samples), _kinematics_digest(plant))
-    hit = _REFERENCE_CACHE.get(key)
-    if hit is not None:
-        _REFERENCE_CACHE.move_to_end(key)
-        return hit
-    q_ref, dq_ref = sample_reference(spec, np.arange(n_samples) * dt, xml=plant.xml)
+def _reference_key(spec: dict[str, Any], dt: float, n_samples: int, plant: Plant) -> tuple[str, float, int, str]:
+    return (json.dumps(spec, sort_keys=True), float(dt), int(n_samples), _kinematics_digest(plant))
+
+
+def _store_reference(key: tuple[str, float, int, str], q_ref: np.ndarray, dq_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     q_ref = np.ascontiguousarray(q_ref, dtype=float)
     dq_ref = np.ascontiguousarray(dq_ref, dtype=float)
     q_ref.setflags(write=False)
     dq_ref.setflags(write=False)
     _REFERENCE_CACHE[key] = (q_ref, dq_ref)
+    _REFERENCE_CACHE.move_to_end(key)
     while len(_REFERENCE_CACHE) > _REFERENCE_CACHE_SIZE:
         _REFERENCE_CACHE.popitem(last=False)
     return q_ref, dq_ref
+
+
+def _reference(spec: dict[str, Any], dt: float, n_samples: int, plant: Plant) -> tuple[np.ndarray, np.ndarray]:
+    """q_r, dq_r on the grid k dt, read-only; the last few are kept (by the
+    arm's kinematics, :func:`_kinematics_digest`), since the tricuspid's IK
+    takes about a second and the dashboard restarts runs often."""
+    key = _reference_key(spec, dt, n_samples, plant)
+    hit = _REFERENCE_CACHE.get(key)
+    if hit is not None:
+        _REFERENCE_CACHE.move_to_end(key)
+        return hit
+    q_ref, dq_ref = sample_reference(spec, np.arange(n_samples) * dt, xml=plant.xml)
+    return _store_reference(key, q_ref, dq_ref)
+
+
+def reference_inputs(preset: Preset, plant: Plant) -> tuple[dict[str, Any], float, int, bool]:
+    """(spec, dt, n_samples, cached) of the reference a run of ``preset`` on ``plant`` samples.
+
+    With these, ``sample_reference(spec, np.arange(n_samples) * dt, xml=plant.xml)``
+    computes it anywhere (another process: the live session's builder), and
+    :func:`store_reference` hands it to the next :class:`Simulation` of the same.
+    """
+    spec = preset.reference.model_dump(mode="json")
+    dt = preset.simulation.dt
+    n = int(round(preset.simulation.duration / dt))
+    return spec, dt, n, _reference_key(spec, dt, n, plant) in _REFERENCE_CACHE
+
+
+def store_reference(preset: Preset, plant: Plant, q_ref: np.ndarray, dq_ref: np.ndarray) -> None:
+    """Keep q_r, dq_r computed elsewhere as the reference of a run of ``preset`` on ``plant`` (:func:`reference_inputs`)."""
+    spec, dt, n, _ = reference_inputs(preset, plant)
+    if np.shape(q_ref) != (n, plant.n) or np.shape(dq_ref) != (n, plant.n):
+        raise ValueError(f"the reference must have shape ({n}, {plant.n}), got {np.shape(q_ref)} and {np.shape(dq_ref)}")
+    _store_reference(_reference_key(spec, dt, n, plant), q_ref, dq_ref)
 
 
 def plant_config(preset: Preset) -> PlantConfig:

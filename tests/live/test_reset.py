@@ -186,3 +186,30 @@ def test_a_looping_run_whose_next_is_slow_to_build_holds_its_end_then_goes_on(ga
     plants.gate.set()
     wait_for(lambda: s.snapshot().run_id >= 2, what="the loop going on")
     wait_for(lambda: [r.run_id for r in s.runs.list()][:2] == [0, 1], what="the runs kept in order")
+
+
+def test_the_tricuspids_reference_is_computed_in_a_worker_process(monkeypatch):
+    """The IK, the long Python part of a build, runs clear of this process's interpreter lock; the run is built on
+    the very reference it sends back."""
+    from server.engine import simulation as sim_module
+    from server.engine.simulation import Simulation, reference_inputs
+    from server.engine.trajectories import sample_reference
+    from server.live.session import building
+
+    preset = load_preset("iiwa14_paper", ["simulation.duration=0.137"])  # a length no other test builds
+    plant = MujocoPlant(plant_config(preset))
+    spec, dt, n, cached = reference_inputs(preset, plant)
+    assert not cached and spec["kind"] in building.EXPENSIVE_REFERENCES
+
+    def not_here(*args, **kwargs):
+        raise AssertionError("the reference was computed in this process")
+
+    monkeypatch.setattr(sim_module, "sample_reference", not_here)
+    monkeypatch.setattr(building, "sample_reference", not_here)
+    building.reference_elsewhere(preset, plant)
+    assert reference_inputs(preset, plant)[3]
+    sim = Simulation(preset, plant=plant)
+    monkeypatch.undo()
+    q, dq = sample_reference(spec, np.arange(n) * dt, xml=plant.xml)
+    np.testing.assert_array_equal(sim.q_ref, q)
+    np.testing.assert_array_equal(sim.dq_ref, dq)

@@ -11,6 +11,12 @@ The latest request wins: a request made while a build is under way does
 not queue another build; the one under way is finished, found stale and
 dropped, and the latest settings are built next. One build at a time, in
 one short-lived thread.
+
+A thread of this process still shares the interpreter lock with the loops
+and pages of every session (the classroom's seats): the one long, Python-
+bound part of a build, the tricuspid's inverse kinematics (about 1.4 s for
+a 10-s run, more for longer ones), runs in a worker process instead
+(:func:`reference_elsewhere`), and the run is built on the reference it sends back.
 """
 
 from __future__ import annotations
@@ -20,11 +26,20 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
-from server.engine.simulation import Simulation
+import numpy as np
+
+from server.engine.plant import Plant
+from server.engine.simulation import Simulation, reference_inputs, store_reference
+from server.engine.trajectories import sample_reference
 from server.schema import Preset
+from server.studies._pool import mp_context
 
-__all__ = ["Built", "RunBuilder"]
+__all__ = ["Built", "RunBuilder", "reference_elsewhere", "EXPENSIVE_REFERENCES"]
+
+EXPENSIVE_REFERENCES = frozenset({"tricuspid"})
+"""The reference kinds computed in a worker process (the others are a few vectorised lines)."""
 
 log = logging.getLogger(__name__)
 
@@ -120,3 +135,53 @@ class RunBuilder:
                     continue  # superseded meanwhile: build the latest
                 self._result = Built(preset, sim, error, wall)
             self._done()
+
+
+def _reference_child(conn: Any, spec: dict[str, Any], dt: float, n: int, xml: str) -> None:
+    """In the worker process: the reference, or the error, sent back through ``conn``."""
+    try:
+        q, dq = sample_reference(spec, np.arange(n) * dt, xml=xml)
+        conn.send(("ok", q, dq))
+    except Exception as e:
+        conn.send(("error", e))
+    finally:
+        conn.close()
+
+
+def reference_elsewhere(preset: Preset, plant: Plant) -> None:
+    """Compute the reference of a run of ``preset`` on ``plant`` in a worker process and keep it for the run's build.
+
+    Does nothing when it is kept already or cheap (not in :data:`EXPENSIVE_REFERENCES`).
+    The worker is a daemon process (it dies with the server) forked from the
+    studies' forkserver; the caller's thread waits for it without holding the
+    interpreter lock.
+
+    A worker that cannot start or dies without an answer leaves the reference
+    to the build itself (in the builder's thread, as before), with a warning.
+
+    Raises:
+        ReferenceSpecError: the reference cannot be computed (as :class:`Simulation` would raise it).
+    """
+    spec, dt, n, cached = reference_inputs(preset, plant)
+    if cached or spec.get("kind") not in EXPENSIVE_REFERENCES:
+        return
+    try:
+        ctx = mp_context()
+        recv, send = ctx.Pipe(duplex=False)
+        proc = ctx.Process(target=_reference_child, args=(send, spec, dt, n, plant.xml), name="petc-reference", daemon=True)
+        proc.start()
+    except OSError as e:  # no process to be had: the build computes it in its own thread
+        log.warning("no worker process for the reference (%s): computed in the builder's thread", e)
+        return
+    send.close()
+    try:
+        answer = recv.recv()
+    except EOFError:
+        log.warning("the process computing the reference ended without an answer: computed in the builder's thread")
+        return
+    finally:
+        recv.close()
+        proc.join(5.0)
+    if answer[0] == "error":
+        raise answer[1]
+    store_reference(preset, plant, answer[1], answer[2])

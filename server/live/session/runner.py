@@ -36,10 +36,10 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from server.engine.plant import Plant
-from server.engine.simulation import Simulation, SimulationError
+from server.engine.plant import MujocoPlant, Plant
+from server.engine.simulation import Simulation, SimulationError, plant_config
 from server.live.session.archive import RunArchive
-from server.live.session.building import Built, RunBuilder
+from server.live.session.building import Built, RunBuilder, reference_elsewhere
 from server.live.session.commands import (
     KICK_MAX_S,
     STEP_PERIODS_MAX,
@@ -139,10 +139,13 @@ class Runner:
     def _build(self, preset: Preset, *, reset_plant: bool = False) -> Simulation:
         """A run of ``preset`` (the builder's thread; the first run in the caller's).
 
-        ``reset_plant`` False: the plant is put at the run's start when the run starts
-        (:meth:`Simulation.begin`), since the factory may hand back the plant the old run still drives.
+        ``reset_plant`` False (a build off the loop thread): the plant is put at the run's start when
+        the run starts (:meth:`Simulation.begin`), since the factory may hand back the plant the old
+        run still drives; an expensive reference is computed in a worker process (:func:`reference_elsewhere`).
         """
-        plant = None if self._plant is None else self._plant(preset)
+        plant = MujocoPlant(plant_config(preset)) if self._plant is None else self._plant(preset)
+        if not reset_plant:  # off the loop thread: the long part in a worker process, clear of the interpreter lock
+            reference_elsewhere(preset, plant)
         return Simulation(preset, engine=self.engine, plant=plant, reset_plant=reset_plant)
 
     # -- lifecycle -----------------------------------------------------------
