@@ -325,7 +325,7 @@ class LiveSession:
             runner.bump()
         runner.wake()
 
-    def load_and_pin(self, preset: Preset, *, timeout_s: float = 5.0) -> int | None:
+    def load_and_pin(self, preset: Preset, *, timeout_s: float = 30.0) -> int | None:
         """:meth:`load` ``preset`` as a new run and pin the run it replaces as A (the A/B view).
 
         Returns the pinned run's id; None when the replaced run had no samples

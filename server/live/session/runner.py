@@ -70,7 +70,8 @@ _KICK_FRACTION = 0.25  # default kick: this share of each joint's torque limit
 _AHEAD_S = 1.0  # [s] of wall time before a run's end (at least twice the last build's) to build the next with loop_runs
 
 PlantFactory = Callable[[Preset], Plant]
-"""Builds the plant of a run from its settings; called at every reset (it may hand back the same plant)."""
+"""Builds the plant of a run from its settings; called at every reset, in the builder's thread (it may hand
+back the same plant: the new run puts it at its start only when the old run has stopped driving it)."""
 
 
 class Runner:
