@@ -171,9 +171,11 @@ def test_looping_builds_the_next_run_ahead_and_keeps_each(gated, wait_for):
     plants.gate.set()
     s.start()
     wait_for(lambda: s.snapshot().run_id >= 2, timeout=30.0, what="two restarts")
-    # Each next run was built while the one before was still running, in its last second (ahead), not after its end.
+    # Each next run was built while the one before was still running (ahead), not after its end; the first
+    # in its last second (later ones earlier if a build took long: twice the last build's time before the end).
     for i, snap in enumerate(plants.running[1:3]):
-        assert snap is not None and snap.run_id == i and not snap.done and 0.3 < snap.t < 1.5
+        assert snap is not None and snap.run_id == i and not snap.done and snap.t < 1.5
+    assert plants.running[1].t > 0.3
     wait_for(lambda: len(s.runs.list()) >= 2, what="the ended runs kept")
     assert [r.run_id for r in s.runs.list()][:2] == [0, 1] and {r.ended for r in s.runs.list()} == {"end"}
 
