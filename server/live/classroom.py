@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from server.live.session import LiveSession, check_lock_paths
+from server.live.session.pace import SharedBudget
 from server.schema import Preset
 
 __all__ = [
@@ -110,6 +111,8 @@ class Classroom:
         instructor_token: The instructor's secret; None: one is generated.
         session_factory: Makes a seat's session from a preset (tests pass a cheaper one);
             default ``LiveSession(preset, speed=1.0, tick_s=SEAT_TICK_S)``, started.
+        budget: The loops' shared budget of simulated time (every seat gets a share of it, so that
+            seats the machine cannot all hold at real time slow alike); None: ``SharedBudget()``.
     """
 
     def __init__(
@@ -120,6 +123,7 @@ class Classroom:
         idle_timeout_s: float = 1800.0,
         instructor_token: str | None = None,
         session_factory: Callable[[Preset], LiveSession] | None = None,
+        budget: SharedBudget | None = None,
     ) -> None:
         if not (isinstance(max_sessions, int) and max_sessions >= 1):
             raise ValueError(f"max_sessions = {max_sessions!r} must be a whole number >= 1")
@@ -130,6 +134,8 @@ class Classroom:
         self.idle_timeout_s = float(idle_timeout_s)
         self.instructor_token = instructor_token or secrets.token_urlsafe(16)
         self._factory = session_factory or _default_session
+        self.budget = budget or SharedBudget()
+        """The seats' shared budget (``server.live.session.pace``)."""
         self._lock = threading.Lock()
         self._seats: dict[str, Seat] = {}
         self._locks: frozenset[str] = frozenset()
@@ -157,6 +163,7 @@ class Classroom:
             self._seats[code] = placeholder = Seat(code, secrets.token_urlsafe(16), None, key)  # type: ignore[arg-type]
         try:
             session = self._factory(self.preset)
+            session.set_pace(self.budget.share())
             session.set_locks(sorted(self._locks))
         except BaseException:
             with self._lock:
@@ -329,7 +336,7 @@ class Classroom:
 
     def table(self) -> list[dict[str, Any]]:
         """One row per seat: code, preset, sim time, transmission %, max steady-state RMSE, breaches, violations,
-        state, browsers, last change (``GET /api/sessions``)."""
+        state, browsers, last change, achieved real-time factor and the budget's rate (``GET /api/sessions``)."""
         rows = []
         for s in self.seats():
             snap = s.session.snapshot()
@@ -350,6 +357,8 @@ class Classroom:
                     "clients": s.clients,
                     "last_change": _change(s.session.last_change),
                     "message": snap.message,
+                    "rtf": snap.rtf,
+                    "rate": snap.rate,
                 }
             )
         return rows

@@ -30,6 +30,7 @@ from server.engine.simulation import Simulation
 from server.live.runs import RunHistory, RunNotKept, RunSummary
 from server.live.session.archive import RunArchive, RunB
 from server.live.session.commands import AppliedChange, ApplyLive, Command, check_speed
+from server.live.session.pace import Share
 from server.live.session.reading import RunReader
 from server.live.session.runner import MAX_CHUNK_S, TICK_S, PlantFactory, Runner
 from server.live.session.settings import Settings, check_live_run
@@ -390,6 +391,14 @@ class LiveSession:
     def step(self, periods: int = 1) -> None:
         """While paused, advance ``periods`` monitoring periods (pauses if running)."""
         self._runner.step(periods)
+
+    def set_pace(self, share: Share | None) -> None:
+        """Pace the loop within ``share`` of a budget the classroom's seats share (``server.live.session.pace``);
+        None: at its own speed alone. The share is left when the session stops."""
+        old, self._runner.pace = self._runner.pace, share
+        if old is not None and old is not share:
+            old.leave()
+        self._runner.wake()
 
     def set_speed(self, speed: float) -> None:
         """Target real-time factor: [0.1, 100], or ``math.inf`` for as fast as possible."""

@@ -12,6 +12,12 @@ after each segment. A run that ends holds at its end (paused, metrics kept)
 or, with ``loop_runs``, starts again; either way it is kept in the
 :class:`~server.live.session.archive.RunArchive`.
 
+In a classroom the seats share the machine: the runner then holds a
+:class:`~server.live.session.pace.Share` of a budget (:attr:`Runner.pace`),
+asks it the speed to pace at, and tells it what each segment cost, so that
+seats the machine cannot all hold at real time slow alike (``rate`` below 1)
+rather than each falling behind its own way. A single-user session has none.
+
 Pause, resume, step, the speed, a kick and the loop toggle are set here; the
 settings (what a reset runs, what a live change puts in force) come from
 :class:`~server.live.session.settings.Settings`.
@@ -41,6 +47,7 @@ from server.live.session.commands import (
     Step,
     check_speed,
 )
+from server.live.session.pace import Share
 from server.live.session.settings import Settings, changed_paths
 from server.live.session.snapshot import EventCount, Snapshot, take_snapshot
 from server.schema import Preset, is_live_path
@@ -54,7 +61,7 @@ TICK_S = 0.01
 MAX_CHUNK_S = 0.05
 """[s] Simulated time per paced segment at most (times the speed above 1x)."""
 _FAST_CHUNK_S = 0.1  # [s] per iteration when unpaced: few GIL hand-overs per simulated second
-_BEHIND_S = 0.25  # [s] of lag after which pacing gives up catching up
+_BEHIND_S = 0.25  # [s] of lag after which pacing gives up catching up (the lag is dropped, the segment still runs)
 _RTF_WINDOW_S = 0.5  # [s] of wall time per real-time-factor measurement
 _KICK_FRACTION = 0.25  # default kick: this share of each joint's torque limit
 
@@ -113,6 +120,10 @@ class Runner:
         self.speed = float(speed)
         self.loop_runs = bool(loop_runs)
         self.rtf = 0.0
+        self.rate = 1.0
+        """The share of the asked speed the shared budget gives (1: as asked, or no budget)."""
+        self.pace: Share | None = None
+        """The session's share of a classroom's budget (None: paced at its own speed alone)."""
         self.version = 0
         self.run_id = 0
         self.message = ""
@@ -144,6 +155,8 @@ class Runner:
         if t is not None:
             t.join(timeout)
         self._thread = None
+        if self.pace is not None:
+            self.pace.leave()
 
     @property
     def thread_alive(self) -> bool:
@@ -173,6 +186,7 @@ class Runner:
             rtf=self.rtf,
             message=self.message,
             loop_runs=self.loop_runs,
+            rate=self.rate,
         )
 
     def publish(self) -> None:
@@ -435,7 +449,7 @@ class Runner:
         # _RTF_WINDOW_S. The window runs on across resets (runs shorter than it would
         # otherwise never complete one), and restarts at a pause or a change of speed.
         win_wall, win_sim = anchor_wall, 0.0
-        last_speed = self.speed
+        last_speed = last_pace = self.speed
         while not self._stop.is_set():
             with self._lock:
                 queued = tuple(self.queue)
@@ -464,31 +478,39 @@ class Runner:
             if speed != last_speed:  # pace (and measure) the new speed from here, not from the start
                 anchor_wall, anchor_t, last_speed = now, t_sim, speed
                 win_wall, win_sim = now, 0.0
+            pace = speed if self.pace is None or steps else self._paced(speed)
+            if pace != last_pace:  # the budget's rate changed: pace from here (the measurement goes on)
+                anchor_wall, anchor_t, last_pace = now, t_sim, pace
             if steps:
                 n = 0  # one monitoring period, below
-            elif math.isinf(speed):
+            elif math.isinf(pace):
                 n = int(round(_FAST_CHUNK_S / sim.dt))
             else:
-                due = anchor_t + speed * (now - anchor_wall)
+                due = anchor_t + pace * (now - anchor_wall)
                 lag = due - t_sim
-                if lag > _BEHIND_S * max(speed, 1.0):  # too slow to keep up: stop trying to catch up
-                    anchor_wall, anchor_t = now, t_sim
-                    lag = 0.0
+                if lag > _BEHIND_S * max(pace, 1.0):
+                    # Too slow to keep up: drop the lag, but simulate this segment all the same. (Setting
+                    # the lag to 0 and waiting a tick stalled a loop for good whenever its thread took over
+                    # _BEHIND_S to come back, as 30 seats of iiwa14_paper contending for the GIL did.)
+                    lag = max(self._tick_s * pace, sim.dt * sim.steps_per_monitor)
+                    anchor_wall, anchor_t = now, t_sim + lag
                 # Simulate in chunks of about tick_s of wall time (fewer, larger
                 # segments cost less), but at once when a command waits (a retune, a kick).
                 urgent = bool(queued)
-                if lag < sim.dt * sim.steps_per_monitor or (lag < self._tick_s * speed and not urgent):
-                    self._wake.wait(max(self._tick_s - lag / speed, 0.0005))
+                if lag < sim.dt * sim.steps_per_monitor or (lag < self._tick_s * pace and not urgent):
+                    self._wake.wait(max(self._tick_s - lag / pace, 0.0005))
                     self._wake.clear()
                     continue
-                n = int(min(lag, MAX_CHUNK_S * max(speed, 1.0)) / sim.dt)
+                n = int(min(lag, MAX_CHUNK_S * max(pace, 1.0)) / sim.dt)
             if self._apply_commands():  # a reset came in meanwhile: begin again with the new run
                 anchor_wall, anchor_t = time.perf_counter(), self.sim.k * self.sim.dt
                 continue
             one_period = self._steps > 0
-            k0 = sim.k
+            k0, cpu0 = sim.k, time.thread_time()
             self._segment(n, one_period=one_period)
             win_sim += (sim.k - k0) * sim.dt
+            if self.pace is not None:
+                self.pace.spent((sim.k - k0) * sim.dt, time.thread_time() - cpu0)
             if one_period:
                 self._steps = max(0, self._steps - 1)
             now = time.perf_counter()
@@ -496,6 +518,17 @@ class Runner:
                 with self._lock:
                     self.rtf = win_sim / (now - win_wall)
                 win_wall, win_sim = now, 0.0
+
+    def _paced(self, speed: float) -> float:
+        """The speed the budget gives for the asked ``speed``; a new rate is published (the page shows it)."""
+        assert self.pace is not None
+        pace = self.pace.speed(speed)
+        rate = self.pace.rate
+        if abs(rate - self.rate) > 0.005:
+            with self._lock:
+                self.rate = rate
+                self.publish()
+        return pace
 
     def _segment(self, n: int, *, one_period: bool) -> None:
         """Simulate one segment from the instant the loop is at (its commands already applied)."""

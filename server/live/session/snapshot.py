@@ -46,6 +46,8 @@ class Snapshot:
         joint_names: Joint names, base to flange.
         message: The last problem the loop met (empty if none).
         loop_runs: A finished run starts again (True) or holds at its end (False).
+        rate: The share of ``speed`` a classroom's shared budget gives this session (1: all of it;
+            below 1: more seats than the machine holds at real time, ``server.live.session.pace``).
     """
 
     run_id: int
@@ -71,6 +73,7 @@ class Snapshot:
     joint_names: tuple[str, ...]
     message: str = ""
     loop_runs: bool = False
+    rate: float = 1.0
 
     @property
     def qpos_ref(self) -> np.ndarray:
@@ -131,6 +134,7 @@ def take_snapshot(
     rtf: float,
     message: str,
     loop_runs: bool,
+    rate: float = 1.0,
 ) -> Snapshot:
     """The :class:`Snapshot` of the run ``sim`` now (its latest sample and counts), with the loop's state given."""
     rec = sim.record
@@ -161,4 +165,5 @@ def take_snapshot(
         joint_names=tuple(sim.plant.joint_names),
         message=message,
         loop_runs=loop_runs,
+        rate=rate,
     )

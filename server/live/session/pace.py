@@ -1,0 +1,184 @@
+"""A shared budget of simulated time: many live sessions on one machine slow alike when it cannot hold them all.
+
+Each session's loop thread (:class:`~server.live.session.runner.Runner`)
+asks its :class:`Share` for the speed to pace at (:meth:`Share.speed`) and
+tells it what each segment cost (:meth:`Share.spent`: simulated seconds and
+the thread's CPU seconds). :class:`SharedBudget` turns the costs into one
+allocation: a session asking speed ``s`` whose loop costs ``c`` CPU seconds
+per simulated second needs ``c * s`` cores; when the active sessions together
+need more than the budget's ``cores``, the cores are shared max-min fairly
+(water-filling: a session that needs less than an equal share keeps what it
+needs, the others get an equal share each), so sessions alike slow alike and
+a cheap one is not slowed for an expensive one. The speed a session paces at
+is its asked speed times its ``rate`` (cores given over cores needed), and
+the page shows the rate when it is below 1.
+
+Why a budget and not each loop for itself: the compiled loop holds the GIL,
+so the seats of a classroom share about one core; left to compete, each
+seat falls behind by a different amount, and one whose lag passes the
+runner's catch-up limit gives up while others run on.
+
+A single-user session has no share (``pace=None``): paced as before.
+Time comes from an injected clock, so the allocator's arithmetic is tested
+without a wall clock (``tests/live/test_pace.py``).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+
+__all__ = ["SharedBudget", "Share", "LOOP_CORES", "SPEED_CAP", "water_fill"]
+
+LOOP_CORES = 0.7
+"""[cores] What the classroom's loops may use together, by default. The compiled loop holds the GIL,
+so all loops share about one core with the pages (``ui.classroom.PAGE_CORES``) and the API."""
+SPEED_CAP = 100.0
+"""An unpaced session (speed inf) counts as asking this speed (``SPEED_MAX``) for the allocation."""
+_WINDOW_S = 0.5  # [s] of the clock over which a share's cost is measured
+_IDLE_S = 1.0  # [s] a share whose loop did not ask for its speed this long is idle (paused): it needs nothing
+_RECOMPUTE_S = 0.5  # [s] the allocation is recomputed at most this often
+_EMA = 0.5  # weight of the newest window's cost
+
+
+def water_fill(needs: list[float], cores: float) -> list[float]:
+    """Max-min fair shares of ``cores`` among ``needs`` (each gets min(need, level), the level using all cores)."""
+    out = [0.0] * len(needs)
+    left, count = float(cores), len(needs)
+    for i in sorted(range(len(needs)), key=lambda i: needs[i]):
+        level = left / count
+        give = min(needs[i], level)
+        out[i] = give
+        left -= give
+        count -= 1
+    return out
+
+
+class Share:
+    """One session's part of a :class:`SharedBudget` (made by :meth:`SharedBudget.share`).
+
+    Only its session's loop thread calls :meth:`spent`; :meth:`speed` and
+    :attr:`rate` may be read from any thread.
+    """
+
+    def __init__(self, budget: SharedBudget, cost: float | None) -> None:
+        self._budget = budget
+        self.cost = cost
+        """[CPU s per simulated s] The loop's measured cost (None: not measured yet)."""
+        self.asked = 1.0
+        """The speed the session asks (its own setting)."""
+        self.rate = 1.0
+        """The share of the asked speed it is given (1: as asked)."""
+        self.last_asked = -math.inf
+        self._win_start: float | None = None
+        self._win_sim = 0.0
+        self._win_cpu = 0.0
+
+    @property
+    def need(self) -> float:
+        """[cores] What the session needs at its asked speed (0 when idle or not measured)."""
+        if self.cost is None:
+            return 0.0
+        return self.cost * min(self.asked, SPEED_CAP)
+
+    def speed(self, asked: float) -> float:
+        """The speed to pace at for an ``asked`` speed (inf: as fast as the budget gives)."""
+        self.asked = asked
+        now = self._budget.clock()
+        if not self._budget.active(self, now):  # starts or resumes: it needs its part now, not at the next allocation
+            self._budget.changed()
+        self.last_asked = now
+        rate = self._budget.rate_of(self)
+        return min(asked, SPEED_CAP) * rate if (rate < 1.0 or math.isinf(asked)) else asked
+
+    def spent(self, sim_s: float, cpu_s: float) -> None:
+        """A segment simulated ``sim_s`` seconds for ``cpu_s`` seconds of the loop thread's CPU."""
+        now = self._budget.clock()
+        if self._win_start is None:
+            self._win_start = now
+        self._win_sim += sim_s
+        self._win_cpu += cpu_s
+        if now - self._win_start >= _WINDOW_S and self._win_sim > 0:
+            new = self._win_cpu / self._win_sim
+            self.cost = new if self.cost is None else (1 - _EMA) * self.cost + _EMA * new
+            self._win_start, self._win_sim, self._win_cpu = now, 0.0, 0.0
+
+    def leave(self) -> None:
+        """The session has stopped: it needs nothing more."""
+        self._budget.leave(self)
+
+
+class SharedBudget:
+    """The cores the loops of many sessions share, allocated max-min fairly (see the module docstring).
+
+    Args:
+        cores: [cores] What the loops may use together (> 0).
+        cost: [CPU s per simulated s] A new share's cost until it is measured (a calibration; None: 0).
+        clock: Seconds, monotonic (tests pass a fake one).
+    """
+
+    def __init__(
+        self, cores: float = LOOP_CORES, *, cost: float | None = None, clock: Callable[[], float] = time.monotonic
+    ) -> None:
+        if not (isinstance(cores, (int, float)) and cores > 0 and math.isfinite(cores)):
+            raise ValueError(f"cores = {cores!r} must be a number > 0")
+        self.cores = float(cores)
+        self.cost = cost
+        self.clock = clock
+        self._lock = threading.Lock()
+        self._shares: list[Share] = []
+        self._computed = -math.inf
+
+    def share(self) -> Share:
+        """A new session's share."""
+        s = Share(self, self.cost)
+        with self._lock:
+            self._shares.append(s)
+            self._computed = -math.inf
+        return s
+
+    def leave(self, share: Share) -> None:
+        with self._lock:
+            if share in self._shares:
+                self._shares.remove(share)
+            self._computed = -math.inf
+
+    def changed(self) -> None:
+        """Allocate afresh at the next question (a share started, resumed or left)."""
+        self._computed = -math.inf
+
+    @property
+    def shares(self) -> int:
+        """Sessions holding a share."""
+        return len(self._shares)
+
+    def active(self, share: Share, now: float) -> bool:
+        """Whether ``share``'s loop asked for its speed within :data:`_IDLE_S` (a paused one does not ask)."""
+        return now - share.last_asked <= _IDLE_S
+
+    def rate_of(self, share: Share) -> float:
+        """The rate ``share`` is given now (the allocation recomputed at most every :data:`_RECOMPUTE_S`)."""
+        now = self.clock()
+        with self._lock:
+            if now - self._computed >= _RECOMPUTE_S:
+                self._allocate(now)
+        return share.rate
+
+    def _allocate(self, now: float) -> None:
+        """Give every share its rate (lock held)."""
+        self._computed = now
+        live = [s for s in self._shares if self.active(s, now)]
+        needs = [s.need for s in live]
+        given = water_fill(needs, self.cores)
+        for s, need, got in zip(live, needs, given):
+            s.rate = 1.0 if need <= 0 or got >= need else got / need
+        for s in self._shares:
+            if s not in live:
+                s.rate = 1.0
+
+    def rates(self) -> list[float]:
+        """Every share's rate, as of the last allocation (for tests and the start message)."""
+        with self._lock:
+            return [s.rate for s in self._shares]
