@@ -30,11 +30,27 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["RunRecord", "LoadedRun", "load_npz", "load_run", "json_safe"]
+__all__ = ["RunRecord", "LoadedRun", "load_npz", "load_run", "json_safe", "monitor_rows", "record_nbytes"]
 
 SAMPLE_ARRAYS = ("t", "q", "dq", "q_ref", "dq_ref", "u")
 NOISE_ARRAYS = ("q_true", "dq_true")
 MONITOR_ARRAYS = ("mon_idx", "u_c", "chi", "event", "xi", "psi_lo", "psi_hi")
+
+
+_ROW_BYTES_PER_JOINT = 8 * (1 + 2 + 3)  # u_c, chi (2n), xi, psi_lo, psi_hi: float64
+
+
+def monitor_rows(n_samples: int, steps_per_monitor: int) -> int:
+    """Monitoring rows a run of ``n_samples`` samples fills at most with one instant every ``steps_per_monitor``."""
+    return -(-int(n_samples) // max(1, int(steps_per_monitor))) + 1
+
+
+def record_nbytes(n_samples: int, n: int, steps_per_monitor: int, *, noise: bool) -> int:
+    """[bytes] The arrays of a record allocated by :meth:`RunRecord.allocate` for a run (``t``, ``q_ref`` and
+    ``dq_ref`` counted too, though a run may share them), as :meth:`RunRecord.nbytes` reads them."""
+    per_sample = 8 + 8 * n * (len(SAMPLE_ARRAYS) - 1 + (len(NOISE_ARRAYS) if noise else 0))
+    per_row = 8 + 1 + _ROW_BYTES_PER_JOINT * n  # mon_idx, event, the rest
+    return int(n_samples) * per_sample + monitor_rows(n_samples, steps_per_monitor) * per_row
 
 
 @dataclass
@@ -57,11 +73,28 @@ class RunRecord:
     param_changes: list[dict[str, Any]] = field(default_factory=list)
 
     @classmethod
-    def allocate(cls, n_samples: int, n_monitor: int, n: int, *, noise: bool, params: dict[str, Any]) -> RunRecord:
-        """Arrays for ``n_samples`` base samples and ``n_monitor`` monitoring instants of an n-joint arm."""
-        a: dict[str, np.ndarray] = {"t": np.zeros(n_samples)}
-        for k in SAMPLE_ARRAYS[1:] + (NOISE_ARRAYS if noise else ()):
-            a[k] = np.zeros((n_samples, n))
+    def allocate(
+        cls,
+        n_samples: int,
+        n_monitor: int,
+        n: int,
+        *,
+        noise: bool,
+        params: dict[str, Any],
+        given: dict[str, np.ndarray] | None = None,
+    ) -> RunRecord:
+        """Arrays for ``n_samples`` base samples and ``n_monitor`` monitoring instants of an n-joint arm.
+
+        ``given``: arrays held as they are, not allocated (a run's ``t``, ``q_ref`` and ``dq_ref``,
+        read-only and shared by the runs of one reference: a classroom's seats hold one copy).
+        """
+        given = given or {}
+        a: dict[str, np.ndarray] = {}
+        for k in SAMPLE_ARRAYS + (NOISE_ARRAYS if noise else ()):
+            if k in given:
+                a[k] = given[k]
+            else:
+                a[k] = np.zeros(n_samples) if k == "t" else np.zeros((n_samples, n))
         a["mon_idx"] = np.zeros(n_monitor, dtype=np.int64)
         a["u_c"] = np.zeros((n_monitor, n))
         a["chi"] = np.zeros((n_monitor, 2 * n))
@@ -69,6 +102,28 @@ class RunRecord:
         for k in ("xi", "psi_lo", "psi_hi"):
             a[k] = np.zeros((n_monitor, n))
         return cls(arrays=a, params=params)
+
+    @property
+    def monitor_capacity(self) -> int:
+        """Monitoring rows allocated."""
+        return int(self.arrays["mon_idx"].shape[0])
+
+    def grow_monitor(self, rows: int) -> None:
+        """Hold at least ``rows`` monitoring rows (the filled ones copied; a retune to a shorter h needs more).
+
+        The arrays are replaced, not resized: a reader's earlier views stay valid.
+        """
+        if rows <= self.monitor_capacity:
+            return
+        for k in MONITOR_ARRAYS:
+            old = self.arrays[k]
+            new = np.zeros((rows,) + old.shape[1:], dtype=old.dtype)
+            new[: self.n_monitor] = old[: self.n_monitor]
+            self.arrays[k] = new
+
+    def nbytes(self) -> int:
+        """[bytes] The arrays allocated (shared ones included)."""
+        return sum(int(v.nbytes) for v in self.arrays.values())
 
     def parameter_sets(self) -> tuple[np.ndarray, list[dict[str, Any]]]:
         """(first monitoring row of each parameter set, its resolved preset): the start, then each retune."""

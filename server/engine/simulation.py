@@ -36,11 +36,11 @@ from controller import Observation, PetcParams, PetcState, initial_state, step
 from controller.metrics import summarize
 from server.engine import kernel as _kernel
 from server.engine.plant import MujocoPlant, Plant, PlantConfig, SimulationError
-from server.engine.record import RunRecord
+from server.engine.record import RunRecord, monitor_rows, record_nbytes
 from server.engine.trajectories import sample_reference
 from server.schema import Preset, baseline_params
 
-__all__ = ["SimulationError", "Simulation", "RunResult", "simulate", "ENGINES"]
+__all__ = ["SimulationError", "Simulation", "RunResult", "simulate", "ENGINES", "run_nbytes"]
 
 ENGINES = ("auto", "compiled", "python")
 
@@ -155,6 +155,7 @@ class Simulation:
             raise SimulationError(f"the preset has {self.params.n} joints but plant.model {preset.plant.model!r} has {n}")
         self.n = n
         self.t = np.arange(self.n_samples) * self.dt
+        self.t.setflags(write=False)  # the record's t (one array)
         self.q_ref, self.dq_ref = _reference(preset.reference.model_dump(mode="json"), self.dt, self.n_samples, self.plant.xml)
         q0 = self.q_ref[0] + np.broadcast_to(np.asarray(preset.initial.offset, dtype=float), (n,))
         dq0 = (
@@ -173,12 +174,18 @@ class Simulation:
         else:
             self.noise_q = self.noise_dq = np.zeros((0, n))
 
-        # Monitoring instants: at most one per base sample (cetc); allocate for the
-        # smallest period a later retune could choose, trimmed by view().
-        self.record = RunRecord.allocate(self.n_samples, self.n_samples, n, noise=self.use_noise, params=preset.resolved())
-        self.record.arrays["t"][:] = self.t
-        self.record.arrays["q_ref"][:] = self.q_ref
-        self.record.arrays["dq_ref"][:] = self.dq_ref
+        self.baseline = None if preset.baseline is None else baseline_params(preset, self.q_ref)
+        """(module, parameters) of the comparison controller, or None for the paper's law."""
+        # Monitoring rows for this period (a retune to a shorter one grows them, advance());
+        # t and the reference are the run's read-only arrays, not copies.
+        self.record = RunRecord.allocate(
+            self.n_samples,
+            monitor_rows(self.n_samples, self.steps_per_monitor),
+            n,
+            noise=self.use_noise,
+            params=preset.resolved(),
+            given={"t": self.t, "q_ref": self.q_ref, "dq_ref": self.dq_ref},
+        )
         # Controller state, shared layout for both engines.
         self._e0 = np.zeros(n)
         self._de0 = np.zeros(n)
@@ -188,8 +195,6 @@ class Simulation:
         self._scal = np.zeros(1)
         self._counters = np.zeros(2, dtype=np.int64)
         self._state: PetcState | None = None
-        self.baseline = None if preset.baseline is None else baseline_params(preset, self.q_ref)
-        """(module, parameters) of the comparison controller, or None for the paper's law."""
         self._bstate: Any = None
         self.k = 0
         self.k_phase = 0  # the sample where the current monitoring period began
@@ -269,6 +274,9 @@ class Simulation:
         if k1 <= k0:
             return
         t0 = time.perf_counter()
+        rows, spm = int(self._counters[0]), self.steps_per_monitor
+        if rows + monitor_rows(k1 - k0, spm) > self.record.monitor_capacity:  # a retune shortened the period
+            self.record.grow_monitor(rows + monitor_rows(self.n_samples - k0, spm))
         if self.baseline is not None:
             self._advance_baseline(k0, k1)
         elif self.engine == "compiled":
@@ -453,6 +461,17 @@ class Simulation:
 
     def result(self) -> RunResult:
         return RunResult(record=self.record, metrics=self.metrics(), preset=self.preset)
+
+
+def run_nbytes(preset: Preset) -> int:
+    """[bytes] What a run of ``preset`` holds in memory for its whole duration: its record
+    (:func:`server.engine.record.record_nbytes`, the reference included) and its noise."""
+    params = preset.to_params()
+    sim = preset.simulation
+    n_samples = int(round(sim.duration / sim.dt))
+    noise = sim.noise.q_std > 0 or sim.noise.dq_std > 0
+    spm = 1 if preset.baseline is not None else params.steps_per_monitor  # a baseline: at most every sample
+    return record_nbytes(n_samples, params.n, spm, noise=noise) + (2 * n_samples * params.n * 8 if noise else 0)
 
 
 def simulate(

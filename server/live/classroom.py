@@ -29,6 +29,7 @@ guarded by one lock, each session guards itself.
 from __future__ import annotations
 
 import logging
+import os
 import secrets
 import threading
 import time
@@ -36,7 +37,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from server.live.session import LiveSession, check_lock_paths
+from server.live.session import LiveSession, check_live_run, check_lock_paths
 from server.live.session.pace import SharedBudget
 from server.schema import Preset
 
@@ -47,6 +48,10 @@ __all__ = [
     "SeatNotFound",
     "CODE_ALPHABET",
     "new_code",
+    "machine_memory",
+    "seat_memory",
+    "RUN_SHARE",
+    "KEPT_SHARE",
 ]
 
 log = logging.getLogger(__name__)
@@ -54,6 +59,22 @@ log = logging.getLogger(__name__)
 CODE_ALPHABET = "ABCDEFGHJKMNPQRSTUVWXYZ23456789"
 """Letters and digits a student reads off a screen without mistaking one for another (no 0/O, 1/I/L)."""
 _CODE_LEN = 6
+
+
+RUN_SHARE = 0.6
+"""Of a seat's memory (:func:`seat_memory`): the running run's record at most (``LiveSession.limit_memory``)."""
+KEPT_SHARE = 0.3
+"""... the finished runs' records together at most (the rest: the model, the snapshot, the page)."""
+
+
+def machine_memory() -> int:
+    """[bytes] The machine's physical memory."""
+    return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+
+
+def seat_memory(max_sessions: int, total: int | None = None) -> int:
+    """[bytes] One seat's share of memory: ``max_sessions`` seats fit in half the machine's (``total``)."""
+    return int((machine_memory() if total is None else total) / 2 / max_sessions)
 
 
 def new_code(taken: Callable[[str], bool]) -> str:
@@ -113,6 +134,11 @@ class Classroom:
             default ``LiveSession(preset, speed=1.0, tick_s=SEAT_TICK_S)``, started.
         budget: The loops' shared budget of simulated time (every seat gets a share of it, so that
             seats the machine cannot all hold at real time slow alike); None: ``SharedBudget()``.
+        seat_bytes: [bytes] What a seat may hold (its runs' records); None: :func:`seat_memory`, so that
+            ``max_sessions`` seats of the longest run allowed fit in half the machine's memory.
+
+    Raises:
+        PresetError: ``preset``'s run would not fit in a seat (naming the longest duration that would).
     """
 
     def __init__(
@@ -124,11 +150,15 @@ class Classroom:
         instructor_token: str | None = None,
         session_factory: Callable[[Preset], LiveSession] | None = None,
         budget: SharedBudget | None = None,
+        seat_bytes: int | None = None,
     ) -> None:
         if not (isinstance(max_sessions, int) and max_sessions >= 1):
             raise ValueError(f"max_sessions = {max_sessions!r} must be a whole number >= 1")
         if not idle_timeout_s > 0:
             raise ValueError(f"idle_timeout_s = {idle_timeout_s!r} must be > 0")
+        self.seat_bytes = seat_memory(max_sessions) if seat_bytes is None else int(seat_bytes)
+        """[bytes] A seat's memory at most (its running record and its kept ones)."""
+        check_live_run(preset, self.run_bytes)
         self.preset = preset
         self.max_sessions = max_sessions
         self.idle_timeout_s = float(idle_timeout_s)
@@ -140,6 +170,11 @@ class Classroom:
         self._seats: dict[str, Seat] = {}
         self._locks: frozenset[str] = frozenset()
         self._closed = False
+
+    @property
+    def run_bytes(self) -> int:
+        """[bytes] A seat's running record at most (:data:`RUN_SHARE` of :attr:`seat_bytes`)."""
+        return int(RUN_SHARE * self.seat_bytes)
 
     # -- students -------------------------------------------------------------------
 
@@ -163,6 +198,7 @@ class Classroom:
             self._seats[code] = placeholder = Seat(code, secrets.token_urlsafe(16), None, key)  # type: ignore[arg-type]
         try:
             session = self._factory(self.preset)
+            session.limit_memory(self.run_bytes, int(KEPT_SHARE * self.seat_bytes))
             session.set_pace(self.budget.share())
             session.set_locks(sorted(self._locks))
         except BaseException:
@@ -301,6 +337,7 @@ class Classroom:
         if (body is None) == (preset is None):
             raise ValueError("broadcast either a body or a preset")
         if preset is not None:
+            check_live_run(preset, self.run_bytes)  # too long for a seat: refused for all (PresetError)
             self.preset = preset  # the seats that join later start with it too
         out: dict[str, str | None] = {}
         for s in self.seats():

@@ -11,7 +11,8 @@ download.
 Records are large (about 0.65 KB a base sample: 65 MB for 10 s at dt = 0.1 ms),
 so the kept records share a budget of :data:`MAX_RECORD_BYTES`: past it, the
 oldest records are dropped (their summaries and metrics stay, ``has_record``
-false); the pinned run's record is dropped last.
+false); the pinned run's record is dropped last, and one alone over the
+budget is not kept.
 """
 
 from __future__ import annotations
@@ -233,10 +234,10 @@ class RunHistory:
         total = sum(r.record_bytes for r in kept)
         newest = self._runs[-1] if self._runs else None
         order = [r for r in kept if r is not self._pinned] + [r for r in kept if r is self._pinned]
-        for r in order:  # oldest first, the pinned last; the newest is always kept
+        for r in order:  # oldest first, the pinned last; the newest is kept unless it alone is over the budget
             if total <= self.max_record_bytes:
                 break
-            if r.record is not None and r is not newest:
+            if r.record is not None and (r is not newest or r.record_bytes > self.max_record_bytes):
                 total -= r.record_bytes
                 r.record = None
 

@@ -94,6 +94,7 @@ class LiveSession:
             tick_s=tick_s,
         )
         self._reader = RunReader(self._snapshot_and_run)
+        self._max_bytes: int | None = None  # a run's record at most (limit_memory)
 
     # -- lifecycle ----------------------------------------------------------
 
@@ -282,7 +283,7 @@ class LiveSession:
             configured = settings.merged(body)
             if not override_locks:
                 settings.check_locks(configured)
-            check_live_run(configured)
+            check_live_run(configured, self._max_bytes)
             snap = runner.snapshot
             under_way = not snap.done and runner.sim.k > 0
             in_force = settings.accept(
@@ -314,7 +315,7 @@ class LiveSession:
             FieldLocked: the preset differs from the settings at a locked path (``override_locks``: allowed).
             PresetError: the run would be too long to hold live (:data:`MAX_LIVE_SAMPLES`).
         """
-        check_live_run(preset)
+        check_live_run(preset, self._max_bytes)
         settings, runner = self._settings, self._runner
         with self._lock:
             if not override_locks:
@@ -391,6 +392,21 @@ class LiveSession:
     def step(self, periods: int = 1) -> None:
         """While paused, advance ``periods`` monitoring periods (pauses if running)."""
         self._runner.step(periods)
+
+    def limit_memory(self, run_bytes: int, kept_bytes: int) -> None:
+        """Bound what this session holds (a classroom seat's share of the machine's memory).
+
+        Args:
+            run_bytes: [bytes] A run's record at most: a change or a preset asking more is refused
+                (``check_live_run``), naming the longest duration allowed.
+            kept_bytes: [bytes] The finished runs' records together at most (the oldest dropped first).
+
+        Raises:
+            PresetError: the run configured now asks more than ``run_bytes`` (nothing changes).
+        """
+        check_live_run(self._settings.configured, run_bytes)
+        self._max_bytes = int(run_bytes)
+        self._archive.runs.max_record_bytes = int(kept_bytes)
 
     def set_pace(self, share: Share | None) -> None:
         """Pace the loop within ``share`` of a budget the classroom's seats share (``server.live.session.pace``);

@@ -21,10 +21,11 @@ import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from server.engine.simulation import run_nbytes
 from server.schema import LIVE_PATHS, Preset, PresetError, check_structure, is_live_path, preset_from_dict, read_path, set_path
 from server.schema.paths import PathError, field_info
 
-__all__ = ["MAX_LIVE_SAMPLES", "check_live_run", "FieldLocked", "check_lock_paths", "Settings", "changed_paths"]
+__all__ = ["MAX_LIVE_SAMPLES", "check_live_run", "longest_live_s", "FieldLocked", "check_lock_paths", "Settings", "changed_paths"]
 
 MAX_LIVE_SAMPLES = 1_000_000
 """Most base samples of a live run (simulation.duration / simulation.dt).
@@ -35,8 +36,13 @@ the reference), so this bounds a live run at about 1 GB: 100 s at dt = 0.1 ms,
 dt = 1 us) asked for terabytes. ``petc simulate`` has no such limit."""
 
 
-def check_live_run(preset: Preset) -> None:
-    """Refuse a preset too long to run live (:data:`MAX_LIVE_SAMPLES`).
+def check_live_run(preset: Preset, max_bytes: int | None = None) -> None:
+    """Refuse a preset too long to run live (:data:`MAX_LIVE_SAMPLES`, and a record over ``max_bytes``).
+
+    Args:
+        preset: The settings of the run.
+        max_bytes: [bytes] What the run may hold (``server.engine.simulation.run_nbytes``), a classroom
+            seat's share of the machine's memory; None: no limit but the samples.
 
     Raises:
         PresetError: naming ``simulation.duration`` and the longest allowed at its dt.
@@ -44,6 +50,8 @@ def check_live_run(preset: Preset) -> None:
     dt, duration = preset.simulation.dt, preset.simulation.duration
     samples = int(round(duration / dt))
     if samples <= MAX_LIVE_SAMPLES:
+        if max_bytes is not None:
+            _check_bytes(preset, max_bytes)
         return
     line = (
         f"simulation.duration = {duration:g}: with simulation.dt = {dt:g} s the run has {samples:,} samples, "
@@ -51,6 +59,26 @@ def check_live_run(preset: Preset) -> None:
         f"allowed: (0, {MAX_LIVE_SAMPLES * dt:g}] s at this dt (petc simulate runs longer ones)"
     )
     raise PresetError.one(line)
+
+
+def longest_live_s(preset: Preset, max_bytes: int | None = None) -> float:
+    """[s] The longest ``simulation.duration`` of ``preset`` a live run allows (at its dt, within ``max_bytes``)."""
+    dt = preset.simulation.dt
+    per_sample = run_nbytes(preset) / max(1, int(round(preset.simulation.duration / dt)))
+    samples = MAX_LIVE_SAMPLES if max_bytes is None else min(MAX_LIVE_SAMPLES, int(max_bytes / per_sample) - 2)
+    return max(0, samples) * dt
+
+
+def _check_bytes(preset: Preset, max_bytes: int) -> None:
+    need = run_nbytes(preset)
+    if need <= max_bytes:
+        return
+    s = preset.simulation
+    raise PresetError.one(
+        f"simulation.duration = {s.duration:g}: the run's record would take {need / 2**20:.0f} MB, and a seat of "
+        f"this classroom holds {max_bytes / 2**20:.0f} MB (half the machine's memory over --max-sessions); "
+        f"allowed: (0, {longest_live_s(preset, max_bytes):.4g}] s at simulation.dt = {s.dt:g} s and trigger.h = {preset.trigger.h:g} s"
+    )
 
 
 class FieldLocked(PresetError):
