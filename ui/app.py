@@ -249,6 +249,7 @@ class DashboardServer:
     def _start_classroom(self, h: str, ports: dict[str, int]) -> dict[str, str]:
         """``--classroom``: the seats, their REST routes and the per-browser page (rerun: each seat's ``.rrd`` download, no stream)."""
         from server.live.classroom import SEAT_TICK_S, Classroom
+        from server.live.session.pace import SharedBudget, calibrate
         from server.schema.store import UserPresets
         from ui._viser_guard import guarded_viser_server
         from ui.classroom import ClassroomPage
@@ -266,6 +267,7 @@ class DashboardServer:
             idle_timeout_s=c.idle_timeout_s,
             instructor_token=c.instructor_token,
             session_factory=seat_session,
+            budget=SharedBudget(cost=calibrate(self.preset, engine=c.engine)),  # a short timed burst, about 1 s
         )
         store = UserPresets(c.presets_dir)
         store.remove_leftovers()

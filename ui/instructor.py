@@ -37,15 +37,22 @@ def table_markdown(rows: list[dict[str, Any]]) -> str:
     """The seats as a Markdown table (the instructor's view)."""
     if not rows:
         return "*No student has joined yet.*"
-    head = "| code | preset | t [s] | state | transmission | max RMSE q [deg] | breaches | violations | browsers | last change |"
-    lines = [head, "|" + "---|" * 10]
+    head = "| code | preset | t [s] | state | rate | transmission | max RMSE q [deg] | breaches | violations | browsers | last change |"
+    lines = [head, "|" + "---|" * 11]
     for r in rows:
         change = r["last_change"]["what"] if r.get("last_change") else "–"
         lines.append(
-            f"| {r['code']} | {r['preset']} | {r['t']:.2f} | {r['state']} | {fmt(r['transmission_pct'], '%', 4)} | "
+            f"| {r['code']} | {r['preset']} | {r['t']:.2f} | {r['state']} | {_rate(r)} | {fmt(r['transmission_pct'], '%', 4)} | "
             f"{fmt(r['max_rmse_q_deg'], '', 3)} | {r['breaches']} | {r['violations']} | {r['clients']} | {change} |"
         )
     return "\n".join(lines)
+
+
+def _rate(row: dict[str, Any]) -> str:
+    """The table's rate: the achieved real-time factor of a running seat, marked when the shared budget slows it."""
+    if row["state"] != "running" or row.get("rtf") is None:
+        return "–"
+    return f"{row['rtf']:.2f}x" + (" (slowed)" if row.get("rate", 1.0) < 0.98 else "")
 
 
 class ReadOnlySession:

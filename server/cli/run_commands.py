@@ -160,6 +160,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     if "instructor" in urls:
         print(f"  instructor    {urls['instructor']}  (keep this link to yourself: it holds the instructor's token)")
     print(f"  REST API      {urls['api']}  (docs: {urls['docs']})")
+    if server.classroom is not None:
+        print(f"  each seat     {server.classroom.capacity_text()}")
     if "rerun_viewer" in urls:
         print(f"  rerun viewer  {urls['rerun_viewer']}")
     if args.host not in ("127.0.0.1", "localhost", "::1"):

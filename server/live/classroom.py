@@ -37,8 +37,10 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from server.engine.simulation import run_nbytes
 from server.live.session import LiveSession, check_live_run, check_lock_paths
 from server.live.session.pace import SharedBudget
+from server.live.session.settings import longest_live_s
 from server.schema import Preset
 
 __all__ = [
@@ -175,6 +177,23 @@ class Classroom:
     def run_bytes(self) -> int:
         """[bytes] A seat's running record at most (:data:`RUN_SHARE` of :attr:`seat_bytes`)."""
         return int(RUN_SHARE * self.seat_bytes)
+
+    def capacity_text(self) -> str:
+        """One line for ``petc serve --classroom``'s start: what a seat of :attr:`preset` costs and how many
+        this machine holds at real time (the budget's calibration), and a seat's memory."""
+        p, b = self.preset, self.budget
+        mb = 2**20
+        held = b.holds(1.0)
+        cost = (
+            f"{b.cost:.3f} cores at 1x; this machine holds about {held} seats at real time (more run slower, all alike)"
+            if held is not None
+            else "cost not measured"
+        )
+        return (
+            f"{p.name}: {cost}; a {p.simulation.duration:g}-s run holds {run_nbytes(p) / mb:.0f} MB "
+            f"(a seat at most {self.seat_bytes / mb:.0f} MB, {self.max_sessions} seats in half the memory: "
+            f"runs up to {longest_live_s(p, self.run_bytes):.4g} s)"
+        )
 
     # -- students -------------------------------------------------------------------
 

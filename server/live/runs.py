@@ -233,11 +233,14 @@ class RunHistory:
             kept.append(self._pinned)  # a pinned run that left the list still holds its record
         total = sum(r.record_bytes for r in kept)
         newest = self._runs[-1] if self._runs else None
+        if newest is not None and newest.record_bytes > self.max_record_bytes:  # alone over the budget: not kept
+            total -= newest.record_bytes
+            newest.record = None
         order = [r for r in kept if r is not self._pinned] + [r for r in kept if r is self._pinned]
-        for r in order:  # oldest first, the pinned last; the newest is kept unless it alone is over the budget
+        for r in order:  # oldest first, the pinned last; the newest is always kept
             if total <= self.max_record_bytes:
                 break
-            if r.record is not None and (r is not newest or r.record_bytes > self.max_record_bytes):
+            if r.record is not None and r is not newest:
                 total -= r.record_bytes
                 r.record = None
 

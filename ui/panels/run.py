@@ -14,7 +14,7 @@ from server.schema.comparisons import label_of
 from ._format import fmt
 from .base import Panel
 
-__all__ = ["RunPanel", "SPEEDS", "pending_markdown", "speed_label", "speed_value", "verdict_markdown"]
+__all__ = ["RunPanel", "SPEEDS", "pending_markdown", "slowed_note", "speed_label", "speed_value", "verdict_markdown"]
 
 SPEEDS: tuple[tuple[str, float], ...] = (
     ("0.1x", 0.1),
@@ -159,9 +159,21 @@ def status_markdown(snap: Snapshot, a: float | None) -> str:
         + (f"; theory: < a = {a:.4g} omega" if a is not None else "")
         + ")"
     )
+    if state == "running" and snap.rate < SLOWED_BELOW:
+        md += f"  \n{slowed_note(snap)}"
     if snap.message:
         md += f"  \n⚠ {snap.message}"
     return md
+
+
+SLOWED_BELOW = 0.98
+"""A classroom's budget rate under this is said on the page (``server.live.session.pace``)."""
+
+
+def slowed_note(snap: Snapshot) -> str:
+    """What the page says when the classroom's shared budget slows this run (``snap.rate`` < 1)."""
+    speed = snap.rate * (100.0 if math.isinf(snap.speed) else snap.speed)
+    return f"⏱ running at {speed:.2g}x: more seats than this machine holds at real time"
 
 
 _DOT_COLOURS = {"green": "#2f9e44", "amber": "#f08c00", "red": "#e03131"}

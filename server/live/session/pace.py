@@ -30,17 +30,45 @@ import threading
 import time
 from collections.abc import Callable
 
-__all__ = ["SharedBudget", "Share", "LOOP_CORES", "SPEED_CAP", "water_fill"]
+from server.engine.simulation import Simulation
+from server.schema import Preset
 
-LOOP_CORES = 0.7
+__all__ = ["SharedBudget", "Share", "LOOP_CORES", "SPEED_CAP", "water_fill", "calibrate"]
+
+LOOP_CORES = 0.6
 """[cores] What the classroom's loops may use together, by default. The compiled loop holds the GIL,
-so all loops share about one core with the pages (``ui.classroom.PAGE_CORES``) and the API."""
+so all loops share about one core with the pages (``ui.classroom.PAGE_CORES``) and the API: 12
+``iiwa14_paper`` sessions held real time side by side without pages (``docs/classroom.md``)."""
 SPEED_CAP = 100.0
 """An unpaced session (speed inf) counts as asking this speed (``SPEED_MAX``) for the allocation."""
 _WINDOW_S = 0.5  # [s] of the clock over which a share's cost is measured
 _IDLE_S = 1.0  # [s] a share whose loop did not ask for its speed this long is idle (paused): it needs nothing
 _RECOMPUTE_S = 0.5  # [s] the allocation is recomputed at most this often
 _EMA = 0.5  # weight of the newest window's cost
+
+
+_CAL_RUN_S = 0.3  # [s] simulated: the calibration's run (a short reference to build)
+_CAL_SEGMENT_S = 0.04  # [s] simulated per segment of the burst: a seat's at 1x (SEAT_TICK_S)
+
+
+def calibrate(preset: Preset, *, engine: str = "auto", segments: int = 4) -> float:
+    """[CPU s per simulated s] What one session of ``preset`` costs, from a short timed burst.
+
+    A run of :data:`_CAL_RUN_S` (its reference is quick to build) advanced
+    ``segments`` segments as a seat's loop does at 1x, each timed with the
+    thread's CPU clock; the cheapest counts (the machine's noise only adds).
+    About a second for ``iiwa14_paper``, mostly MuJoCo's model and the
+    compiled loop's first load, which the first seat then finds done.
+    """
+    sim = Simulation(preset, duration=max(_CAL_RUN_S, (segments + 1) * _CAL_SEGMENT_S), engine=engine)
+    n = max(1, int(round(_CAL_SEGMENT_S / sim.dt)))
+    best = math.inf
+    for _ in range(segments):
+        k0, c0 = sim.k, time.thread_time()
+        sim.advance(n)
+        if sim.k > k0:
+            best = min(best, (time.thread_time() - c0) / ((sim.k - k0) * sim.dt))
+    return best if math.isfinite(best) else 0.0
 
 
 def water_fill(needs: list[float], cores: float) -> list[float]:
@@ -173,10 +201,16 @@ class SharedBudget:
         needs = [s.need for s in live]
         given = water_fill(needs, self.cores)
         for s, need, got in zip(live, needs, given):
-            s.rate = 1.0 if need <= 0 or got >= need else got / need
+            s.rate = 1.0 if need <= 0 or got >= need * (1 - 1e-9) else got / need
         for s in self._shares:
             if s not in live:
                 s.rate = 1.0
+
+    def holds(self, speed: float = 1.0) -> int | None:
+        """Sessions at ``speed`` the budget holds at once, at its calibrated cost (None: not calibrated)."""
+        if not self.cost:
+            return None
+        return int(self.cores / (self.cost * min(speed, SPEED_CAP)))
 
     def rates(self) -> list[float]:
         """Every share's rate, as of the last allocation (for tests and the start message)."""
