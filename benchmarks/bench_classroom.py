@@ -20,7 +20,13 @@ sessions run paced at 1x, and measures over ``--seconds``:
 Then, without clients, how many ``iiwa14_paper`` sessions (0.1 ms loop) hold
 real time (worst RTF >= 0.95) side by side.
 
-    python benchmarks/bench_classroom.py [--sessions 30] [--seconds 60] [--iiwa-max 16]
+    python benchmarks/bench_classroom.py [--sessions 30] [--seconds 60] [--iiwa-max 16] [--preset NAME]
+
+``--preset NAME`` seats every student on that preset instead (its run as
+long as a seat allows, at most the measurement and two minutes): a preset
+the machine cannot hold at real time shows the shared budget slowing every
+seat alike (the worst seat's RTF over the median's), and each seat's record
+against its memory bound (half the machine's memory over 40 seats).
 
 The last line is ``ratio=<worst RTF>``.
 """
@@ -107,17 +113,45 @@ def _loops_hold(preset_name: str, n: int, seconds: float) -> float:
     return min((b - a) / (w1 - w0) for a, b in zip(t0, t1))
 
 
+def _budget_summary(preset: Any, classroom: Any, rtf: list[float], rates: list[float], records: list[int]) -> None:
+    """The shared budget's figures: every seat slowed alike, and a seat's record against its memory bound."""
+    from server.engine.simulation import run_nbytes
+    from server.live.classroom import RUN_SHARE, seat_memory
+    from server.live.session.settings import longest_live_s
+
+    med = statistics.median(rtf)
+    b = classroom.budget
+    print("RTF by seat, sorted: " + " ".join(f"{r:.2f}" for r in sorted(rtf)))
+    print(
+        f"{preset.name}: the budget gives {statistics.median(rates):.2f} of 1x (median; calibrated "
+        f"{b.cost or 0:.3f} cores a seat, {b.holds(1.0)} seats at real time in {b.cores:g} cores); "
+        f"worst RTF / median {min(rtf) / med if med > 0 else 0:.2f} (target >= 0.5)"
+    )
+    bound = seat_memory(40)
+    longest = load_preset(preset.name, [f"simulation.duration={longest_live_s(preset, int(RUN_SHARE * bound)):.6g}"])
+    print(
+        f"record {statistics.median(records) / 2**20:.0f} MB a seat ({preset.simulation.duration:g}-s run); "
+        f"the longest allowed with 40 seats {run_nbytes(longest) / 2**20:.0f} MB "
+        f"({longest.simulation.duration:.4g} s), bound {bound / 2**20:.0f} MB a seat (half the memory over 40)"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sessions", type=int, default=30)
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--iiwa-max", type=int, default=16)
+    ap.add_argument("--preset", default="fr3_paper_h1", help="every seat's preset (default fr3_paper_h1)")
     args = ap.parse_args()
     n = args.sessions
     base = free_port_block(4)
     cfg = ServeConfig(port=base, api_port=base + 1, classroom=True, rerun=False, max_sessions=max(n, 1))
     # Long enough for the whole measurement: a run that ends holds (its RTF would read 0).
-    preset = load_preset("fr3_paper_h1", [f"simulation.duration={args.seconds + 120:g}"])
+    from server.live.classroom import RUN_SHARE, seat_memory
+    from server.live.session.settings import longest_live_s
+
+    longest = longest_live_s(load_preset(args.preset), int(RUN_SHARE * seat_memory(cfg.max_sessions)))
+    preset = load_preset(args.preset, [f"simulation.duration={min(args.seconds + 120, longest):.6g}"])
     server = DashboardServer(preset, cfg)
     server.start()
     page, classroom = server._page, server.classroom
@@ -146,6 +180,8 @@ def main() -> None:
     time.sleep(args.seconds)
     t1 = [s.session.snapshot().t for s in seats]
     w1, c1 = time.perf_counter(), time.process_time()
+    rates = [s.session.snapshot().rate for s in seats]
+    records = [s.session.simulation.record.nbytes() for s in seats]
     rss1 = _rss_mb()
     frames1 = {id(b.dashboard): b.dashboard.frames for b in page.browsers.values() if b.dashboard is not None}
     stats = [b.dashboard.frame_stats() for b in page.browsers.values() if b.dashboard is not None]
@@ -170,6 +206,7 @@ def main() -> None:
     )
     print(f"per client {statistics.median(kbps):.1f} KB/s median, {max(kbps):.1f} KB/s worst (target <= 100 KB/s)")
     print(f"memory {(rss1 - rss0) / max(1, len(seats)):.1f} MB per seat (RSS {rss0:.0f} -> {rss1:.0f} MB)")
+    _budget_summary(preset, classroom, rtf, rates, records)
     held = 0
     for k in range(1, args.iiwa_max + 1):
         worst = _loops_hold("iiwa14_paper", k, 8.0)

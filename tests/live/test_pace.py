@@ -15,7 +15,7 @@ from server.live.classroom import KEPT_SHARE, RUN_SHARE, Classroom, machine_memo
 from server.live.runs import RunHistory, RunSummary
 from server.live.session import LiveSession, check_live_run
 from server.live.session import runner as runner_mod
-from server.live.session.pace import SPEED_CAP, Share, SharedBudget, calibrate, water_fill
+from server.live.session.pace import SPEED_CAP, Share, SharedBudget, calibrate, speed_levels
 from server.live.session.settings import longest_live_s
 from server.schema import PresetError, load_preset
 
@@ -42,11 +42,13 @@ def _running(budget: SharedBudget, clock: FakeClock, costs: list[float], speeds:
     return shares
 
 
-def test_water_fill_gives_each_what_it_needs_or_an_equal_share_of_the_rest():
-    assert water_fill([0.1, 0.1], 1.0) == [0.1, 0.1]
-    assert water_fill([0.6, 0.6, 0.6], 0.9) == pytest.approx([0.3, 0.3, 0.3])
-    assert water_fill([0.05, 0.6, 0.6], 0.65) == pytest.approx([0.05, 0.3, 0.3])
-    assert sum(water_fill([0.2, 0.5, 1.0, 3.0], 1.0)) == pytest.approx(1.0)
+def test_speed_levels_give_each_its_asked_speed_or_one_common_level():
+    assert speed_levels([1.0, 1.0], [0.1, 0.1], 1.0) == [1.0, 1.0]
+    assert speed_levels([1.0, 1.0, 1.0], [0.6, 0.3, 0.3], 0.6) == pytest.approx([0.5, 0.5, 0.5])  # costs differ: speeds not
+    assert speed_levels([0.1, 1.0, 1.0], [0.5, 0.5, 0.5], 0.55) == pytest.approx([0.1, 0.5, 0.5])
+    got = speed_levels([0.2, 0.5, 1.0, 3.0], [0.1, 0.2, 0.3, 0.4], 0.5)
+    assert sum(c * v for c, v in zip([0.1, 0.2, 0.3, 0.4], got)) == pytest.approx(0.5)  # all the cores, no more
+    assert got[:2] == [0.2, 0.5] and got[2] == got[3] == pytest.approx(0.38 / 0.7)
 
 
 def test_seats_the_machine_cannot_all_hold_at_real_time_all_get_the_same_rate():
@@ -60,7 +62,7 @@ def test_seats_the_machine_cannot_all_hold_at_real_time_all_get_the_same_rate():
     assert shares[0].speed(2.0) == pytest.approx(0.8)  # its rate of what it asks (until the next allocation)
 
 
-def test_seats_it_can_hold_run_at_real_time_and_a_cheap_one_is_not_slowed_for_dear_ones():
+def test_seats_it_can_hold_run_at_real_time_and_seats_of_unlike_costs_slow_alike():
     clock = FakeClock()
     budget = SharedBudget(0.6, clock=clock)
     shares = _running(budget, clock, [0.05] * 10)  # need 0.5 cores
@@ -68,9 +70,8 @@ def test_seats_it_can_hold_run_at_real_time_and_a_cheap_one_is_not_slowed_for_de
     assert all(s.speed(1.0) == 1.0 for s in shares)
     clock2 = FakeClock()
     mixed = SharedBudget(0.6, clock=clock2)
-    cheap, *dear = _running(mixed, clock2, [0.01] + [0.1] * 10)
-    assert cheap.rate == 1.0
-    assert {round(s.rate, 9) for s in dear} == {round(0.59 / 1.0, 9)}
+    shares = _running(mixed, clock2, [0.04 + 0.002 * i for i in range(30)])  # measured costs scatter
+    assert {round(s.rate, 9) for s in shares} == {round(0.6 / sum(0.04 + 0.002 * i for i in range(30)), 9)}
 
 
 def test_a_paused_seat_needs_nothing_and_a_seat_that_leaves_frees_its_part():
@@ -78,7 +79,7 @@ def test_a_paused_seat_needs_nothing_and_a_seat_that_leaves_frees_its_part():
     budget = SharedBudget(0.6, clock=clock)
     shares = _running(budget, clock, [0.05] * 24)  # need 1.2: rate 0.5
     assert shares[0].rate == pytest.approx(0.5)
-    clock.now += 2.0  # half of them stop asking (paused: the loop waits without asking its speed)
+    clock.now += 4.0  # half of them stop asking (paused: the loop waits without asking its speed)
     for s in shares[:12]:
         s.speed(1.0)
     clock.now += 1.0

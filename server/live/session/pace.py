@@ -4,14 +4,15 @@ Each session's loop thread (:class:`~server.live.session.runner.Runner`)
 asks its :class:`Share` for the speed to pace at (:meth:`Share.speed`) and
 tells it what each segment cost (:meth:`Share.spent`: simulated seconds and
 the thread's CPU seconds). :class:`SharedBudget` turns the costs into one
-allocation: a session asking speed ``s`` whose loop costs ``c`` CPU seconds
-per simulated second needs ``c * s`` cores; when the active sessions together
-need more than the budget's ``cores``, the cores are shared max-min fairly
-(water-filling: a session that needs less than an equal share keeps what it
-needs, the others get an equal share each), so sessions alike slow alike and
-a cheap one is not slowed for an expensive one. The speed a session paces at
-is its asked speed times its ``rate`` (cores given over cores needed), and
-the page shows the rate when it is below 1.
+allocation of simulated time: a session asking speed ``s`` whose loop costs
+``c`` CPU seconds per simulated second needs ``c * s`` cores; when the active
+sessions together need more than the budget's ``cores``, every session runs
+at one common speed ``L`` (or its own asked speed, if lower), the level
+whose cores add up to the budget (:func:`speed_levels`, water-filling over
+speeds). So seats slow alike, whatever their measured costs (which are
+noisy), and a student at "max" gets no more than the others unless there is
+time to spare. The page shows the ``rate`` (speed given over speed asked)
+when it is below 1.
 
 Why a budget and not each loop for itself: the compiled loop holds the GIL,
 so the seats of a classroom share about one core; left to compete, each
@@ -33,7 +34,7 @@ from collections.abc import Callable
 from server.engine.simulation import Simulation
 from server.schema import Preset
 
-__all__ = ["SharedBudget", "Share", "LOOP_CORES", "SPEED_CAP", "water_fill", "calibrate"]
+__all__ = ["SharedBudget", "Share", "LOOP_CORES", "SPEED_CAP", "speed_levels", "calibrate"]
 
 LOOP_CORES = 0.6
 """[cores] What the classroom's loops may use together, by default. The compiled loop holds the GIL,
@@ -42,7 +43,7 @@ so all loops share about one core with the pages (``ui.classroom.PAGE_CORES``) a
 SPEED_CAP = 100.0
 """An unpaced session (speed inf) counts as asking this speed (``SPEED_MAX``) for the allocation."""
 _WINDOW_S = 0.5  # [s] of the clock over which a share's cost is measured
-_IDLE_S = 1.0  # [s] a share whose loop did not ask for its speed this long is idle (paused): it needs nothing
+_IDLE_S = 3.0  # [s] a share whose loop did not ask for its speed this long is idle (paused): it needs nothing
 _RECOMPUTE_S = 0.5  # [s] the allocation is recomputed at most this often
 _EMA = 0.5  # weight of the newest window's cost
 
@@ -71,16 +72,31 @@ def calibrate(preset: Preset, *, engine: str = "auto", segments: int = 4) -> flo
     return best if math.isfinite(best) else 0.0
 
 
-def water_fill(needs: list[float], cores: float) -> list[float]:
-    """Max-min fair shares of ``cores`` among ``needs`` (each gets min(need, level), the level using all cores)."""
-    out = [0.0] * len(needs)
-    left, count = float(cores), len(needs)
-    for i in sorted(range(len(needs)), key=lambda i: needs[i]):
-        level = left / count
-        give = min(needs[i], level)
-        out[i] = give
-        left -= give
-        count -= 1
+def speed_levels(asked: list[float], costs: list[float], cores: float) -> list[float]:
+    """The speed each session gets: min(asked, L), with the level L such that the cores add up to ``cores``.
+
+    Args:
+        asked: Each session's asked speed (finite).
+        costs: [CPU s per simulated s] Each session's cost (> 0).
+        cores: What they may use together.
+
+    Max-min fair in simulated time: no session gets more than another that
+    asked more, and all the cores are used when the sessions ask more.
+    """
+    out = list(asked)
+    left, weight = float(cores), float(sum(costs))
+    for i in sorted(range(len(asked)), key=lambda i: asked[i]):
+        if weight <= 0:
+            break
+        level = left / weight
+        if asked[i] <= level:  # asks less than the level: gets what it asks
+            left -= costs[i] * asked[i]
+            weight -= costs[i]
+            continue
+        for j in range(len(asked)):  # this one and every one asking more: the level
+            if asked[j] >= asked[i]:
+                out[j] = min(out[j], level)
+        break
     return out
 
 
@@ -197,13 +213,13 @@ class SharedBudget:
     def _allocate(self, now: float) -> None:
         """Give every share its rate (lock held)."""
         self._computed = now
-        live = [s for s in self._shares if self.active(s, now)]
-        needs = [s.need for s in live]
-        given = water_fill(needs, self.cores)
-        for s, need, got in zip(live, needs, given):
-            s.rate = 1.0 if need <= 0 or got >= need * (1 - 1e-9) else got / need
+        live = [s for s in self._shares if self.active(s, now) and s.cost]
+        asked = [min(s.asked, SPEED_CAP) for s in live]
+        given = speed_levels(asked, [s.cost or 0.0 for s in live], self.cores)
+        for s, a, got in zip(live, asked, given):
+            s.rate = 1.0 if got >= a * (1 - 1e-9) else got / a
         for s in self._shares:
-            if s not in live:
+            if s not in live:  # idle, or its cost not known yet
                 s.rate = 1.0
 
     def holds(self, speed: float = 1.0) -> int | None:
