@@ -171,6 +171,7 @@ def main() -> None:
             page._open_seat(b, classroom.join())
     seats = classroom.seats()
     print(f"{len(seats)} seats, {len(page.browsers)} clients; measuring {args.seconds:g} s")
+    classroom.reset_all()  # every run from t = 0 (the first seats ran while the others joined)
     time.sleep(5.0)  # past the start
     cmd.put("mark")
     b0 = q.get(timeout=60)
@@ -181,6 +182,10 @@ def main() -> None:
     t1 = [s.session.snapshot().t for s in seats]
     w1, c1 = time.perf_counter(), time.process_time()
     rates = [s.session.snapshot().rate for s in seats]
+    for s, a, b in zip(seats, t0, t1):
+        snap = s.session.snapshot()
+        if b - a < 0.01 * (w1 - w0):  # a seat that barely moved: say in what state it was
+            print(f"seat {s.code} barely moved: t {a:.2f} -> {b:.2f} s, paused {snap.paused}, done {snap.done}, {snap.message!r}")
     records = [s.session.simulation.record.nbytes() for s in seats]
     rss1 = _rss_mb()
     frames1 = {id(b.dashboard): b.dashboard.frames for b in page.browsers.values() if b.dashboard is not None}

@@ -225,3 +225,28 @@ def bytearray_array(nbytes: int):
 def test_the_seat_memory_is_half_the_machine_over_the_seats():
     assert seat_memory(40, total=24 * 2**30) == 24 * 2**30 // 80
     assert classroom_mod.seat_memory(10, total=1000) == 50
+
+
+def test_when_the_machine_gives_the_loops_less_the_budget_gives_less_and_grows_back():
+    clock = FakeClock()
+    budget = SharedBudget(0.6, cost=0.05, clock=clock)
+    shares = _running(budget, clock, [0.05] * 10)  # need 0.5 of 0.6: real time
+    assert all(s.rate == 1.0 for s in shares)
+
+    def window(achieved: float, cpu_per_sim: float) -> None:  # 0.6 s of the clock, every share
+        for _ in range(4):
+            clock.now += 0.2
+            for s in shares:
+                s.speed(1.0)
+                s.spent(0.2 * achieved, 0.2 * achieved * cpu_per_sim)
+
+    window(0.5, 0.05)  # each loop ran at half speed, on 0.025 cores: the machine gave 0.25
+    clock.now += 0.6
+    rate = shares[0].speed(1.0)
+    assert budget.capacity == pytest.approx(1.05 * 0.25, rel=0.05)
+    assert rate == pytest.approx(budget.capacity / 0.5, rel=0.05)  # all alike
+    assert len({round(s.speed(1.0), 9) for s in shares}) == 1
+    for _ in range(40):  # they keep up with what they are given: the capacity grows back to cores
+        window(shares[0].paced, 0.05)
+    assert budget.capacity == pytest.approx(0.6)
+    assert shares[0].speed(1.0) == 1.0

@@ -14,6 +14,14 @@ noisy), and a student at "max" gets no more than the others unless there is
 time to spare. The page shows the ``rate`` (speed given over speed asked)
 when it is below 1.
 
+``cores`` is what the loops may use when the machine gives it; a machine
+busy with other work gives less. Each share also measures the speed its
+loop achieved: when most sessions fall short of the speed they were given
+(:data:`_SHORT`), the budget's :attr:`SharedBudget.capacity` drops to the
+cores the loops did get, so the pages' rate stays true and no seat falls
+behind another; it grows back by :data:`_GROW` per allocation while they
+keep up.
+
 Why a budget and not each loop for itself: the compiled loop holds the GIL,
 so the seats of a classroom share about one core; left to compete, each
 seat falls behind by a different amount, and one whose lag passes the
@@ -46,6 +54,8 @@ _WINDOW_S = 0.5  # [s] of the clock over which a share's cost is measured
 _IDLE_S = 3.0  # [s] a share whose loop did not ask for its speed this long is idle (paused): it needs nothing
 _RECOMPUTE_S = 0.5  # [s] the allocation is recomputed at most this often
 _EMA = 0.5  # weight of the newest window's cost
+_SHORT = 0.8  # a loop that achieved less than this share of its paced speed over a window fell short
+_GROW = 1.05  # the capacity's growth per allocation while the loops keep up (back to cores in ~7 s from half)
 
 
 _CAL_RUN_S = 0.3  # [s] simulated: the calibration's run (a short reference to build)
@@ -116,6 +126,12 @@ class Share:
         self.rate = 1.0
         """The share of the asked speed it is given (1: as asked)."""
         self.last_asked = -math.inf
+        self.paced = 1.0
+        """The speed it was last given."""
+        self.used = 0.0
+        """[cores] What its loop used over the last window."""
+        self.short: bool | None = None
+        """Whether its loop fell short of the speed given over the last window (None: not measured)."""
         self._win_start: float | None = None
         self._win_sim = 0.0
         self._win_cpu = 0.0
@@ -133,20 +149,26 @@ class Share:
         now = self._budget.clock()
         if not self._budget.active(self, now):  # starts or resumes: it needs its part now, not at the next allocation
             self._budget.changed()
+            self._win_start, self._win_sim, self._win_cpu = None, 0.0, 0.0  # a pause is not falling short
         self.last_asked = now
         rate = self._budget.rate_of(self)
-        return min(asked, SPEED_CAP) * rate if (rate < 1.0 or math.isinf(asked)) else asked
+        self.paced = min(asked, SPEED_CAP) * rate if (rate < 1.0 or math.isinf(asked)) else asked
+        return self.paced
 
     def spent(self, sim_s: float, cpu_s: float) -> None:
         """A segment simulated ``sim_s`` seconds for ``cpu_s`` seconds of the loop thread's CPU."""
         now = self._budget.clock()
-        if self._win_start is None:
+        if self._win_start is None:  # the window starts at the end of this segment
             self._win_start = now
+            return
         self._win_sim += sim_s
         self._win_cpu += cpu_s
-        if now - self._win_start >= _WINDOW_S and self._win_sim > 0:
+        wall = now - self._win_start
+        if wall >= _WINDOW_S and self._win_sim > 0:
             new = self._win_cpu / self._win_sim
             self.cost = new if self.cost is None else (1 - _EMA) * self.cost + _EMA * new
+            self.used = self._win_cpu / wall
+            self.short = self._win_sim / wall < _SHORT * self.paced
             self._win_start, self._win_sim, self._win_cpu = now, 0.0, 0.0
 
     def leave(self) -> None:
@@ -169,6 +191,8 @@ class SharedBudget:
         if not (isinstance(cores, (int, float)) and cores > 0 and math.isfinite(cores)):
             raise ValueError(f"cores = {cores!r} must be a number > 0")
         self.cores = float(cores)
+        self.capacity = self.cores
+        """[cores] What the loops are given now: ``cores``, or less while the machine gives them less."""
         self.cost = cost
         self.clock = clock
         self._lock = threading.Lock()
@@ -214,8 +238,13 @@ class SharedBudget:
         """Give every share its rate (lock held)."""
         self._computed = now
         live = [s for s in self._shares if self.active(s, now) and s.cost]
+        measured = [s for s in live if s.short is not None]
+        if measured and 2 * sum(bool(s.short) for s in measured) > len(measured):  # most fell short: what they got
+            self.capacity = min(self.cores, max(0.02 * self.cores, 1.05 * sum(s.used for s in measured)))
+        else:
+            self.capacity = min(self.cores, self.capacity * _GROW)
         asked = [min(s.asked, SPEED_CAP) for s in live]
-        given = speed_levels(asked, [s.cost or 0.0 for s in live], self.cores)
+        given = speed_levels(asked, [s.cost or 0.0 for s in live], self.capacity)
         for s, a, got in zip(live, asked, given):
             s.rate = 1.0 if got >= a * (1 - 1e-9) else got / a
         for s in self._shares:
