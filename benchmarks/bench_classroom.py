@@ -132,7 +132,8 @@ def _budget_summary(preset: Any, classroom: Any, rtf: list[float], rates: list[f
     print(
         f"record {statistics.median(records) / 2**20:.0f} MB a seat ({preset.simulation.duration:g}-s run); "
         f"the longest allowed with 40 seats {run_nbytes(longest) / 2**20:.0f} MB "
-        f"({longest.simulation.duration:.4g} s), bound {bound / 2**20:.0f} MB a seat (half the memory over 40)"
+        f"({longest.simulation.duration:.4g} s), bound {bound / 2**20:.0f} MB a seat (half the memory over 40); "
+        f"with this bench's {classroom.max_sessions} seats {classroom.seat_bytes / 2**20:.0f} MB a seat"
     )
 
 
@@ -171,7 +172,11 @@ def main() -> None:
             page._open_seat(b, classroom.join())
     seats = classroom.seats()
     print(f"{len(seats)} seats, {len(page.browsers)} clients; measuring {args.seconds:g} s")
+    runs = [s.session.snapshot().run_id for s in seats]
     classroom.reset_all()  # every run from t = 0 (the first seats ran while the others joined)
+    deadline = time.monotonic() + 120
+    while any(s.session.snapshot().run_id == r for s, r in zip(seats, runs)) and time.monotonic() < deadline:
+        time.sleep(0.2)
     time.sleep(5.0)  # past the start
     cmd.put("mark")
     b0 = q.get(timeout=60)
