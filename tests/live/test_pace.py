@@ -132,6 +132,9 @@ def test_sessions_in_a_budget_slow_alike_and_never_stall(monkeypatch):
         assert all(0.05 < r < 0.85 for r in rtf), rtf  # slowed, not stalled
         assert min(rtf) > 0.5 * max(rtf), rtf
         assert all(s.snapshot().rate < 0.9 for s in sessions)
+        from server.live.api.routes.status import state_of
+
+        assert state_of(sessions[0])["budget_rate"] < 0.9  # GET /api/state says so too
     finally:
         for s in sessions:
             s.stop()

@@ -39,6 +39,7 @@ def state_of(session: LiveSession) -> dict[str, Any]:
             "done": s.done,
             "speed": None if math.isinf(s.speed) else s.speed,
             "real_time_factor": s.rtf,
+            "budget_rate": s.rate,  # a classroom's shared budget: the share of the speed given (1: all)
             "events": s.events,
             "xi_norm": s.xi_norm,
             "preset": s.preset.name,
