@@ -243,13 +243,36 @@ def test_when_the_machine_gives_the_loops_less_the_budget_gives_less_and_grows_b
                 s.speed(1.0)
                 s.spent(0.2 * achieved, 0.2 * achieved * cpu_per_sim)
 
-    window(0.5, 0.05)  # each loop ran at half speed, on 0.025 cores: the machine gave 0.25
-    clock.now += 0.6
-    rate = shares[0].speed(1.0)
-    assert budget.capacity == pytest.approx(1.05 * 0.25, rel=0.05)
-    assert rate == pytest.approx(budget.capacity / 0.5, rel=0.05)  # all alike
-    assert len({round(s.speed(1.0), 9) for s in shares}) == 1
+    for _ in range(10):  # the machine gives the loops 0.25 cores: each runs at half speed at most
+        window(min(0.5, shares[0].paced), 0.05)
+    # What they get, and a little more to find out whether the machine gives more again
+    # (from 0.2625 up to where the loops fall short, 0.5 / 0.8 of the speed given).
+    assert 0.25 <= budget.capacity <= 0.32
+    assert len({round(s.speed(1.0), 9) for s in shares}) == 1  # all alike
     for _ in range(40):  # they keep up with what they are given: the capacity grows back to cores
         window(shares[0].paced, 0.05)
     assert budget.capacity == pytest.approx(0.6)
     assert shares[0].speed(1.0) == 1.0
+
+
+def test_a_pause_or_a_new_run_is_not_falling_short_and_one_short_window_costs_little():
+    clock = FakeClock()
+    budget = SharedBudget(0.6, cost=0.05, clock=clock)
+    (s,) = _running(budget, clock, [0.05])
+    s.spent(0.04, 0.002)
+    clock.now += 2.0  # paused (or a new run built) for 2 s, then it runs on at its speed
+    s.hold()
+    for _ in range(15):
+        s.speed(1.0)
+        s.spent(0.04, 0.002)
+        clock.now += 0.04
+    assert s.short is False
+    s.spent(0.0, 0.0)  # a window with nothing simulated (a slow machine, by chance): it falls short
+    clock.now += 0.6
+    s.spent(0.01, 0.0005)
+    assert s.short is True
+    clock.now += 0.6
+    s.speed(1.0)
+    s.speed(1.0)
+    assert s.short is None  # counted once
+    assert budget.capacity == pytest.approx(0.75 * 0.6)  # at most a quarter less per allocation

@@ -56,6 +56,7 @@ _RECOMPUTE_S = 0.5  # [s] the allocation is recomputed at most this often
 _EMA = 0.5  # weight of the newest window's cost
 _SHORT = 0.8  # a loop that achieved less than this share of its paced speed over a window fell short
 _GROW = 1.05  # the capacity's growth per allocation while the loops keep up (back to cores in ~7 s from half)
+_DROP = 0.75  # the capacity's fall per allocation at most (a window that read short by chance costs little)
 
 
 _CAL_RUN_S = 0.3  # [s] simulated: the calibration's run (a short reference to build)
@@ -131,7 +132,8 @@ class Share:
         self.used = 0.0
         """[cores] What its loop used over the last window."""
         self.short: bool | None = None
-        """Whether its loop fell short of the speed given over the last window (None: not measured)."""
+        """Whether its loop fell short of the speed given over its last window (None: no window closed since
+        the last allocation)."""
         self._win_start: float | None = None
         self._win_sim = 0.0
         self._win_cpu = 0.0
@@ -149,7 +151,7 @@ class Share:
         now = self._budget.clock()
         if not self._budget.active(self, now):  # starts or resumes: it needs its part now, not at the next allocation
             self._budget.changed()
-            self._win_start, self._win_sim, self._win_cpu = None, 0.0, 0.0  # a pause is not falling short
+            self.hold()
         self.last_asked = now
         rate = self._budget.rate_of(self)
         self.paced = min(asked, SPEED_CAP) * rate if (rate < 1.0 or math.isinf(asked)) else asked
@@ -170,6 +172,11 @@ class Share:
             self.used = self._win_cpu / wall
             self.short = self._win_sim / wall < _SHORT * self.paced
             self._win_start, self._win_sim, self._win_cpu = now, 0.0, 0.0
+
+    def hold(self) -> None:
+        """The loop does not simulate for a while (paused, a new run being built): the achieved speed is
+        measured afresh after it, since a pause is not falling short."""
+        self._win_start, self._win_sim, self._win_cpu = None, 0.0, 0.0
 
     def leave(self) -> None:
         """The session has stopped: it needs nothing more."""
@@ -238,11 +245,14 @@ class SharedBudget:
         """Give every share its rate (lock held)."""
         self._computed = now
         live = [s for s in self._shares if self.active(s, now) and s.cost]
-        measured = [s for s in live if s.short is not None]
+        measured = [s for s in live if s.short is not None]  # a window closed since the last allocation
         if measured and 2 * sum(bool(s.short) for s in measured) > len(measured):  # most fell short: what they got
-            self.capacity = min(self.cores, max(0.02 * self.cores, 1.05 * sum(s.used for s in measured)))
-        else:
+            got = 1.05 * sum(s.used for s in live)
+            self.capacity = min(self.cores, max(_DROP * self.capacity, got, 0.02 * self.cores))
+        elif measured:
             self.capacity = min(self.cores, self.capacity * _GROW)
+        for s in measured:
+            s.short = None  # each window counts once
         asked = [min(s.asked, SPEED_CAP) for s in live]
         given = speed_levels(asked, [s.cost or 0.0 for s in live], self.capacity)
         for s, a, got in zip(live, asked, given):

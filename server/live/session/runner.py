@@ -457,14 +457,17 @@ class Runner:
             if any(isinstance(c, Reset) for c in queued):
                 self._apply_commands()
                 anchor_wall, anchor_t = time.perf_counter(), self.sim.k * self.sim.dt
+                self._hold_pace()
                 continue
             sim = self.sim
             steps = self._steps + sum(c.periods for c in queued if isinstance(c, Step))
             if sim.done:
+                self._hold_pace()
                 self._at_end(sim, paused)
                 continue
             now = time.perf_counter()
             if paused and steps == 0:  # the queued commands wait for the next step or the resume
+                self._hold_pace()
                 if self.rtf != 0.0:
                     with self._lock:
                         self.rtf = 0.0
@@ -504,6 +507,7 @@ class Runner:
                 n = int(min(lag, MAX_CHUNK_S * max(pace, 1.0)) / sim.dt)
             if self._apply_commands():  # a reset came in meanwhile: begin again with the new run
                 anchor_wall, anchor_t = time.perf_counter(), self.sim.k * self.sim.dt
+                self._hold_pace()
                 continue
             one_period = self._steps > 0
             k0, cpu0 = sim.k, time.thread_time()
@@ -518,6 +522,11 @@ class Runner:
                 with self._lock:
                     self.rtf = win_sim / (now - win_wall)
                 win_wall, win_sim = now, 0.0
+
+    def _hold_pace(self) -> None:
+        """Not simulating for a while (paused, a new run built): the share measures afresh after it."""
+        if self.pace is not None:
+            self.pace.hold()
 
     def _paced(self, speed: float) -> float:
         """The speed the budget gives for the asked ``speed``; a new rate is published (the page shows it)."""
