@@ -30,6 +30,7 @@ from server.engine.simulation import Simulation
 from server.live.runs import RunHistory, RunNotKept, RunSummary
 from server.live.session.archive import RunArchive, RunB
 from server.live.session.commands import AppliedChange, ApplyLive, Command, check_speed
+from server.live.session.pace import Share
 from server.live.session.reading import RunReader
 from server.live.session.runner import MAX_CHUNK_S, TICK_S, PlantFactory, Runner
 from server.live.session.settings import Settings, check_live_run
@@ -93,6 +94,7 @@ class LiveSession:
             tick_s=tick_s,
         )
         self._reader = RunReader(self._snapshot_and_run)
+        self._max_bytes: int | None = None  # a run's record at most (limit_memory)
 
     # -- lifecycle ----------------------------------------------------------
 
@@ -281,7 +283,7 @@ class LiveSession:
             configured = settings.merged(body)
             if not override_locks:
                 settings.check_locks(configured)
-            check_live_run(configured)
+            check_live_run(configured, self._max_bytes)
             snap = runner.snapshot
             under_way = not snap.done and runner.sim.k > 0
             in_force = settings.accept(
@@ -313,7 +315,7 @@ class LiveSession:
             FieldLocked: the preset differs from the settings at a locked path (``override_locks``: allowed).
             PresetError: the run would be too long to hold live (:data:`MAX_LIVE_SAMPLES`).
         """
-        check_live_run(preset)
+        check_live_run(preset, self._max_bytes)
         settings, runner = self._settings, self._runner
         with self._lock:
             if not override_locks:
@@ -394,6 +396,29 @@ class LiveSession:
     def step(self, periods: int = 1) -> None:
         """While paused, advance ``periods`` monitoring periods (pauses if running)."""
         self._runner.step(periods)
+
+    def limit_memory(self, run_bytes: int, kept_bytes: int) -> None:
+        """Bound what this session holds (a classroom seat's share of the machine's memory).
+
+        Args:
+            run_bytes: [bytes] A run's record at most: a change or a preset asking more is refused
+                (``check_live_run``), naming the longest duration allowed.
+            kept_bytes: [bytes] The finished runs' records together at most (the oldest dropped first).
+
+        Raises:
+            PresetError: the run configured now asks more than ``run_bytes`` (nothing changes).
+        """
+        check_live_run(self._settings.configured, run_bytes)
+        self._max_bytes = int(run_bytes)
+        self._archive.runs.max_record_bytes = int(kept_bytes)
+
+    def set_pace(self, share: Share | None) -> None:
+        """Pace the loop within ``share`` of a budget the classroom's seats share (``server.live.session.pace``);
+        None: at its own speed alone. The share is left when the session stops."""
+        old, self._runner.pace = self._runner.pace, share
+        if old is not None and old is not share:
+            old.leave()
+        self._runner.wake()
 
     def set_speed(self, speed: float) -> None:
         """Target real-time factor: [0.1, 100], or ``math.inf`` for as fast as possible."""

@@ -48,6 +48,8 @@ class Snapshot:
         loop_runs: A finished run starts again (True) or holds at its end (False).
         starting: A reset waits for its new run to be built (off the loop thread); meanwhile
             this is the run it replaces, still going (or holding at its end).
+        rate: The share of ``speed`` a classroom's shared budget gives this session (1: all of it;
+            below 1: more seats than the machine holds at real time, ``server.live.session.pace``).
     """
 
     run_id: int
@@ -74,6 +76,7 @@ class Snapshot:
     message: str = ""
     loop_runs: bool = False
     starting: bool = False
+    rate: float = 1.0
 
     @property
     def qpos_ref(self) -> np.ndarray:
@@ -135,6 +138,7 @@ def take_snapshot(
     message: str,
     loop_runs: bool,
     starting: bool = False,
+    rate: float = 1.0,
 ) -> Snapshot:
     """The :class:`Snapshot` of the run ``sim`` now (its latest sample and counts), with the loop's state given."""
     rec = sim.record
@@ -166,4 +170,5 @@ def take_snapshot(
         message=message,
         loop_runs=loop_runs,
         starting=starting,
+        rate=rate,
     )
