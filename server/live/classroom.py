@@ -10,9 +10,13 @@ the REST API call it.
   :meth:`Classroom.seat_for` finds a seat again by code and token (a reload,
   a reconnect), so a student returns to their own run.
 - :meth:`Classroom.connected` / :meth:`Classroom.disconnected` count the
-  browsers on a seat: the last one gone pauses the run at once, and
+  browsers on a seat: the last one gone pauses a running run at once, and the
+  first one back resumes it; a run its student paused (or that holds at its
+  end) is not touched, so it is still paused when the student returns.
   :meth:`Classroom.reap` frees a seat nobody looked at for
   ``idle_timeout_s``.
+- :meth:`Classroom.on_seat_end` registers who hears that a seat was freed (the
+  page, which tells that seat's browsers and shows them the join panel again).
 - The instructor (:attr:`Classroom.instructor_token`): :meth:`broadcast` a
   preset or a partial setting to every seat, :meth:`set_locks` (fields the
   students cannot change, ``LiveSession.set_locks``), pause, resume, reset or
@@ -42,6 +46,8 @@ from server.schema import Preset
 __all__ = [
     "Classroom",
     "ClassroomFull",
+    "ENDED_BY_CLOSE",
+    "ENDED_BY_INSTRUCTOR",
     "Seat",
     "SeatNotFound",
     "CODE_ALPHABET",
@@ -84,6 +90,9 @@ class Seat:
         created: ``time.time()`` it was made.
         last_seen: ``time.monotonic()`` a browser last showed it (connect, disconnect, or while one is connected).
         clients: Browsers showing it now.
+        paused_by_leaving: Its run was paused because its last browser left (and no one paused it since):
+            the first browser back resumes it. A pause of the student's or the instructor's is not undone.
+        ended: Why the seat was freed ("" while it is taken).
     """
 
     code: str
@@ -93,6 +102,8 @@ class Seat:
     created: float = field(default_factory=time.time)
     last_seen: float = field(default_factory=time.monotonic)
     clients: int = 0
+    paused_by_leaving: bool = False
+    ended: str = ""
 
     @property
     def ticket(self) -> str:
@@ -134,6 +145,7 @@ class Classroom:
         self._seats: dict[str, Seat] = {}
         self._locks: frozenset[str] = frozenset()
         self._closed = False
+        self._end_listeners: list[Callable[[Seat], None]] = []
 
     # -- students -------------------------------------------------------------------
 
@@ -217,19 +229,26 @@ class Classroom:
             return [s for s in self._seats.values() if s.session is not None]
 
     def connected(self, seat: Seat) -> None:
-        """A browser shows ``seat``."""
-        with self._lock:
+        """A browser shows ``seat``; the first one back resumes a run its leaving paused (only that)."""
+        with self._lock:  # the pause or resume under the lock too: a reload's leave and return may overlap
             seat.clients += 1
             seat.last_seen = time.monotonic()
+            if seat.paused_by_leaving:
+                seat.paused_by_leaving = False
+                seat.session.resume()
 
     def disconnected(self, seat: Seat) -> None:
-        """A browser of ``seat`` has gone; the last one gone pauses its run at once."""
+        """A browser of ``seat`` has gone; the last one gone pauses its run at once, if it runs.
+
+        A run already paused (by its student, the instructor, or its end) stays as it is, and is not resumed
+        when a browser returns.
+        """
         with self._lock:
             seat.clients = max(0, seat.clients - 1)
             seat.last_seen = time.monotonic()
-            last = seat.clients == 0
-        if last:
-            seat.session.pause()
+            if seat.clients == 0 and not seat.session.snapshot().paused:
+                seat.paused_by_leaving = True
+                seat.session.pause()
 
     def touch(self, seat: Seat) -> None:
         """The seat was used (a REST call with its token): its idle time starts again."""
@@ -246,7 +265,7 @@ class Classroom:
             ]
             seats = [self._seats.pop(c) for c in gone]
         for s in seats:
-            s.session.stop()
+            self._ended(s, f"freed after {self.idle_timeout_s:.0f} s without a browser")
             log.info("seat %s freed after %.0f s without a browser", s.code, self.idle_timeout_s)
         return gone
 
@@ -260,7 +279,23 @@ class Classroom:
             seat = self._seats.pop(str(code).strip().upper(), None)
         if seat is None or seat.session is None:
             raise SeatNotFound(f"no session with code {code!r}")
+        self._ended(seat, ENDED_BY_INSTRUCTOR)
+
+    def on_seat_end(self, listener: Callable[[Seat], None]) -> None:
+        """Call ``listener(seat)`` each time a seat is freed (ended, ended all, reaped, the class closed), after its
+        session stopped; :attr:`Seat.ended` says why. It runs in the thread that freed the seat; what it raises
+        is logged."""
+        self._end_listeners.append(listener)
+
+    def _ended(self, seat: Seat, why: str) -> None:
+        """Stop a seat taken out of the dict, and tell the listeners."""
+        seat.ended = why
         seat.session.stop()
+        for fn in list(self._end_listeners):
+            try:
+                fn(seat)
+            except Exception:  # a page that failed to say so: the seat is freed all the same
+                log.exception("a listener of seat %s's end failed", seat.code)
 
     # -- the instructor -------------------------------------------------------------
 
@@ -308,24 +343,35 @@ class Classroom:
         return out
 
     def pause_all(self) -> None:
+        """Pause every seat; a seat's return does not undo it."""
         for s in self.seats():
-            s.session.pause()
+            with self._lock:
+                s.paused_by_leaving = False
+                s.session.pause()
 
     def resume_all(self) -> None:
+        """Resume every seat a browser shows; one without a browser resumes when its student returns."""
         for s in self.seats():
-            s.session.resume()
+            with self._lock:
+                s.paused_by_leaving = s.clients == 0
+                if s.clients:
+                    s.session.resume()
 
     def reset_all(self) -> None:
         for s in self.seats():
             s.session.reset()
 
-    def end_all(self) -> None:
-        """Free every seat (the students' pages say their session ended)."""
+    def end_all(self, why: str | None = None) -> None:
+        """Free every seat; its listeners hear it (the students' pages say the instructor ended their session).
+
+        Args:
+            why: What :attr:`Seat.ended` says; default :data:`ENDED_BY_INSTRUCTOR`.
+        """
         with self._lock:
             seats, self._seats = list(self._seats.values()), {}
         for s in seats:
             if s.session is not None:
-                s.session.stop()
+                self._ended(s, why or ENDED_BY_INSTRUCTOR)
 
     def table(self) -> list[dict[str, Any]]:
         """One row per seat: code, preset, sim time, transmission %, max steady-state RMSE, breaches, violations,
@@ -358,8 +404,13 @@ class Classroom:
         """End the class: free every seat and refuse new ones."""
         with self._lock:
             self._closed = True
-        self.end_all()
+        self.end_all(ENDED_BY_CLOSE)
 
+
+ENDED_BY_INSTRUCTOR = "the instructor ended the session"
+""":attr:`Seat.ended` of a seat the instructor freed (:meth:`Classroom.end`, :meth:`Classroom.end_all`)."""
+ENDED_BY_CLOSE = "the class has ended (the server stops)"
+""":attr:`Seat.ended` of the seats :meth:`Classroom.close` freed."""
 
 SEAT_TICK_S = 0.04
 """[s] A seat's loop segments this far apart in wall time (single-user: 0.01 s). Each segment

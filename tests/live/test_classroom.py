@@ -9,7 +9,7 @@ import pytest
 
 from server.engine.record_check import check_record
 from server.engine.simulation import SimulationError
-from server.live.classroom import CODE_ALPHABET, Classroom, ClassroomFull, SeatNotFound
+from server.live.classroom import CODE_ALPHABET, ENDED_BY_CLOSE, ENDED_BY_INSTRUCTOR, Classroom, ClassroomFull, SeatNotFound
 from server.live.session import FieldLocked, LiveSession
 from server.schema import PresetError, load_preset
 
@@ -155,3 +155,58 @@ def test_the_last_change_names_the_fields_and_survives_a_controller_switch(live_
     s.patch({"baseline": {"kind": "wang2022"}})
     s.patch({"baseline": {"kind": "chen2023"}})  # the other controller's constants leave the settings
     assert "baseline." in s.last_change[1] and "(+" in s.last_change[1]
+
+
+def test_a_pause_made_because_the_browser_left_is_undone_at_its_return_and_only_that(classroom, wait_for):
+    c = classroom(speed=1.0)
+    away, paused, held = c.join(), c.join(), c.join()
+    for s in (away, paused, held):
+        c.connected(s)
+    paused.session.pause()  # the student's own pause, then the browser closed
+    c.disconnected(paused)
+    c.disconnected(away)  # left while running: paused for it
+    assert away.session.snapshot().paused and away.paused_by_leaving and not paused.paused_by_leaving
+    c.connected(away)
+    c.connected(paused)
+    assert not away.session.snapshot().paused  # back: runs on
+    assert paused.session.snapshot().paused  # back: still paused, as its student left it
+    t = paused.session.snapshot().t
+    # A run that holds at its end is not restarted by a return either (a resume of a finished run is a reset).
+    held.session.set_loop_runs(False)
+    wait_for(lambda: held.session.snapshot().done, what="the third run to end and hold")
+    c.disconnected(held)
+    c.connected(held)
+    assert held.session.snapshot().run_id == 0 and held.session.snapshot().done and paused.session.snapshot().t == t
+
+
+def test_the_instructors_pause_stays_at_a_return_and_resume_all_waits_for_the_absent(classroom):
+    c = classroom(speed=1.0)
+    a, b = c.join(), c.join()
+    c.connected(a)
+    c.connected(b)
+    c.disconnected(a)  # paused by leaving ...
+    c.pause_all()  # ... then by the instructor: the return does not undo it
+    c.connected(a)
+    assert a.session.snapshot().paused and b.session.snapshot().paused
+    c.disconnected(b)
+    c.resume_all()  # a (watched) runs; b (away) runs when its student returns
+    assert not a.session.snapshot().paused and b.session.snapshot().paused
+    c.connected(b)
+    assert not b.session.snapshot().paused
+
+
+def test_ending_a_seat_tells_the_listeners_why_after_its_session_stopped(classroom):
+    c = classroom()
+    heard: list[tuple[str, str, bool]] = []
+    c.on_seat_end(lambda s: heard.append((s.code, s.ended, s.session.thread_alive)))
+    c.on_seat_end(lambda s: 1 / 0)  # a listener that fails does not keep the others from hearing
+    a, b, d = c.join(), c.join(), c.join()
+    c.end(a.code)
+    assert heard == [(a.code, ENDED_BY_INSTRUCTOR, False)]
+    c.end_all()
+    assert sorted(heard[1:]) == sorted([(b.code, ENDED_BY_INSTRUCTOR, False), (d.code, ENDED_BY_INSTRUCTOR, False)])
+    assert c.seats() == []
+    e = c.join()
+    c.close()
+    assert heard[-1] == (e.code, ENDED_BY_CLOSE, False)
+    assert a.ended == ENDED_BY_INSTRUCTOR and e.ended == ENDED_BY_CLOSE
