@@ -13,7 +13,9 @@ another browser. A page opened as ``/?session=<ticket>`` or
 
 The instructor view (the instructor's token) shows the table of every seat,
 broadcasts a preset or one setting, locks fields, follows one seat read-only,
-and pauses, resets or ends them all.
+and pauses, resets or ends them all. A seat that ends (the instructor ended
+it, or all) is taken off every browser that shows it: the page says so and
+shows the join panel again (:meth:`Classroom.on_seat_end`).
 
 Per browser, the dashboard draws through a :class:`ClientSurface`: the
 ``gui``, ``scene``, ``atomic`` and ``camera`` of that client in place of the
@@ -21,9 +23,11 @@ server's, so the panels are the single-user page's, unchanged.
 
 Threading: viser runs the connect and disconnect callbacks in its thread
 pool. One refresh thread (:class:`SharedRefresh`) draws every student's
-dashboard in turn, rather than a thread per dashboard: thirty refresh threads
-contend for the GIL with the seats' loops, and one thread bounds the pages'
-share of the machine to one core, whatever the class size.
+dashboard and the instructor's view in turn, rather than a thread per page:
+thirty refresh threads contend for the GIL with the seats' loops, and one
+thread bounds the pages' share of the machine to one core, whatever the class
+size. A browser's seat and dashboard are swapped under the page's lock: a seat
+that ends, the browser leaving and the dashboard being built may overlap.
 """
 
 from __future__ import annotations
@@ -119,7 +123,8 @@ PAGE_CORES = 0.6
 
 
 class SharedRefresh:
-    """One thread that runs the refresh frames of many dashboards (:meth:`Dashboard.refresh_frame`).
+    """One thread that runs the refresh frames of many dashboards (:meth:`Dashboard.refresh_frame`; anything with a
+    ``frame_period_s`` and a ``refresh_frame()``, as the instructor's view).
 
     Each dashboard is drawn once per its :attr:`~ui.dashboard.Dashboard.frame_period_s`
     times :attr:`stretch`. One thread, from measurement: with 30 seats, two threads
@@ -276,9 +281,11 @@ class ClassroomPage:
         self.refresh = SharedRefresh()
         self.browsers: dict[int, _Browser] = {}
         self.instructors: dict[int, Any] = {}
+        self._stopped = False
         server.gui.configure_theme(control_width="large")
         server.on_client_connect(self._connect)
         server.on_client_disconnect(self._disconnect)
+        classroom.on_seat_end(self._seat_ended)
 
     # -- connect / disconnect --------------------------------------------------------
 
@@ -325,24 +332,28 @@ class ClassroomPage:
         with self._lock:
             b = self.browsers.pop(client.client_id, None)
             view = self.instructors.pop(client.client_id, None)
+            seat, dashboard = (b.seat, b.dashboard) if b is not None else (None, None)
+            if b is not None:
+                b.seat = b.dashboard = None
         if view is not None:
+            self.refresh.remove(view)
             view.stop()
-        if b is None:
-            return
-        if b.dashboard is not None:
-            self.refresh.remove(b.dashboard)
-            b.dashboard.stop()
-        if b.seat is not None:
-            self.classroom.disconnected(b.seat)
+        if dashboard is not None:
+            self.refresh.remove(dashboard)
+            dashboard.stop()
+        if seat is not None:
+            self.classroom.disconnected(seat)
 
     # -- the join panel --------------------------------------------------------------
 
-    def _show_join(self, b: _Browser) -> None:
+    def _show_join(self, b: _Browser, ended: Seat | None = None) -> None:
+        """The join panel; after ``ended`` (the seat this browser showed), saying that and why it ended."""
         gui = b.client.gui
         folder = gui.add_folder("PETC classroom")
         with folder:
             intro = gui.add_markdown(
-                "Each student gets a **private** simulated arm: your settings and runs are yours alone. "
+                (f"**Session {ended.code} has ended**: {ended.ended}. Start a new session to go on.  \n" if ended else "")
+                + "Each student gets a **private** simulated arm: your settings and runs are yours alone. "
                 "Start a session, or return to yours with its ticket."
             )
             start = gui.add_button("Start my session")
@@ -387,19 +398,21 @@ class ClassroomPage:
     # -- a student's dashboard ---------------------------------------------------------
 
     def _open_seat(self, b: _Browser, seat: Seat) -> None:
+        """Show ``seat`` in ``b``; its run resumes if only the browser's leaving paused it (``Classroom.connected``)."""
         from ui.dashboard import Dashboard
 
         self._clear_join(b)
-        b.seat = seat
+        with self._lock:
+            b.seat = seat
         self.classroom.connected(seat)
         b.client.local_storage.set_item(TICKET_KEY, seat.ticket)
-        b.header = b.client.gui.add_markdown(
+        header = b.client.gui.add_markdown(
             f"**Session {seat.code}** · ticket `{seat.ticket}` (this browser keeps it; elsewhere, type it to return)  \n"
             f'<span style="font-size: 0.8em; opacity: 0.75">REST: /api/sessions/{seat.code}/... with '
             f"Authorization: Bearer {seat.token}</span>",
             order=-1e9,
         )
-        b.dashboard = Dashboard(
+        dashboard = Dashboard(
             ClientSurface(b.client),  # type: ignore[arg-type] (the part of ViserServer the panels use)
             seat.session,
             api_url=self._api_url,
@@ -407,8 +420,43 @@ class ClassroomPage:
             rrd_bytes=self._seat_rrd(seat),
             **self._kw,
         )
-        self.refresh.add(b.dashboard)
-        seat.session.resume()  # paused while nobody looked
+        with self._lock:
+            mine = b.seat is seat  # not: the browser left, or the seat ended and the join panel is back
+            if mine:
+                b.dashboard, b.header = dashboard, header
+        if not mine:
+            dashboard.teardown()
+            header.remove()
+            return
+        self.refresh.add(dashboard)
+        if seat.ended:  # ended while the dashboard was built, before its end could find this browser
+            self._close_seat(b, seat)
+
+    def _seat_ended(self, seat: Seat) -> None:
+        """``Classroom.on_seat_end``: every browser showing ``seat`` says it ended and shows the join panel."""
+        with self._lock:
+            showing = [] if self._stopped else [b for b in self.browsers.values() if b.seat is seat]
+        for b in showing:
+            self._close_seat(b, seat)
+
+    def _close_seat(self, b: _Browser, seat: Seat) -> None:
+        """Take ``seat``'s dashboard off ``b``, forget its ticket, and show the join panel saying why it ended."""
+        with self._lock:
+            if b.seat is not seat:  # done already, or the browser has gone
+                return
+            dashboard, header = b.dashboard, b.header
+            b.seat = b.dashboard = b.header = None
+        if dashboard is not None:
+            self.refresh.remove(dashboard)  # its frame in progress ends first
+            dashboard.teardown()
+        if header is not None:
+            header.remove()
+        try:
+            b.client.local_storage.remove_item(TICKET_KEY)
+        except RuntimeError:  # the browser has just gone
+            return
+        self._show_join(b, ended=seat)
+        b.client.add_notification(f"Session {seat.code} has ended", seat.ended, color="yellow", auto_close_seconds=20.0)
 
     def _seat_rrd(self, seat: Seat) -> Callable[[], bytes] | None:
         rrd = self._rrd
@@ -423,13 +471,14 @@ class ClassroomPage:
         view = InstructorView(b.client, self.classroom)
         with self._lock:
             self.instructors[b.client.client_id] = view
-        view.start()
+        self.refresh.add(view)  # drawn by the students' refresh thread: the table, a followed seat
 
     # -- lifecycle -----------------------------------------------------------------------
 
     def stop(self) -> None:
         """Stop every dashboard's refresh (the seats are the classroom's to free)."""
         with self._lock:
+            self._stopped = True  # the seats the classroom then frees stay drawn as they are: the server stops
             browsers, views = list(self.browsers.values()), list(self.instructors.values())
         self.refresh.stop()
         for b in browsers:

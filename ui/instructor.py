@@ -7,30 +7,48 @@
   to every seat, past the locks;
 - locks: the fields students cannot change (dotted paths, comma separated;
   empty unlocks), shown on their controls as locked;
-- follow: one seat's dashboard, read-only (:class:`ReadOnlySession`), to put it
-  on the projector;
+- follow: one seat drawn on the instructor's own page, read-only
+  (:class:`FollowView`), to put it on the projector: its arm in the scene (the
+  students' :class:`~ui.panels.scene.ScenePanel`, over ``ui._scene.ArmScene``),
+  its key numbers under the follow box, and its charts in a "Plots" tab beside
+  the table;
 - pause, resume, reset or end every seat.
 
-Threading: the table refresh runs in its own daemon thread; the buttons in
-viser's thread pool.
+Threading: the classroom's shared refresh thread (``ui.classroom.SharedRefresh``)
+draws the view as it draws the students' pages (:meth:`InstructorView.refresh_frame`):
+the table every second, a followed seat at the students' scene rate. The
+view has no thread of its own, and following builds no second dashboard. The
+buttons run in viser's thread pool; the follow box only asks, and the next
+frame switches (only the refresh thread touches the followed seat's scene and
+charts).
 """
 
 from __future__ import annotations
 
+import logging
 import threading
+import time
 from typing import Any
 
 import viser
 
-from server.live.classroom import Classroom, SeatNotFound
+from server.live.classroom import Classroom, Seat, SeatNotFound
 from server.live.session import LiveSession
 from server.schema import PresetError, list_presets, load_preset
 from server.schema.overrides import apply_overrides
 from ui.panels._format import fmt
+from ui.panels.base import PanelContext
+from ui.panels.plots import PlotsPanel
+from ui.panels.scene import ScenePanel
 
-__all__ = ["InstructorView", "ReadOnlySession", "table_markdown"]
+__all__ = ["FollowView", "InstructorView", "ReadOnlySession", "follow_markdown", "table_markdown"]
 
-_REFRESH_S = 1.0
+log = logging.getLogger(__name__)
+
+_REFRESH_S = 1.0  # [s] between two refreshes of the table (and of a followed seat's numbers)
+_FOLLOW_FRAME_S = 0.1  # [s] between two frames of a followed seat's scene (the students' pages: 10 Hz)
+_FOLLOW_PLOTS_S = 0.5  # [s] ... of its charts (the students' pages: 2 Hz)
+_NONE = "(none)"
 
 
 def table_markdown(rows: list[dict[str, Any]]) -> str:
@@ -46,6 +64,15 @@ def table_markdown(rows: list[dict[str, Any]]) -> str:
             f"{fmt(r['max_rmse_q_deg'], '', 3)} | {r['breaches']} | {r['violations']} | {r['clients']} | {change} |"
         )
     return "\n".join(lines)
+
+
+def follow_markdown(row: dict[str, Any]) -> str:
+    """The followed seat's key numbers (a row of :meth:`Classroom.table`), one line under the follow box."""
+    return (
+        f"**Following {row['code']}** (read-only) · {row['preset']} · t = {row['t']:.1f} s · {row['state']}  \n"
+        f"transmission {fmt(row['transmission_pct'], '%', 4)} · max RMSE q {fmt(row['max_rmse_q_deg'], ' deg', 3)} · "
+        f"breaches {row['breaches']} · violations {row['violations']}"
+    )
 
 
 class ReadOnlySession:
@@ -69,20 +96,77 @@ class ReadOnlySession:
         return getattr(self._session, name)
 
 
+class FollowView:
+    """One seat drawn read-only on the instructor's page: its arm, its charts (and, written by the view, its numbers).
+
+    The students' panels, over a :class:`ReadOnlySession`: the scene's
+    :class:`~ui.panels.scene.ScenePanel` (the arm, its ghost, rings, event
+    marker and verdict label, through ``ui._scene.ArmScene``) and the
+    :class:`~ui.panels.plots.PlotsPanel` as a "Plots" tab of ``side``. No
+    dashboard: no controls, presets or runs, and no thread; :meth:`draw` is
+    called by the instructor view's frame.
+
+    Args:
+        client: The instructor's browser.
+        seat: The seat followed.
+        side: The instructor's side panel (the Plots tab goes in it).
+    """
+
+    def __init__(self, client: viser.ClientHandle, seat: Seat, side: viser.PanelHandle) -> None:
+        from ui.classroom import ClientSurface  # (ui.classroom imports this module)
+
+        self.seat = seat
+        self._surface = ClientSurface(client)
+        self.ctx = PanelContext(self._surface, ReadOnlySession(seat.session, seat.code), log=log)  # type: ignore[arg-type]
+        snap = seat.session.snapshot()
+        self.scene = ScenePanel(self.ctx)
+        self.plots = PlotsPanel(self.ctx, side, max_points=150, period_s=_FOLLOW_PLOTS_S)
+        self.scene.setup(client.gui, snap)
+        self.plots.setup(client.gui, snap)
+        self._plots_due = 0.0
+        self.frames = 0
+
+    def draw(self) -> None:
+        """One frame: a new run picked up, the scene drawn, the charts when due (never raises)."""
+        try:
+            snap = self.seat.session.snapshot()
+            self.scene.frame(snap)
+            self.plots.frame(snap)
+            now = time.perf_counter()
+            with self._surface.atomic():
+                self.scene.update(snap)
+                if now >= self._plots_due:
+                    self._plots_due = now + self.plots.period_s
+                    self.plots.update(snap)
+            self.frames += 1
+        except Exception:
+            self.ctx.failed(f"following {self.seat.code}")
+
+    def teardown(self) -> None:
+        """Remove the arm and the Plots tab from the instructor's page."""
+        self.plots.teardown()
+        self.scene.teardown()
+
+
 class InstructorView:
-    """The instructor's panel in one browser.
+    """The instructor's panel in one browser, drawn by the classroom's shared refresh (:meth:`refresh_frame`).
 
     Args:
         client: The instructor's browser.
         classroom: The seats.
+
+    Attributes:
+        follow: The seat followed now, or None.
     """
 
     def __init__(self, client: viser.ClientHandle, classroom: Classroom) -> None:
         self.client = client
         self.classroom = classroom
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._follow: Any = None  # the followed seat's read-only dashboard
+        self.follow: FollowView | None = None
+        self._follow_lock = threading.Lock()  # the box's wish, and the frame that grants it
+        self._follow_wanted = _NONE
+        self._stopped = False
+        self._table_due = 0.0
         gui = client.gui
         self.side = gui.add_panel()  # the table, wide, docked left beside the scene
         with self.side.add_tab("Sessions"):
@@ -97,7 +181,10 @@ class InstructorView:
             self.send_setting = gui.add_button("Broadcast the setting", hint="Every session, past the locks")
             self.locks = gui.add_text("locked fields", ", ".join(sorted(classroom.locks)), hint="e.g. controller, trigger.h")
             self.apply_locks = gui.add_button("Apply the locks", hint="Students cannot change these; empty unlocks")
-            self.follow_dd = gui.add_dropdown("follow", ["(none)"], hint="One session's dashboard, read-only")
+            self.follow_dd = gui.add_dropdown(
+                "follow", [_NONE], hint="Draw one session here, read-only: its arm, numbers and plots (tab Plots)"
+            )
+            self.follow_md = gui.add_markdown("")
             self.pause_all = gui.add_button("Pause all")
             self.resume_all = gui.add_button("Resume all")
             self.reset_all = gui.add_button("Reset all")
@@ -145,55 +232,76 @@ class InstructorView:
 
         @self.follow_dd.on_update
         def _(ev: viser.GuiEvent) -> None:
-            self._follow_seat(self.follow_dd.value)
-
-    def _follow_seat(self, code: str) -> None:
-        from ui.classroom import ClientSurface
-        from ui.dashboard import Dashboard
-
-        if self._follow is not None:
-            self._follow.teardown()
-            self._follow = None
-        if code == "(none)":
-            return
-        try:
-            seat = self.classroom.seat(code)
-        except SeatNotFound as e:
-            self._say(str(e))
-            return
-        ro = ReadOnlySession(seat.session, seat.code)
-        self._follow = Dashboard(ClientSurface(self.client), ro, scene_hz=10.0, plot_hz=2.0, metrics_hz=1.0)  # type: ignore[arg-type]
-        self._follow.start()
+            with self._follow_lock:  # the next frame follows it (the scene is the refresh thread's to touch)
+                self._follow_wanted = self.follow_dd.value
 
     # -- refresh ---------------------------------------------------------------------
 
+    @property
+    def frame_period_s(self) -> float:
+        """[s] Between two frames: a followed seat's scene rate, else the table's."""
+        return _FOLLOW_FRAME_S if self.follow is not None or self._follow_wanted != _NONE else _REFRESH_S
+
+    def refresh_frame(self) -> float:
+        """One frame of the shared refresh: the follow box's wish granted, the table when due, the followed seat
+        drawn; returns its wall time [s]."""
+        t0 = time.perf_counter()
+        if self._stopped:
+            return 0.0
+        self._switch_follow()
+        if t0 >= self._table_due:
+            self._table_due = t0 + _REFRESH_S
+            try:
+                self.refresh()
+            except Exception:  # a client that just left: its disconnect takes the view off the refresh
+                log.debug("instructor table refresh failed", exc_info=True)
+        if self.follow is not None:
+            self.follow.draw()
+        return time.perf_counter() - t0
+
     def refresh(self) -> None:
+        """The table, the follow box's choices (a seat that ended leaves them: the box goes back to none, and the next
+        frame lets it go), and the followed seat's numbers."""
         rows = self.classroom.table()
         md = table_markdown(rows)
         if md != self.table_md.content:
             self.table_md.content = md
-        codes = ("(none)", *[r["code"] for r in rows])
+        codes = (_NONE, *[r["code"] for r in rows])
         if tuple(self.follow_dd.options) != codes:
-            keep = self.follow_dd.value if self.follow_dd.value in codes else "(none)"
+            keep = self.follow_dd.value if self.follow_dd.value in codes else _NONE
             self.follow_dd.options = codes
             self.follow_dd.value = keep
+        row = next((r for r in rows if self.follow is not None and r["code"] == self.follow.seat.code), None)
+        text = follow_markdown(row) if row is not None else ""
+        if text != self.follow_md.content:
+            self.follow_md.content = text
 
-    def start(self) -> None:
-        def loop() -> None:
-            while not self._stop.wait(_REFRESH_S):
-                try:
-                    self.refresh()
-                except Exception:  # a client that just left; the disconnect stops this thread
-                    if self._stop.is_set():
-                        return
-
-        self._thread = threading.Thread(target=loop, name="petc-instructor", daemon=True)
-        self._thread.start()
+    def _switch_follow(self) -> None:
+        """Follow the seat the box asks for, if it is not the one followed (the refresh thread only)."""
+        with self._follow_lock:
+            wanted = self._follow_wanted
+        current = self.follow.seat.code if self.follow is not None else _NONE
+        if wanted == current:
+            return
+        old, self.follow = self.follow, None
+        if old is not None:
+            old.teardown()
+            self.follow_md.content = ""
+        if wanted == _NONE:
+            return
+        try:
+            seat = self.classroom.seat(wanted)
+        except SeatNotFound as e:
+            with self._follow_lock:
+                self._follow_wanted = _NONE
+            self._say(str(e))
+            return
+        self.follow = FollowView(self.client, seat, self.side)
+        self._table_due = 0.0  # its numbers at once
 
     def stop(self) -> None:
-        self._stop.set()
-        if self._follow is not None:
-            self._follow.stop()
+        """Draw nothing more (the browser has gone, or the server stops)."""
+        self._stopped = True
 
 
 def _results(what: str, results: dict[str, str | None]) -> str:

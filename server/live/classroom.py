@@ -11,8 +11,9 @@ the REST API call it.
   a reconnect), so a student returns to their own run.
 - :meth:`Classroom.connected` / :meth:`Classroom.disconnected` count the
   browsers on a seat: the last one gone pauses a running run at once, and the
-  first one back resumes it; a run its student paused (or that holds at its
-  end) is not touched, so it is still paused when the student returns.
+  first one back resumes it (as the first browser starts a seat made paused);
+  a run its student paused (or that holds at its end) is not touched, so it is
+  still paused when the student returns.
   :meth:`Classroom.reap` frees a seat nobody looked at for
   ``idle_timeout_s``.
 - :meth:`Classroom.on_seat_end` registers who hears that a seat was freed (the
@@ -90,8 +91,9 @@ class Seat:
         created: ``time.time()`` it was made.
         last_seen: ``time.monotonic()`` a browser last showed it (connect, disconnect, or while one is connected).
         clients: Browsers showing it now.
-        paused_by_leaving: Its run was paused because its last browser left (and no one paused it since):
-            the first browser back resumes it. A pause of the student's or the instructor's is not undone.
+        paused_while_away: Its run is paused because no browser shows it (its last browser left, or it started
+            paused and none came yet) and no one paused it since: the first browser resumes it. A pause of the
+            student's or the instructor's is not undone.
         ended: Why the seat was freed ("" while it is taken).
     """
 
@@ -102,7 +104,7 @@ class Seat:
     created: float = field(default_factory=time.time)
     last_seen: float = field(default_factory=time.monotonic)
     clients: int = 0
-    paused_by_leaving: bool = False
+    paused_while_away: bool = False
     ended: str = ""
 
     @property
@@ -175,6 +177,7 @@ class Classroom:
                 self._seats.pop(code, None)
             raise
         placeholder.session = session
+        placeholder.paused_while_away = session.snapshot().paused  # the server's seats wait for their first browser
         log.info("seat %s joined (%d of %d)", code, len(self._seats), self.max_sessions)
         return placeholder
 
@@ -233,8 +236,8 @@ class Classroom:
         with self._lock:  # the pause or resume under the lock too: a reload's leave and return may overlap
             seat.clients += 1
             seat.last_seen = time.monotonic()
-            if seat.paused_by_leaving:
-                seat.paused_by_leaving = False
+            if seat.paused_while_away:
+                seat.paused_while_away = False
                 seat.session.resume()
 
     def disconnected(self, seat: Seat) -> None:
@@ -247,7 +250,7 @@ class Classroom:
             seat.clients = max(0, seat.clients - 1)
             seat.last_seen = time.monotonic()
             if seat.clients == 0 and not seat.session.snapshot().paused:
-                seat.paused_by_leaving = True
+                seat.paused_while_away = True
                 seat.session.pause()
 
     def touch(self, seat: Seat) -> None:
@@ -346,14 +349,14 @@ class Classroom:
         """Pause every seat; a seat's return does not undo it."""
         for s in self.seats():
             with self._lock:
-                s.paused_by_leaving = False
+                s.paused_while_away = False
                 s.session.pause()
 
     def resume_all(self) -> None:
         """Resume every seat a browser shows; one without a browser resumes when its student returns."""
         for s in self.seats():
             with self._lock:
-                s.paused_by_leaving = s.clients == 0
+                s.paused_while_away = s.clients == 0
                 if s.clients:
                     s.session.resume()
 
@@ -407,7 +410,7 @@ class Classroom:
         self.end_all(ENDED_BY_CLOSE)
 
 
-ENDED_BY_INSTRUCTOR = "the instructor ended the session"
+ENDED_BY_INSTRUCTOR = "the instructor ended it"
 """:attr:`Seat.ended` of a seat the instructor freed (:meth:`Classroom.end`, :meth:`Classroom.end_all`)."""
 ENDED_BY_CLOSE = "the class has ended (the server stops)"
 """:attr:`Seat.ended` of the seats :meth:`Classroom.close` freed."""

@@ -165,7 +165,7 @@ def test_a_pause_made_because_the_browser_left_is_undone_at_its_return_and_only_
     paused.session.pause()  # the student's own pause, then the browser closed
     c.disconnected(paused)
     c.disconnected(away)  # left while running: paused for it
-    assert away.session.snapshot().paused and away.paused_by_leaving and not paused.paused_by_leaving
+    assert away.session.snapshot().paused and away.paused_while_away and not paused.paused_while_away
     c.connected(away)
     c.connected(paused)
     assert not away.session.snapshot().paused  # back: runs on
@@ -210,3 +210,20 @@ def test_ending_a_seat_tells_the_listeners_why_after_its_session_stopped(classro
     c.close()
     assert heard[-1] == (e.code, ENDED_BY_CLOSE, False)
     assert a.ended == ENDED_BY_INSTRUCTOR and e.ended == ENDED_BY_CLOSE
+
+
+def test_a_seat_made_paused_runs_when_its_first_browser_shows_it(wait_for):
+    def factory(preset):  # as petc serve --classroom makes them: paused until a page shows the seat
+        s = LiveSession(preset, speed=1.0, paused=True)
+        s.start()
+        return s
+
+    c = Classroom(load_preset("iiwa14_hold", ["simulation.duration=0.5"]), session_factory=factory)
+    try:
+        a = c.join()
+        assert a.session.snapshot().paused and a.paused_while_away
+        c.connected(a)
+        assert not a.session.snapshot().paused
+        wait_for(lambda: a.session.snapshot().t > 0.0, what="the seat's run going")
+    finally:
+        c.close()
