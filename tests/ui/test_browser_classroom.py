@@ -163,8 +163,7 @@ def test_two_students_a_reload_a_broadcast_a_lock_a_pause_kept_a_follow_and_end_
     # End all: both students' pages say the instructor ended their session, and show the join panel again.
     pi.get_by_role("button", name="End all sessions").click(timeout=_SLOW_MS)
     for page, code in ((p1, code1), (p2, code2)):
-        page.get_by_text(f"Session {code} has ended").first.wait_for(timeout=_SLOW_MS)
-        assert "the instructor ended it" in page.get_by_text(f"Session {code} has ended").first.inner_text()
+        page.get_by_text(re.compile(rf"Session {code} has ended: the instructor ended it")).first.wait_for(timeout=_SLOW_MS)
         expect(page.get_by_role("button", name="Start my session")).to_be_visible(timeout=_SLOW_MS)
         expect(page.get_by_role("button", name="Pause")).to_have_count(0)
         expect(page.get_by_role("button", name="Resume")).to_have_count(0)
