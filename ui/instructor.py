@@ -296,7 +296,14 @@ class InstructorView:
                 self._follow_wanted = _NONE
             self._say(str(e))
             return
-        self.follow = FollowView(self.client, seat, self.side)
+        try:
+            self.follow = FollowView(self.client, seat, self.side)
+        except Exception as e:  # said once, not retried every frame
+            log.exception("following %s failed", seat.code)
+            with self._follow_lock:
+                self._follow_wanted = _NONE
+            self._say(f"**Could not follow {seat.code}:** {type(e).__name__}: {e}")
+            return
         self._table_due = 0.0  # its numbers at once
 
     def stop(self) -> None:
