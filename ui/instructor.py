@@ -49,6 +49,9 @@ _REFRESH_S = 1.0  # [s] between two refreshes of the table (and of a followed se
 _FOLLOW_FRAME_S = 0.1  # [s] between two frames of a followed seat's scene (the students' pages: 10 Hz)
 _FOLLOW_PLOTS_S = 0.5  # [s] ... of its charts (the students' pages: 2 Hz)
 _NONE = "(none)"
+_FOLLOW_CAMERA = ((1.8, -1.2, 1.15), (0.4, 0.42, 0.5))
+"""[m] The followed arm's camera (position, look-at): a little farther and more to the right than a student's, so the
+arm stands between the instructor's wide table and the control panel."""
 
 
 def table_markdown(rows: list[dict[str, Any]]) -> str:
@@ -122,6 +125,7 @@ class FollowView:
         self.scene = ScenePanel(self.ctx)
         self.plots = PlotsPanel(self.ctx, side, max_points=150, period_s=_FOLLOW_PLOTS_S)
         self.scene.setup(client.gui, snap)
+        self._surface.initial_camera.position, self._surface.initial_camera.look_at = _FOLLOW_CAMERA
         self.plots.setup(client.gui, snap)
         self._plots_due = 0.0
         self.frames = 0

@@ -9,7 +9,7 @@ ticket: the run is still paused. The instructor follows the first student's
 session on the instructor's own page (its arm and numbers), then ends all:
 both students' pages say so and show the join panel again.
 Screenshots: ``out/e2e/classroom.png`` (a student's page),
-``out/e2e/instructor.png`` (following a session) and ``out/e2e/classroom_ended.png``.
+``out/e2e/instructor.png`` (the table, following a session) and ``out/e2e/classroom_ended.png``.
 """
 
 from __future__ import annotations
@@ -156,7 +156,7 @@ def test_two_students_a_reload_a_broadcast_a_lock_a_pause_kept_a_follow_and_end_
     events = int(re.search(r"events ([\d,]+)", label).group(1).replace(",", ""))
     assert 0 < events <= s1.snapshot().events, (label, s1.snapshot().events)  # seat 1's run, drawn as it goes
     wait_for(lambda: _scene_text(pi, "/petc/events") != label, timeout=30.0, what="the followed run moving on the page")
-    pi.get_by_role("tab", name="Plots").click(timeout=_SLOW_MS)
+    expect(pi.get_by_role("tab", name="Plots")).to_have_count(1)  # its charts, beside the table
     _close_notifications(pi)
     time.sleep(1.5)
     screenshot(pi, SHOTS / "instructor.png")
