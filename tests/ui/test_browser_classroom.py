@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import re
+import threading
 import time
 
 import httpx
@@ -152,11 +153,16 @@ def test_two_students_a_reload_a_broadcast_a_lock_a_pause_kept_a_follow_and_end_
     pi.get_by_role("option", name=code1).click(timeout=_SLOW_MS, force=True)
     pi.get_by_text(f"Following {code1}").first.wait_for(timeout=_SLOW_MS)
     wait_for(lambda: (_scene_text(pi, "/petc/events") or "").count("events") == 1, timeout=60.0, what="the followed arm's label")
-    label = _scene_text(pi, "/petc/events")
-    events = int(re.search(r"events ([\d,]+)", label).group(1).replace(",", ""))
-    assert 0 < events <= s1.snapshot().events, (label, s1.snapshot().events)  # seat 1's run, drawn as it goes
-    wait_for(lambda: _scene_text(pi, "/petc/events") != label, timeout=30.0, what="the followed run moving on the page")
+
+    def events_drawn() -> int:
+        return int(re.search(r"events ([\d,]+)", _scene_text(pi, "/petc/events")).group(1).replace(",", ""))
+
+    assert 0 < events_drawn() <= s1.snapshot().events  # seat 1's run, drawn as it goes
+    s1.pause()  # (the test's runs are 300 s: on a loaded machine the run may have ended already)
+    wait_for(lambda: events_drawn() == s1.snapshot().events, timeout=30.0, what="the followed run's last events drawn")
     expect(pi.get_by_role("tab", name="Plots")).to_have_count(1)  # its charts, beside the table
+    # ... drawn by the pages' shared refresh thread: no dashboard's thread, no instructor's thread
+    assert not [t.name for t in threading.enumerate() if t.name in ("petc-dashboard", "petc-instructor")]
     _close_notifications(pi)
     time.sleep(1.5)
     screenshot(pi, SHOTS / "instructor.png")
