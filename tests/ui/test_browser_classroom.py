@@ -92,7 +92,7 @@ def test_two_students_a_reload_a_broadcast_a_lock_a_pause_kept_a_follow_and_end_
     # A slider change in page 1: session 1 only.
     slider = _slider(p1, "alpha")
     slider.focus()
-    slider.press("ArrowRight")
+    slider.press("ArrowRight", timeout=_SLOW_MS)
     wait_for(lambda: s1.snapshot().configured.trigger.alpha != alpha2, timeout=60.0, what="alpha changed in session 1")
     assert s2.snapshot().configured.trigger.alpha == alpha2 and s2.snapshot().run_id == 0
     # A reload of page 2: back to session 2, its run not reset.
