@@ -35,16 +35,17 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
 import trimesh
 import viser
-import viser.transforms as vtf
 from mjviser import ViserMujocoScene
-from mjviser.conversions import is_fixed_body
+from mjviser.conversions import is_fixed_body, mujoco_mesh_to_trimesh
+from viser._messages import SceneNodeUpdateMessage
 
-__all__ = ["ArmScene", "margin_colors", "model_fingerprint"]
+__all__ = ["ArmScene", "margin_colors", "model_fingerprint", "set_props"]
 
 _GHOST_RGB = (110, 170, 255)
 _GHOST_OPACITY = 0.35
@@ -120,13 +121,144 @@ def _z_to(axes: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
+_SHAPE_OF = {
+    int(mujoco.mjtGeom.mjGEOM_SPHERE),
+    int(mujoco.mjtGeom.mjGEOM_ELLIPSOID),
+    int(mujoco.mjtGeom.mjGEOM_CYLINDER),
+    int(mujoco.mjtGeom.mjGEOM_CAPSULE),
+    int(mujoco.mjtGeom.mjGEOM_BOX),
+}
+"""The geom (and site) types the arm's batches draw from unit meshes."""
+
+
+def _parts(geom_type: int, size: np.ndarray) -> list[tuple[str, float, tuple[float, float, float]]]:
+    """A primitive as (unit mesh, offset along its z [m], per-axis scale) parts; a capsule is a tube and two caps."""
+    G = mujoco.mjtGeom
+    r = float(size[0])
+    if geom_type == G.mjGEOM_SPHERE:
+        return [("sphere", 0.0, (r, r, r))]
+    if geom_type == G.mjGEOM_ELLIPSOID:
+        return [("ellipsoid", 0.0, (r, float(size[1]), float(size[2])))]
+    if geom_type == G.mjGEOM_CYLINDER:
+        return [("cylinder", 0.0, (r, r, float(size[1])))]
+    if geom_type == G.mjGEOM_CAPSULE:
+        h = float(size[1])
+        return [("tube", 0.0, (r, r, h)), ("cap", h, (r, r, r)), ("cap", -h, (r, r, r))]
+    return [("box", 0.0, (r, float(size[1]), float(size[2])))]
+
+
+_UNIT_MESHES: dict[str, trimesh.Trimesh] = {}
+
+
+def _unit_mesh(kind: str) -> trimesh.Trimesh:
+    """The unit mesh of a part, tessellated as mjviser tessellates that shape (so the arm looks the same).
+
+    A tube has the sections of mjviser's capsule (trimesh's, 64 around) and a cap is that capsule at
+    zero length (a sphere of the same facets): tube and caps meet as the capsule's rings do.
+    """
+    if kind not in _UNIT_MESHES:
+        make = {
+            "sphere": lambda: trimesh.creation.icosphere(subdivisions=2, radius=1.0),
+            "ellipsoid": lambda: trimesh.creation.icosphere(subdivisions=3, radius=1.0),
+            "cylinder": lambda: trimesh.creation.cylinder(radius=1.0, height=2.0),
+            "tube": lambda: trimesh.creation.cylinder(radius=1.0, height=2.0, sections=64),
+            "cap": lambda: trimesh.creation.capsule(radius=1.0, height=0.0),
+            "box": lambda: trimesh.creation.box(extents=(2.0, 2.0, 2.0)),
+        }[kind]
+        _UNIT_MESHES[kind] = make()
+    return _UNIT_MESHES[kind]
+
+
+def _geom_rgba(m: mujoco.MjModel, g: int) -> tuple[int, ...]:
+    """A geom's flat colour as mjviser resolves it (the material's, else the geom's), RGBA uint8."""
+    matid = int(m.geom_matid[g])
+    rgba = m.mat_rgba[matid] if 0 <= matid < m.nmat else m.geom_rgba[g]
+    return tuple(int(c) for c in (np.clip(rgba, 0, 1) * 255).astype(np.uint8))
+
+
 @dataclass
 class _Batch:
-    """One primitive shape of the ghost: geom ids, per-instance scale and offset along the geom's z."""
+    """One batched handle of the arm or a ghost: its instances' geom (or site) ids and offsets along their z axis."""
 
-    handle: viser.BatchedMeshHandle
-    geoms: np.ndarray  # (k,) geom ids, one instance each
+    handle: viser.BatchedMeshHandle | viser.BatchedGlbHandle
+    geoms: np.ndarray  # (k,) geom ids (site ids if ``sites``), one instance each
     z_offset: np.ndarray  # (k,) [m] along the geom's z axis (capsule caps)
+    bodies: np.ndarray  # (k,) their bodies
+    quats: np.ndarray  # (k, 4) wxyz: their orientation in their body's frame
+    sites: bool = False
+
+    @classmethod
+    def of(cls, model: mujoco.MjModel, handle: Any, ids: list[int], z_offset: list[float], *, sites: bool = False) -> _Batch:
+        """The batch of geoms (or sites) ``ids`` of ``model``, drawn by ``handle``."""
+        idx = np.array(ids, dtype=int)
+        bodies = (model.site_bodyid if sites else model.geom_bodyid)[idx]
+        quats = (model.site_quat if sites else model.geom_quat)[idx]
+        return cls(handle, idx, np.array(z_offset, dtype=float), bodies, quats, sites)
+
+
+def set_props(handle: Any, **props: Any) -> bool:
+    """Assign several properties of a viser scene handle in one message; returns whether one was sent.
+
+    viser's setters send one ``SceneNodeUpdateMessage`` per property (and
+    cast each through ``typing`` on the way, the larger part of a small
+    update's cost). This sends the changed ones together in one, and
+    nothing when none changed: arrays are compared as the handle stores
+    them (float32 poses, uint8 colours). Properties that are not the
+    handle's props (``position``, ``visible``: their own messages) go
+    through the ordinary setters.
+    """
+    impl = handle._impl
+    if impl.removed:
+        raise RuntimeError(f"Cannot assign to a removed {type(handle).__name__}.")
+    hints = handle._prop_hints
+    updates: dict[str, Any] = {}
+    for name, value in props.items():
+        if name not in hints:
+            setattr(handle, name, value)
+            continue
+        current = getattr(impl.props, name)
+        if isinstance(current, np.ndarray):
+            value = np.asarray(value, dtype=current.dtype)
+            if value.shape == current.shape and np.array_equal(value, current):
+                continue
+            setattr(impl.props, name, value.copy())  # a new array: a queued message's never changes after
+            updates[name] = value.copy()
+        elif current != value:
+            setattr(impl.props, name, value)
+            updates[name] = value
+    if not updates:
+        return False
+    impl.api._queue_scene_message(SceneNodeUpdateMessage(impl.name, updates))
+    return True
+
+
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton products of quaternions (wxyz), row by row: ``a`` (k, 4) times ``b`` (k, 4)."""
+    aw, ax, ay, az = a.T
+    bw, bx, by, bz = b.T
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=1,
+    )
+
+
+def _pose_batches(d: mujoco.MjData, batches: list[_Batch]) -> None:
+    """Pose each batch's instances from ``d`` (after ``mj_kinematics``): one message per batch that moved.
+
+    The orientations are the bodies' (``xquat``) times the geoms' own: what ``mj_kinematics`` turns into
+    ``geom_xmat``, without converting matrices back to quaternions (most of a frame's cost before).
+    """
+    for b in batches:
+        xpos, xmat = (d.site_xpos, d.site_xmat) if b.sites else (d.geom_xpos, d.geom_xmat)
+        pos = xpos[b.geoms]
+        if b.z_offset.any():  # along each geom's z axis: the third column of its rotation
+            pos = pos + xmat[b.geoms][:, 2::3] * b.z_offset[:, None]
+        set_props(b.handle, batched_positions=pos, batched_wxyzs=_quat_mul(d.xquat[b.bodies], b.quats))
 
 
 class ArmScene:
@@ -151,9 +283,19 @@ class ArmScene:
         self._data = mujoco.MjData(m)
         self._ref = mujoco.MjData(m)
         self._pin = mujoco.MjData(m)
-        self._mj = ViserMujocoScene(server, m, num_envs=1)
-        self._mj.camera_tracking_enabled = False
         self._root = server.scene.add_frame("/petc", show_axes=False)
+        self._arm_batches, geoms, sites = self._build_arm()
+        # mjviser draws the rest (the fixed bodies, the floor, the environment light, any moving geom of a
+        # kind the arm's batches do not draw), from its own copy: the geoms drawn here are made transparent
+        # in it (mjviser skips those) and the sites put in a hidden group.
+        mj_model = copy.deepcopy(m)
+        mj_model.geom_rgba[geoms, 3] = 0.0
+        mj_model.site_group[sites] = 5
+        self._mj = ViserMujocoScene(server, mj_model, num_envs=1)
+        self._mj.camera_tracking_enabled = False
+        moving = [g for g in range(m.ngeom) if not is_fixed_body(m, int(m.geom_bodyid[g]))]
+        self._mj_moving = any(mj_model.geom_rgba[g, 3] > 0 and m.geom_group[g] <= 2 for g in moving)
+        """Whether mjviser draws a moving geom (then posed by ``update_from_mjdata``, a message per body)."""
         self._nq = int(m.nq)
         site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "ee")
         self._ee_site = int(site) if site >= 0 else None
@@ -193,6 +335,63 @@ class ArmScene:
         self._last_ee: tuple[tuple[int, ...], float] | None = None  # the marker's colour and scale sent
 
     # -- building -------------------------------------------------------------
+
+    def _build_arm(self) -> tuple[list[_Batch], list[int], list[int]]:
+        """The arm's moving geoms and sites as batched meshes: one handle per shape and colour (or mesh).
+
+        Each is drawn as mjviser would (its meshes, colours and GLB material: flat shading) but posed in
+        one message per handle whatever the body count. Returns the batches and the geom and site ids drawn.
+        """
+        m = self.model
+        G = mujoco.mjtGeom
+        items: dict[tuple[Any, ...], list[tuple[int, float, tuple[float, float, float]]]] = {}
+        geoms: list[int] = []
+        for g in range(m.ngeom):
+            if is_fixed_body(m, int(m.geom_bodyid[g])) or m.geom_rgba[g, 3] == 0 or m.geom_group[g] > 2:
+                continue
+            t, sz, rgba = int(m.geom_type[g]), m.geom_size[g], _geom_rgba(m, g)
+            if t == G.mjGEOM_MESH:
+                key = ("mesh", int(m.geom_dataid[g]), int(m.geom_matid[g]), rgba)
+                items.setdefault(key, []).append((g, 0.0, (1.0, 1.0, 1.0)))
+            elif t in _SHAPE_OF:
+                for kind, z, scale in _parts(t, sz):
+                    items.setdefault(("geom", kind, rgba), []).append((g, z, scale))
+            else:  # a plane, height field, ...: mjviser's
+                continue
+            geoms.append(g)
+        sites: list[int] = []
+        for i in range(m.nsite):
+            if is_fixed_body(m, int(m.site_bodyid[i])) or m.site_group[i] > 2 or int(m.site_type[i]) not in _SHAPE_OF:
+                continue
+            rgba = m.site_rgba[i] if np.any(m.site_rgba[i] != 0) else np.array([0.5, 0.5, 0.5, 1.0])
+            rgba8 = tuple(int(c) for c in (np.clip(rgba, 0, 1) * 255).astype(np.uint8))
+            for kind, z, scale in _parts(int(m.site_type[i]), m.site_size[i]):
+                items.setdefault(("site", kind, rgba8), []).append((i, z, scale))
+            sites.append(i)
+        batches = []
+        for n, (key, its) in enumerate(items.items()):
+            k = len(its)
+            if key[0] == "mesh":
+                mesh = mujoco_mesh_to_trimesh(m, its[0][0])
+                lod_ratio = 1000.0 / mesh.vertices.shape[0]  # as mjviser: a lower level of detail for large meshes
+                lod: Any = ((2.0, lod_ratio),) if lod_ratio < 0.5 else "off"
+                scales = None
+            else:
+                mesh = _unit_mesh(key[1]).copy()
+                mesh.visual = trimesh.visual.ColorVisuals(
+                    vertex_colors=np.tile(np.array(key[2], np.uint8), (len(mesh.vertices), 1))
+                )
+                lod, scales = "off", np.array([it[2] for it in its], dtype=np.float32)
+            handle = self.server.scene.add_batched_meshes_trimesh(
+                f"/petc/arm/{n}_{key[0]}_{key[1]}",
+                mesh,
+                batched_wxyzs=np.tile([1.0, 0.0, 0.0, 0.0], (k, 1)),
+                batched_positions=np.zeros((k, 3)),
+                batched_scales=scales,
+                lod=lod,
+            )
+            batches.append(_Batch.of(m, handle, [it[0] for it in its], [it[1] for it in its], sites=key[0] == "site"))
+        return batches, geoms, sites
 
     def _build_ghost(self, name: str, rgb: tuple[int, int, int], opacity: float) -> list[_Batch]:
         m = self.model
@@ -239,7 +438,7 @@ class ArmScene:
                 cast_shadow=False,
                 receive_shadow=False,
             )
-            batches.append(_Batch(handle, np.array([it[0] for it in items]), np.array([it[1] for it in items])))
+            batches.append(_Batch.of(m, handle, [it[0] for it in items], [it[1] for it in items]))
         return batches
 
     def _build_rings(self) -> None:
@@ -303,6 +502,7 @@ class ArmScene:
             return False
         m, d, dr = self.model, self._data, self._ref
         with self.server.atomic():
+            rings: dict[str, np.ndarray] = {}  # the rings' changes, sent in one message
             if moved:
                 arm_moved = self._last_q is None or not np.array_equal(q, self._last_q)
                 ref_moved = self._last_qr is None or not np.array_equal(q_ref, self._last_qr)
@@ -310,27 +510,28 @@ class ArmScene:
                 dr.qpos[:] = q_ref
                 if arm_moved:
                     mujoco.mj_kinematics(m, d)
-                    self._mj.update_from_mjdata(d)
+                    _pose_batches(d, self._arm_batches)
+                    if self._mj_moving:
+                        self._mj.update_from_mjdata(d)
                     # Rings: at the joint anchors, around the joint axes.
-                    self._rings.batched_positions = d.xanchor[self._jnt]
-                    self._rings.batched_wxyzs = _z_to(d.xaxis[self._jnt])
+                    rings["batched_positions"] = d.xanchor[self._jnt]
+                    rings["batched_wxyzs"] = _z_to(d.xaxis[self._jnt])
                     self._ee.position = self._ee_pos(d)
                 if ref_moved:  # the reference holds still past its end: its ghost is not resent
                     mujoco.mj_kinematics(m, dr)
-                    self._pose_ghost(dr, self._batches)
+                    _pose_batches(dr, self._batches)
                 self._append_trails()
                 self._last_q, self._last_qr = q.copy(), q_ref.copy()
             if len(q_lo) == len(self._jnt):  # coloured by margin: sent only when a colour changes
-                colors = margin_colors(q, np.asarray(q_lo), np.asarray(q_hi))
-                if self._last_colors is None or not np.array_equal(colors, self._last_colors):
-                    self._rings.batched_colors = colors
-                    self._last_colors = colors
+                rings["batched_colors"] = margin_colors(q, np.asarray(q_lo), np.asarray(q_hi))
+            if rings:
+                set_props(self._rings, **rings)
             self._last_lim = (np.array(q_lo, dtype=float), np.array(q_hi, dtype=float))
             rgb = _EE_IDLE_RGB + (_EE_FLASH_RGB - _EE_IDLE_RGB) * min(1.0, flash)
             rgb = rgb + (_EE_RATE_RGB - rgb) * min(1.0, rate)
             ee = (tuple(int(c) for c in rgb), 1.0 + 0.8 * min(1.0, flash) + 1.2 * min(1.0, rate))
             if ee != self._last_ee:
-                self._ee.color, self._ee.scale = ee
+                set_props(self._ee, color=ee[0], scale=ee[1])
                 self._last_ee = ee
             self._last_pulse = pulse
         return True
@@ -356,7 +557,7 @@ class ArmScene:
         with self.server.atomic():
             d.qpos[:] = q_a
             mujoco.mj_kinematics(self.model, d)
-            self._pose_ghost(d, self._pin_batches)
+            _pose_batches(d, self._pin_batches)
             if self._last_qa is None:
                 for b in self._pin_batches:
                     b.handle.visible = True
@@ -388,20 +589,13 @@ class ArmScene:
     def _ee_pos(self, d: mujoco.MjData) -> np.ndarray:
         return d.site_xpos[self._ee_site] if self._ee_site is not None else d.xpos[self._ee_body]
 
-    @staticmethod
-    def _pose_ghost(dr: mujoco.MjData, batches: list[_Batch]) -> None:
-        for b in batches:
-            R = dr.geom_xmat[b.geoms].reshape(-1, 3, 3)
-            b.handle.batched_positions = dr.geom_xpos[b.geoms] + R[:, :, 2] * b.z_offset[:, None]
-            b.handle.batched_wxyzs = vtf.SO3.from_matrix(R).wxyz
-
     def _append_trails(self) -> None:
         """Add the end effector's point to each trail; send the newest chunk only."""
         if self._trail_stale:  # a new run: empty every chunk once
             empty = np.zeros((TRAIL_CHUNK, 2, 3), dtype=np.float32)
             for handles in self._trail_h.values():
                 for h in handles:
-                    h.points = empty
+                    set_props(h, points=empty)
             self._trail_stale = False
         full = False
         for (name, handles), d in zip(self._trail_h.items(), (self._data, self._ref)):
@@ -410,7 +604,7 @@ class ArmScene:
             p = np.array(pts)
             if len(p) < TRAIL_CHUNK + 1:  # pad with the newest point (zero-length segments)
                 p = np.concatenate([p, np.repeat(p[-1:], TRAIL_CHUNK + 1 - len(p), axis=0)])
-            handles[self._trail_slot].points = np.stack([p[:-1], p[1:]], axis=1)
+            set_props(handles[self._trail_slot], points=np.stack([p[:-1], p[1:]], axis=1))
             full = len(pts) == TRAIL_CHUNK + 1
         if full:  # the next chunk (the oldest, reused) starts where this one ends
             self._trail_slot = (self._trail_slot + 1) % self._trail_chunks
