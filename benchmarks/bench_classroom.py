@@ -13,7 +13,8 @@ sessions run paced at 1x, and measures over ``--seconds``:
   target <= 1.5 on a 2-core machine);
 - how often each student's page was drawn (the classroom asks 10 Hz; one shared
   refresh thread draws them all, so with many students each page is drawn less
-  often), and what a frame costs;
+  often; the slowest page's rate is the line ``min_scene_hz=``, target >= 8), what a
+  frame costs and how many viser messages it queues (those of the 3D scene apart);
 - the bytes per second each client received (median and worst; target <= 100 KB/s);
 - the resident memory per seat (RSS growth over N).
 
@@ -89,6 +90,23 @@ def _clients(url: str, origin: str, n: int, out: Any, cmd: Any) -> None:
     stop.set()
 
 
+def _count_frame_messages() -> dict[str, int]:
+    """Count the viser messages the pages' refresh thread queues (all, and the 3D scene's), from now on."""
+    from viser.infra._async_message_buffer import AsyncMessageBuffer
+
+    counts = {"all": 0, "scene": 0}
+    push = AsyncMessageBuffer.push
+
+    def counting(self: AsyncMessageBuffer, message: Any) -> None:
+        if threading.current_thread().name == "petc-classroom-refresh":
+            counts["all"] += 1
+            counts["scene"] += type(message).__name__.startswith(("SceneNode", "SetPosition", "SetOrientation"))
+        push(self, message)
+
+    AsyncMessageBuffer.push = counting  # type: ignore[method-assign]
+    return counts
+
+
 def _loops_hold(preset_name: str, n: int, seconds: float) -> float:
     """Worst RTF of n paced sessions (no clients) of a preset, over ``seconds``."""
     from server.live.classroom import SEAT_TICK_S
@@ -141,6 +159,7 @@ def main() -> None:
     cmd.put("mark")
     b0 = q.get(timeout=60)
     frames0 = {id(b.dashboard): b.dashboard.frames for b in page.browsers.values() if b.dashboard is not None}
+    sent = _count_frame_messages()
     t0 = [s.session.snapshot().t for s in seats]
     w0, c0 = time.perf_counter(), time.process_time()
     time.sleep(args.seconds)
@@ -148,6 +167,7 @@ def main() -> None:
     w1, c1 = time.perf_counter(), time.process_time()
     rss1 = _rss_mb()
     frames1 = {id(b.dashboard): b.dashboard.frames for b in page.browsers.values() if b.dashboard is not None}
+    sent1 = dict(sent)
     stats = [b.dashboard.frame_stats() for b in page.browsers.values() if b.dashboard is not None]
     cmd.put("mark")
     b1 = q.get(timeout=60)
@@ -168,6 +188,9 @@ def main() -> None:
         f"{statistics.median(s['cpu_mean_ms'] for s in stats):.1f} ms CPU (median over seats); "
         f"pages' load {page.refresh.load_cores:.2f} cores, periods stretched x{page.refresh.stretch:.2f}"
     )
+    n_frames = max(1, sum(frames1[k] - frames0[k] for k in frames1 if k in frames0))
+    print(f"messages per frame {sent1['all'] / n_frames:.1f} ({sent1['scene'] / n_frames:.1f} of the 3D scene)")
+    print(f"min_scene_hz={min(hz):.2f}")
     print(f"per client {statistics.median(kbps):.1f} KB/s median, {max(kbps):.1f} KB/s worst (target <= 100 KB/s)")
     print(f"memory {(rss1 - rss0) / max(1, len(seats)):.1f} MB per seat (RSS {rss0:.0f} -> {rss1:.0f} MB)")
     held = 0
