@@ -2,8 +2,15 @@
 
 :class:`ArmScene` draws, into the dashboard's viser server:
 
-- the arm, from the run's MuJoCo model, by ``mjviser.ViserMujocoScene``
-  (camera tracking off, so our overlays line up with it);
+- the arm, from the run's MuJoCo model: its moving geoms and sites as
+  batched meshes, one handle per primitive shape and colour (a capsule is a
+  tube and two caps) and one per mesh, each instance scaled to its geom, so a
+  frame poses the whole arm in as many messages as it has handles (four for
+  the shipped arms, where mjviser sent a pose per body). The meshes, colours
+  and material are mjviser's (its GLB path: flat shaded), so it looks as
+  mjviser drew it. ``mjviser.ViserMujocoScene`` draws the rest: the fixed
+  bodies, the floor and the light, and any moving geom of a kind not batched
+  (a height field; it is then posed by mjviser, a message per body);
 - a translucent **ghost** at the reference posture q_r(t), posed from a
   second ``MjData`` by ``mj_kinematics``; and, while a run is pinned as A,
   a second ghost in another colour at A's posture at the same sim time
@@ -22,10 +29,16 @@
   full chunks stay as sent until the oldest is reused.
 
 Each frame sends only what changed (a pose, the ring colours, the marker's
-colour and size), in one ``atomic`` block of the caller's.
+colour and size), in one ``atomic`` block of the caller's, and each handle's
+changes in one message (:func:`set_props`; viser's setters send one per
+property): about ten messages for a frame in which the arm and the reference
+move, none for a frame in which nothing changed. viser sends a frame's
+messages to the browser in one websocket frame already (its window of up to
+128 messages); the cost is per message, in Python, on the sending side.
 
 mjviser edits ``model.vis`` and ``model`` stays the simulation's: the scene
-works on its own copy of the model. mjviser's ``Viewer`` is never used.
+works on its own copy of the model (and gives mjviser another, in which the
+geoms drawn here are transparent). mjviser's ``Viewer`` is never used.
 
 Threading: not thread-safe; one thread (the dashboard's refresh thread) calls
 every method.
