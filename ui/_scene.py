@@ -232,7 +232,7 @@ def set_props(handle: Any, **props: Any) -> bool:
         current = getattr(impl.props, name)
         if isinstance(current, np.ndarray):
             value = np.asarray(value, dtype=current.dtype)
-            if value.shape == current.shape and np.array_equal(value, current):
+            if value.shape == current.shape and value.tobytes() == current.tobytes():  # (small arrays: cheaper)
                 continue
             setattr(impl.props, name, value.copy())  # a new array: a queued message's never changes after
             updates[name] = value.copy()
@@ -260,18 +260,44 @@ def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
-def _pose_batches(d: mujoco.MjData, batches: list[_Batch]) -> None:
-    """Pose each batch's instances from ``d`` (after ``mj_kinematics``): one message per batch that moved.
+class _Poser:
+    """Poses a list of batches from an ``MjData`` with one numpy pass over all their instances.
 
-    The orientations are the bodies' (``xquat``) times the geoms' own: what ``mj_kinematics`` turns into
-    ``geom_xmat``, without converting matrices back to quaternions (most of a frame's cost before).
+    A frame's cost is mostly per numpy call and per message, not per instance: the instances of
+    every batch are gathered, offset and turned at once, then sent in one message per batch.
     """
-    for b in batches:
-        xpos, xmat = (d.site_xpos, d.site_xmat) if b.sites else (d.geom_xpos, d.geom_xmat)
-        pos = xpos[b.geoms]
-        if b.z_offset.any():  # along each geom's z axis: the third column of its rotation
-            pos = pos + xmat[b.geoms][:, 2::3] * b.z_offset[:, None]
-        set_props(b.handle, batched_positions=pos, batched_wxyzs=_quat_mul(d.xquat[b.bodies], b.quats))
+
+    def __init__(self, model: mujoco.MjModel, batches: list[_Batch]) -> None:
+        self.batches = batches
+        self._sites = any(b.sites for b in batches)
+        # Rows of geom_xpos, then of site_xpos (after the geoms') when a batch is of sites.
+        rows = [b.geoms + (model.ngeom if b.sites else 0) for b in batches]
+        self._rows = np.concatenate(rows) if rows else np.zeros(0, dtype=int)
+        self._z = np.concatenate([b.z_offset for b in batches]) if batches else np.zeros(0)
+        self._any_z = bool(self._z.any())
+        self._bodies = np.concatenate([b.bodies for b in batches]) if batches else np.zeros(0, dtype=int)
+        self._quats = np.concatenate([b.quats for b in batches]) if batches else np.zeros((0, 4))
+        ends = np.cumsum([len(b.geoms) for b in batches])
+        self._slices = [slice(int(e - len(b.geoms)), int(e)) for b, e in zip(batches, ends)]
+
+    def pose(self, d: mujoco.MjData) -> None:
+        """Pose every batch from ``d`` (after ``mj_kinematics``): one message per batch that moved.
+
+        The orientations are the bodies' (``xquat``) times the geoms' own: what ``mj_kinematics`` turns
+        into ``geom_xmat``, without converting matrices back to quaternions (most of a frame's cost before).
+        """
+        if not self.batches:
+            return
+        if self._sites:
+            xpos, xmat = np.concatenate((d.geom_xpos, d.site_xpos)), np.concatenate((d.geom_xmat, d.site_xmat))
+        else:
+            xpos, xmat = d.geom_xpos, d.geom_xmat
+        pos = xpos[self._rows]
+        if self._any_z:  # along each geom's z axis: the third column of its rotation
+            pos += xmat[self._rows][:, 2::3] * self._z[:, None]
+        wxyz = _quat_mul(d.xquat[self._bodies], self._quats)
+        for b, sl in zip(self.batches, self._slices):
+            set_props(b.handle, batched_positions=pos[sl], batched_wxyzs=wxyz[sl])
 
 
 class ArmScene:
@@ -317,6 +343,9 @@ class ArmScene:
         self._pin_batches = self._build_ghost("ghost_a", _PINNED_RGB, _PINNED_OPACITY)
         for b in self._pin_batches:
             b.handle.visible = False
+        self._arm_poser, self._ghost_poser, self._pin_poser = (
+            _Poser(m, b) for b in (self._arm_batches, self._batches, self._pin_batches)
+        )
         self._last_qa: np.ndarray | None = None  # A's posture last sent (None: A's ghost hidden)
         self._build_rings()
         self._ee = server.scene.add_icosphere(
@@ -523,7 +552,7 @@ class ArmScene:
                 dr.qpos[:] = q_ref
                 if arm_moved:
                     mujoco.mj_kinematics(m, d)
-                    _pose_batches(d, self._arm_batches)
+                    self._arm_poser.pose(d)
                     if self._mj_moving:
                         self._mj.update_from_mjdata(d)
                     # Rings: at the joint anchors, around the joint axes.
@@ -532,7 +561,7 @@ class ArmScene:
                     self._ee.position = self._ee_pos(d)
                 if ref_moved:  # the reference holds still past its end: its ghost is not resent
                     mujoco.mj_kinematics(m, dr)
-                    _pose_batches(dr, self._batches)
+                    self._ghost_poser.pose(dr)
                 self._append_trails()
                 self._last_q, self._last_qr = q.copy(), q_ref.copy()
             if len(q_lo) == len(self._jnt):  # coloured by margin: sent only when a colour changes
@@ -570,7 +599,7 @@ class ArmScene:
         with self.server.atomic():
             d.qpos[:] = q_a
             mujoco.mj_kinematics(self.model, d)
-            _pose_batches(d, self._pin_batches)
+            self._pin_poser.pose(d)
             if self._last_qa is None:
                 for b in self._pin_batches:
                     b.handle.visible = True
