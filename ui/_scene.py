@@ -215,8 +215,9 @@ def set_props(handle: Any, **props: Any) -> bool:
     viser's setters send one ``SceneNodeUpdateMessage`` per property (and
     cast each through ``typing`` on the way, the larger part of a small
     update's cost). This sends the changed ones together in one, and
-    nothing when none changed: arrays are compared as the handle stores
-    them (float32 poses, uint8 colours). Properties that are not the
+    nothing when none changed: arrays are cast to the dtype the handle
+    stores them in (float32 poses; colours must be uint8 already) and
+    compared with what it holds. Properties that are not the
     handle's props (``position``, ``visible``: their own messages) go
     through the ordinary setters.
     """
@@ -226,8 +227,8 @@ def set_props(handle: Any, **props: Any) -> bool:
     hints = handle._prop_hints
     updates: dict[str, Any] = {}
     for name, value in props.items():
-        if name not in hints:
-            setattr(handle, name, value)
+        if name not in hints or (isinstance(value, np.ndarray) and not isinstance(getattr(impl.props, name), np.ndarray)):
+            setattr(handle, name, value)  # (an array prop unset so far: viser's setter knows its dtype)
             continue
         current = getattr(impl.props, name)
         if isinstance(current, np.ndarray):
@@ -242,6 +243,8 @@ def set_props(handle: Any, **props: Any) -> bool:
     if not updates:
         return False
     impl.api._queue_scene_message(SceneNodeUpdateMessage(impl.name, updates))
+    for name in updates:  # the handle's own invariants between props (as viser's setter runs them)
+        handle._on_prop_assigned(name)
     return True
 
 
