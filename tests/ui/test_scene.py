@@ -95,7 +95,7 @@ def test_a_frame_poses_the_arm_in_one_message_per_batch_whatever_its_bodies(serv
     assert not any(name.startswith("/bodies/") for name in sent.names)  # mjviser poses nothing: no body of its moves
     # The whole frame: the arm, the ghost (a handle per shape), rings, marker (its place, then colour and
     # size in one), and one chunk of each trail. mjviser's scene sent 25.
-    assert sent.total <= len(arm._arm_batches) + len(arm._batches) + 1 + 2 + 2
+    assert sent.total <= len(arm._arm_batches) + len(arm._batches) + 1 + 2 + 2 <= 11
 
 
 @pytest.mark.parametrize("preset", ["fr3_paper_h1", "iiwa14_paper"])
