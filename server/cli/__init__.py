@@ -210,7 +210,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     st.add_argument("--sampler", choices=("nsga2", "tpe"), default="nsga2", help="optuna's sampler (default nsga2)")
     st.add_argument(
-        "--population", type=int, metavar="N", help="trials asked at once, NSGA-II's population (default min(trials, 40))"
+        "--population",
+        type=int,
+        metavar="N",
+        help="trials asked at once, NSGA-II's population (default min(trials, 40); a stored study keeps its own)",
     )
     st.add_argument("--duration", type=_positive_duration, metavar="S", help="simulated time per run [s] (default: the preset's)")
     st.set_defaults(func=_cmd_tune)

@@ -223,6 +223,11 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         pool = tune.make_pool(cfg)
     except tune.TuneError as e:
         return bad(str(e))
+    try:  # a stored study keeps its population (cfg.population is set from it)
+        kept = len(tune.open_study(cfg).get_trials(deepcopy=False))
+    except tune.TuneError as e:
+        pool.close()
+        return bad(str(e))
     dt = float(preset.simulation.dt)
     print(
         f"petc tune {preset.name}: {cfg.trials} trials, {cfg.sampler} (population {cfg.batch}), seed {cfg.seed}, on {pool.where}"
@@ -234,7 +239,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     )
     if scenarios:
         print(f"  scenarios (worst kept): {', '.join(s.name for s in scenarios)}")
-    print(f"  study: {cfg.storage_url()}", flush=True)
+    print(f"  study: {cfg.storage_url()}" + (f" (resumed: {kept} trials stored)" if kept else ""), flush=True)
     bar = _Progress("tune", after_s=0.0)
     # Ctrl+C stops the study at its next safe point (the trials running are cut short, what finished is
     # kept): a KeyboardInterrupt raised inside a storage write could leave the journal's lock behind.

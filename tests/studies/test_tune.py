@@ -281,7 +281,7 @@ def test_scenarios_keep_the_worst(tmp_path: Path) -> None:
 
 def test_ctrl_c_keeps_the_study_and_the_same_command_resumes_it(tmp_path: Path) -> None:
     """SIGINT to the whole process group (a terminal's Ctrl+C) mid-study: exit 130, no traceback, the finished
-    trials kept in the journal; the same command then completes the study."""
+    trials kept in the journal; the same command then completes the study, as one run through would."""
     import os
     import signal
     import subprocess
@@ -313,6 +313,9 @@ def test_ctrl_c_keeps_the_study_and_the_same_command_resumes_it(tmp_path: Path) 
     assert done.returncode == 0, done.stderr
     rows = list(csv.DictReader((out / "trials.csv").open()))
     assert sum(1 for r in rows if r["state"] == "COMPLETE") == 40
+    # wherever it was stopped, the resumed study holds the trials of one run through
+    assert main(["tune", *_small_study(tmp_path, tmp_path / "whole", 40)]) == 0
+    assert _trials(out / "trials.csv") == _trials(tmp_path / "whole" / "trials.csv")
 
 
 def test_workers_exit_when_the_study_process_is_killed() -> None:

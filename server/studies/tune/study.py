@@ -11,16 +11,24 @@ worst over its scenarios.
 The study is kept in an optuna storage (:func:`open_study`: a journal file,
 or SQLite for a ``.db`` path): an interrupted study keeps its finished
 trials, and a rerun with the same settings (:meth:`TuneConfig.identity`)
-resumes it. The rounds run in an in-memory copy of the stored study
+resumes it, its population kept (a study extended needs no ``--population``).
+The rounds run in an in-memory copy of the stored study
 (:func:`working_copy`), each finished trial appended to the store whole.
+
+A resumed study draws exactly the trials of one run through, wherever it was
+stopped: each round starts by storing the sampler's random state with the
+study (:data:`SAMPLER_ATTR`), and a rerun restarts the last round from it,
+its trials already stored told again from the store rather than run.
 """
 
 from __future__ import annotations
 
+import base64
 import json
 import math
 import threading
 import time
+import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,6 +53,13 @@ if TYPE_CHECKING:
 STUDY_NAME = "petc-tune"
 """The optuna study's name in its storage."""
 
+SAMPLER_ATTR = "petc_sampler"
+"""The stored study's user attribute holding its sampler's random state at the start of its last round.
+
+``{"at": the round's first trial number, "optuna": the version that drew it, "rngs": [state, ...]}``
+(:func:`sampler_state`).
+"""
+
 
 @dataclass
 class TuneConfig:
@@ -67,8 +82,12 @@ class TuneConfig:
 
     @property
     def batch(self) -> int:
-        """Trials asked at once: NSGA-II's population (default min(trials, 40)); independent of the workers."""
-        return max(2, min(self.population or 40, self.trials))
+        """Trials asked at once: NSGA-II's population, :attr:`population` if given, else min(trials, 40).
+
+        Independent of the workers. A stored study's population is its own
+        (:func:`open_study` sets :attr:`population` from it when not given).
+        """
+        return max(2, self.population if self.population is not None else min(40, self.trials))
 
     def identity(self) -> dict[str, Any]:
         """What must match for a rerun to resume a stored study."""
@@ -138,8 +157,10 @@ def open_study(cfg: TuneConfig) -> optuna.Study:
         if isinstance(e, TuneError):
             raise
         raise TuneError(f"--storage {url}: cannot open it ({type(e).__name__}: {str(e).splitlines()[0][:200]})") from None
-    ident = cfg.identity()
     stored = study.user_attrs.get("petc_tune")
+    if stored is not None:
+        _keep_population(cfg, int(stored["batch"]), url)
+    ident = cfg.identity()
     if stored is None:
         study.set_user_attr("petc_tune", ident)
     elif stored != json.loads(json.dumps(ident)):
@@ -150,8 +171,88 @@ def open_study(cfg: TuneConfig) -> optuna.Study:
     return study
 
 
+def _keep_population(cfg: TuneConfig, stored: int, url: str) -> None:
+    """A stored study keeps its population: taken when not given, a different one refused.
+
+    Raises:
+        TuneError: ``cfg.population`` is given and is not the stored study's.
+    """
+    if cfg.population is None:
+        cfg.population = stored
+    elif cfg.batch != stored:
+        raise TuneError(
+            f"--population {cfg.population}: the study in --storage {url} has population {stored}; "
+            f"drop --population (or give {stored}) to resume or extend it, or give another --storage (or --out)"
+        )
+
+
+def _rngs(sampler: optuna.samplers.BaseSampler) -> list[Any]:
+    """The numpy random states ``sampler`` draws from: its own and its random sampler's.
+
+    optuna keeps them private (``_rng`` and ``_random_sampler._rng``, each a
+    ``LazyRandomState``, in both NSGAIISampler and TPESampler; NSGA-II's child
+    generation shares the first) and has no public way to read or set them:
+    ``reseed_rng`` reseeds at random, and its recipe of pickling the sampler
+    fails for NSGAIISampler (it holds a ``threading.Lock``). The states
+    themselves are numpy's (``get_state``, ``set_state``).
+    """
+    try:
+        return [sampler._rng.rng, sampler._random_sampler._rng.rng]  # type: ignore[attr-defined]
+    except AttributeError:
+        raise TuneError(f"{type(sampler).__name__} of this optuna keeps its random state elsewhere: cannot store it") from None
+
+
+def sampler_state(sampler: optuna.samplers.BaseSampler, at: int) -> dict[str, Any]:
+    """``sampler``'s random state (JSON-safe, as :data:`SAMPLER_ATTR` holds it) before trial ``at`` is asked."""
+    import optuna
+
+    rngs = []
+    for rs in _rngs(sampler):
+        kind, keys, pos, has_gauss, gauss = rs.get_state(legacy=True)
+        rngs.append(
+            {
+                "kind": kind,
+                "keys": base64.b64encode(keys.astype("<u4").tobytes()).decode("ascii"),
+                "pos": int(pos),
+                "has_gauss": int(has_gauss),
+                "gauss": float(gauss),
+            }
+        )
+    return {"at": at, "optuna": optuna.__version__, "rngs": rngs}
+
+
+def set_sampler_state(sampler: optuna.samplers.BaseSampler, state: Mapping[str, Any]) -> None:
+    """Put ``sampler``'s random state back as :func:`sampler_state` gave it."""
+    import numpy as np
+
+    for rs, s in zip(_rngs(sampler), state["rngs"], strict=True):
+        keys = np.frombuffer(base64.b64decode(s["keys"]), dtype="<u4").astype(np.uint32)
+        rs.set_state((s["kind"], keys, s["pos"], s["has_gauss"], s["gauss"]))
+
+
+def _checkpoint(durable: optuna.Study) -> dict[str, Any] | None:
+    """The stored sampler state to resume from, or None (none stored, or drawn by another optuna)."""
+    import optuna
+
+    state = durable.user_attrs.get(SAMPLER_ATTR)
+    if state is not None and state.get("optuna") != optuna.__version__:
+        warnings.warn(
+            f"the study's trials were drawn with optuna {state.get('optuna')} and this is optuna {optuna.__version__}: "
+            "it resumes without its sampler's state, so its next trials may differ from one run through",
+            stacklevel=3,
+        )
+        return None
+    return state
+
+
 def working_copy(cfg: TuneConfig, durable: optuna.Study) -> optuna.Study:
-    """An in-memory copy of the stored study, with its finished trials, that the rounds run in.
+    """An in-memory copy of the stored study up to the start of its last round, its sampler as it was then.
+
+    The rounds run in it. The last round's stored trials are left out (the
+    sampler draws them again from its stored state, :data:`SAMPLER_ATTR`, and
+    :func:`run_study` tells them from the store): so a resumed study draws
+    what one run through would. A study stored without that state is copied
+    whole, with a new sampler.
 
     Each trial finished in the copy is appended to the stored study whole, in one write
     (``durable.add_trial``): a journal write is a locked, fsync'ed append, and asking and
@@ -167,8 +268,14 @@ def working_copy(cfg: TuneConfig, durable: optuna.Study) -> optuna.Study:
         directions=[o.direction for o in cfg.objectives],
     )
     for k, v in durable.user_attrs.items():
-        mem.set_user_attr(k, v)
-    mem.add_trials([t for t in durable.get_trials(deepcopy=False) if t.state.is_finished()])
+        if k != SAMPLER_ATTR:
+            mem.set_user_attr(k, v)
+    finished = [t for t in durable.get_trials(deepcopy=False) if t.state.is_finished()]
+    state = _checkpoint(durable)
+    if state is not None:
+        set_sampler_state(mem.sampler, state)
+        finished = [t for t in finished if t.number < state["at"]]
+    mem.add_trials(finished)
     return mem
 
 
@@ -224,11 +331,19 @@ def run_study(
     stored). The rounds run in an in-memory copy of the stored study
     (:func:`working_copy`); each finished trial is appended to the store as it is told.
     A run whose physics diverged is a failed trial with its ``error``.
+
+    Each round first stores the sampler's random state with the study
+    (:data:`SAMPLER_ATTR`). A resumed study restarts its last round from it:
+    the round's trials already stored are drawn again and told from the store
+    (not run), the rest are run, so the trials are those of one run through.
     """
+    import optuna
     from optuna.trial import TrialState
 
     durable = open_study(cfg)
     study = working_copy(cfg, durable)
+    stored = durable.get_trials(deepcopy=False)[len(study.get_trials(deepcopy=False)) :]  # the last round's
+    saved = durable.user_attrs.get(SAMPLER_ATTR)
 
     def keep(number: int) -> None:
         durable.add_trial(study.get_trials(deepcopy=False)[number])  # (study.trials deep-copies them all)
@@ -259,18 +374,27 @@ def run_study(
                 study.set_user_attr("start", _start_row(cfg, res, h0))
                 durable.set_user_attr("start", study.user_attrs["start"])
         while _counted(study) < cfg.trials and not (stop is not None and stop.is_set()):
+            at = len(study.get_trials(deepcopy=False))
+            if saved is None or (saved["at"], saved["optuna"]) != (at, optuna.__version__):
+                saved = sampler_state(study.sampler, at)  # before the round's asks: a rerun restarts it from here
+                durable.set_user_attr(SAMPLER_ATTR, saved)
             # an enqueued trial (the preset itself) joins the round but not NSGA-II's population
             queued = len(study.get_trials(deepcopy=False, states=(TrialState.WAITING,)))
             n = min(cfg.batch + queued, cfg.trials - _counted(study))
             trials = [study.ask() for _ in range(n)]
             settings = [settings_of(cfg.space, {d.name: d.suggest(tr) for d in cfg.space}, cfg.preset) for tr in trials]
-            got: dict[int, dict[str, Any]] = {}
             told = [0]
+            while stored and told[0] < n:  # a resumed round: what the store holds is told from it
+                _retell(study, trials[told[0]], stored.pop(0))
+                tick()
+                told[0] += 1
+            first = told[0]
+            got: dict[int, dict[str, Any]] = {}
 
             def on_result(i: int, res: dict[str, Any]) -> None:
                 # Told in trial order as soon as the trials before are in: the tells overlap the runs
                 # still going, and the order (what the sampler sees) does not depend on the workers.
-                got[i] = res
+                got[first + i] = res
                 tick()
                 while told[0] < n and told[0] in got:
                     k = told[0]
@@ -279,10 +403,11 @@ def run_study(
                     told[0] += 1
 
             try:
-                pool.map([_task(cfg, base, s) for s in settings], on_result=on_result, stop=stop)
+                if first < n:
+                    pool.map([_task(cfg, base, s) for s in settings[first:]], on_result=on_result, stop=stop)
             except KeyboardInterrupt:
                 interrupted = True
-            run += told[0]
+            run += told[0] - first
             for tr in trials[told[0] :]:  # stopped, or after one that was not run: cut short
                 tr.set_user_attr("interrupted", True)
                 study.tell(tr, state=TrialState.FAIL)
@@ -296,10 +421,35 @@ def run_study(
     finally:
         if own_pool:
             pool.close()
+    if stored:  # stored trials not drawn again (stopped first, or fewer trials asked now): shown all the same
+        study.add_trials(stored)
     rows, front, start = collect(cfg, study)
     return TuneResult(
         cfg, study, rows, front, start, time.perf_counter() - t0, run, pool.where, interrupted or bool(stop and stop.is_set())
     )
+
+
+def _retell(study: optuna.Study, tr: optuna.Trial, stored: optuna.trial.FrozenTrial) -> None:
+    """Tell ``tr`` as the stored trial it is drawn again as (a resumed round): its values, constraints, attributes.
+
+    Raises:
+        TuneError: ``tr`` is not drawn with the stored trial's settings (the stored state does not reproduce it).
+    """
+    from optuna.trial import TrialState
+
+    if tr.params != stored.params:
+        raise TuneError(
+            f"trial {stored.number} is stored with {stored.params} but is drawn again as {tr.params}: "
+            "the sampler state stored with the study does not reproduce it; give another --storage (or --out)"
+        )
+    for k, v in stored.user_attrs.items():
+        tr.set_user_attr(k, v)
+    for k, c in stored.constraints.items():
+        tr.set_constraint(k, c)
+    if stored.state == TrialState.COMPLETE:
+        study.tell(tr, stored.values)
+    else:
+        study.tell(tr, state=stored.state)
 
 
 def start_params(cfg: TuneConfig) -> dict[str, Any] | None:
