@@ -162,8 +162,8 @@ class TuneJob:
     def _listen(self, proc: Any, queue: Any) -> None:
         import queue as queue_mod
 
-        ended = False
-        while not ended:
+        end: tuple[str, str] | None = None
+        while end is None:
             try:
                 msg = queue.get(timeout=0.5)
             except queue_mod.Empty:
@@ -178,12 +178,12 @@ class TuneJob:
             elif msg[0] == "end":
                 if msg[1] is not None:
                     self._summary, self._image = msg[1], msg[2]
-                self._state, self._error = msg[3], msg[4]
-                ended = True
-        if not ended:
-            self._state = "failed"
-            self._error = f"the study's process ended unexpectedly (exit code {proc.exitcode})"
+                end = (msg[3], msg[4])
         proc.join(10.0)
+        # The state changes once the process has ended: a study read as done or stopped is no longer running.
+        if end is None:
+            end = ("failed", f"the study's process ended unexpectedly (exit code {proc.exitcode})")
+        self._state, self._error = end
         self._version += 1
 
     def stop(self, wait_s: float = 2.0, *, terminate_after_s: float | None = None) -> bool:
