@@ -20,6 +20,13 @@ The last line is ``ratio=<RSS end / RSS at 60 s>`` (<= 1.2 meets the target).
 Runs shorter than 2 min take their reference sample at 1/4 of the run.
 
     python benchmarks/soak.py [--minutes 15] [--interval 5] [--preset NAME] [--no-rerun]
+
+``--classroom`` soaks ``petc serve --classroom`` instead: 30 students' browsers
+joining, reloading, leaving and returning, seats freed by the idle timeout and
+taken again, the instructor's resets and broadcasts (benchmarks/soak_classroom.py;
+its last line is ``ratio=`` too):
+
+    python benchmarks/soak.py --classroom [--minutes 15] [--students 30] [--idle-timeout 20] [--instructor-every 30]
 """
 
 from __future__ import annotations
@@ -106,9 +113,27 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, default=15.0, help="soak duration [min]")
     ap.add_argument("--interval", type=float, default=5.0, help="time between samples [s]")
-    ap.add_argument("--preset", default="iiwa14_paper")
+    ap.add_argument("--preset", default=None, help="default iiwa14_paper (--classroom: fr3_paper_h1)")
     ap.add_argument("--no-rerun", action="store_true", help="serve without rerun (no child viewer)")
+    room = ap.add_argument_group("--classroom: students coming and going (benchmarks/soak_classroom.py)")
+    room.add_argument("--classroom", action="store_true", help="soak petc serve --classroom instead")
+    room.add_argument("--students", type=int, default=30, help="browsers, one seat each (default 30)")
+    room.add_argument("--idle-timeout", type=float, default=20.0, help="[s] a seat without a browser is freed (default 20)")
+    room.add_argument("--instructor-every", type=float, default=30.0, help="[s] a reset or a broadcast (default 30)")
+    room.add_argument("--seed", type=int, default=0, help="the students' moves (default 0)")
     args = ap.parse_args()
+    if args.classroom:
+        if not 1 <= args.students <= 200:
+            ap.error(f"--students {args.students} is outside the allowed range 1-200")
+        if not 16.0 <= args.idle_timeout <= 600.0:
+            ap.error(f"--idle-timeout {args.idle_timeout:g} is outside the allowed range 16-600 s (absences are up to 8 s)")
+        if not args.instructor_every > 0:
+            ap.error(f"--instructor-every {args.instructor_every:g} must be > 0 s")
+        import soak_classroom
+
+        args.preset = args.preset or "fr3_paper_h1"
+        return soak_classroom.run(args)
+    args.preset = args.preset or "iiwa14_paper"
 
     tmp = Path(tempfile.mkdtemp(prefix="petc_soak_"))
     extra = ["--preset", args.preset, "--speed", "max"] + (["--no-rerun"] if args.no_rerun else [])
