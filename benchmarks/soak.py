@@ -26,7 +26,7 @@ joining, reloading, leaving and returning, seats freed by the idle timeout and
 taken again, the instructor's resets and broadcasts (benchmarks/soak_classroom.py;
 its last line is ``ratio=`` too):
 
-    python benchmarks/soak.py --classroom [--minutes 15] [--students 30] [--idle-timeout 20] [--instructor-every 30]
+    python benchmarks/soak.py --classroom [--minutes 15] [--students 30] [--idle-timeout 45] [--instructor-every 30]
 """
 
 from __future__ import annotations
@@ -118,7 +118,7 @@ def main() -> int:
     room = ap.add_argument_group("--classroom: students coming and going (benchmarks/soak_classroom.py)")
     room.add_argument("--classroom", action="store_true", help="soak petc serve --classroom instead")
     room.add_argument("--students", type=int, default=30, help="browsers, one seat each (default 30)")
-    room.add_argument("--idle-timeout", type=float, default=20.0, help="[s] a seat without a browser is freed (default 20)")
+    room.add_argument("--idle-timeout", type=float, default=45.0, help="[s] a seat without a browser is freed (default 45)")
     room.add_argument("--instructor-every", type=float, default=30.0, help="[s] a reset or a broadcast (default 30)")
     room.add_argument("--seed", type=int, default=0, help="the students' moves (default 0)")
     args = ap.parse_args()

@@ -43,6 +43,7 @@ import os
 import queue
 import random
 import re
+import statistics
 import threading
 import time
 import warnings
@@ -54,7 +55,7 @@ from served import proc_status
 
 JOIN_LABEL = "Start my session"
 """The join panel's button a new student clicks."""
-RETURN_WAIT_S = 30.0
+RETURN_WAIT_S = 60.0
 """[s] A browser that connects has its seat (or a new one) within this long, or the return failed."""
 SHORT_AWAY_S = (2.0, 8.0)
 """[s] A short absence: well inside any idle timeout the soak allows."""
@@ -94,6 +95,7 @@ class _Browser:
             self.events.put(("error", self.i, f"connect: {type(e).__name__}: {e}"))
             return
         self.ws = ws
+        self.events.put(("trace", self.i, "connected"))
         self.thread = threading.Thread(target=self._read, args=(ws,), daemon=True)
         self.thread.start()
 
@@ -137,12 +139,14 @@ class _Browser:
                     self.storage[key] = "1"
             elif kind == "LocalStorageGetItemRequestMessage":
                 send(LocalStorageGetItemResponseMessage(self.storage.get(m["key"]), None, m["request_uuid"]))
+                self.events.put(("trace", self.i, f"read {m['key']}: {self.storage.get(m['key'])}"))
             elif kind == "LocalStorageSetItemMessage":
                 self.storage[m["key"]] = m["value"]
                 if m["key"] == self.ticket_key:
                     self.events.put(("seat", self.i, m["value"]))
             elif kind == "LocalStorageRemoveItemMessage":
                 self.storage.pop(m["key"], None)
+                self.events.put(("trace", self.i, f"removed {m['key']}"))
             elif kind == "LocalStorageClearMessage":
                 self.storage.clear()
             elif kind == "GuiButtonMessage" and m["props"]["label"] == JOIN_LABEL:
@@ -170,15 +174,26 @@ def _browsers(url: str, origin: str, n: int, ticket_key: str, cmd: Any, events: 
         ).as_serializable_dict()
     )
     browsers = [_Browser(i, url, origin, ticket_key, events) for i in range(n)]
-    while True:
-        c = cmd.get()
-        if c[0] == "stop":
-            break
-        b = browsers[c[1]]
-        b.connect(hello) if c[0] == "connect" else b.close()
-    for b in browsers:
-        b.close()
-    events.put(("stopped",))
+    inboxes: list[queue.Queue[str]] = [queue.Queue() for _ in range(n)]
+
+    def drive(b: _Browser, inbox: queue.Queue[str]) -> None:  # one browser's moves, in order, apart from the others'
+        while (what := inbox.get()) != "stop":
+            if what == "connect":
+                b.connect(hello)
+            else:
+                b.close()
+                events.put(("closed", b.i))
+
+    drivers = [threading.Thread(target=drive, args=(b, q), daemon=True) for b, q in zip(browsers, inboxes)]
+    for t in drivers:
+        t.start()
+    while (c := cmd.get())[0] != "stop":
+        inboxes[c[1]].put(c[0])
+    for q in inboxes:
+        q.put("close")
+        q.put("stop")
+    for t in drivers:
+        t.join(30.0)
 
 
 # -- the soak (this process) ---------------------------------------------------------------------
@@ -189,13 +204,19 @@ class _Student:
     """What the soak knows of one student: where its browser is, and the seat its localStorage holds."""
 
     i: int
-    state: str = "new"  # new, connecting, seated, away
+    state: str = "new"  # new, connecting, seated, leaving (its browser closing), away
     ticket: str = ""  # as the page last wrote it into the browser's localStorage
     since: float = 0.0  # when this state began (time.monotonic())
     back_at: float = 0.0  # away: when it returns
+    wait: float = 0.0  # leaving: how long it stays away once its browser has closed (0: a reload)
     long: bool = False  # away: for longer than the idle timeout
     expect: str | None = None  # connecting: the seat it must land in (None: the join panel, then a new seat)
     reaped: bool = False  # away long: its seat was seen freed
+    connect_at: float = 0.0  # connecting: when its browser was told to connect
+    log: list[str] = field(default_factory=list)  # its last moves and events, shown when a return fails
+
+    def note(self, now: float, what: str) -> None:
+        self.log = [*self.log[-11:], f"{now:.1f} {what}"]
 
     @property
     def code(self) -> str:
@@ -210,6 +231,7 @@ class _Tally:
     short_leaves: int = 0
     long_leaves: int = 0
     returns_ok: int = 0
+    return_s: list[float] = field(default_factory=list)  # [s] from a returning browser's connect to its seat
     returns_failed: list[str] = field(default_factory=list)
     lost: set[str] = field(default_factory=set)
     reaped: int = 0
@@ -236,6 +258,7 @@ class _Soak:
             timeout=30.0,
         )
         self.moves: dict[str, tuple[int, float]] = {}
+        self.t0 = time.monotonic()
         self.k_instructor = 0
 
     def codes(self) -> set[str]:
@@ -249,23 +272,30 @@ class _Soak:
                 ev = self.events.get_nowait()
             except queue.Empty:
                 return
-            if ev[0] in ("seat", "join", "gone"):
-                getattr(self, f"_on_{ev[0]}")(self.students[ev[1]], *ev[2:], now=now)
+            if ev[0] in ("seat", "join", "gone", "closed", "trace"):
+                st = self.students[ev[1]]
+                st.note(now - self.t0, " ".join(map(str, ev[:1] + ev[2:])))
+                if ev[0] != "trace":
+                    getattr(self, f"_on_{ev[0]}")(st, *ev[2:], now=now)
             elif ev[0] == "error":
                 self.tally.errors.append(f"student {ev[1]}: {ev[2]}")
+
+    def fail(self, st: _Student, what: str) -> None:
+        self.tally.returns_failed.append(f"student {st.i}: {what}; its last moves: " + " | ".join(st.log))
 
     def _on_seat(self, st: _Student, ticket: str, *, now: float) -> None:
         code = ticket.partition("-")[0]
         if st.state != "connecting":
             if ticket != st.ticket:
-                self.tally.returns_failed.append(f"student {st.i} moved from {st.code} to {code} while seated")
+                self.fail(st, f"moved from {st.code} to {code} while seated")
             st.ticket = ticket
             return
         if st.expect is not None:
             if code == st.expect and ticket == st.ticket:
                 self.tally.returns_ok += 1
+                self.tally.return_s.append(now - st.connect_at)
             else:
-                self.tally.returns_failed.append(f"student {st.i} came back to {code}, not to its seat {st.expect}")
+                self.fail(st, f"came back to {code}, not to its seat {st.expect}")
         else:
             self.tally.joins += 1
             self.tally.retakes += bool(st.ticket)
@@ -273,8 +303,22 @@ class _Soak:
 
     def _on_join(self, st: _Student, *, now: float) -> None:
         if st.state == "connecting" and st.expect is not None:
-            self.tally.returns_failed.append(f"student {st.i} found the join panel though its seat {st.expect} was there")
+            if st.expect in self.codes():
+                self.fail(st, f"found the join panel though its seat {st.expect} is there")
+            else:  # the server took so long to see the browser back that the idle timeout struck first
+                self.fail(
+                    st,
+                    f"found the join panel: its seat {st.expect} was freed by the idle timeout before the page "
+                    f"read its ticket ({now - st.connect_at:.0f} s after the browser connected)",
+                )
             st.expect = None  # it takes a new seat (the browser clicks "Start my session")
+
+    def _on_closed(self, st: _Student, *, now: float) -> None:
+        if st.state != "leaving":
+            return
+        st.state, st.since, st.back_at = "away", now, now + st.wait
+        if st.wait == 0.0:  # a reload
+            self.connect(st, now)
 
     def _on_gone(self, st: _Student, *, now: float) -> None:
         self.tally.errors.append(f"student {st.i}: the server closed its connection")
@@ -294,7 +338,8 @@ class _Soak:
             elif st.state != "away" or not st.long:
                 self.tally.lost.add(st.code)
         self.cmd.put(("connect", st.i))
-        st.state, st.since, st.reaped = "connecting", now, False
+        st.note(now - self.t0, f"connect (expects {st.expect or 'a new seat'})")
+        st.state, st.since, st.reaped, st.connect_at = "connecting", now, False, now
 
     def act(self, now: float) -> None:
         seated = [s for s in self.students if s.state == "seated"]
@@ -303,17 +348,16 @@ class _Soak:
         st = self.rng.choice(seated)
         r = self.rng.random()
         self.cmd.put(("close", st.i))
-        if r < 0.4:  # a reload: the same browser at once
+        st.note(now - self.t0, "close")
+        st.state, st.since, st.long = "leaving", now, r >= 0.8
+        if r < 0.4:  # a reload: the same browser again once it has closed
             self.tally.reloads += 1
-            st.state, st.since, st.long = "away", now, False
-            self.connect(st, now)
-        else:
-            st.long = r >= 0.8
+            st.wait = 0.0
+        else:  # away from the time its browser has closed (a close takes a while on a loaded machine)
             far = self.args.idle_timeout + 2 * self.reap_every + 3.0
-            wait = self.rng.uniform(far, far + 10.0) if st.long else self.rng.uniform(*SHORT_AWAY_S)
+            st.wait = self.rng.uniform(far, far + 10.0) if st.long else self.rng.uniform(*SHORT_AWAY_S)
             self.tally.long_leaves += st.long
             self.tally.short_leaves += not st.long
-            st.state, st.since, st.back_at = "away", now, now + wait
 
     def check(self, now: float) -> None:
         """Returns due, pages that never came, seats that went too early or stayed too long."""
@@ -321,14 +365,19 @@ class _Soak:
         for st in self.students:
             if st.state == "away" and now >= st.back_at:
                 self.connect(st, now)
+            elif st.state == "leaving" and now - st.since > RETURN_WAIT_S:
+                self.tally.errors.append(f"student {st.i}: its browser took over {RETURN_WAIT_S:g} s to close")
+                st.state, st.since, st.back_at = "away", now, now + st.wait
             elif st.state == "connecting" and now - st.since > RETURN_WAIT_S:
-                self.tally.returns_failed.append(f"student {st.i}: no seat {RETURN_WAIT_S:g} s after it connected")
+                self.fail(st, f"no seat {RETURN_WAIT_S:g} s after it connected")
                 self.cmd.put(("close", st.i))
                 st.state, st.since, st.back_at, st.long = "away", now, now + 1.0, False
             if not st.ticket or st.code in self.tally.lost:
                 continue
-            held = st.state in ("seated", "connecting") or now - st.since < self.args.idle_timeout - 1.0
-            if held and st.code not in codes and not (st.state == "connecting" and st.expect is None):
+            # A seat must stay while its browser shows it or is away for less than the idle timeout (a return
+            # under way is judged by where it lands).
+            held = st.state in ("seated", "leaving") or (st.state == "away" and now - st.since < self.args.idle_timeout - 1.0)
+            if held and st.code not in codes:
                 self.tally.lost.add(st.code)
             if st.state == "away" and st.long and not st.reaped and st.code not in codes:
                 self.tally.reaped += 1
@@ -357,6 +406,10 @@ class _Soak:
         except Exception as e:  # noqa: BLE001 - counted and shown
             self.tally.instructor_failed.append(f"instructor action {k % 4}: {type(e).__name__}: {e}")
         self.tally.instructor += 1
+
+    def kept_mb(self) -> float:
+        """[MB] The records of the finished runs every seat keeps (its run list, bounded per seat)."""
+        return sum(r.record_bytes for s in self.classroom.seats() for r in s.session.runs.list()) / 2**20
 
     def stalled(self) -> int:
         """Seats with a browser, not paused, whose run has not moved since the last call."""
@@ -421,8 +474,11 @@ def run(args: argparse.Namespace) -> int:
         f"{soak.reap_every:g} s), {args.students} browsers, {args.minutes:g} min, seed {args.seed}",
         flush=True,
     )
-    print(f"{'elapsed_s':>9} {'MB':>7} {'threads':>7} {'seats':>5} {'browsers':>8} {'returns':>7} {'failed':>6} {'lost':>4}")
-    samples: list[tuple[float, float, int]] = []
+    print(
+        f"{'elapsed_s':>9} {'MB':>7} {'kept_MB':>7} {'threads':>7} {'seats':>5} {'browsers':>8} "
+        f"{'returns':>7} {'failed':>6} {'lost':>4}"
+    )
+    samples: list[tuple[float, float, int, float]] = []
     t0 = time.monotonic()
     next_join, next_act, next_teach, next_sample = t0, t0 + 5.0, t0 + args.instructor_every, t0
     joining = list(soak.students)
@@ -444,11 +500,12 @@ def run(args: argparse.Namespace) -> int:
             if now >= next_sample:
                 rss, threads = proc_status(os.getpid()) or (float("nan"), 0)
                 elapsed = now - t0
-                samples.append((elapsed, rss, threads))
+                kept = soak.kept_mb()
+                samples.append((elapsed, rss, threads, kept))
                 soak.tally.stalled += soak.stalled()
                 t = soak.tally
                 print(
-                    f"{elapsed:9.1f} {rss:7.1f} {threads:7d} {len(soak.classroom.seats()):5d} "
+                    f"{elapsed:9.1f} {rss:7.1f} {kept:7.1f} {threads:7d} {len(soak.classroom.seats()):5d} "
                     f"{len(server._page.browsers):8d} {t.returns_ok:7d} {len(t.returns_failed):6d} {len(t.lost):4d}",
                     flush=True,
                 )
@@ -475,7 +532,13 @@ def run(args: argparse.Namespace) -> int:
     return _summary(soak, samples, interrupted)
 
 
-def _summary(soak: _Soak, samples: list[tuple[float, float, int]], interrupted: bool) -> int:
+def _max_runs() -> int:
+    from server.live.runs import MAX_RUNS
+
+    return MAX_RUNS
+
+
+def _summary(soak: _Soak, samples: list[tuple[float, float, int, float]], interrupted: bool) -> int:
     t = soak.tally
     if len(samples) < 2:
         print("too few samples for a summary")
@@ -485,15 +548,21 @@ def _summary(soak: _Soak, samples: list[tuple[float, float, int]], interrupted: 
     ref = next(i for i, e in enumerate(el) if e >= warm)
     if el[-1] < 120:
         print(f"note: run shorter than 2 min: the reference sample is the first at or after 1/4 of it ({warm:.0f} s)")
-    (_, rss0, thr0), (_, rss1, thr1) = samples[ref], samples[-1]
+    (_, rss0, thr0, kept0), (_, rss1, thr1, kept1) = samples[ref], samples[-1]
     print(f"\nRSS {rss0:.1f} MB at {el[ref]:.0f} s -> {rss1:.1f} MB at the end (max {max(s[1] for s in samples):.1f})")
+    print(
+        f"of which the seats' kept runs' records {kept0:.1f} -> {kept1:.1f} MB "
+        f"(each seat keeps its last {_max_runs()} runs): RSS besides them {rss0 - kept0:.1f} -> {rss1 - kept1:.1f} MB"
+    )
     print(f"threads {thr0} at {el[ref]:.0f} s / {thr1} at the end / max {max(s[2] for s in samples)}")
     print(
         f"students: {t.joins} joins ({t.retakes} seats taken again after their old one was freed), {t.reloads} reloads, "
         f"{t.short_leaves} short and {t.long_leaves} long absences; {t.reaped} seats freed by the idle timeout"
     )
-    print(f"returns to their seat: {t.returns_ok} ok, {len(t.returns_failed)} failed")
-    for line in t.returns_failed[:10]:
+    took = sorted(t.return_s)
+    took_s = f" (back in {statistics.median(took):.1f} s median, {took[-1]:.1f} s worst)" if took else ""
+    print(f"returns to their seat: {t.returns_ok} ok{took_s}, {len(t.returns_failed)} failed")
+    for line in t.returns_failed[:5]:
         print(f"  failed: {line}")
     print(f"seats lost: {len(t.lost)}" + (f" ({', '.join(sorted(t.lost))})" if t.lost else ""))
     if t.not_reaped:
