@@ -127,7 +127,7 @@ class _Browser:
 
     def _act(self, ws: Any, data: bytes) -> None:
         import msgspec.msgpack
-        from viser._messages import GuiUpdateMessage, LocalStorageGetItemResponseMessage
+        from viser._messages import LocalStorageGetItemResponseMessage
 
         def send(msg: Any) -> None:
             ws.send(msgspec.msgpack.encode(msg.as_serializable_dict()))
@@ -151,8 +151,24 @@ class _Browser:
                 self.storage.clear()
             elif kind == "GuiButtonMessage" and m["props"]["label"] == JOIN_LABEL:
                 self.events.put(("join", self.i))
-                time.sleep(0.5)  # as a person would; and the button's callback is surely registered by then
-                send(GuiUpdateMessage(m["uuid"], {"value": True}))
+                threading.Thread(target=self._click, args=(ws, m["uuid"]), daemon=True).start()
+
+    def _click(self, ws: Any, uuid: str) -> None:
+        """Click the join button as a person would: after a moment (its callback is registered after the button is
+        sent), and again if no seat came (a click before the callback is lost)."""
+        import msgspec.msgpack
+        from viser._messages import GuiUpdateMessage
+
+        for k in range(3):
+            time.sleep(2.0 if k == 0 else 20.0)
+            if self.ws is not ws or self.ticket_key in self.storage:
+                return
+            if k:
+                self.events.put(("trace", self.i, "clicked again"))
+            try:
+                ws.send(msgspec.msgpack.encode(GuiUpdateMessage(uuid, {"value": True}).as_serializable_dict()))
+            except Exception:  # noqa: BLE001 - closed meanwhile
+                return
 
 
 def _browsers(url: str, origin: str, n: int, ticket_key: str, cmd: Any, events: Any) -> None:
@@ -518,6 +534,12 @@ def run(args: argparse.Namespace) -> int:
         while any(s.state == "connecting" for s in soak.students) and time.monotonic() < deadline:
             soak.drain(time.monotonic())
             time.sleep(0.1)
+        alive = _alive(("Dashboard", "ClientSurface", "LiveSession", "Simulation"))
+        print(
+            f"alive at the end: {', '.join(f'{v} {k}' for k, v in alive.items())}, for "
+            f"{len(soak.classroom.seats())} seats and {len(server._page.browsers)} browsers",
+            flush=True,
+        )
     except KeyboardInterrupt:
         interrupted = True
         print("interrupted: stopping the server", flush=True)
@@ -530,6 +552,19 @@ def run(args: argparse.Namespace) -> int:
         server.stop()
     print(f"viser: {closed_warnings[0]} messages queued for a browser already gone (its page still drawing)")
     return _summary(soak, samples, interrupted)
+
+
+def _alive(names: tuple[str, ...]) -> dict[str, int]:
+    """How many objects of the classes named are alive (what a leak of pages or seats would pile up)."""
+    import gc
+
+    gc.collect()
+    out = dict.fromkeys(names, 0)
+    for o in gc.get_objects():
+        name = type(o).__name__
+        if name in out:
+            out[name] += 1
+    return out
 
 
 def _max_runs() -> int:
