@@ -535,9 +535,11 @@ def run(args: argparse.Namespace) -> int:
             soak.drain(time.monotonic())
             time.sleep(0.1)
         alive = _alive(("Dashboard", "ClientSurface", "LiveSession", "Simulation"))
+        page = server._page
+        showing = sum(1 for b in list(page.browsers.values()) if b.dashboard is not None)
         print(
-            f"alive at the end: {', '.join(f'{v} {k}' for k, v in alive.items())}, for "
-            f"{len(soak.classroom.seats())} seats and {len(server._page.browsers)} browsers",
+            f"alive at the end: {', '.join(f'{v} {k}' for k, v in alive.items())}; {len(soak.classroom.seats())} seats, "
+            f"{len(page.browsers)} browsers ({showing} showing a seat), {len(page.refresh)} pages drawn by the refresh",
             flush=True,
         )
     except KeyboardInterrupt:
