@@ -26,7 +26,7 @@ joining, reloading, leaving and returning, seats freed by the idle timeout and
 taken again, the instructor's resets and broadcasts (benchmarks/soak_classroom.py;
 its last line is ``ratio=`` too):
 
-    python benchmarks/soak.py --classroom [--minutes 15] [--students 30] [--idle-timeout 45] [--instructor-every 30]
+    python benchmarks/soak.py --classroom [--minutes 15] [--students 30] [--idle-timeout 45] [--instructor-every 30] [--loop]
 """
 
 from __future__ import annotations
@@ -121,6 +121,7 @@ def main() -> int:
     room.add_argument("--idle-timeout", type=float, default=45.0, help="[s] a seat without a browser is freed (default 45)")
     room.add_argument("--instructor-every", type=float, default=30.0, help="[s] a reset or a broadcast (default 30)")
     room.add_argument("--seed", type=int, default=0, help="the students' moves (default 0)")
+    room.add_argument("--loop", action="store_true", help="a seat's finished run starts again (petc serve --loop)")
     args = ap.parse_args()
     if args.classroom:
         if not 1 <= args.students <= 200:

@@ -1,7 +1,7 @@
 """The classroom soak (``python benchmarks/soak.py --classroom``): a class's length of students coming and going.
 
 Starts ``petc serve --classroom`` in this process (``ui.app.DashboardServer``:
-rerun off, runs looping, a short ``--idle-timeout``) and, from a child
+rerun off, a short ``--idle-timeout``, runs looping with ``--loop``) and, from a child
 process, ``--students`` browsers that speak viser's websocket protocol where
 the classroom page needs a browser (:class:`_Browser`): each keeps a
 localStorage across its connections (it answers the server's reads, keeps
@@ -48,6 +48,7 @@ import threading
 import time
 import warnings
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import httpx
@@ -468,7 +469,7 @@ def run(args: argparse.Namespace) -> int:
         api_port=base + 1,
         classroom=True,
         rerun=False,
-        loop_runs=True,  # every seat's run starts again at its end, as a class leaves them
+        loop_runs=args.loop,  # off: as the README's classroom command; a run holds at its end until a reset
         idle_timeout_s=args.idle_timeout,
         max_sessions=max(40, args.students + 10),
     )
@@ -486,7 +487,7 @@ def run(args: argparse.Namespace) -> int:
     soak = _Soak(args, server, cmd, events)
     duration = args.minutes * 60
     print(
-        f"petc serve --classroom ({args.preset}, loop on, idle timeout {args.idle_timeout:g} s, reaped every "
+        f"petc serve --classroom ({args.preset}, loop {'on' if args.loop else 'off'}, idle timeout {args.idle_timeout:g} s, reaped every "
         f"{soak.reap_every:g} s), {args.students} browsers, {args.minutes:g} min, seed {args.seed}",
         flush=True,
     )
@@ -542,6 +543,9 @@ def run(args: argparse.Namespace) -> int:
             f"{len(page.browsers)} browsers ({showing} showing a seat), {len(page.refresh)} pages drawn by the refresh",
             flush=True,
         )
+        n_building, where = _building()
+        if n_building:
+            print(f"pages being built at the end: {n_building}; the first at {where}", flush=True)
     except KeyboardInterrupt:
         interrupted = True
         print("interrupted: stopping the server", flush=True)
@@ -554,6 +558,19 @@ def run(args: argparse.Namespace) -> int:
         server.stop()
     print(f"viser: {closed_warnings[0]} messages queued for a browser already gone (its page still drawing)")
     return _summary(soak, samples, interrupted)
+
+
+def _building() -> tuple[int, str]:
+    """Threads of this process inside the page's ``_open_seat`` (a page being built), and where the first waits."""
+    import sys
+    import traceback
+
+    stacks = [traceback.extract_stack(f) for f in sys._current_frames().values()]
+    building = [st for st in stacks if any(fr.name == "_open_seat" for fr in st)]
+    where = (
+        " <- ".join(f"{Path(fr.filename).name}:{fr.lineno} {fr.name}" for fr in reversed(building[0][-6:])) if building else ""
+    )
+    return len(building), where
 
 
 def _alive(names: tuple[str, ...]) -> dict[str, int]:
