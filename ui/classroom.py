@@ -402,9 +402,20 @@ class ClassroomPage:
         from ui.dashboard import Dashboard
 
         self._clear_join(b)
+        # A browser that left before its seat was opened (its join or its ticket arrived as it went) gets no
+        # page: one built for it would be drawn by the shared refresh for ever, and keep its seat counted
+        # as looked at. Counted before it is marked: a leave after the mark undoes the count itself.
         with self._lock:
-            b.seat = seat
+            if self.browsers.get(b.client.client_id) is not b:
+                return
         self.classroom.connected(seat)
+        with self._lock:
+            gone = self.browsers.get(b.client.client_id) is not b
+            if not gone:
+                b.seat = seat
+        if gone:
+            self.classroom.disconnected(seat)
+            return
         b.client.local_storage.set_item(TICKET_KEY, seat.ticket)
         header = b.client.gui.add_markdown(
             f"**Session {seat.code}** · ticket `{seat.ticket}` (this browser keeps it; elsewhere, type it to return)  \n"
