@@ -88,6 +88,8 @@ class ServeConfig:
         idle_timeout_s: [s] A seat without a browser for this long is freed (``--idle-timeout``).
         instructor_token: The instructor's token; None: generated at start (``--instructor-token``).
         tune_dir: Where the Tune tab's studies go (``--tune-dir``); None: ``server.studies.tune.default_root()``.
+        spill_dir: Where a classroom's seats spill their records (``--spill-dir``); None:
+            ``server.engine.record.default_spill_dir()``.
     """
 
     host: str = "127.0.0.1"
@@ -106,6 +108,7 @@ class ServeConfig:
     idle_timeout_s: float = 1800.0
     instructor_token: str | None = None
     tune_dir: Path | None = None
+    spill_dir: Path | None = None
 
     @property
     def ports(self) -> dict[str, int]:
@@ -265,6 +268,7 @@ class DashboardServer:
 
     def _start_classroom(self, h: str, ports: dict[str, int]) -> dict[str, str]:
         """``--classroom``: the seats, their REST routes and the per-browser page (rerun: each seat's ``.rrd`` download, no stream)."""
+        from server.engine.record import Spill, default_spill_dir
         from server.live.classroom import SEAT_TICK_S, Classroom
         from server.live.session.pace import SharedBudget, calibrate
         from server.schema.store import UserPresets
@@ -272,9 +276,12 @@ class DashboardServer:
         from ui.classroom import ClassroomPage
 
         c = self.config
+        spill = Spill(c.spill_dir or default_spill_dir())  # SpillError naming --spill-dir
 
         def seat_session(preset: Preset) -> LiveSession:
-            s = LiveSession(preset, engine=c.engine, speed=c.speed, loop_runs=c.loop_runs, paused=True, tick_s=SEAT_TICK_S)
+            s = LiveSession(
+                preset, engine=c.engine, speed=c.speed, loop_runs=c.loop_runs, paused=True, tick_s=SEAT_TICK_S, spill=spill
+            )
             s.start()
             return s
 
@@ -285,6 +292,7 @@ class DashboardServer:
             instructor_token=c.instructor_token,
             session_factory=seat_session,
             budget=SharedBudget(cost=calibrate(self.preset, engine=c.engine)),  # a short timed burst, about 1 s
+            spill=spill,
         )
         store = UserPresets(c.presets_dir)
         store.remove_leftovers()

@@ -6,7 +6,7 @@
     petc bounds --preset NAME_OR_PATH [--json] [--samples N] [--seed S] [--duration S]
     petc serve [--preset NAME] [--host 127.0.0.1] [--port 8080]
                [--api-port P] [--rerun-port P] [--speed X] [--no-rerun] [--loop]
-               [--classroom [--max-sessions N] [--idle-timeout MIN] [--instructor-token TOKEN]]
+               [--classroom [--max-sessions N] [--idle-timeout MIN] [--instructor-token TOKEN] [--spill-dir DIR]]
     petc sweep-h --preset NAME_OR_PATH --h A:B:N|h1,h2,... [--out DIR] [--duration S] [--jobs N]
                  [--set key.path=value ...] [--h-star S]
     petc reproduce [--out DIR] [--quick] [--jobs N]
@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Sequence
+from pathlib import Path
 
 from server.cli.arg_types import _host_name, _minutes, _port, _positive_duration, _samples, _sessions, _speed, _token
 from server.cli.common import EXIT_BAD_INPUT, EXIT_FAILED
@@ -135,6 +136,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sv.add_argument(
         "--instructor-token", type=_token, metavar="TOKEN", help="with --classroom: the instructor's token (default: generated)"
+    )
+    sv.add_argument(
+        "--spill-dir",
+        type=Path,
+        metavar="DIR",
+        help="with --classroom: where the seats' run records go instead of memory, as files deleted once mapped "
+        "(default $XDG_CACHE_HOME/petc/records or ~/.cache/petc/records; a folder on a disk, not /dev/shm)",
     )
     sv.add_argument(
         "--tune-dir",

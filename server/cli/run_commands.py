@@ -117,6 +117,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
+    from server.engine.record import Spill, SpillError, default_spill_dir
     from server.schema import PresetError
     from server.schema.store import UserPresets, load_any
     from ui.app import DashboardServer, PortError, ServeConfig
@@ -136,10 +137,19 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         idle_timeout_s=60.0 * args.idle_timeout,
         instructor_token=args.instructor_token,
         tune_dir=args.tune_dir,
+        spill_dir=args.spill_dir,
     )
-    if not args.classroom and (args.instructor_token or args.max_sessions != 40 or args.idle_timeout != 30.0):
-        print("petc serve: --max-sessions, --idle-timeout and --instructor-token need --classroom", file=sys.stderr)
+    if not args.classroom and (
+        args.instructor_token or args.max_sessions != 40 or args.idle_timeout != 30.0 or args.spill_dir is not None
+    ):
+        print("petc serve: --max-sessions, --idle-timeout, --instructor-token and --spill-dir need --classroom", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if args.classroom:
+        try:
+            Spill(args.spill_dir or default_spill_dir())
+        except SpillError as e:
+            print(f"petc serve: {e}", file=sys.stderr)
+            return EXIT_BAD_INPUT
     try:
         preset = load_any(args.preset, UserPresets(args.presets_dir), args.set or ())
     except PresetError as e:
@@ -148,7 +158,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     server = DashboardServer(preset, cfg)
     try:
         urls = server.start()
-    except (PortError, PresetError) as e:  # a port taken, or a run too long to hold live
+    except (PortError, PresetError, SpillError) as e:  # a port taken, a run too long to hold live, a bad --spill-dir
         print(f"petc serve: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
     print(f"petc serve: {preset.name} running" + (" (classroom: one session per browser)" if args.classroom else ""), flush=True)

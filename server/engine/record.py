@@ -17,20 +17,43 @@ Names and shapes (outside tools read them; keep them exactly):
   ``{"mon_index": j, "params": {...the full resolved preset...}}``, each in
   force from monitoring instant j (row j of the ``mon_*`` arrays) on; ``[]``
   for a run that was never retuned.
+
+A record's arrays are allocated in memory, or (a classroom seat, ``petc serve
+--classroom``) spilled to disk by a :class:`Spill`: an array over its
+threshold is a shared mapping of a file that is unlinked as soon as it is
+mapped, so readers see a plain ndarray, the kernel writes its pages back and
+drops them under memory pressure (file-backed, not anonymous memory), and
+nothing is left on disk once the array is gone, even after a crash.
 """
 
 from __future__ import annotations
 
+import errno
 import io
 import json
 import math
+import mmap
+import os
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["RunRecord", "LoadedRun", "load_npz", "load_run", "json_safe", "monitor_rows", "record_nbytes"]
+__all__ = [
+    "RunRecord",
+    "LoadedRun",
+    "Spill",
+    "SpillError",
+    "default_spill_dir",
+    "is_spilled",
+    "load_npz",
+    "load_run",
+    "json_safe",
+    "monitor_rows",
+    "record_nbytes",
+]
 
 SAMPLE_ARRAYS = ("t", "q", "dq", "q_ref", "dq_ref", "u")
 NOISE_ARRAYS = ("q_true", "dq_true")
@@ -53,6 +76,97 @@ def record_nbytes(n_samples: int, n: int, steps_per_monitor: int, *, noise: bool
     return int(n_samples) * per_sample + monitor_rows(n_samples, steps_per_monitor) * per_row
 
 
+SPILL_THRESHOLD = 1 << 20
+"""[bytes] Arrays at least this large are spilled (:class:`Spill`); the smaller stay in memory."""
+
+
+class SpillError(ValueError):
+    """A spill directory that cannot be used (the message names ``--spill-dir`` and why)."""
+
+
+def default_spill_dir() -> Path:
+    """``$XDG_CACHE_HOME/petc/records``, or ``~/.cache/petc/records`` (never ``/dev/shm``: that is memory)."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "petc" / "records"
+
+
+@dataclass(frozen=True)
+class Spill:
+    """Where a run's large arrays go instead of memory: files of ``directory``, mapped, then unlinked.
+
+    Args:
+        directory: A writable folder on a disk (made if missing).
+        threshold: [bytes] Arrays smaller than this stay in memory.
+
+    Raises:
+        SpillError: ``directory`` is in ``/dev/shm`` (memory, not disk) or cannot be written (naming ``--spill-dir``).
+    """
+
+    directory: Path
+    threshold: int = SPILL_THRESHOLD
+
+    def __post_init__(self) -> None:
+        d = Path(self.directory).expanduser().absolute()
+        object.__setattr__(self, "directory", d)
+        if d == Path("/dev/shm") or Path("/dev/shm") in d.parents:
+            raise SpillError(f"--spill-dir {d}: /dev/shm is memory, not disk; give a folder on a disk")
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryFile(dir=d):
+                pass
+        except OSError as e:
+            raise SpillError(f"--spill-dir {d}: cannot write a file there ({e.strerror or e}); give a writable folder") from e
+
+    def free_bytes(self) -> int:
+        """[bytes] Free space on the directory's disk (``shutil.disk_usage``)."""
+        import shutil
+
+        return int(shutil.disk_usage(self.directory).free)
+
+    def zeros(self, shape: int | tuple[int, ...], dtype: Any = float) -> np.ndarray:
+        """``np.zeros(shape, dtype)``, mapped from an unlinked file of :attr:`directory` if it is at least
+        :attr:`threshold` bytes; the blocks are reserved at once, so a full disk is an ``OSError`` here, not a
+        crash when a page is written."""
+        shape = (shape,) if isinstance(shape, int) else tuple(shape)
+        dtype = np.dtype(dtype)
+        nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+        if nbytes < max(1, self.threshold):
+            return np.zeros(shape, dtype=dtype)
+        fd, name = tempfile.mkstemp(prefix="run-", suffix=".bin", dir=self.directory)
+        try:
+            os.unlink(name)  # gone from the folder now; the blocks live until the mapping is
+            try:
+                os.posix_fallocate(fd, 0, nbytes)
+            except OSError as e:
+                if e.errno not in (errno.EOPNOTSUPP, errno.EINVAL):
+                    raise OSError(e.errno, f"no room for a {nbytes / 2**20:.0f} MB record array in {self.directory}") from e
+                os.ftruncate(fd, nbytes)  # a file system without fallocate: sparse
+            buf = mmap.mmap(fd, nbytes, flags=mmap.MAP_SHARED, prot=mmap.PROT_READ | mmap.PROT_WRITE)
+        finally:
+            os.close(fd)
+        return np.frombuffer(buf, dtype=dtype).reshape(shape)
+
+    def copy(self, a: np.ndarray) -> np.ndarray:
+        """A copy of ``a`` allocated as :meth:`zeros` allocates."""
+        out = self.zeros(a.shape, a.dtype)
+        out[...] = a
+        return out
+
+
+def is_spilled(a: np.ndarray) -> bool:
+    """Whether ``a`` is (a view of) an array :meth:`Spill.zeros` mapped from a file."""
+    base: Any = a
+    while base is not None:
+        if isinstance(base, (mmap.mmap, np.memmap)):
+            return True
+        base = getattr(base, "base", None) if isinstance(base, np.ndarray) else getattr(base, "obj", None)
+    return False
+
+
+def _zeros(spill: Spill | None, shape: int | tuple[int, ...], dtype: Any = float) -> np.ndarray:
+    return np.zeros(shape, dtype=dtype) if spill is None else spill.zeros(shape, dtype)
+
+
 @dataclass
 class RunRecord:
     """Preallocated arrays of one run, filled by the loop in place.
@@ -64,6 +178,7 @@ class RunRecord:
             retune, in force from monitoring row j on (appended by the loop).
         n_samples: Samples filled so far (the loop's progress).
         n_monitor: Monitoring instants filled so far.
+        spill: Where its large arrays were allocated (None: in memory); :meth:`grow_monitor` allocates there too.
     """
 
     arrays: dict[str, np.ndarray]
@@ -71,6 +186,7 @@ class RunRecord:
     n_samples: int = 0
     n_monitor: int = 0
     param_changes: list[dict[str, Any]] = field(default_factory=list)
+    spill: Spill | None = field(default=None, repr=False)
 
     @classmethod
     def allocate(
@@ -82,11 +198,13 @@ class RunRecord:
         noise: bool,
         params: dict[str, Any],
         given: dict[str, np.ndarray] | None = None,
+        spill: Spill | None = None,
     ) -> RunRecord:
         """Arrays for ``n_samples`` base samples and ``n_monitor`` monitoring instants of an n-joint arm.
 
         ``given``: arrays held as they are, not allocated (a run's ``t``, ``q_ref`` and ``dq_ref``,
         read-only and shared by the runs of one reference: a classroom's seats hold one copy).
+        ``spill``: allocate the large arrays on disk (:class:`Spill`); None: in memory.
         """
         given = given or {}
         a: dict[str, np.ndarray] = {}
@@ -94,14 +212,14 @@ class RunRecord:
             if k in given:
                 a[k] = given[k]
             else:
-                a[k] = np.zeros(n_samples) if k == "t" else np.zeros((n_samples, n))
-        a["mon_idx"] = np.zeros(n_monitor, dtype=np.int64)
-        a["u_c"] = np.zeros((n_monitor, n))
-        a["chi"] = np.zeros((n_monitor, 2 * n))
-        a["event"] = np.zeros(n_monitor, dtype=np.bool_)
+                a[k] = _zeros(spill, n_samples) if k == "t" else _zeros(spill, (n_samples, n))
+        a["mon_idx"] = _zeros(spill, n_monitor, np.int64)
+        a["u_c"] = _zeros(spill, (n_monitor, n))
+        a["chi"] = _zeros(spill, (n_monitor, 2 * n))
+        a["event"] = _zeros(spill, n_monitor, np.bool_)
         for k in ("xi", "psi_lo", "psi_hi"):
-            a[k] = np.zeros((n_monitor, n))
-        return cls(arrays=a, params=params)
+            a[k] = _zeros(spill, (n_monitor, n))
+        return cls(arrays=a, params=params, spill=spill)
 
     @property
     def monitor_capacity(self) -> int:
@@ -117,7 +235,7 @@ class RunRecord:
             return
         for k in MONITOR_ARRAYS:
             old = self.arrays[k]
-            new = np.zeros((rows,) + old.shape[1:], dtype=old.dtype)
+            new = _zeros(self.spill, (rows,) + old.shape[1:], old.dtype)
             new[: self.n_monitor] = old[: self.n_monitor]
             self.arrays[k] = new
 

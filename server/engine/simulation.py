@@ -37,7 +37,7 @@ from controller import Observation, PetcParams, PetcState, initial_state, step
 from controller.metrics import summarize
 from server.engine import kernel as _kernel
 from server.engine.plant import MujocoPlant, Plant, PlantConfig, SimulationError
-from server.engine.record import RunRecord, monitor_rows, record_nbytes
+from server.engine.record import RunRecord, Spill, monitor_rows, record_nbytes
 from server.engine.trajectories import EE_NAME, sample_reference
 from server.schema import Preset, baseline_params
 
@@ -180,6 +180,8 @@ class Simulation:
             reset to the run's initial state here, unless ``reset_plant`` is False.
         reset_plant: False: leave the plant as it is until :meth:`begin` (a run
             built ahead, off the loop thread, while another run still drives that plant).
+        spill: Allocate the record's large arrays (and ``t``, the noise) on disk
+            (:class:`~server.engine.record.Spill`, a classroom seat); None: in memory.
     """
 
     def __init__(
@@ -190,6 +192,7 @@ class Simulation:
         engine: str = "auto",
         plant: Plant | None = None,
         reset_plant: bool = True,
+        spill: Spill | None = None,
     ) -> None:
         if engine not in ENGINES:
             raise ValueError(f"engine = {engine!r} is not one of {', '.join(ENGINES)}")
@@ -230,7 +233,11 @@ class Simulation:
         if n != self.params.n:
             raise SimulationError(f"the preset has {self.params.n} joints but plant.model {preset.plant.model!r} has {n}")
         self.n = n
+        self.spill = spill
+        """Where the run's large arrays are (``server.engine.record.Spill``); None: in memory."""
         self.t = np.arange(self.n_samples) * self.dt
+        if spill is not None:
+            self.t = spill.copy(self.t)
         self.t.setflags(write=False)  # the record's t (one array)
         self.q_ref, self.dq_ref = _reference(preset.reference.model_dump(mode="json"), self.dt, self.n_samples, self.plant)
         self.q0 = self.q_ref[0] + np.broadcast_to(np.asarray(preset.initial.offset, dtype=float), (n,))
@@ -246,10 +253,8 @@ class Simulation:
         self.use_noise = noise.q_std > 0 or noise.dq_std > 0
         rng = np.random.default_rng(sim.seed)
         if self.use_noise:
-            self.noise_q = rng.normal(0.0, noise.q_std, (self.n_samples, n)) if noise.q_std > 0 else np.zeros((self.n_samples, n))
-            self.noise_dq = (
-                rng.normal(0.0, noise.dq_std, (self.n_samples, n)) if noise.dq_std > 0 else np.zeros((self.n_samples, n))
-            )
+            self.noise_q = _noise(rng, noise.q_std, (self.n_samples, n), spill)
+            self.noise_dq = _noise(rng, noise.dq_std, (self.n_samples, n), spill)
         else:
             self.noise_q = self.noise_dq = np.zeros((0, n))
 
@@ -264,6 +269,7 @@ class Simulation:
             noise=self.use_noise,
             params=preset.resolved(),
             given={"t": self.t, "q_ref": self.q_ref, "dq_ref": self.dq_ref},
+            spill=spill,
         )
         # Controller state, shared layout for both engines.
         self._e0 = np.zeros(n)
@@ -546,6 +552,17 @@ class Simulation:
 
     def result(self) -> RunResult:
         return RunResult(record=self.record, metrics=self.metrics(), preset=self.preset)
+
+
+def _noise(rng: np.random.Generator, std: float, shape: tuple[int, int], spill: Spill | None) -> np.ndarray:
+    """Measurement noise of ``std`` (zeros for 0), drawn as ``rng.normal(0, std, shape)`` draws it; spilled with ``spill``."""
+    if spill is None:
+        return rng.normal(0.0, std, shape) if std > 0 else np.zeros(shape)
+    out = spill.zeros(shape)
+    if std > 0:
+        rng.standard_normal(out=out)  # the same draws as rng.normal(0, std) (0 + std z)
+        out *= std
+    return out
 
 
 def run_nbytes(preset: Preset) -> int:

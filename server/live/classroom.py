@@ -27,12 +27,21 @@ Tokens are compared in constant time (``secrets.compare_digest``). They
 protect a seat from the other students and the instructor's controls from
 the students on one trusted network; they travel in clear (no TLS).
 
+Memory: a seat's runs are bounded by a share of the machine. Without a
+spill directory (``spill``) their records are in memory and a seat holds
+:func:`seat_memory`; with one (``petc serve --classroom`` spills to
+``--spill-dir``) each run's record is on disk (``server.engine.record.Spill``),
+the seat's memory holds no record, a seat runs as long as a single-user
+session (``MAX_LIVE_SAMPLES``), and its records are bounded by
+:func:`seat_disk` instead.
+
 Threading: every method may be called from any thread; the seats' dict is
 guarded by one lock, each session guards itself.
 """
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import secrets
@@ -42,6 +51,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from server.engine.record import Spill
 from server.engine.simulation import run_nbytes
 from server.live.session import LiveSession, check_live_run, check_lock_paths
 from server.live.session.pace import SharedBudget
@@ -59,6 +69,7 @@ __all__ = [
     "new_code",
     "machine_memory",
     "seat_memory",
+    "seat_disk",
     "RUN_SHARE",
     "KEPT_SHARE",
 ]
@@ -84,6 +95,11 @@ def machine_memory() -> int:
 def seat_memory(max_sessions: int, total: int | None = None) -> int:
     """[bytes] One seat's share of memory: ``max_sessions`` seats fit in half the machine's (``total``)."""
     return int((machine_memory() if total is None else total) / 2 / max_sessions)
+
+
+def seat_disk(max_sessions: int, spill: Spill) -> int:
+    """[bytes] One seat's share of the disk its records spill to: ``max_sessions`` seats fit in half its free space."""
+    return int(spill.free_bytes() / 2 / max_sessions)
 
 
 def new_code(taken: Callable[[str], bool]) -> str:
@@ -150,7 +166,9 @@ class Classroom:
         budget: The loops' shared budget of simulated time (every seat gets a share of it, so that
             seats the machine cannot all hold at real time slow alike); None: ``SharedBudget()``.
         seat_bytes: [bytes] What a seat may hold (its runs' records); None: :func:`seat_memory`, so that
-            ``max_sessions`` seats of the longest run allowed fit in half the machine's memory.
+            ``max_sessions`` seats of the longest run allowed fit in half the machine's memory
+            (with ``spill``: :func:`seat_disk`, in half the free disk).
+        spill: Where the seats' records go (each seat's runs on disk, not in memory); None: in memory.
 
     Raises:
         PresetError: ``preset``'s run would not fit in a seat (naming the longest duration that would).
@@ -166,19 +184,24 @@ class Classroom:
         session_factory: Callable[[Preset], LiveSession] | None = None,
         budget: SharedBudget | None = None,
         seat_bytes: int | None = None,
+        spill: Spill | None = None,
     ) -> None:
         if not (isinstance(max_sessions, int) and max_sessions >= 1):
             raise ValueError(f"max_sessions = {max_sessions!r} must be a whole number >= 1")
         if not idle_timeout_s > 0:
             raise ValueError(f"idle_timeout_s = {idle_timeout_s!r} must be > 0")
-        self.seat_bytes = seat_memory(max_sessions) if seat_bytes is None else int(seat_bytes)
-        """[bytes] A seat's memory at most (its running record and its kept ones)."""
-        check_live_run(preset, self.run_bytes)
+        self.spill = spill
+        """Where the seats' records are (None: in memory)."""
+        if seat_bytes is None:
+            seat_bytes = seat_memory(max_sessions) if spill is None else seat_disk(max_sessions, spill)
+        self.seat_bytes = int(seat_bytes)
+        """[bytes] A seat's memory at most (its running record and its kept ones); with :attr:`spill`, its disk."""
+        check_live_run(preset, self.run_bytes, held_on=self.held_on)
         self.preset = preset
         self.max_sessions = max_sessions
         self.idle_timeout_s = float(idle_timeout_s)
         self.instructor_token = instructor_token or secrets.token_urlsafe(16)
-        self._factory = session_factory or _default_session
+        self._factory = session_factory or functools.partial(_default_session, spill=spill)
         self.budget = budget or SharedBudget()
         """The seats' shared budget (``server.live.session.pace``)."""
         self._lock = threading.Lock()
@@ -192,6 +215,11 @@ class Classroom:
         """[bytes] A seat's running record at most (:data:`RUN_SHARE` of :attr:`seat_bytes`)."""
         return int(RUN_SHARE * self.seat_bytes)
 
+    @property
+    def held_on(self) -> str | None:
+        """What :attr:`seat_bytes` is a share of, as a refusal says it (None: the machine's memory)."""
+        return None if self.spill is None else f"half the free space of --spill-dir {self.spill.directory} over --max-sessions"
+
     def capacity_text(self) -> str:
         """One line for ``petc serve --classroom``'s start: what a seat of :attr:`preset` costs and how many
         this machine holds at real time (the budget's calibration), and a seat's memory."""
@@ -203,11 +231,15 @@ class Classroom:
             if held is not None
             else "cost not measured"
         )
-        return (
+        where = "half the memory" if self.spill is None else "half the free disk"
+        line = (
             f"{p.name}: {cost}; a {p.simulation.duration:g}-s run holds {run_nbytes(p) / mb:.0f} MB "
-            f"(a seat at most {self.seat_bytes / mb:.0f} MB, {self.max_sessions} seats in half the memory: "
+            f"(a seat at most {self.seat_bytes / mb:.0f} MB, {self.max_sessions} seats in {where}: "
             f"runs up to {longest_live_s(p, self.run_bytes):.4g} s)"
         )
+        if self.spill is not None:
+            line += f"; records spill to {self.spill.directory} ({self.spill.free_bytes() / 2**30:.0f} GB free), not memory"
+        return line
 
     # -- students -------------------------------------------------------------------
 
@@ -231,7 +263,9 @@ class Classroom:
             self._seats[code] = placeholder = Seat(code, secrets.token_urlsafe(16), None, key)  # type: ignore[arg-type]
         try:
             session = self._factory(self.preset)
-            session.limit_memory(self.run_bytes, int(KEPT_SHARE * self.seat_bytes))
+            if self.spill is not None:
+                session.set_spill(self.spill)
+            session.limit_memory(self.run_bytes, int(KEPT_SHARE * self.seat_bytes), held_on=self.held_on)
             session.set_pace(self.budget.share())
             session.set_locks(sorted(self._locks))
         except BaseException:
@@ -394,7 +428,7 @@ class Classroom:
         if (body is None) == (preset is None):
             raise ValueError("broadcast either a body or a preset")
         if preset is not None:
-            check_live_run(preset, self.run_bytes)  # too long for a seat: refused for all (PresetError)
+            check_live_run(preset, self.run_bytes, held_on=self.held_on)  # too long for a seat: refused for all (PresetError)
             self.preset = preset  # the seats that join later start with it too
         out: dict[str, str | None] = {}
         for s in self.seats():
@@ -486,8 +520,8 @@ costs a snapshot: 30 seats of ``fr3_paper_h1`` took 1.33 cores at 0.01 s and 0.6
 (``docs/classroom.md``), and the page draws at 10 Hz; a change still starts a segment at once."""
 
 
-def _default_session(preset: Preset) -> LiveSession:
-    s = LiveSession(preset, speed=1.0, tick_s=SEAT_TICK_S)
+def _default_session(preset: Preset, spill: Spill | None = None) -> LiveSession:
+    s = LiveSession(preset, speed=1.0, tick_s=SEAT_TICK_S, spill=spill)
     s.start()
     return s
 

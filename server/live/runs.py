@@ -12,7 +12,8 @@ Records are large (about 0.65 KB a base sample: 65 MB for 10 s at dt = 0.1 ms),
 so the kept records share a budget of :data:`MAX_RECORD_BYTES`: past it, the
 oldest records are dropped (their summaries and metrics stay, ``has_record``
 false); the pinned run's record is dropped last, and one alone over the
-budget is not kept.
+budget is not kept. A classroom seat's records are on disk (``server.engine.record.Spill``),
+and their budget is the seat's share of the disk.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from server.engine.record import RunRecord, json_safe
+from server.engine.record import RunRecord, is_spilled, json_safe
 from server.schema import Preset, load_preset, shipped_dir
 from server.schema.paths import leaf_values, split_path
 
@@ -69,13 +70,29 @@ class NothingPinned(LookupError):
 
 
 def trimmed_record(rec: RunRecord) -> RunRecord:
-    """A copy of the filled part of ``rec`` (the preallocated rest is not kept)."""
+    """A copy of the filled part of ``rec`` (the preallocated rest is not kept).
+
+    A spilled record (``RunRecord.spill``, a classroom seat) stays on disk: an array filled to its end is kept
+    as it is (the run writes it no more), as is a read-only one (the shared reference); the others' filled
+    parts are copied to new spilled arrays.
+    """
+    spill = rec.spill
+    arrays = {}
+    for k, v in rec.view().items():
+        whole = rec.arrays[k]
+        if spill is None:
+            arrays[k] = np.array(v, copy=True)
+        elif not whole.flags.writeable or (v.shape == whole.shape and is_spilled(whole)):
+            arrays[k] = v
+        else:
+            arrays[k] = spill.copy(v)
     return RunRecord(
-        arrays={k: np.array(v, copy=True) for k, v in rec.view().items()},
+        arrays=arrays,
         params=rec.params,
         n_samples=rec.n_samples,
         n_monitor=rec.n_monitor,
         param_changes=list(rec.param_changes),
+        spill=spill,
     )
 
 

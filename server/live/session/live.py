@@ -25,7 +25,7 @@ from typing import Any
 import mujoco
 
 from server.engine.health import Health
-from server.engine.record import RunRecord
+from server.engine.record import RunRecord, Spill
 from server.engine.simulation import Simulation
 from server.live.runs import RunHistory, RunNotKept, RunSummary
 from server.live.session.archive import RunArchive, RunB
@@ -57,6 +57,8 @@ class LiveSession:
             many sessions side by side (classroom mode) take a longer tick.
         plant: Builds each run's plant (:class:`server.engine.plant.Plant`) from
             its settings, at every reset; None: the MuJoCo plant the preset describes.
+        spill: Allocate each run's record on disk (``server.engine.record.Spill``: a classroom seat, whose
+            memory then holds no record); None: in memory (single-user). :meth:`set_spill` changes it for the next runs.
 
     The simulation thread (:meth:`start`) is the only writer of the run; all
     methods are thread-safe and return quickly (a reset is done by the thread).
@@ -72,6 +74,7 @@ class LiveSession:
         paused: bool = False,
         tick_s: float = TICK_S,
         plant: PlantFactory | None = None,
+        spill: Spill | None = None,
     ) -> None:
         check_speed(speed)
         if not 0.001 <= tick_s <= MAX_CHUNK_S:
@@ -92,9 +95,11 @@ class LiveSession:
             loop_runs=loop_runs,
             paused=paused,
             tick_s=tick_s,
+            spill=spill,
         )
         self._reader = RunReader(self._snapshot_and_run)
         self._max_bytes: int | None = None  # a run's record at most (limit_memory)
+        self._held_on: str | None = None  # what holds it, for the refusal (limit_memory)
 
     # -- lifecycle ----------------------------------------------------------
 
@@ -283,7 +288,7 @@ class LiveSession:
             configured = settings.merged(body)
             if not override_locks:
                 settings.check_locks(configured)
-            check_live_run(configured, self._max_bytes)
+            check_live_run(configured, self._max_bytes, held_on=self._held_on)
             snap = runner.snapshot
             under_way = not snap.done and runner.sim.k > 0
             in_force = settings.accept(
@@ -315,7 +320,7 @@ class LiveSession:
             FieldLocked: the preset differs from the settings at a locked path (``override_locks``: allowed).
             PresetError: the run would be too long to hold live (:data:`MAX_LIVE_SAMPLES`).
         """
-        check_live_run(preset, self._max_bytes)
+        check_live_run(preset, self._max_bytes, held_on=self._held_on)
         settings, runner = self._settings, self._runner
         with self._lock:
             if not override_locks:
@@ -397,20 +402,33 @@ class LiveSession:
         """While paused, advance ``periods`` monitoring periods (pauses if running)."""
         self._runner.step(periods)
 
-    def limit_memory(self, run_bytes: int, kept_bytes: int) -> None:
-        """Bound what this session holds (a classroom seat's share of the machine's memory).
+    def limit_memory(self, run_bytes: int, kept_bytes: int, *, held_on: str | None = None) -> None:
+        """Bound what this session holds (a classroom seat's share of the machine's memory, or of the disk
+        its records spill to).
 
         Args:
             run_bytes: [bytes] A run's record at most: a change or a preset asking more is refused
                 (``check_live_run``), naming the longest duration allowed.
             kept_bytes: [bytes] The finished runs' records together at most (the oldest dropped first).
+            held_on: What the bytes are of, for the refusal (``check_live_run``); None: the machine's memory.
 
         Raises:
             PresetError: the run configured now asks more than ``run_bytes`` (nothing changes).
         """
-        check_live_run(self._settings.configured, run_bytes)
+        check_live_run(self._settings.configured, run_bytes, held_on=held_on)
         self._max_bytes = int(run_bytes)
+        self._held_on = held_on
         self._archive.runs.max_record_bytes = int(kept_bytes)
+
+    @property
+    def spill(self) -> Spill | None:
+        """Where the next runs' records are allocated (None: in memory)."""
+        return self._runner.spill
+
+    def set_spill(self, spill: Spill | None) -> None:
+        """Allocate the next runs' records on disk (``server.engine.record.Spill``); None: in memory.
+        The running run keeps its own."""
+        self._runner.spill = spill
 
     def set_pace(self, share: Share | None) -> None:
         """Pace the loop within ``share`` of a budget the classroom's seats share (``server.live.session.pace``);

@@ -43,6 +43,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from server.engine.plant import MujocoPlant, Plant
+from server.engine.record import Spill
 from server.engine.simulation import Simulation, SimulationError, plant_config
 from server.live.session.archive import RunArchive
 from server.live.session.building import Built, RunBuilder, reference_elsewhere
@@ -91,7 +92,7 @@ class Runner:
         lock: The session's state lock (the settings, the queue and the loop state share it).
         engine: The :class:`~server.engine.simulation.Simulation` engine.
         plant: Builds each run's plant; None: the MuJoCo plant the preset describes.
-        speed, loop_runs, paused, tick_s: As for :class:`~server.live.session.LiveSession`.
+        speed, loop_runs, paused, tick_s, spill: As for :class:`~server.live.session.LiveSession`.
 
     The thread (:meth:`start`) is the only writer of the run; the methods
     that change the loop state take the lock and return at once.
@@ -110,6 +111,7 @@ class Runner:
         loop_runs: bool,
         paused: bool,
         tick_s: float,
+        spill: Spill | None = None,
     ) -> None:
         self.settings = settings
         self.archive = archive
@@ -120,6 +122,8 @@ class Runner:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._tick_s = float(tick_s)
+        self.spill = spill
+        """Where the next runs' records are allocated (``server.engine.record.Spill``); None: in memory."""
         self.sim = self._build(preset, reset_plant=True)
         self._builder = RunBuilder(self._build, self._wake.set)
         self._keeper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="petc-keep")  # runs enter the archive in order
@@ -158,7 +162,7 @@ class Runner:
         plant = MujocoPlant(plant_config(preset)) if self._plant is None else self._plant(preset)
         if not reset_plant:  # off the loop thread: the long part in a worker process, clear of the interpreter lock
             reference_elsewhere(preset, plant)
-        return Simulation(preset, engine=self.engine, plant=plant, reset_plant=reset_plant)
+        return Simulation(preset, engine=self.engine, plant=plant, reset_plant=reset_plant, spill=self.spill)
 
     # -- lifecycle -----------------------------------------------------------
 

@@ -36,13 +36,18 @@ the reference), so this bounds a live run at about 1 GB: 100 s at dt = 0.1 ms,
 dt = 1 us) asked for terabytes. ``petc simulate`` has no such limit."""
 
 
-def check_live_run(preset: Preset, max_bytes: int | None = None) -> None:
+MEMORY_SHARE = "half the machine's memory over --max-sessions"
+"""What a classroom seat's bytes are of when its records are in memory (:func:`check_live_run`'s ``held_on``)."""
+
+
+def check_live_run(preset: Preset, max_bytes: int | None = None, *, held_on: str | None = None) -> None:
     """Refuse a preset too long to run live (:data:`MAX_LIVE_SAMPLES`, and a record over ``max_bytes``).
 
     Args:
         preset: The settings of the run.
         max_bytes: [bytes] What the run may hold (``server.engine.simulation.run_nbytes``), a classroom
-            seat's share of the machine's memory; None: no limit but the samples.
+            seat's share of the machine's memory (or of the disk its records spill to); None: no limit but the samples.
+        held_on: What ``max_bytes`` is a share of, as the refusal says it; None: :data:`MEMORY_SHARE`.
 
     Raises:
         PresetError: naming ``simulation.duration`` and the longest allowed at its dt.
@@ -51,7 +56,7 @@ def check_live_run(preset: Preset, max_bytes: int | None = None) -> None:
     samples = int(round(duration / dt))
     if samples <= MAX_LIVE_SAMPLES:
         if max_bytes is not None:
-            _check_bytes(preset, max_bytes)
+            _check_bytes(preset, max_bytes, held_on or MEMORY_SHARE)
         return
     line = (
         f"simulation.duration = {duration:g}: with simulation.dt = {dt:g} s the run has {samples:,} samples, "
@@ -69,14 +74,14 @@ def longest_live_s(preset: Preset, max_bytes: int | None = None) -> float:
     return max(0, samples) * dt
 
 
-def _check_bytes(preset: Preset, max_bytes: int) -> None:
+def _check_bytes(preset: Preset, max_bytes: int, held_on: str) -> None:
     need = run_nbytes(preset)
     if need <= max_bytes:
         return
     s = preset.simulation
     raise PresetError.one(
         f"simulation.duration = {s.duration:g}: the run's record would take {need / 2**20:.0f} MB, and a seat of "
-        f"this classroom holds {max_bytes / 2**20:.0f} MB (half the machine's memory over --max-sessions); "
+        f"this classroom holds {max_bytes / 2**20:.0f} MB ({held_on}); "
         f"allowed: (0, {longest_live_s(preset, max_bytes):.4g}] s at simulation.dt = {s.dt:g} s and trigger.h = {preset.trigger.h:g} s"
     )
 
