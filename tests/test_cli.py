@@ -171,6 +171,9 @@ def test_progress_bar_only_on_a_terminal_and_only_for_long_runs():
         (["--classroom", "--idle-timeout", "soon"], ["--idle-timeout", "1-1440"]),
         (["--classroom", "--instructor-token", "short"], ["--instructor-token", "16-128"]),
         (["--max-sessions", "10"], ["need --classroom"]),
+        (["--spill-dir", "records"], ["--spill-dir", "need --classroom"]),
+        (["--classroom", "--spill-dir", "/dev/null/records"], ["--spill-dir /dev/null/records: cannot write a file there"]),
+        (["--classroom", "--spill-dir", "/dev/shm/petc"], ["--spill-dir /dev/shm/petc", "memory, not disk"]),
     ],
 )
 def test_serve_refuses_bad_flags_with_exit_2(args, needles, tmp_path):

@@ -60,7 +60,8 @@ def test_serve_classroom_says_what_a_seat_costs_and_how_many_hold_real_time(tmp_
     monkeypatch.setattr(DashboardServer, "serve_forever", lambda self: self.stop())
     base = free_port_block(4)
     args = ["serve", "--preset", "iiwa14_paper", "--classroom", "--no-rerun", "--port", str(base), "--api-port", str(base + 1)]
-    assert main([*args, "--presets-dir", str(tmp_path)]) == 0
+    spill = tmp_path / "records"
+    assert main([*args, "--presets-dir", str(tmp_path), "--spill-dir", str(spill)]) == 0
     out = capsys.readouterr().out
     line = next(x for x in out.splitlines() if x.strip().startswith("each seat"))
     m = re.search(r"iiwa14_paper: (\d+\.\d+) cores at 1x; this machine holds about (\d+) seats at real time", line)
@@ -68,5 +69,8 @@ def test_serve_classroom_says_what_a_seat_costs_and_how_many_hold_real_time(tmp_
     cost, held = float(m.group(1)), int(m.group(2))
     assert 0 < cost < 1 and abs(held - 0.6 / cost) <= 1  # the budget's cores over the cost (3 decimals shown)
     assert re.search(
-        r"a 10-s run holds \d+ MB \(a seat at most \d+ MB, 40 seats in half the memory: runs up to [\d.]+ s\)", line
+        r"a 10-s run holds \d+ MB \(a seat at most \d+ MB, 40 seats in half the free disk: runs up to [\d.]+ s\); "
+        rf"records spill to {re.escape(str(spill))} \(\d+ GB free\), not memory",
+        line,
     ), line
+    assert spill.is_dir() and not any(spill.iterdir())  # the seats' files are unlinked once mapped

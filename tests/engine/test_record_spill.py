@@ -1,0 +1,90 @@
+"""A run record spilled to disk (``server.engine.record.Spill``): mapped from unlinked files, read as ndarrays."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from server.engine.record import RunRecord, Spill, SpillError, default_spill_dir, is_spilled, load_run
+from server.engine.simulation import Simulation
+from server.schema import load_preset
+
+
+def test_large_arrays_are_mapped_from_files_already_unlinked_and_small_ones_stay_in_memory(tmp_path):
+    spill = Spill(tmp_path, threshold=4096)
+    rec = RunRecord.allocate(1000, 10, 3, noise=True, params={"a": 1}, spill=spill)
+    big = {k for k, v in rec.arrays.items() if v.nbytes >= 4096}
+    assert big == {"t", "q", "dq", "q_ref", "dq_ref", "u", "q_true", "dq_true"}  # (1000, 3) float64: 24 KB
+    assert all(is_spilled(rec.arrays[k]) for k in big)
+    assert not any(is_spilled(v) for k, v in rec.arrays.items() if k not in big)  # 10 rows: a few hundred bytes
+    assert all(type(v) is np.ndarray and not v.any() for v in rec.arrays.values())  # plain ndarrays of zeros
+    assert os.listdir(tmp_path) == []  # nothing left in the folder, even while mapped
+    assert not is_spilled(np.zeros(10_000))
+
+
+def test_spilled_values_round_trip_through_the_npz(tmp_path):
+    spill = Spill(tmp_path, threshold=1024)
+    rec = RunRecord.allocate(500, 60, 2, noise=False, params={"x": 2}, spill=spill)
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(500, 2))
+    rec.arrays["q"][:] = q
+    rec.arrays["u_c"][:50] = 7.0
+    rec.n_samples, rec.n_monitor = 400, 50
+    assert np.array_equal(rec.arrays["q"], q)
+    run = load_run(rec.save_npz(tmp_path / "out" / "run.npz"))
+    assert np.array_equal(run.arrays["q"], q[:400]) and np.all(run.arrays["u_c"] == 7.0)
+    assert run.arrays["u_c"].shape == (50, 2) and run.params == {"x": 2}
+    assert os.listdir(tmp_path) == ["out"]
+
+
+def test_grow_monitor_keeps_the_filled_rows_and_spills_the_new_arrays(tmp_path):
+    spill = Spill(tmp_path, threshold=1024)
+    rec = RunRecord.allocate(100, 100, 2, noise=False, params={}, spill=spill)
+    rec.arrays["xi"][:80] = np.arange(160.0).reshape(80, 2)
+    rec.arrays["mon_idx"][:80] = np.arange(80)
+    rec.n_monitor = 80
+    old = rec.arrays["xi"]
+    rec.grow_monitor(400)
+    assert rec.monitor_capacity == 400 and rec.arrays["xi"] is not old
+    assert np.array_equal(rec.arrays["xi"][:80], np.arange(160.0).reshape(80, 2))
+    assert np.array_equal(rec.arrays["mon_idx"][:80], np.arange(80))
+    assert not rec.arrays["xi"][80:].any()
+    assert is_spilled(rec.arrays["xi"]) and is_spilled(rec.arrays["mon_idx"])  # 6.4 KB, 3.2 KB
+    assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("noise", [False, True])
+def test_a_spilled_run_records_exactly_what_one_in_memory_does(tmp_path, noise):
+    extra = ["simulation.noise.q_std=1e-4", "simulation.noise.dq_std=1e-3"] if noise else []
+    p = load_preset("iiwa14_paper", ["simulation.duration=0.2", *extra])
+    a = Simulation(p).run().record
+    sim = Simulation(p, spill=Spill(tmp_path, threshold=1024))
+    assert is_spilled(sim.t) and not sim.t.flags.writeable
+    assert not noise or (is_spilled(sim.noise_q) and is_spilled(sim.noise_dq))
+    b = sim.run().record
+    assert b.spill is not None and is_spilled(b.arrays["q"])
+    va, vb = a.view(), b.view()
+    assert va.keys() == vb.keys()
+    for k in va:
+        assert np.array_equal(va[k], vb[k]), k
+
+
+def test_a_spill_directory_that_cannot_be_written_is_refused_naming_the_flag(tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    with pytest.raises(SpillError, match=r"--spill-dir .*afile/records: cannot write a file there"):
+        Spill(afile / "records")
+    with pytest.raises(SpillError, match="--spill-dir /dev/shm/petc: /dev/shm is memory, not disk"):
+        Spill("/dev/shm/petc")
+    made = Spill(tmp_path / "new" / "records")  # made if missing
+    assert made.directory.is_dir() and made.free_bytes() > 0
+
+
+def test_the_default_spill_directory_is_under_the_users_cache(monkeypatch, tmp_path):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert default_spill_dir() == tmp_path / "petc" / "records"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert default_spill_dir() == tmp_path / "home" / ".cache" / "petc" / "records"
