@@ -15,7 +15,8 @@ sessions run paced at 1x, and measures over ``--seconds``:
   refresh thread draws them all, so with many students each page is drawn less
   often), and what a frame costs;
 - the bytes per second each client received (median and worst; target <= 100 KB/s);
-- the resident memory per seat (RSS growth over N).
+- the resident memory per seat (RSS growth over N), and its anonymous part (RssAnon: the seats' records
+  spill to files, ``--spill-dir``, whose pages the kernel writes back and drops, so RSS overstates them).
 
 Then, without clients, how many ``iiwa14_paper`` sessions (0.1 ms loop) hold
 real time (worst RTF >= 0.95) side by side.
@@ -26,7 +27,7 @@ real time (worst RTF >= 0.95) side by side.
 long as a seat allows, at most the measurement and two minutes): a preset
 the machine cannot hold at real time shows the shared budget slowing every
 seat alike (the worst seat's RTF over the median's), and each seat's record
-against its memory bound (half the machine's memory over 40 seats).
+against its bound (half the free disk of the spill directory over 40 seats).
 
 The last line is ``ratio=<worst RTF>``.
 """
@@ -48,6 +49,12 @@ from ui.app import DashboardServer, ServeConfig, free_port_block
 def _rss_mb() -> float:
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def _rss_anon_mb() -> float:
+    """[MB] The process's anonymous resident memory (RssAnon: not the file-backed pages of spilled records)."""
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("RssAnon:")) / 2**10
 
 
 def _clients(url: str, origin: str, n: int, out: Any, cmd: Any) -> None:
@@ -116,7 +123,7 @@ def _loops_hold(preset_name: str, n: int, seconds: float) -> float:
 def _budget_summary(preset: Any, classroom: Any, rtf: list[float], rates: list[float], records: list[int]) -> None:
     """The shared budget's figures: every seat slowed alike, and a seat's record against its memory bound."""
     from server.engine.simulation import run_nbytes
-    from server.live.classroom import RUN_SHARE, seat_memory
+    from server.live.classroom import RUN_SHARE, seat_disk
     from server.live.session.settings import longest_live_s
 
     med = statistics.median(rtf)
@@ -127,12 +134,12 @@ def _budget_summary(preset: Any, classroom: Any, rtf: list[float], rates: list[f
         f"{b.cost or 0:.3f} cores a seat, {b.holds(1.0)} seats at real time in {b.cores:g} cores); "
         f"worst RTF / median {min(rtf) / med if med > 0 else 0:.2f} (target >= 0.5)"
     )
-    bound = seat_memory(40)
+    bound = seat_disk(40, classroom.spill)
     longest = load_preset(preset.name, [f"simulation.duration={longest_live_s(preset, int(RUN_SHARE * bound)):.6g}"])
     print(
-        f"record {statistics.median(records) / 2**20:.0f} MB a seat ({preset.simulation.duration:g}-s run); "
+        f"record {statistics.median(records) / 2**20:.0f} MB a seat ({preset.simulation.duration:g}-s run, on disk); "
         f"the longest allowed with 40 seats {run_nbytes(longest) / 2**20:.0f} MB "
-        f"({longest.simulation.duration:.4g} s), bound {bound / 2**20:.0f} MB a seat (half the memory over 40); "
+        f"({longest.simulation.duration:.4g} s), bound {bound / 2**20:.0f} MB a seat (half the free disk over 40); "
         f"with this bench's {classroom.max_sessions} seats {classroom.seat_bytes / 2**20:.0f} MB a seat"
     )
 
@@ -148,16 +155,17 @@ def main() -> None:
     base = free_port_block(4)
     cfg = ServeConfig(port=base, api_port=base + 1, classroom=True, rerun=False, max_sessions=max(n, 1))
     # Long enough for the whole measurement: a run that ends holds (its RTF would read 0).
-    from server.live.classroom import RUN_SHARE, seat_memory
+    from server.engine.record import Spill, default_spill_dir
+    from server.live.classroom import RUN_SHARE, seat_disk
     from server.live.session.settings import longest_live_s
 
-    longest = longest_live_s(load_preset(args.preset), int(RUN_SHARE * seat_memory(cfg.max_sessions)))
+    longest = longest_live_s(load_preset(args.preset), int(RUN_SHARE * seat_disk(cfg.max_sessions, Spill(default_spill_dir()))))
     preset = load_preset(args.preset, [f"simulation.duration={min(args.seconds + 120, longest):.6g}"])
     server = DashboardServer(preset, cfg)
     server.start()
     page, classroom = server._page, server.classroom
     assert page is not None and classroom is not None
-    rss0 = _rss_mb()
+    rss0, anon0 = _rss_mb(), _rss_anon_mb()
     spawn = mp.get_context("spawn")
     q, cmd = spawn.Queue(), spawn.Queue()
     child = spawn.Process(target=_clients, args=(f"ws://127.0.0.1:{base}", f"http://127.0.0.1:{base}", n, q, cmd))
@@ -192,7 +200,7 @@ def main() -> None:
         if b - a < 0.01 * (w1 - w0):  # a seat that barely moved: say in what state it was
             print(f"seat {s.code} barely moved: t {a:.2f} -> {b:.2f} s, paused {snap.paused}, done {snap.done}, {snap.message!r}")
     records = [s.session.simulation.record.nbytes() for s in seats]
-    rss1 = _rss_mb()
+    rss1, anon1 = _rss_mb(), _rss_anon_mb()
     frames1 = {id(b.dashboard): b.dashboard.frames for b in page.browsers.values() if b.dashboard is not None}
     stats = [b.dashboard.frame_stats() for b in page.browsers.values() if b.dashboard is not None]
     cmd.put("mark")
@@ -215,7 +223,11 @@ def main() -> None:
         f"pages' load {page.refresh.load_cores:.2f} cores, periods stretched x{page.refresh.stretch:.2f}"
     )
     print(f"per client {statistics.median(kbps):.1f} KB/s median, {max(kbps):.1f} KB/s worst (target <= 100 KB/s)")
-    print(f"memory {(rss1 - rss0) / max(1, len(seats)):.1f} MB per seat (RSS {rss0:.0f} -> {rss1:.0f} MB)")
+    per = max(1, len(seats))
+    print(
+        f"memory {(rss1 - rss0) / per:.1f} MB per seat (RSS {rss0:.0f} -> {rss1:.0f} MB), "
+        f"{(anon1 - anon0) / per:.1f} MB anonymous (RssAnon {anon0:.0f} -> {anon1:.0f} MB)"
+    )
     _budget_summary(preset, classroom, rtf, rates, records)
     held = 0
     for k in range(1, args.iiwa_max + 1):
