@@ -37,7 +37,7 @@ from controller import Observation, PetcParams, PetcState, initial_state, step
 from controller.metrics import summarize
 from server.engine import kernel as _kernel
 from server.engine.plant import MujocoPlant, Plant, PlantConfig, SimulationError
-from server.engine.record import RunRecord, Spill, monitor_rows, record_nbytes
+from server.engine.record import RunRecord, Spill, is_spilled, monitor_rows, record_nbytes
 from server.engine.trajectories import EE_NAME, sample_reference
 from server.schema import Preset, baseline_params
 
@@ -119,17 +119,23 @@ def _store_reference(key: tuple[str, float, int, str], q_ref: np.ndarray, dq_ref
     return q_ref, dq_ref
 
 
-def _reference(spec: dict[str, Any], dt: float, n_samples: int, plant: Plant) -> tuple[np.ndarray, np.ndarray]:
+def _reference(
+    spec: dict[str, Any], dt: float, n_samples: int, plant: Plant, spill: Spill | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """q_r, dq_r on the grid k dt, read-only; the last few are kept (by the
     arm's kinematics, :func:`_kinematics_digest`), since the tricuspid's IK
-    takes about a second and the dashboard restarts runs often."""
+    takes about a second and the dashboard restarts runs often.
+
+    ``spill``: the kept copy is moved to disk (once; the runs that share it then share the mapped file)."""
     key = _reference_key(spec, dt, n_samples, plant)
     hit = _REFERENCE_CACHE.get(key)
     if hit is not None:
         _REFERENCE_CACHE.move_to_end(key)
-        return hit
-    q_ref, dq_ref = sample_reference(spec, np.arange(n_samples) * dt, xml=plant.xml)
-    return _store_reference(key, q_ref, dq_ref)
+    else:
+        hit = sample_reference(spec, np.arange(n_samples) * dt, xml=plant.xml)
+    if spill is not None and not is_spilled(hit[0]):
+        hit = (spill.copy(np.asarray(hit[0], dtype=float)), spill.copy(np.asarray(hit[1], dtype=float)))
+    return hit if _REFERENCE_CACHE.get(key) is hit else _store_reference(key, *hit)
 
 
 def reference_inputs(preset: Preset, plant: Plant) -> tuple[dict[str, Any], float, int, bool]:
@@ -180,7 +186,7 @@ class Simulation:
             reset to the run's initial state here, unless ``reset_plant`` is False.
         reset_plant: False: leave the plant as it is until :meth:`begin` (a run
             built ahead, off the loop thread, while another run still drives that plant).
-        spill: Allocate the record's large arrays (and ``t``, the noise) on disk
+        spill: Allocate the record's large arrays (and ``t``, the noise, the shared reference) on disk
             (:class:`~server.engine.record.Spill`, a classroom seat); None: in memory.
     """
 
@@ -239,7 +245,7 @@ class Simulation:
         if spill is not None:
             self.t = spill.copy(self.t)
         self.t.setflags(write=False)  # the record's t (one array)
-        self.q_ref, self.dq_ref = _reference(preset.reference.model_dump(mode="json"), self.dt, self.n_samples, self.plant)
+        self.q_ref, self.dq_ref = _reference(preset.reference.model_dump(mode="json"), self.dt, self.n_samples, self.plant, spill)
         self.q0 = self.q_ref[0] + np.broadcast_to(np.asarray(preset.initial.offset, dtype=float), (n,))
         """[rad] The initial joint positions (q_r(0) plus the preset's offset)."""
         self.dq0 = (

@@ -62,6 +62,9 @@ def test_a_spilled_run_records_exactly_what_one_in_memory_does(tmp_path, noise):
     a = Simulation(p).run().record
     sim = Simulation(p, spill=Spill(tmp_path, threshold=1024))
     assert is_spilled(sim.t) and not sim.t.flags.writeable
+    assert is_spilled(sim.q_ref) and is_spilled(sim.dq_ref) and not sim.q_ref.flags.writeable  # moved to disk once
+    again = Simulation(p, spill=Spill(tmp_path, threshold=1024))
+    assert again.q_ref is sim.q_ref and np.array_equal(sim.q_ref, a.arrays["q_ref"])  # the seats share one copy
     assert not noise or (is_spilled(sim.noise_q) and is_spilled(sim.noise_dq))
     b = sim.run().record
     assert b.spill is not None and is_spilled(b.arrays["q"])
