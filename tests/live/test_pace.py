@@ -246,8 +246,8 @@ def test_when_the_machine_gives_the_loops_less_the_budget_gives_less_and_grows_b
     for _ in range(10):  # the machine gives the loops 0.25 cores: each runs at half speed at most
         window(min(0.5, shares[0].paced), 0.05)
     # What they get, and a little more to find out whether the machine gives more again
-    # (from 0.2625 up to where the loops fall short, 0.5 / 0.8 of the speed given).
-    assert 0.25 <= budget.capacity <= 0.32
+    # (from 0.2625 up to one growth step above it, where the loops fall short again).
+    assert 0.25 <= budget.capacity <= 0.2625 * 1.25 + 1e-9
     assert len({round(s.speed(1.0), 9) for s in shares}) == 1  # all alike
     for _ in range(40):  # they keep up with what they are given: the capacity grows back to cores
         window(shares[0].paced, 0.05)
@@ -276,3 +276,29 @@ def test_a_pause_or_a_new_run_is_not_falling_short_and_one_short_window_costs_li
     s.speed(1.0)
     assert s.short is None  # counted once
     assert budget.capacity == pytest.approx(0.75 * 0.6)  # at most a quarter less per allocation
+
+
+def test_a_long_starvation_slows_the_seats_but_never_stops_them_and_they_are_back_within_seconds():
+    # Every seat's run built at once (the IK of 30 references) starves the loops for many seconds: the budget
+    # falls to its floor, not to nothing (the seats read 0.00x and stood still for the whole bench), and once
+    # the loops keep up again it is back at its cores within about 7 s of the clock.
+    clock = FakeClock()
+    budget = SharedBudget(0.6, cost=0.05, clock=clock)
+    shares = _running(budget, clock, [0.05] * 10)
+
+    def window(achieved: float) -> None:
+        for _ in range(3):
+            clock.now += 0.2
+            for s in shares:
+                s.speed(1.0)
+                s.spent(0.2 * achieved, 0.2 * achieved * 0.05)
+
+    for _ in range(60):  # 36 s in which the loops get almost nothing
+        window(0.001)
+    assert budget.capacity == pytest.approx(0.1 * 0.6)
+    assert min(s.speed(1.0) for s in shares) >= 0.1 * 0.6 / (10 * 0.05) * 0.99  # slowed alike, not stopped
+    t0 = clock.now
+    while budget.capacity < 0.6 - 1e-9 and clock.now - t0 < 30.0:
+        window(shares[0].paced)
+    assert clock.now - t0 <= 8.0, f"back at its cores only after {clock.now - t0:.1f} s"
+    assert shares[0].speed(1.0) == 1.0

@@ -20,7 +20,7 @@ loop achieved: when most sessions fall short of the speed they were given
 (:data:`_SHORT`), the budget's :attr:`SharedBudget.capacity` drops to the
 cores the loops did get, so the pages' rate stays true and no seat falls
 behind another; it grows back by :data:`_GROW` per allocation while they
-keep up.
+keep up. It never drops below :data:`_FLOOR` of ``cores``: a seat slows, it never stops.
 
 Why a budget and not each loop for itself: the compiled loop holds the GIL,
 so the seats of a classroom share about one core; left to compete, each
@@ -55,7 +55,9 @@ _IDLE_S = 3.0  # [s] a share whose loop did not ask for its speed this long is i
 _RECOMPUTE_S = 0.5  # [s] the allocation is recomputed at most this often
 _EMA = 0.5  # weight of the newest window's cost
 _SHORT = 0.8  # a loop that achieved less than this share of its paced speed over a window fell short
-_GROW = 1.05  # the capacity's growth per allocation while the loops keep up (back to cores in ~7 s from half)
+_GROW = 1.25  # the capacity's growth per allocation while the loops keep up (back to cores in ~7 s from the floor)
+_FLOOR = 0.1  # the capacity's least, as a share of ``cores``: a machine busy for a while (30 seats building their
+# runs at once) never brings the seats to a stop, and they are back at full speed within seconds of it
 _DROP = 0.75  # the capacity's fall per allocation at most (a window that read short by chance costs little)
 
 
@@ -248,7 +250,7 @@ class SharedBudget:
         measured = [s for s in live if s.short is not None]  # a window closed since the last allocation
         if measured and 2 * sum(bool(s.short) for s in measured) > len(measured):  # most fell short: what they got
             got = 1.05 * sum(s.used for s in live)
-            self.capacity = min(self.cores, max(_DROP * self.capacity, got, 0.02 * self.cores))
+            self.capacity = min(self.cores, max(_DROP * self.capacity, got, _FLOOR * self.cores))
         elif measured:
             self.capacity = min(self.cores, self.capacity * _GROW)
         for s in measured:
