@@ -276,7 +276,15 @@ class ClassroomPage:
         self._api_url = api_url
         self._store = store
         self._rrd = rrd
-        self._kw = {"scene_hz": 10.0, "plot_hz": 2.0, "metrics_hz": 1.0, "max_points": 150, **(dashboard_kw or {})}
+        # The status line and the verdict at 2 Hz (5 for a single user): 30 pages' frames share a core's part.
+        self._kw = {
+            "scene_hz": 10.0,
+            "plot_hz": 2.0,
+            "metrics_hz": 1.0,
+            "status_hz": 2.0,
+            "max_points": 150,
+            **(dashboard_kw or {}),
+        }
         self._lock = threading.Lock()
         self.refresh = SharedRefresh()
         self.browsers: dict[int, _Browser] = {}

@@ -36,7 +36,7 @@ Threading: :meth:`Dashboard.start` runs the refresh in its own daemon
 thread at ``scene_hz``: each frame syncs the panels with the configured
 settings when their version changed, runs every panel's cheap per-frame
 work, then updates each panel that is due (the plots at ``plot_hz``, the
-metrics and the user presets at ``metrics_hz``, the status at 5 Hz, the
+metrics and the user presets at ``metrics_hz``, the status at ``status_hz``, the
 theory every 2 s); :meth:`Dashboard.refresh_frame` is one such frame, which
 the classroom's shared refresh thread calls for every student's dashboard
 instead. Each frame's drawing goes out in one ``atomic`` window. Control
@@ -63,6 +63,7 @@ from server.live.session import LiveSession
 from server.schema.store import UserPresets
 from server.studies.tune import TuneJob
 
+from . import _viser_cast
 from .panels.base import Panel, PanelContext
 from .panels.comparison import ComparisonPanel
 from .panels.concepts import ConceptsPanel
@@ -79,6 +80,8 @@ from .panels.tune import TunePanel
 __all__ = ["Dashboard", "Panels", "CONTROLLERS", "NUMBER_DEBOUNCE_S", "SPEEDS", "PAGE_TITLE"]
 
 log = logging.getLogger(__name__)
+
+_viser_cast.install()  # viser's property casting without typing on every write: a quarter of a frame
 
 _PANEL_WIDTH_PX = 440
 
@@ -130,6 +133,8 @@ class Dashboard:
         scene_hz: [Hz] Refresh rate of the scene (and the thread's frame rate).
         plot_hz: [Hz] Refresh rate of the plots (<= scene_hz).
         metrics_hz: [Hz] Refresh rate of the metrics panel.
+        status_hz: [Hz] Refresh rate of the status line and the verdict (the Run folder's and the label
+            above the arm; one verdict read serves both).
         window_s: [s] Time window of the plots.
         max_points: Points per plotted series at most.
         idle_without_clients: Skip the drawing while no browser is connected.
@@ -157,6 +162,7 @@ class Dashboard:
         scene_hz: float = 30.0,
         plot_hz: float = 30.0,
         metrics_hz: float = 2.0,
+        status_hz: float = 5.0,
         window_s: float = 5.0,
         max_points: int = 300,
         idle_without_clients: bool = True,
@@ -164,6 +170,7 @@ class Dashboard:
         self.server = server
         self._session = session
         self._ctx = ctx = PanelContext(server, session, log=log)
+        ctx.status_hz = status_hz
         self._scene_period = 1.0 / scene_hz
         self._idle = idle_without_clients
         self._stop = threading.Event()

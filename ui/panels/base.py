@@ -32,6 +32,7 @@ from typing import Any, Protocol, TypeVar
 
 import viser
 
+from server.engine.health import Health
 from server.live.session import LiveSession, Snapshot
 
 __all__ = ["Panel", "PanelContext", "Removable", "same"]
@@ -71,6 +72,8 @@ class PanelContext:
         error_md: The error line (the Run panel places it at the top), or None.
         theory: The latest theory figures of this run (``LiveTheory``'s
             dict), or None (no source, or not applicable).
+        status_hz: [Hz] How often the status line and the verdict (the Run folder's, the label above the
+            arm) are redrawn (the classroom's pages: less often than a single user's).
     """
 
     def __init__(self, server: viser.ViserServer, session: LiveSession, *, log: logging.Logger) -> None:
@@ -79,6 +82,8 @@ class PanelContext:
         self.lock = threading.RLock()
         self.error_md: viser.GuiMarkdownHandle | None = None
         self.theory: dict[str, Any] | None = None
+        self.status_hz = 5.0
+        self._health: tuple[Snapshot, Health] | None = None  # the verdict read for the frame of that snapshot
         self._log = log
         self._guard = threading.local()  # set while the dashboard itself writes GUI values
         self._failures: collections.Counter[str] = collections.Counter()  # per part of the frame
@@ -97,6 +102,17 @@ class PanelContext:
 
     def is_quiet(self) -> bool:
         return getattr(self._guard, "on", False)
+
+    def health(self, snap: Snapshot) -> Health:
+        """The session's health verdict, read once for the panels of the frame that drew ``snap``.
+
+        The Run folder's verdict and the label above the arm show the same one: a read is an incremental
+        scan of the record's new rows, the larger part of a status update.
+        """
+        c = self._health
+        if c is None or c[0] is not snap:
+            c = self._health = (snap, self.session.health())
+        return c[1]
 
     # -- feedback ---------------------------------------------------------------
 

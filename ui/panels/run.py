@@ -12,7 +12,7 @@ from server.schema import Preset
 from server.schema.comparisons import label_of
 
 from ._format import fmt
-from .base import Panel
+from .base import Panel, PanelContext
 
 __all__ = ["RunPanel", "SPEEDS", "pending_markdown", "slowed_note", "speed_label", "speed_value", "verdict_markdown"]
 
@@ -69,6 +69,10 @@ class RunPanel(Panel):
 
     name = "status"
     period_s = 1.0 / _STATUS_HZ
+
+    def __init__(self, ctx: PanelContext) -> None:
+        super().__init__(ctx)
+        self.period_s = 1.0 / ctx.status_hz
 
     def setup(self, gui: viser.GuiApi, snap: Snapshot) -> None:
         ctx, session = self.ctx, self.ctx.session
@@ -140,7 +144,7 @@ class RunPanel(Panel):
         md = status_markdown(snap, (self.ctx.theory or {}).get("a"))
         if md != self.status_md.content:
             self.status_md.content = md
-        md = verdict_markdown(self.ctx.session.health())
+        md = verdict_markdown(self.ctx.health(snap))
         if md != self.verdict_md.content:
             self.verdict_md.content = md
 

@@ -19,7 +19,6 @@ from .base import Panel, PanelContext
 __all__ = ["ScenePanel", "pinned_posture", "scene_label", "transmission_text"]
 
 _PULSE_LEVELS = 20
-_LABEL_HZ = 5.0  # the verdict and event counter above the arm
 
 
 def transmission_text(snap: Snapshot) -> str:
@@ -114,8 +113,8 @@ class ScenePanel(Panel):
         arm.set_pinned(pinned_posture(self.ctx.session.pinned_record(), t_drawn))
         now = time.perf_counter()
         if now >= self._next_label:
-            self._next_label = now + 1.0 / _LABEL_HZ
-            arm.set_event_text(scene_label(snap, self.ctx.session.health()))
+            self._next_label = now + 1.0 / self.ctx.status_hz  # the verdict and event counter, as the status line
+            arm.set_event_text(scene_label(snap, self.ctx.health(snap)))
 
     def _renew(self) -> None:
         model = self.ctx.session.plant_model
