@@ -56,7 +56,7 @@ import trimesh
 import viser
 from mjviser import ViserMujocoScene
 from mjviser.conversions import is_fixed_body, mujoco_mesh_to_trimesh
-from viser._messages import SceneNodeUpdateMessage
+from viser._messages import SceneNodeUpdateMessage, SetPositionMessage
 
 __all__ = ["ArmScene", "margin_colors", "model_fingerprint", "set_props"]
 
@@ -248,6 +248,19 @@ def set_props(handle: Any, **props: Any) -> bool:
     return True
 
 
+def _set_position(handle: Any, position: np.ndarray) -> None:
+    """``handle.position = position``, without viser's cast through ``typing`` and its ``np.allclose``: the
+    message is sent when the position changed at all (the end effector's marker, every frame the arm moves)."""
+    impl = handle._impl
+    if impl.removed:
+        raise RuntimeError(f"Cannot assign to a removed {type(handle).__name__}.")
+    value = np.asarray(position, dtype=np.float64)
+    if np.array_equal(value, impl.position):
+        return
+    impl.position[:] = value
+    impl.api._queue_scene_message(SetPositionMessage(impl.name, (float(value[0]), float(value[1]), float(value[2]))))
+
+
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton products of quaternions (wxyz), row by row: ``a`` (k, 4) times ``b`` (k, 4)."""
     aw, ax, ay, az = a.T
@@ -369,7 +382,10 @@ class ArmScene:
             ]
             for name, rgb in (("trail_actual", _TRAIL_ACTUAL_RGB), ("trail_reference", _TRAIL_REF_RGB))
         }
-        self._trail_cur: dict[str, list[np.ndarray]] = {name: [] for name in self._trail_h}  # the newest chunk's points
+        # The newest chunk's points (the first _trail_n rows of each buffer; the rest repeats the newest point).
+        self._trail_buf = {name: np.zeros((TRAIL_CHUNK + 1, 3), dtype=np.float32) for name in self._trail_h}
+        self._trail_seg = np.zeros((TRAIL_CHUNK, 2, 3), dtype=np.float32)  # the chunk's segments, built in place
+        self._trail_n = 0
         self._trail_slot = 0  # the chunk being drawn
         self._trail_stale = False  # chunks of an earlier run still drawn (cleared with the next point)
         self._last_q: np.ndarray | None = None
@@ -561,7 +577,7 @@ class ArmScene:
                     # Rings: at the joint anchors, around the joint axes.
                     rings["batched_positions"] = d.xanchor[self._jnt]
                     rings["batched_wxyzs"] = _z_to(d.xaxis[self._jnt])
-                    self._ee.position = self._ee_pos(d)
+                    _set_position(self._ee, self._ee_pos(d))
                 if ref_moved:  # the reference holds still past its end: its ghost is not resent
                     mujoco.mj_kinematics(m, dr)
                     self._ghost_poser.pose(dr)
@@ -617,8 +633,7 @@ class ArmScene:
 
     def clear_trails(self) -> None:
         """Forget the trails (a new run): they restart with the next frame."""
-        for pts in self._trail_cur.values():
-            pts.clear()
+        self._trail_n = 0
         self._trail_slot = 0
         self._trail_stale = True
         self._last_q = None
@@ -642,16 +657,16 @@ class ArmScene:
                 for h in handles:
                     set_props(h, points=empty)
             self._trail_stale = False
-        full = False
+        n = self._trail_n
+        seg = self._trail_seg
         for (name, handles), d in zip(self._trail_h.items(), (self._data, self._ref)):
-            pts = self._trail_cur[name]
-            pts.append(self._ee_pos(d).astype(np.float32))
-            p = np.array(pts)
-            if len(p) < TRAIL_CHUNK + 1:  # pad with the newest point (zero-length segments)
-                p = np.concatenate([p, np.repeat(p[-1:], TRAIL_CHUNK + 1 - len(p), axis=0)])
-            set_props(handles[self._trail_slot], points=np.stack([p[:-1], p[1:]], axis=1))
-            full = len(pts) == TRAIL_CHUNK + 1
-        if full:  # the next chunk (the oldest, reused) starts where this one ends
+            p = self._trail_buf[name]
+            p[n:] = self._ee_pos(d)  # the newest point, and the padding after it (zero-length segments)
+            seg[:, 0], seg[:, 1] = p[:-1], p[1:]
+            set_props(handles[self._trail_slot], points=seg)  # (copied there)
+        self._trail_n = n + 1
+        if self._trail_n == TRAIL_CHUNK + 1:  # the next chunk (the oldest, reused) starts where this one ends
             self._trail_slot = (self._trail_slot + 1) % self._trail_chunks
-            for pts in self._trail_cur.values():
-                del pts[:-1]
+            for p in self._trail_buf.values():
+                p[0] = p[-1]
+            self._trail_n = 1

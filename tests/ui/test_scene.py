@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import viser
 import viser.transforms as vtf
-from viser._messages import SceneNodeUpdateMessage
+from viser._messages import SceneNodeUpdateMessage, SetPositionMessage
 from viser.infra._async_message_buffer import AsyncMessageBuffer
 
 from server.live.session import LiveSession
@@ -168,3 +168,17 @@ def test_set_props_sends_the_changed_props_in_one_message(server, sent):
     h.remove()
     with pytest.raises(RuntimeError, match="removed"):
         set_props(h, batched_positions=pos)
+
+
+def test_the_marker_follows_the_end_effector_in_one_position_message(server, sent):
+    arm, q, q_ref, lo, hi = _scene(server, "fr3_paper_h1")
+    arm.update(q, q_ref, lo, hi)
+    sent.clear()
+    arm.update(q + 0.01, q_ref, lo, hi)  # the arm moves, the marker's colour and size stay
+    (msg,) = [m for m in sent.messages if getattr(m, "name", "") == "/petc/ee"]
+    want = arm._ee_pos(arm._data)
+    assert isinstance(msg, SetPositionMessage) and msg.position == tuple(float(x) for x in want)
+    np.testing.assert_array_equal(arm._ee.position, want)  # what viser's handle holds and replays to a new client
+    arm._ee.remove()
+    with pytest.raises(RuntimeError, match="removed"):
+        arm.update(q + 0.02, q_ref, lo, hi)
