@@ -22,8 +22,9 @@ cores the loops did get, so the pages' rate stays true and no seat falls
 behind another; it grows back by :data:`_GROW` per allocation while they
 keep up. It never drops below :data:`_FLOOR` of ``cores``: a seat slows, it never stops.
 
-Why a budget and not each loop for itself: the compiled loop holds the GIL,
-so the seats of a classroom share about one core; left to compete, each
+Why a budget and not each loop for itself: the compiled call releases the
+GIL but the Python of each segment around it does not, so the seats of a
+classroom share about one core of Python; left to compete, each
 seat falls behind by a different amount, and one whose lag passes the
 runner's catch-up limit gives up while others run on.
 
@@ -45,8 +46,8 @@ from server.schema import Preset
 __all__ = ["SharedBudget", "Share", "LOOP_CORES", "SPEED_CAP", "speed_levels", "calibrate"]
 
 LOOP_CORES = 0.6
-"""[cores] What the classroom's loops may use together, by default. The compiled loop holds the GIL,
-so all loops share about one core with the pages (``ui.classroom.PAGE_CORES``) and the API: 12
+"""[cores] What the classroom's loops may use together, by default. A segment's Python (around the compiled
+call, which releases the GIL) holds the GIL, so all loops share about one core of Python with the pages (``ui.classroom.PAGE_CORES``) and the API: 12
 ``iiwa14_paper`` sessions held real time side by side without pages (``docs/classroom.md``)."""
 SPEED_CAP = 100.0
 """An unpaced session (speed inf) counts as asking this speed (``SPEED_MAX``) for the allocation."""
