@@ -60,47 +60,17 @@ def _rss_anon_mb() -> float:
 
 def _clients(url: str, origin: str, n: int, out: Any, cmd: Any) -> None:
     """Child process: n viser websocket clients; on "mark" puts the bytes each received so far, on "stop" ends."""
-    from websockets.sync.client import connect
+    from ui.headless import HeadlessClient
 
-    counts = [0] * n
-    stop = threading.Event()
-
-    import msgspec.msgpack
-    from viser._messages import ViewerCameraMessage
-
-    # viser counts a client as connected after its first camera message, as a browser sends it.
-    hello = msgspec.msgpack.encode(
-        ViewerCameraMessage(
-            wxyz=(1.0, 0.0, 0.0, 0.0),  # plain tuples, as a browser sends them (arrays would travel as bytes)
-            position=(1.6, -1.0, 1.05),
-            fov=0.9,
-            near=0.01,
-            far=1000.0,
-            image_height=900,
-            image_width=1440,
-            look_at=(0.6, 0.55, 0.5),
-            up_direction=(0.0, 0.0, 1.0),
-        ).as_serializable_dict()
-    )
-
-    def run(i: int) -> None:
-        with connect(url, subprotocols=["viser-v1.1.1"], origin=origin, max_size=None, open_timeout=60) as ws:
-            ws.send(hello)
-            while not stop.is_set():
-                try:
-                    msg = ws.recv(timeout=0.5)
-                except TimeoutError:
-                    continue
-                counts[i] += len(msg)
-
-    threads = [threading.Thread(target=run, args=(i,), daemon=True) for i in range(n)]
-    for t in threads:
-        t.start()
+    clients = []
+    for _ in range(n):
+        clients.append(HeadlessClient(url, origin))
         time.sleep(0.05)
     out.put("connected")
     while cmd.get() == "mark":
-        out.put(list(counts))
-    stop.set()
+        out.put([c.bytes for c in clients])
+    for c in clients:
+        c.close()
 
 
 def _count_frame_messages() -> dict[str, int]:

@@ -37,45 +37,7 @@ from typing import Any
 
 from server.schema import load_preset
 from ui.app import DashboardServer, ServeConfig, free_port_block
-
-
-class ViserClient:
-    """A websocket client of viser's protocol that says hello (a camera message) and reads every message."""
-
-    def __init__(self, url: str, origin: str) -> None:
-        import msgspec.msgpack
-        from viser._messages import ViewerCameraMessage
-        from websockets.sync.client import connect
-
-        self._ws = connect(url, subprotocols=["viser-v1.1.1"], origin=origin, max_size=None, open_timeout=60)
-        hello = ViewerCameraMessage(
-            wxyz=(1.0, 0.0, 0.0, 0.0),
-            position=(1.6, -1.0, 1.05),
-            fov=0.9,
-            near=0.01,
-            far=1000.0,
-            image_height=900,
-            image_width=1440,
-            look_at=(0.6, 0.55, 0.5),
-            up_direction=(0.0, 0.0, 1.0),
-        )
-        self._ws.send(msgspec.msgpack.encode(hello.as_serializable_dict()))
-        self._stop = threading.Event()
-        self._t = threading.Thread(target=self._read, daemon=True)
-        self._t.start()
-
-    def _read(self) -> None:
-        while not self._stop.is_set():
-            try:
-                self._ws.recv(timeout=0.5)
-            except TimeoutError:
-                continue
-            except Exception:
-                return
-
-    def close(self) -> None:
-        self._stop.set()
-        self._ws.close()
+from ui.headless import HeadlessClient
 
 
 class RefreshLog:
@@ -108,7 +70,7 @@ def main() -> None:
     session, dash = server.session, server._ui
     assert session is not None and dash is not None
     log = RefreshLog(dash.panels.scene)
-    client = ViserClient(f"ws://127.0.0.1:{base}", f"http://127.0.0.1:{base}")
+    client = HeadlessClient(f"ws://127.0.0.1:{base}", f"http://127.0.0.1:{base}")
     resets: list[tuple[float, int]] = []  # (wall time, run id it replaced)
     published: list[tuple[float, int, float]] = []  # --verbose: the snapshots the loop published, polled every 2 ms
     stop = threading.Event()

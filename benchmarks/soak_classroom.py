@@ -87,10 +87,12 @@ class _Browser:
     def connect(self, hello: bytes) -> None:
         from websockets.sync.client import connect
 
+        from ui.headless import SUBPROTOCOL
+
         if self.ws is not None:
             return
         try:
-            ws = connect(self.url, subprotocols=["viser-v1.1.1"], origin=self.origin, max_size=None, open_timeout=60)
+            ws = connect(self.url, subprotocols=[SUBPROTOCOL], origin=self.origin, max_size=None, open_timeout=60)
             ws.send(hello)  # viser counts a client as connected after its first camera message
         except Exception as e:  # noqa: BLE001 - reported to the soak, which counts it
             self.events.put(("error", self.i, f"connect: {type(e).__name__}: {e}"))
@@ -174,22 +176,9 @@ class _Browser:
 
 def _browsers(url: str, origin: str, n: int, ticket_key: str, cmd: Any, events: Any) -> None:
     """Child process: n browsers, driven by ``("connect", i)``, ``("close", i)`` and ``("stop",)`` on ``cmd``."""
-    import msgspec.msgpack
-    from viser._messages import ViewerCameraMessage
+    from ui.headless import hello as camera_hello
 
-    hello = msgspec.msgpack.encode(
-        ViewerCameraMessage(
-            wxyz=(1.0, 0.0, 0.0, 0.0),  # plain tuples, as a browser sends them
-            position=(1.6, -1.0, 1.05),
-            fov=0.9,
-            near=0.01,
-            far=1000.0,
-            image_height=900,
-            image_width=1440,
-            look_at=(0.6, 0.55, 0.5),
-            up_direction=(0.0, 0.0, 1.0),
-        ).as_serializable_dict()
-    )
+    hello = camera_hello()
     browsers = [_Browser(i, url, origin, ticket_key, events) for i in range(n)]
     inboxes: list[queue.Queue[str]] = [queue.Queue() for _ in range(n)]
 
