@@ -48,6 +48,7 @@ __all__ = [
     "SpillError",
     "default_spill_dir",
     "is_spilled",
+    "release_pages",
     "load_npz",
     "load_run",
     "json_safe",
@@ -153,14 +154,39 @@ class Spill:
         return out
 
 
-def is_spilled(a: np.ndarray) -> bool:
-    """Whether ``a`` is (a view of) an array :meth:`Spill.zeros` mapped from a file."""
+def _mapping(a: np.ndarray) -> mmap.mmap | np.memmap | None:
+    """The file mapping ``a`` is (a view of), or None for an array in memory."""
     base: Any = a
     while base is not None:
         if isinstance(base, (mmap.mmap, np.memmap)):
-            return True
+            return base
         base = getattr(base, "base", None) if isinstance(base, np.ndarray) else getattr(base, "obj", None)
-    return False
+    return None
+
+
+def is_spilled(a: np.ndarray) -> bool:
+    """Whether ``a`` is (a view of) an array :meth:`Spill.zeros` mapped from a file."""
+    return _mapping(a) is not None
+
+
+def release_pages(a: np.ndarray) -> bool:
+    """Give back the process's resident pages of a spilled array; returns False for one in memory.
+
+    ``madvise(MADV_DONTNEED)`` on the shared file mapping: the data stays in
+    the file (and in the page cache, which the kernel writes back and drops
+    when it needs the memory), a later read faults it in again, and the
+    process's RSS no longer counts it. For a finished run kept for the run
+    list: written no more, read seldom (a pin, an export).
+    """
+    mm = _mapping(a)
+    if mm is None or not hasattr(mmap, "MADV_DONTNEED"):
+        return False
+    if isinstance(mm, np.memmap):
+        mm = mm._mmap  # numpy's memmap keeps its mmap there
+        if mm is None:
+            return False
+    mm.madvise(mmap.MADV_DONTNEED)
+    return True
 
 
 def _zeros(spill: Spill | None, shape: int | tuple[int, ...], dtype: Any = float) -> np.ndarray:

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from server.engine.record import RunRecord, is_spilled, json_safe
+from server.engine.record import RunRecord, is_spilled, json_safe, release_pages
 from server.schema import Preset, load_preset, shipped_dir
 from server.schema.paths import leaf_values, split_path
 
@@ -74,7 +74,8 @@ def trimmed_record(rec: RunRecord) -> RunRecord:
 
     A spilled record (``RunRecord.spill``, a classroom seat) stays on disk: an array filled to its end is kept
     as it is (the run writes it no more), as is a read-only one (the shared reference); the others' filled
-    parts are copied to new spilled arrays.
+    parts are copied to new spilled arrays. Their resident pages are given back (:func:`release_pages`): a
+    seat's kept runs then take disk, not the process's memory.
     """
     spill = rec.spill
     arrays = {}
@@ -86,6 +87,9 @@ def trimmed_record(rec: RunRecord) -> RunRecord:
             arrays[k] = v
         else:
             arrays[k] = spill.copy(v)
+    for k, a in arrays.items():
+        if spill is not None and rec.arrays[k].flags.writeable:  # not the reference the running seats share
+            release_pages(a)  # on disk, out of the process's RSS, until a pin or an export reads it again
     return RunRecord(
         arrays=arrays,
         params=rec.params,

@@ -7,7 +7,7 @@ import os
 import numpy as np
 import pytest
 
-from server.engine.record import RunRecord, Spill, SpillError, default_spill_dir, is_spilled, load_run
+from server.engine.record import RunRecord, Spill, SpillError, default_spill_dir, is_spilled, load_run, release_pages
 from server.engine.simulation import Simulation
 from server.schema import load_preset
 
@@ -91,3 +91,32 @@ def test_the_default_spill_directory_is_under_the_users_cache(monkeypatch, tmp_p
     monkeypatch.delenv("XDG_CACHE_HOME")
     monkeypatch.setenv("HOME", str(tmp_path / "home"))
     assert default_spill_dir() == tmp_path / "home" / ".cache" / "petc" / "records"
+
+
+def _rss_file_mb() -> float:
+    """[MB] The process's resident file-backed pages (a spilled array's, once touched)."""
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("RssFile:")) / 2**10
+
+
+def test_released_pages_leave_the_rss_and_the_values_stay(tmp_path):
+    a = Spill(tmp_path).zeros((4096, 2048))  # 64 MB
+    a[...] = np.arange(a.shape[1])  # every page touched: resident
+    before = _rss_file_mb()
+    assert release_pages(a[10:])  # a view finds its mapping
+    assert before - _rss_file_mb() > 48  # the whole mapping given back, not just the view's part
+    assert a[-1, -1] == a.shape[1] - 1 and np.array_equal(a[7], np.arange(a.shape[1]))  # read back from the file
+    assert not release_pages(np.zeros(10))  # in memory: nothing to give back
+
+
+def test_a_kept_run_of_a_seat_gives_its_pages_back(tmp_path):
+    from server.live.runs import trimmed_record
+
+    sim = Simulation(load_preset("iiwa14_paper", ["simulation.duration=5"]), spill=Spill(tmp_path))
+    sim.advance(sim.n_samples)
+    full = sim.record.view()
+    before = _rss_file_mb()
+    kept = trimmed_record(sim.record)
+    assert before - _rss_file_mb() > 6  # q, dq, u (2.8 MB each: spilled) of its 50,000 samples left the RSS
+    for k, v in kept.view().items():
+        assert np.array_equal(v, full[k]), k  # and still read the same
