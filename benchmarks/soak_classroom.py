@@ -174,6 +174,12 @@ class _Browser:
                 return
 
 
+def _rss_anon_mb() -> float:
+    """[MB] This process's anonymous resident memory (RssAnon: RSS less the mapped files of spilled records)."""
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("RssAnon:")) / 2**10
+
+
 def _browsers(url: str, origin: str, n: int, ticket_key: str, cmd: Any, events: Any) -> None:
     """Child process: n browsers, driven by ``("connect", i)``, ``("close", i)`` and ``("stop",)`` on ``cmd``."""
     from ui.headless import hello as camera_hello
@@ -481,7 +487,7 @@ def run(args: argparse.Namespace) -> int:
         flush=True,
     )
     print(
-        f"{'elapsed_s':>9} {'MB':>7} {'kept_MB':>7} {'threads':>7} {'seats':>5} {'browsers':>8} "
+        f"{'elapsed_s':>9} {'MB':>7} {'anon_MB':>7} {'kept_MB':>7} {'threads':>7} {'seats':>5} {'browsers':>8} "
         f"{'returns':>7} {'failed':>6} {'lost':>4}"
     )
     samples: list[tuple[float, float, int, float]] = []
@@ -507,11 +513,12 @@ def run(args: argparse.Namespace) -> int:
                 rss, threads = proc_status(os.getpid()) or (float("nan"), 0)
                 elapsed = now - t0
                 kept = soak.kept_mb()
-                samples.append((elapsed, rss, threads, kept))
+                anon = _rss_anon_mb()
+                samples.append((elapsed, rss, threads, kept, anon))
                 soak.tally.stalled += soak.stalled()
                 t = soak.tally
                 print(
-                    f"{elapsed:9.1f} {rss:7.1f} {kept:7.1f} {threads:7d} {len(soak.classroom.seats()):5d} "
+                    f"{elapsed:9.1f} {rss:7.1f} {anon:7.1f} {kept:7.1f} {threads:7d} {len(soak.classroom.seats()):5d} "
                     f"{len(server._page.browsers):8d} {t.returns_ok:7d} {len(t.returns_failed):6d} {len(t.lost):4d}",
                     flush=True,
                 )
@@ -591,8 +598,9 @@ def _summary(soak: _Soak, samples: list[tuple[float, float, int, float]], interr
     ref = next(i for i, e in enumerate(el) if e >= warm)
     if el[-1] < 120:
         print(f"note: run shorter than 2 min: the reference sample is the first at or after 1/4 of it ({warm:.0f} s)")
-    (_, rss0, thr0, kept0), (_, rss1, thr1, kept1) = samples[ref], samples[-1]
+    (_, rss0, thr0, kept0, anon0), (_, rss1, thr1, kept1, anon1) = samples[ref], samples[-1]
     print(f"\nRSS {rss0:.1f} MB at {el[ref]:.0f} s -> {rss1:.1f} MB at the end (max {max(s[1] for s in samples):.1f})")
+    print(f"anonymous (RssAnon: RSS less the mapped files of spilled records) {anon0:.1f} -> {anon1:.1f} MB")
     print(
         f"of which the seats' kept runs' records {kept0:.1f} -> {kept1:.1f} MB "
         f"(each seat keeps its last {_max_runs()} runs): RSS besides them {rss0 - kept0:.1f} -> {rss1 - kept1:.1f} MB"
