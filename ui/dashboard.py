@@ -63,7 +63,6 @@ from server.live.session import LiveSession
 from server.schema.store import UserPresets
 from server.studies.tune import TuneJob
 
-from . import _viser_cast
 from .panels.base import Panel, PanelContext
 from .panels.comparison import ComparisonPanel
 from .panels.concepts import ConceptsPanel
@@ -81,7 +80,6 @@ __all__ = ["Dashboard", "Panels", "CONTROLLERS", "NUMBER_DEBOUNCE_S", "SPEEDS", 
 
 log = logging.getLogger(__name__)
 
-_viser_cast.install()  # viser's property casting without typing on every write: a quarter of a frame
 
 _PANEL_WIDTH_PX = 440
 
