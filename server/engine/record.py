@@ -35,6 +35,7 @@ import math
 import mmap
 import os
 import tempfile
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -79,6 +80,8 @@ def record_nbytes(n_samples: int, n: int, steps_per_monitor: int, *, noise: bool
 
 SPILL_THRESHOLD = 1 << 20
 """[bytes] Arrays at least this large are spilled (:class:`Spill`); the smaller stay in memory."""
+_PACK_ALIGN = 64
+"""[bytes] Where each array of :meth:`Spill.pack` starts (a cache line)."""
 
 
 class SpillError(ValueError):
@@ -133,6 +136,33 @@ class Spill:
         nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
         if nbytes < max(1, self.threshold):
             return np.zeros(shape, dtype=dtype)
+        return np.frombuffer(self._map(nbytes), dtype=dtype).reshape(shape)
+
+    def pack(self, arrays: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Copies of ``arrays`` side by side in one mapped file, whatever their sizes.
+
+        For what is kept on disk as a whole (a finished run, a shared
+        reference): one mapping for all its arrays, none left in memory for
+        being under :attr:`threshold`. A 12-s run at 1 kHz has no array over
+        1 MB, so without this 20 kept runs of each of 30 seats stayed in the
+        process's anonymous memory.
+        """
+        offsets: dict[str, int] = {}
+        end = 0
+        for k, a in arrays.items():
+            offsets[k] = end = -(-end // _PACK_ALIGN) * _PACK_ALIGN
+            end += int(a.nbytes)
+        buf = self._map(max(end, 1))
+        out: dict[str, np.ndarray] = {}
+        for k, a in arrays.items():
+            a = np.asarray(a)
+            v = np.frombuffer(buf, dtype=a.dtype, count=a.size, offset=offsets[k]).reshape(a.shape)
+            v[...] = a
+            out[k] = v
+        return out
+
+    def _map(self, nbytes: int) -> mmap.mmap:
+        """A shared writable mapping of ``nbytes`` of a new, already unlinked file of :attr:`directory`."""
         fd, name = tempfile.mkstemp(prefix="run-", suffix=".bin", dir=self.directory)
         try:
             os.unlink(name)  # gone from the folder now; the blocks live until the mapping is
@@ -142,10 +172,9 @@ class Spill:
                 if e.errno not in (errno.EOPNOTSUPP, errno.EINVAL):
                     raise OSError(e.errno, f"no room for a {nbytes / 2**20:.0f} MB record array in {self.directory}") from e
                 os.ftruncate(fd, nbytes)  # a file system without fallocate: sparse
-            buf = mmap.mmap(fd, nbytes, flags=mmap.MAP_SHARED, prot=mmap.PROT_READ | mmap.PROT_WRITE)
+            return mmap.mmap(fd, nbytes, flags=mmap.MAP_SHARED, prot=mmap.PROT_READ | mmap.PROT_WRITE)
         finally:
             os.close(fd)
-        return np.frombuffer(buf, dtype=dtype).reshape(shape)
 
     def copy(self, a: np.ndarray) -> np.ndarray:
         """A copy of ``a`` allocated as :meth:`zeros` allocates."""

@@ -134,7 +134,8 @@ def _reference(
     else:
         hit = sample_reference(spec, np.arange(n_samples) * dt, xml=plant.xml)
     if spill is not None and not is_spilled(hit[0]):
-        hit = (spill.copy(np.asarray(hit[0], dtype=float)), spill.copy(np.asarray(hit[1], dtype=float)))
+        packed = spill.pack({"q_ref": np.asarray(hit[0], dtype=float), "dq_ref": np.asarray(hit[1], dtype=float)})
+        hit = (packed["q_ref"], packed["dq_ref"])
     return hit if _REFERENCE_CACHE.get(key) is hit else _store_reference(key, *hit)
 
 

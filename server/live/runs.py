@@ -73,23 +73,26 @@ def trimmed_record(rec: RunRecord) -> RunRecord:
     """A copy of the filled part of ``rec`` (the preallocated rest is not kept).
 
     A spilled record (``RunRecord.spill``, a classroom seat) stays on disk: an array filled to its end is kept
-    as it is (the run writes it no more), as is a read-only one (the shared reference); the others' filled
-    parts are copied to new spilled arrays. Their resident pages are given back (:func:`release_pages`): a
-    seat's kept runs then take disk, not the process's memory.
+    as it is (the run writes it no more), as is the shared reference; the filled parts of the others, small
+    ones too, are copied into one new spilled file (:meth:`~server.engine.record.Spill.pack`). Their resident
+    pages are given back (:func:`release_pages`): a seat's kept runs then take disk, not the process's memory.
     """
     spill = rec.spill
-    arrays = {}
-    for k, v in rec.view().items():
-        whole = rec.arrays[k]
-        if spill is None:
-            arrays[k] = np.array(v, copy=True)
-        elif not whole.flags.writeable or (v.shape == whole.shape and is_spilled(whole)):
-            arrays[k] = v
-        else:
-            arrays[k] = spill.copy(v)
-    for k, a in arrays.items():
-        if spill is not None and rec.arrays[k].flags.writeable:  # not the reference the running seats share
-            release_pages(a)  # on disk, out of the process's RSS, until a pin or an export reads it again
+    arrays: dict[str, np.ndarray] = {}
+    if spill is None:
+        arrays = {k: np.array(v, copy=True) for k, v in rec.view().items()}
+    else:
+        copied = {}
+        for k, v in rec.view().items():
+            whole = rec.arrays[k]
+            if is_spilled(whole) and (not whole.flags.writeable or v.shape == whole.shape):
+                arrays[k] = v  # on disk already, and written no more (the shared reference, or filled to its end)
+            else:
+                copied[k] = v
+        arrays.update(spill.pack(copied))  # one file for the rest, small arrays too
+        for k, a in arrays.items():
+            if rec.arrays[k].flags.writeable or k in copied:  # not the reference the running seats share
+                release_pages(a)  # on disk, out of the process's RSS, until a pin or an export reads it again
     return RunRecord(
         arrays=arrays,
         params=rec.params,

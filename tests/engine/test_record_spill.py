@@ -7,7 +7,7 @@ import os
 import numpy as np
 import pytest
 
-from server.engine.record import RunRecord, Spill, SpillError, default_spill_dir, is_spilled, load_run, release_pages
+from server.engine.record import RunRecord, Spill, SpillError, _mapping, default_spill_dir, is_spilled, load_run, release_pages
 from server.engine.simulation import Simulation
 from server.schema import load_preset
 
@@ -120,3 +120,32 @@ def test_a_kept_run_of_a_seat_gives_its_pages_back(tmp_path):
     assert before - _rss_file_mb() > 6  # q, dq, u (2.8 MB each: spilled) of its 50,000 samples left the RSS
     for k, v in kept.view().items():
         assert np.array_equal(v, full[k]), k  # and still read the same
+
+
+def test_pack_puts_every_array_in_one_mapped_file_whatever_its_size(tmp_path):
+    spill = Spill(tmp_path)  # the default threshold: each of these alone would stay in memory
+    rng = np.random.default_rng(1)
+    given = {"q": rng.normal(size=(31, 7)), "event": rng.random(31) > 0.5, "mon_idx": np.arange(5), "none": np.zeros((0, 7))}
+    packed = spill.pack(given)
+    assert packed.keys() == given.keys()
+    for k, v in given.items():
+        assert is_spilled(packed[k]) and packed[k].dtype == v.dtype and np.array_equal(packed[k], v), k
+    assert len({id(_mapping(packed[k])) for k in ("q", "event", "mon_idx")}) == 1  # one mapping, not one per array
+    assert all(packed[k].ctypes.data % 64 == 0 for k in ("q", "event", "mon_idx"))
+    assert os.listdir(tmp_path) == []
+    assert release_pages(packed["q"]) and np.array_equal(packed["event"], given["event"])  # read back from the file
+
+
+def test_a_kept_run_of_a_spilled_record_leaves_no_array_in_memory(tmp_path):
+    from server.live.runs import trimmed_record
+
+    p = load_preset("iiwa14_paper", ["simulation.duration=0.2"])
+    sim = Simulation(p, spill=Spill(tmp_path))  # 0.2 s: no array reaches the 1-MB threshold
+    assert is_spilled(sim.q_ref) and sim.q_ref is Simulation(p, spill=Spill(tmp_path)).q_ref  # shared, on disk
+    rec = sim.run().record
+    assert not is_spilled(rec.arrays["q"])  # the running record: in memory
+    kept = trimmed_record(rec)
+    assert all(is_spilled(v) for v in kept.arrays.values()), [k for k, v in kept.arrays.items() if not is_spilled(v)]
+    assert kept.arrays["q_ref"] is not None and np.shares_memory(kept.arrays["q_ref"], sim.q_ref)  # not copied
+    for k, v in rec.view().items():
+        assert np.array_equal(kept.arrays[k], v), k
