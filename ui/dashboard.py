@@ -65,7 +65,7 @@ from server.studies.tune import TuneJob
 
 from .panels.base import Panel, PanelContext
 from .panels.comparison import ComparisonPanel
-from .panels.concepts import ConceptsPanel
+from .panels.concepts import CONCEPTS_PERIOD_S, ConceptsPanel
 from .panels.controls import CONTROLLERS, NUMBER_DEBOUNCE_S, ControlsPanel
 from .panels.metrics import MetricsPanel
 from .panels.plots import PlotsPanel
@@ -198,7 +198,8 @@ class Dashboard:
         metrics = MetricsPanel(ctx, self._side, period_s=1.0 / metrics_hz)
         theory_panel = TheoryPanel(ctx, self._side, theory) if theory is not None else None
         runs = RunsPanel(ctx, self._side, period_s=1.0 / metrics_hz)
-        self.concepts = ConceptsPanel(ctx, self._side)
+        # The live values at most as often as the status line (the classroom's 2 Hz: 30 pages in one thread).
+        self.concepts = ConceptsPanel(ctx, self._side, period_s=max(CONCEPTS_PERIOD_S, 1.0 / status_hz))
         self.tune = TunePanel(ctx, self._side, tune) if tune is not None else None
         for p in (plots, metrics, theory_panel, runs, self.concepts, self.tune):
             if p is not None:

@@ -114,6 +114,11 @@ class PanelContext:
             c = self._health = (snap, self.session.health())
         return c[1]
 
+    def health_read_for(self, snap: Snapshot) -> bool:
+        """Whether :meth:`health` was read for ``snap`` (this frame's: the Run folder's status update)."""
+        c = self._health
+        return c is not None and c[0] is snap
+
     # -- feedback ---------------------------------------------------------------
 
     def refuse(self, e: Exception, client: viser.ClientHandle | None) -> None:

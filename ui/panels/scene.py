@@ -111,9 +111,12 @@ class ScenePanel(Panel):
         # A at the sim time of the sample drawn (snap.q), not of the next one (snap.t).
         t_drawn = float(snap.record.arrays["t"][snap.n_samples - 1]) if snap.n_samples else 0.0
         arm.set_pinned(pinned_posture(self.ctx.session.pinned_record(), t_drawn))
+        # The verdict and event counter with the status line: in the frame where the Run folder (updated
+        # before this panel) read the verdict, so that one read a period serves both; on a timer of its own
+        # only if no such frame comes.
         now = time.perf_counter()
-        if now >= self._next_label:
-            self._next_label = now + 1.0 / self.ctx.status_hz  # the verdict and event counter, as the status line
+        if self.ctx.health_read_for(snap) or now >= self._next_label:
+            self._next_label = now + 1.5 / self.ctx.status_hz
             arm.set_event_text(scene_label(snap, self.ctx.health(snap)))
 
     def _renew(self) -> None:
