@@ -15,7 +15,9 @@ kind           what                                                          lev
 ``saturation`` u_c at a torque limit at a monitoring instant                 red from T on; info before
 ``chattering`` events at more than 90 % of the instants of a 1 s window      amber
                lying after T
-``xi_near``    0.9 <= ||xi|| / omega < 1                                     amber
+``xi_near``    0.8 < ||xi|| / omega < 1 (a thin margin to the barrier)       amber
+``floor``      two events one monitoring period h apart after T: the         amber
+               smallest inter-event time is h, the trigger at its floor
 ``before_T``   the run ends before T: nothing after T is checked             amber
 ============== ============================================================ ===============================
 
@@ -29,6 +31,17 @@ A run that ends before T (a 2 s run of a case with T = 4 s) has no steady
 state: "no limit violation, no saturation after T" would be true of nothing,
 so such a run is amber, saying it ended before T and that nothing after T
 was checked (:attr:`HealthMonitor.duration` tells the monitor when the run ends).
+
+The two thin margins name the margin and the setting that sets it (the
+finding's ``setting``): ``xi_near`` gives max ||xi|| / omega against
+:data:`XI_NEAR` and names the barrier's radius and gain (``controller.omega``,
+``controller.rho``; the paper's h* = (1 - a) omega / l_1 shrinks as
+a = max ||xi|| / omega nears 1, eq:petc_MXIET); ``floor`` counts the events
+one period after the one before once both lie after T (in the transient the
+time-base generator is steep and the trigger fires at every instant by
+design) and names ``trigger.h``, the floor of every inter-event time. A run
+of a comparison controller is not judged on the floor: its trigger is its
+own (docs/paper-map.md §8, §9).
 
 A red verdict names the setting that most likely caused it, from the first
 red finding (earliest first time) and the settings:
@@ -72,8 +85,8 @@ CHATTER_WINDOW_S = 1.0
 """[s] Window of the chattering test."""
 CHATTER_FRACTION = 0.9
 """Share of a window's monitoring instants with an event above which the run chatters."""
-XI_NEAR = 0.9
-"""||xi|| / omega at and above which (below 1) the barrier is close."""
+XI_NEAR = 0.8
+"""||xi|| / omega above which (below 1) the barrier is close: a thin margin, amber."""
 H_CAUSE_FRACTION = 0.9
 """Share of instants with an event before the first red finding above which h is blamed."""
 
@@ -86,12 +99,14 @@ class Finding:
     """One thing the verdict found.
 
     Attributes:
-        kind: ``breach``, ``q``, ``dq``, ``u``, ``saturation``, ``chattering``, ``xi_near``, ``before_T``.
+        kind: ``breach``, ``q``, ``dq``, ``u``, ``saturation``, ``chattering``, ``xi_near``, ``floor``, ``before_T``.
         level: ``red``, ``amber`` or ``info`` (shown, does not colour the verdict).
         count: Base samples (``q``, ``dq``, ``u``) or monitoring instants (the others; 0 for ``before_T``).
         first_s: [s] Simulated time of the first one (``before_T``: when the run ends).
         text: One line for a reader.
         phase: ``steady`` (t >= T), ``transient`` (t < T) or ``run`` (either).
+        setting: For a thin margin (``xi_near``, ``floor``), the dotted path(s) of the setting(s)
+            that set it, comma-separated (``controller.omega, controller.rho``; ``trigger.h``); else "".
     """
 
     kind: str
@@ -100,6 +115,7 @@ class Finding:
     first_s: float
     text: str
     phase: str = "run"
+    setting: str = ""
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -109,6 +125,7 @@ class Finding:
             "first_s": self.first_s,
             "text": self.text,
             "phase": self.phase,
+            "setting": self.setting,
         }
 
 
@@ -142,7 +159,7 @@ class Health:
         """One line: the dot, the level and the worst finding with its count and first time."""
         w = self.worst
         if w is None:
-            return f"{self.dot} healthy: no breach, no limit violation, no saturation after T, no chattering"
+            return f"{self.dot} healthy: no breach, no limit violation, no saturation after T, no chattering, no thin margin"
         more = len([f for f in self.findings if f.level != "info"]) - 1
         return f"{self.dot} {self.level}: {w.text}" + (f" (+{more} more)" if more > 0 else "")
 
@@ -212,6 +229,7 @@ class HealthMonitor:
     _near: _Tally = field(default_factory=_Tally)
     _chatter: _Tally = field(default_factory=_Tally)
     _chatter_worst: float = 0.0
+    _floor: _Tally = field(default_factory=_Tally)
     _xi_max: float = 0.0
     _t_end: float = 0.0
     _arrays: Mapping[str, np.ndarray] = field(default_factory=dict)
@@ -254,12 +272,15 @@ class HealthMonitor:
                 self._sat["transient"].add(tm, sp.saturated & ~steady)
                 self._sat["steady"].add(tm, sp.saturated & steady)
                 self._breach.add(tm, ratio >= 1.0)
-                self._near.add(tm, (ratio >= XI_NEAR) & (ratio < 1.0))
+                self._near.add(tm, (ratio > XI_NEAR) & (ratio < 1.0))
                 self._xi_max = max(self._xi_max, float(ratio.max()))
         ns, nm = new.n_samples, new.n_monitor
         if nm > self._j:
             t_T = self.params.law.T - 0.5 * self.params.dt
-            self._chattering(t, np.asarray(arrays["mon_idx"]), np.asarray(arrays["event"]), self._j, nm, t_T)
+            mon_idx, event = np.asarray(arrays["mon_idx"]), np.asarray(arrays["event"])
+            self._chattering(t, mon_idx, event, self._j, nm, t_T)
+            if self.baseline is None:
+                self._at_floor(t, mon_idx, event, self._j, nm, t_T)
         self._k, self._j = ns, nm
         self._t_end = float(t[ns - 1] + self.params.dt) if ns else 0.0
         self._arrays = arrays
@@ -288,6 +309,15 @@ class HealthMonitor:
         frac = (cs[jj + 1] - cs[lo]) / (jj + 1 - lo)
         self._chatter.add(tm[jj], frac > CHATTER_FRACTION)
         self._chatter_worst = max(self._chatter_worst, float(frac.max()))
+
+    def _at_floor(self, t: np.ndarray, mon_idx: np.ndarray, event: np.ndarray, j0: int, j1: int, t_T: float) -> None:
+        """The new instants j0..j1-1 with an event one period after an event, both after T (reads one row before)."""
+        lo = max(j0, 1)
+        if j1 <= lo:
+            return
+        e = np.asarray(event[lo - 1 : j1], dtype=bool)
+        tm = t[mon_idx[lo - 1 : j1]]
+        self._floor.add(tm[1:], e[1:] & e[:-1] & (tm[:-1] >= t_T))
 
     def _event_share_until(self, t_s: float) -> float:
         """Share of the instants from t = 0 to ``t_s`` (inclusive) with an event (cached: those rows are final)."""
@@ -362,11 +392,10 @@ class HealthMonitor:
             )
         n = self._near
         if n.count and not b.count:
-            found.append(
-                Finding(
-                    "xi_near", "amber", n.count, n.first_s, f"‖xi‖ close to omega = {omega:g}: up to {self._xi_max:.2f} omega"
-                )
-            )
+            found.append(self._xi_near(n, omega))
+        f = self._floor
+        if f.count:
+            found.append(self._floor_finding(f))
         short = self._before_T()
         if short is not None:
             found.append(short)
@@ -374,6 +403,34 @@ class HealthMonitor:
         level = max((f.level for f in found if f.level != "info"), key=_SEVERITY.__getitem__, default="green")
         cause = self._cause([f for f in found if f.level == "red"]) if level == "red" else ""
         return Health(level=level, findings=tuple(found), cause=cause, t_s=self._t_end)
+
+    def _xi_near(self, n: _Tally, omega: float) -> Finding:
+        """The ``xi_near`` finding: max ||xi|| / omega above :data:`XI_NEAR`, the barrier and its settings named."""
+        return Finding(
+            "xi_near",
+            "amber",
+            n.count,
+            n.first_s,
+            f"max ‖xi‖ / omega = {self._xi_max:.2f} (> {XI_NEAR:g} at {n.count:,} instants; omega = {omega:g} rad/s): "
+            "the barrier is close; raise controller.omega (its radius) or controller.rho (its gain), "
+            "or transmit more often (lower trigger.alpha)",
+            setting="controller.omega, controller.rho",
+        )
+
+    def _floor_finding(self, f: _Tally) -> Finding:
+        """The ``floor`` finding: events one period h apart after T, ``trigger.h`` named."""
+        h = self._current().trigger.h
+        return Finding(
+            "floor",
+            "amber",
+            f.count,
+            f.first_s,
+            f"trigger at its floor: min inter-event time after T = h = {_ms(h)} ({f.count:,} events one period "
+            "after the last): trigger.h sets the floor, and the trigger may have wanted to fire sooner; "
+            "lower h, or space the events with a larger trigger.alpha or beta0",
+            "steady",
+            setting="trigger.h",
+        )
 
     def _before_T(self) -> Finding | None:
         """The ``before_T`` finding when the run ends before T (None otherwise, or when its end is unknown)."""

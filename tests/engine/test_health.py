@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from server.engine.health import CHATTER_FRACTION, HealthMonitor, health
+from server.engine.health import CHATTER_FRACTION, XI_NEAR, HealthMonitor, health
 from server.engine.simulation import RunResult, simulate
 from server.schema import Preset, load_preset, preset_from_dict
 
@@ -61,33 +61,131 @@ def test_the_incremental_monitor_equals_one_reading(h1ms: RunResult) -> None:
     assert inc == once
 
 
-@pytest.mark.parametrize("name", ["iiwa14_paper", "fr3_paper_h1", "fr3_paper_h2_payload"])
-def test_the_papers_defaults_are_green(name: str, iiwa_default: RunResult) -> None:
-    run = iiwa_default if name == "iiwa14_paper" else simulate(load_preset(name))
+@pytest.fixture(scope="module")
+def fr3_default() -> RunResult:
+    return simulate(load_preset("fr3_paper_h1"))
+
+
+@pytest.mark.parametrize("name", ["fr3_paper_h1", "fr3_paper_h2_payload"])
+def test_the_papers_fr3_defaults_are_green(name: str, fr3_default: RunResult) -> None:
+    run = fr3_default if name == "fr3_paper_h1" else simulate(load_preset(name))
     v = health(run.record, run.preset.to_params())
     assert v.level == "green", v.headline()
     assert v.worst is None and v.cause == ""
+    # No thin margin: ||xi|| below 0.8 omega, no two events one period apart after T (the payload case's
+    # smallest inter-event time is h, in its transient: by design, not judged).
+    assert run.metrics["max_xi_over_omega"] < XI_NEAR and _steady_intervals_at_h(run)[0] == 0
     # Saturation before T is shown (info) but does not colour the verdict.
     assert all(f.level == "info" and f.kind == "saturation" and f.phase == "transient" for f in v.findings)
 
 
-def test_chattering_and_near_barrier_are_amber(iiwa_default: RunResult) -> None:
-    """The rules on a copy of a healthy record: events at every instant after T; ||xi|| at 0.95 omega."""
+def _steady_intervals_at_h(run: RunResult) -> tuple[int, float]:
+    """(how many inter-event intervals lying after T are one period h, the later event's time of the first), from the events."""
+    a, p = run.record.view(), run.preset
+    t_ev = a["t"][a["mon_idx"][a["event"].astype(bool)]]
+    t_ev = t_ev[t_ev >= p.controller.T - 0.5 * p.simulation.dt]
+    at_h = np.flatnonzero(np.diff(t_ev) < 1.5 * p.trigger.h)
+    return int(at_h.size), float(t_ev[at_h[0] + 1]) if at_h.size else np.inf
+
+
+def test_the_papers_iiwa_case_is_amber_with_its_trigger_at_its_floor(iiwa_default: RunResult) -> None:
+    """h = 2 dt: events one period apart after T, the smallest inter-event time h; trigger.h named."""
+    v = health(iiwa_default.record, iiwa_default.preset.to_params())
+    assert v.level == "amber" and v.cause == "", v.headline()
+    w = v.worst
+    assert w is not None and w.kind == "floor" and w.phase == "steady" and w.setting == "trigger.h"
+    n, first = _steady_intervals_at_h(iiwa_default)
+    assert w.count == n > 1000 and w.first_s == pytest.approx(first)
+    assert iiwa_default.metrics["iet_min_s"] == pytest.approx(iiwa_default.preset.trigger.h)
+    assert v.headline().startswith("🟠 amber: trigger at its floor: min inter-event time after T = h = 0.2 ms (")
+    assert "trigger.h sets the floor" in w.text and v.short() == "trigger at its floor: min inter-event time after T = h = 0.2 ms"
+    assert v.as_dict()["findings"][0]["setting"] == "trigger.h"
+    # Its ||xi|| stays below 0.8 omega: the floor is its one thin margin.
+    assert [f.kind for f in v.findings if f.level != "info"] == ["floor"]
+
+
+def test_the_floor_is_judged_after_T_only_and_not_for_a_comparison_controller(fr3_default: RunResult) -> None:
+    """Two events one period apart on a copy of the (green) FR3 record: amber after T, nothing before T."""
+    params = fr3_default.preset.to_params()
+    a0 = fr3_default.record.view()
+    t_mon = a0["t"][a0["mon_idx"]]
+
+    def pair_at(t_s: float) -> tuple[dict, int]:
+        a = {k: v.copy() for k, v in a0.items()}
+        j = int(np.searchsorted(t_mon, t_s))
+        a["event"][j - 5 : j + 6] = False
+        a["event"][j : j + 2] = True
+        return a, j
+
+    after, j = pair_at(7.0)
+    v = health(after, params)
+    assert v.level == "amber" and v.worst is not None and v.worst.kind == "floor"
+    assert v.worst.count == 1 and v.worst.first_s == pytest.approx(t_mon[j + 1])
+    assert "h = 1 ms" in v.worst.text
+    assert health(pair_at(2.0)[0], params).level == "green"  # the transient: the trigger at every instant by design
+    # A comparison controller's trigger is its own: not judged on the paper's h.
+    assert all(f.kind != "floor" for f in health(after, params, baseline="wang2022").findings)
+    # Read incrementally, split between the two events: the same verdict.
+    mon = HealthMonitor(params)
+    for nm in (j - 3, j + 1):
+        mon.feed(after, int(after["mon_idx"][nm - 1]) + 1, nm)
+    assert mon.feed(after).verdict() == v
+
+
+def test_thin_margin_to_the_barrier_is_amber_above_0_8(fr3_default: RunResult) -> None:
+    """||xi|| / omega at one instant of a copy of the green FR3 record: 0.8 is not above, 0.81 is."""
+    params = fr3_default.preset.to_params()
+    assert XI_NEAR == 0.8
+    t_mon = fr3_default.record.view()["t"][fr3_default.record.view()["mon_idx"]]
+    j = int(np.searchsorted(t_mon, 5.0))
+
+    def at(ratio: float):
+        b = {k: v.copy() for k, v in fr3_default.record.view().items()}
+        b["xi"][j] = ratio * params.law.omega * b["xi"][j] / np.linalg.norm(b["xi"][j])
+        return health(b, params)
+
+    assert at(0.8).level == "green"
+    v = at(0.81)
+    assert v.level == "amber" and v.worst is not None and v.worst.kind == "xi_near" and v.worst.count == 1
+    assert v.worst.first_s == pytest.approx(t_mon[j])
+    assert v.worst.text.startswith("max ‖xi‖ / omega = 0.81 (> 0.8 at 1 instants; omega = 5 rad/s): the barrier is close")
+    assert at(1.0).worst.kind == "breach"  # at omega: a breach, red, not a thin margin
+
+
+@pytest.fixture(scope="module")
+def thin_barrier() -> RunResult:
+    """The shipped FR3 case with the barrier's gain rho 30x smaller: ||xi|| reaches 0.86 omega, no breach."""
+    return simulate(load_preset("fr3_paper_h1", ["controller.rho=0.15"]))
+
+
+def test_a_run_that_reaches_0_8_of_the_barrier_reads_amber_with_the_margin_named(thin_barrier: RunResult) -> None:
+    m = thin_barrier.metrics
+    assert XI_NEAR < m["max_xi_over_omega"] < 1.0 and m["barrier_breaches"] == 0
+    v = health(thin_barrier.record, thin_barrier.preset.to_params(), duration=thin_barrier.preset.simulation.duration)
+    assert v.level == "amber" and v.cause == "", v.headline()
+    w = v.worst
+    assert w is not None and w.kind == "xi_near" and w.setting == "controller.omega, controller.rho"
+    assert f"max ‖xi‖ / omega = {m['max_xi_over_omega']:.2f} (> 0.8 at " in w.text
+    assert "raise controller.omega (its radius) or controller.rho (its gain)" in w.text
+    assert v.headline().startswith(f"🟠 amber: max ‖xi‖ / omega = {m['max_xi_over_omega']:.2f} (> 0.8")
+    assert v.short() == f"max ‖xi‖ / omega = {m['max_xi_over_omega']:.2f}"
+    # Its one thin margin: its events are never one period apart.
+    assert [f.kind for f in v.findings if f.level != "info"] == ["xi_near"]
+    assert v.as_dict()["findings"][0]["setting"] == "controller.omega, controller.rho"
+
+
+def test_chattering_is_amber(iiwa_default: RunResult) -> None:
+    """Events at every instant after 6 s on a copy of the paper's iiwa record."""
     params = iiwa_default.preset.to_params()
     a = {k: v.copy() for k, v in iiwa_default.record.view().items()}
     t_mon = a["t"][a["mon_idx"]]
     a["event"][t_mon >= 6.0] = True
     v = health(a, params)
-    assert v.level == "amber" and v.worst is not None and v.worst.kind == "chattering"
+    assert v.level == "amber"
+    c = next(f for f in v.findings if f.kind == "chattering")
     # The first 1 s window with > 90 %: mostly after 6 s (about half the instants had an event before).
-    assert 6.5 < v.worst.first_s <= 7.0
-    assert CHATTER_FRACTION < 1.0 and "100 %" in v.worst.text
-    b = {k: v.copy() for k, v in iiwa_default.record.view().items()}
-    j = int(np.searchsorted(t_mon, 5.0))
-    b["xi"][j] = 0.95 * params.law.omega * b["xi"][j] / np.linalg.norm(b["xi"][j])
-    v = health(b, params)
-    assert v.level == "amber" and v.worst is not None and v.worst.kind == "xi_near" and v.worst.count == 1
-    assert v.worst.first_s == pytest.approx(t_mon[j])
+    assert c.level == "amber" and 6.5 < c.first_s <= 7.0
+    assert CHATTER_FRACTION < 1.0 and "100 %" in c.text
 
 
 def test_saturation_and_limits_after_T_are_red_with_their_causes(iiwa_default: RunResult) -> None:

@@ -207,7 +207,7 @@ def verdict_markdown(v: Health) -> str:
     w = v.worst
     dot = verdict_dot(v.level)
     if w is None:
-        return f"{dot} **healthy**: no barrier breach, no limit violation, no saturation after T, no chattering"
+        return f"{dot} **healthy**: no barrier breach, no limit violation, no saturation after T, no chattering, no thin margin"
     md = f"{dot} **{v.level}**: {w.text}" + _when(w, ", first at t = {:.3g} s")
     others = [f for f in v.findings[1:] if f.level != "info"]
     if others:
