@@ -1,7 +1,8 @@
 """The health verdict in a real browser: the Run panel and the label over the arm (Debian's Chromium, Playwright).
 
-The paper's iiwa case stays green past T and its chattering window; at
-h = 1 ms (5x the paper's 0.2 ms) the verdict turns red within 2 s of
+The paper's iiwa case is green before T and amber after it, its one thin
+margin named: the trigger at its floor (events one period h = 2 dt apart,
+``trigger.h``); at h = 1 ms (5x the paper's 0.2 ms) the verdict turns red within 2 s of
 simulated time and names h as the likely cause. The label over the arm
 gives the Metrics tab's transmission (events over base samples) and keeps
 it while paused. Screenshot: ``out/e2e/verdict.png``.
@@ -38,7 +39,8 @@ def _api(urls) -> httpx.Client:
 
 
 _VERDICT = re.compile(r"^● (healthy|amber|red):.*(\n(also|likely cause):.*)*", re.M)
-_COLOURS = {"healthy": "rgb(47, 158, 68)", "red": "rgb(224, 49, 49)"}  # the dot's colour (ui.panels.run.verdict_dot)
+# The dot's colour (ui.panels.run.verdict_dot).
+_COLOURS = {"healthy": "rgb(47, 158, 68)", "amber": "rgb(240, 140, 0)", "red": "rgb(224, 49, 49)"}
 
 
 def _dot_colour(page) -> str:
@@ -66,7 +68,7 @@ def _close_notifications(page) -> None:
     page.evaluate("() => document.querySelectorAll('.mantine-Notification-closeButton').forEach(b => b.click())")
 
 
-def test_the_papers_default_stays_green_past_T(dashboard, wait_for):
+def test_the_papers_default_is_green_before_T_and_amber_at_its_floor_after(dashboard, wait_for):
     page, urls, server, errors = dashboard
     api = _api(urls)
     page.wait_for_selector("canvas", timeout=60_000)
@@ -75,15 +77,28 @@ def test_the_papers_default_stays_green_past_T(dashboard, wait_for):
     except Exception:  # no notification (a browser with a GPU)
         pass
     _close_notifications(page)
+    # Held before T (a loaded machine may load the page after T of the first run at 1x): a new run, paused,
+    # stepped 1 s.
+    assert api.post("/api/pause").status_code == 200
+    assert api.post("/api/reset").status_code == 200
+    wait_for(lambda: (st := api.get("/api/state").json())["run_id"] == 1 and st["t"] == 0.0, 60.0, "the new run, held")
+    assert api.post("/api/step", params={"periods": 5000}).status_code == 200
+    wait_for(lambda: api.get("/api/state").json()["t"] >= 0.99, 60.0, "t = 1 s")
     wait_for(lambda: _verdict(page).startswith("● healthy"), 60.0, "a green verdict", 0.1)
     assert _dot_colour(page) == _COLOURS["healthy"]
     assert api.put("/api/speed", json={"speed": None}).status_code == 200  # as fast as possible, to t = 6 s
-    # Past T = 4 s and one chattering window after it: still green, on the page and for the session.
+    assert api.post("/api/resume").status_code == 200
+    # Past T = 4 s and one chattering window after it: amber, its one thin margin the trigger at its floor
+    # (no chattering, no breach), on the page and for the session.
     wait_for(lambda: api.get("/api/state").json()["t"] >= 6.0, 60.0, "t >= 6 s")
     assert api.post("/api/pause").status_code == 200
-    assert server.session.health().level == "green", server.session.health().headline()
-    wait_for(lambda: _verdict(page).startswith("● healthy"), 10.0, "the verdict after the pause", 0.1)
-    wait_for(lambda: _label(server).startswith("HEALTHY · "), 10.0, "the verdict over the arm", 0.1)
+    v = server.session.health()
+    assert v.level == "amber" and [f.kind for f in v.findings if f.level != "info"] == ["floor"], v.headline()
+    wait_for(lambda: _verdict(page).startswith("● amber: trigger at its floor"), 10.0, "the verdict after the pause", 0.1)
+    line = _verdict(page)
+    assert "min inter-event time after T = h = 0.2 ms" in line and "trigger.h sets the floor" in line, line
+    assert _dot_colour(page) == _COLOURS["amber"]
+    wait_for(lambda: _label(server).startswith("AMBER: trigger at its floor: "), 10.0, "the verdict over the arm", 0.1)
     # The label's transmission is the Metrics tab's (events over base samples), and it holds while paused.
     # The metrics are cached for a quarter of a second: read them once they are the paused run's.
     st = wait_for(
