@@ -3,8 +3,11 @@
 :func:`compare_metrics` is pure: two metrics dicts of
 ``controller.metrics.summarize`` (as the live session or :func:`metrics_of`
 gives them) in, one row per metric out: A's value, B's value, B - A and the
-relative change (B - A) / |A| in %. The live API, the runs panel and the CLI
-share it, so the three tables agree.
+relative change (B - A) / |A| in %, and after the largest steady-state RMSE
+of q one row per joint (``rmse_q_deg_j1``, ...). The live API, the runs panel
+and the CLI share it, so the three tables agree; :func:`settings_diff` is
+which settings differ between the two, shared the same way, and
+:func:`format_row` the text of a row's four numbers.
 
 Offline, :func:`load_compare_run` reads a record (``server.engine.record.load_run``)
 and computes its metrics with the parameters in force at each instant
@@ -38,9 +41,12 @@ __all__ = [
     "CompareError",
     "CompareRun",
     "compare_metrics",
+    "format_row",
     "format_table",
     "format_markdown",
     "write_csv",
+    "settings_diff",
+    "format_diff",
     "load_compare_run",
     "metrics_of",
     "write_outputs",
@@ -104,18 +110,31 @@ def _num(v: Any) -> float | int | None:
     return float(v) if math.isfinite(v) else None
 
 
+def _row(key: str, label: str, unit: str, va: Any, vb: Any) -> dict[str, Any]:
+    va, vb = _num(va), _num(vb)
+    diff = vb - va if va is not None and vb is not None else None
+    rel = 100.0 * diff / abs(va) if diff is not None and va not in (None, 0.0) else None
+    return {"metric": key, "label": label, "unit": unit, "a": va, "b": vb, "diff": diff, "rel_pct": rel}
+
+
+def _joint(values: Any, i: int) -> Any:
+    return values[i] if isinstance(values, Sequence) and not isinstance(values, str) and i < len(values) else None
+
+
 def compare_metrics(a: Mapping[str, Any], b: Mapping[str, Any]) -> list[dict[str, Any]]:
     """One row per :data:`METRICS` entry: ``metric``, ``label``, ``unit``, ``a``, ``b``, ``diff`` (B - A), ``rel_pct``.
 
-    ``rel_pct`` is 100 (B - A) / |A|; None when A is 0 or a value is missing
+    After ``rmse_q_deg_max``, one row per joint of either run: ``rmse_q_deg_j1``, ... (its steady-state
+    RMSE of q). ``rel_pct`` is 100 (B - A) / |A|; None when A is 0 or a value is missing
     (a run without steady state has no RMSE; one without two events no IET).
     """
     rows = []
     for key, label, unit, get in METRICS:
-        va, vb = _num(get(a)), _num(get(b))
-        diff = vb - va if va is not None and vb is not None else None
-        rel = 100.0 * diff / abs(va) if diff is not None and va not in (None, 0.0) else None
-        rows.append({"metric": key, "label": label, "unit": unit, "a": va, "b": vb, "diff": diff, "rel_pct": rel})
+        rows.append(_row(key, label, unit, get(a), get(b)))
+        if key == "rmse_q_deg_max":
+            ra, rb = a.get("rmse_q_deg") or [], b.get("rmse_q_deg") or []
+            for i in range(max(len(ra), len(rb))):
+                rows.append(_row(f"rmse_q_deg_j{i + 1}", f"RMSE of q, joint J{i + 1}", "deg", _joint(ra, i), _joint(rb, i)))
     return rows
 
 
@@ -131,19 +150,15 @@ def _rel(v: float | None) -> str:
     return "-" if v is None else f"{v:+.1f} %"
 
 
+def format_row(r: Mapping[str, Any]) -> tuple[str, str, str, str]:
+    """A row's A, B, B - A and change as the tables print them (``-``: no value)."""
+    return _fmt(r["a"]), _fmt(r["b"]), _fmt(r["diff"], True), _rel(r["rel_pct"])
+
+
 def format_table(rows: Sequence[Mapping[str, Any]], a_name: str = "A", b_name: str = "B") -> str:
     """The table as plain text (what ``petc compare`` prints)."""
     head = ("metric", a_name, b_name, "B - A", "change")
-    body = [
-        (
-            f"{r['label']}" + (f" [{r['unit']}]" if r["unit"] else ""),
-            _fmt(r["a"]),
-            _fmt(r["b"]),
-            _fmt(r["diff"], True),
-            _rel(r["rel_pct"]),
-        )
-        for r in rows
-    ]
+    body = [(f"{r['label']}" + (f" [{r['unit']}]" if r["unit"] else ""), *format_row(r)) for r in rows]
     widths = [max(len(x[i]) for x in [head, *body]) for i in range(5)]
     lines = [
         "  ".join(c.ljust(widths[0]) if i == 0 else c.rjust(widths[i]) for i, c in enumerate(line)) for line in [head, *body]
@@ -157,7 +172,7 @@ def format_markdown(rows: Sequence[Mapping[str, Any]], a_name: str = "A", b_name
     out = [f"| metric | A: {a_name} | B: {b_name} | B - A | change |", "|---|---:|---:|---:|---:|"]
     for r in rows:
         label = r["label"].replace("|", "\\|") + (f" [{r['unit']}]" if r["unit"] else "")
-        out.append(f"| {label} | {_fmt(r['a'])} | {_fmt(r['b'])} | {_fmt(r['diff'], True)} | {_rel(r['rel_pct'])} |")
+        out.append("| " + " | ".join((label, *format_row(r))) + " |")
     return "\n".join(out)
 
 

@@ -174,13 +174,15 @@ def test_compare_is_a_409_until_a_run_is_pinned_then_a_against_b(api, wait_for):
     assert r.status_code == 200 and r.json()["pinned"] == 0
     assert client.get("/api/pin").json()["pinned"]["run_id"] == 0
     same = client.get("/api/compare").json()
-    assert same["same_run"] and same["b"]["which"] == "last finished"
+    assert same["same_run"] and same["b"]["which"] == "last finished" and same["settings_diff"] == []
+    alpha0 = s.snapshot().preset.trigger.alpha
     # B: alpha ten times larger, fewer events
     assert client.patch("/api/params", json={"trigger": {"alpha": 0.2}}).status_code == 200
     client.post("/api/reset")
     wait_for(lambda: len(s.runs.list()) == 2, what="B to end and be kept")
     t = client.get("/api/compare").json()
     assert t["a"]["run_id"] == 0 and t["b"]["run_id"] == 1 and not t["same_run"]
+    assert t["settings_diff"] == [{"path": "trigger.alpha", "a": alpha0, "b": 0.2}]  # as petc compare lists them
     rows = {row["metric"]: row for row in t["rows"]}
     tx = rows["transmission_pct"]
     assert tx["b"] < tx["a"] and tx["diff"] == pytest.approx(tx["b"] - tx["a"]) and tx["rel_pct"] < 0
@@ -224,3 +226,31 @@ def test_the_pinned_run_keeps_its_record_longest_and_stays_after_it_left_the_lis
     assert [r.run_id for r in h.list()] == [2, 3, 4]
     assert h.pinned.run_id == 0 and h.get(0).record is not None  # A left the list, its record stays
     assert [r.run_id for r in h.list() if r.record is not None] == [4]  # the newest, beside A
+
+
+def test_the_ab_table_names_the_settings_in_force_at_each_runs_end_or_says_they_are_unknown():
+    """A retuned live (alpha 0.1 -> 0.3 from row 5): A's alpha is 0.3; B's own record says 0.2. A record dropped: None."""
+    import numpy as np
+
+    from server.engine.record import RunRecord
+    from server.live.runs import RunSummary
+    from server.live.session.archive import RunArchive, settings_in_force
+
+    def settings(alpha):
+        return {"name": "x", "description": "d", "trigger": {"alpha": alpha, "h": 1e-3}, "controller": {"K": [1.0, 2.0]}}
+
+    rec_a = RunRecord(arrays={"t": np.zeros(5)}, params=settings(0.1))
+    rec_a.param_changes.append({"mon_index": 5, "params": settings(0.3)})
+    rec_b = RunRecord(arrays={"t": np.zeros(5)}, params={**settings(0.2), "name": "y", "controller": {"K": [1.0, 3.0]}})
+    assert settings_in_force(rec_a)["trigger"]["alpha"] == 0.3 and settings_in_force(None) is None
+    arch = RunArchive()
+    arch.runs.add(RunSummary(0, "x", {}, "end", 0.0, 0.0, {"rmse_q_deg": [0.5, 0.25]}, rec_a))
+    arch.pin(0)
+    t = arch.compare(lambda: ({"rmse_q_deg": [0.5, 0.5]}, "y", 1, "running", rec_b))
+    assert t["settings_diff"] == [
+        {"path": "controller.K", "a": [1.0, 2.0], "b": [1.0, 3.0]},
+        {"path": "trigger.alpha", "a": 0.3, "b": 0.2},
+    ]  # the name and the description are labels, not settings
+    j2 = next(r for r in t["rows"] if r["metric"] == "rmse_q_deg_j2")
+    assert (j2["a"], j2["b"], j2["rel_pct"]) == (0.25, 0.5, 100.0)
+    assert arch.compare(lambda: ({}, "y", 1, "last finished", None))["settings_diff"] is None  # B's record dropped

@@ -15,7 +15,14 @@ def test_the_table_has_a_b_the_difference_and_the_relative_change():
     a = {"transmission_pct": 4.0, "events": 40, "rmse_q_deg": [0.1, 0.3], "violations": {"q": 0, "dq": 2, "u": 0}}
     b = {"transmission_pct": 3.0, "events": 30, "rmse_q_deg": [0.2, float("nan")], "violations": {"q": 0, "dq": 1, "u": 0}}
     rows = {r["metric"]: r for r in compare_metrics(a, b)}
-    assert [r for r in rows] == [m[0] for m in METRICS]
+    keys = [m[0] for m in METRICS]
+    at = keys.index("rmse_q_deg_max") + 1
+    assert [r for r in rows] == [*keys[:at], "rmse_q_deg_j1", "rmse_q_deg_j2", *keys[at:]]  # each joint's RMSE
+    j1, j2 = rows["rmse_q_deg_j1"], rows["rmse_q_deg_j2"]
+    assert (j1["a"], j1["b"], j1["label"], j1["unit"]) == (0.1, 0.2, "RMSE of q, joint J1", "deg")
+    assert j1["diff"] == pytest.approx(0.1) and j1["rel_pct"] == pytest.approx(100.0)
+    assert (j2["a"], j2["b"], j2["diff"]) == (0.3, None, None)  # a NaN joint: no value
+    assert [r["metric"] for r in compare_metrics(a, {"rmse_q_deg": [0.1, 0.2, 0.3]})].count("rmse_q_deg_j3") == 1
     tx = rows["transmission_pct"]
     assert (tx["a"], tx["b"], tx["diff"], tx["rel_pct"]) == (4.0, 3.0, -1.0, -25.0)
     assert rows["rmse_q_deg_max"]["a"] == 0.3 and rows["rmse_q_deg_max"]["b"] == 0.2  # NaN joints are left out
@@ -23,6 +30,7 @@ def test_the_table_has_a_b_the_difference_and_the_relative_change():
     assert rows["iet_mean_ms"]["a"] is None and rows["iet_mean_ms"]["diff"] is None  # missing: no value
     md = format_markdown(list(rows.values()), "a.npz", "b.npz")
     assert "| transmission [%] | 4 | 3 | -1 | -25.0 % |" in md
+    assert "| RMSE of q, joint J2 [deg] | 0.3 | - | - | - |" in md
     assert "transmission [%]" in format_table(list(rows.values()))
 
 

@@ -56,6 +56,39 @@ def test_the_runs_panel_lists_pins_downloads_and_compares_without_a_browser(live
         srv.stop()
 
 
+def test_the_ab_table_lists_the_differing_settings_and_each_joints_rmse_as_tables_that_do_not_wrap_numbers():
+    from server.studies.compare import compare_metrics
+    from ui.panels.runs import compare_markdown, setting_text
+
+    rows = compare_metrics(
+        {"transmission_pct": 4.0, "rmse_q_deg": [0.1, 0.3]}, {"transmission_pct": 3.0, "rmse_q_deg": [0.2, 0.25]}
+    )
+    diff = [{"path": "trigger.alpha", "a": 0.0029, "b": 0.0290001}, {"path": "controller.K", "a": [1.0] * 7, "b": [2.0] * 7}]
+    table = {
+        "a": {"run_id": 1, "preset": "p", "settings": {}},
+        "b": {"run_id": 2, "preset": "p", "which": "running"},
+        "same_run": False,
+        "settings_diff": diff,
+        "rows": rows,
+    }
+    md = compare_markdown(table)
+    assert md.startswith("**A**: run 1 (p)  \n**B**: run 2 (p, running)") and "**2 settings differ**" in md
+    assert '<td style="padding: 2px 4px">trigger.alpha</td>' in md and ">0.0290001</td>" in md  # 6 digits
+    assert ">a&lt;b</td>" in compare_markdown({**table, "settings_diff": [{"path": "a<b", "a": 1, "b": 2}]})  # escaped
+    assert ">[2, 2, 2, 2, 2, 2, 2]</td>" in md
+    # Each joint's RMSE, the numbers right-aligned in cells that never wrap.
+    nowrap = '<td style="padding: 2px 4px; text-align: right; white-space: nowrap">'
+    assert "RMSE of q, joint J2 [deg]</td>" + nowrap + "0.3</td>" + nowrap + "0.25</td>" in md
+    assert "\n\n" not in md.split("<table", 1)[1].split("</table>")[0]  # one HTML block (a blank line would end it)
+    assert setting_text(list(range(20))).endswith("… (20 values)]") and setting_text(None) == "–"
+    # Many differences: the first twelve, and how many more; a dropped record: unknown; the same settings: said.
+    many = compare_markdown({**table, "settings_diff": [{"path": f"x.p{i}", "a": 1, "b": 2} for i in range(15)]})
+    assert "**15 settings differ**" in many and "(+3 more in GET /api/compare)" in many and "x.p12" not in many
+    assert "not known" in compare_markdown({**table, "settings_diff": None})
+    assert "**Same settings**" in compare_markdown({**table, "settings_diff": []})
+    assert "differ" not in compare_markdown({**table, "same_run": True, "settings_diff": []})
+
+
 @pytest.fixture(scope="module")
 def dashboard(serve_page):
     s = serve_page(load_preset("iiwa14_hold", ["simulation.duration=1"]), rerun=False, speed=math.inf)
@@ -171,3 +204,74 @@ def test_pin_a_change_alpha_reset_and_read_the_ab_table(dashboard, wait_for, scr
 def _close_notifications(page) -> None:
     """Close the page's notifications (headless Chromium's "Software WebGL rendering detected" covers the scene)."""
     page.evaluate("() => document.querySelectorAll('.mantine-Notification-closeButton').forEach(b => b.click())")
+
+
+_LAYOUT_JS = """() => {
+  const lineH = 18;  // px: a line of the tables' 12 px text
+  const heads = t => [...t.querySelectorAll('th')].map(h => h.textContent);
+  return [...document.querySelectorAll('table')]
+    .filter(t => t.offsetParent !== null && (heads(t).includes('B − A') || heads(t)[0] === 'setting'))
+    .map(t => {
+      const cells = [...t.querySelectorAll('td, th')];
+      return {
+        head: heads(t),
+        right: t.getBoundingClientRect().right,
+        parentRight: t.parentElement.getBoundingClientRect().right,
+        overflowing: cells.filter(c => c.scrollWidth > c.clientWidth + 1).map(c => c.textContent),
+        tall: cells.filter(c => c.getBoundingClientRect().height > 3 * lineH + 6).map(c => c.textContent),
+        rows: [...t.querySelectorAll('tbody tr')].map(r => [...r.children].map(c => c.textContent)),
+      };
+    });
+}"""
+
+
+def test_the_ab_table_shows_the_differing_settings_and_each_joints_rmse_at_1440_px(dashboard, wait_for, screenshot):
+    """A past T (each joint's RMSE), B with alpha and rho changed: the page lists the two settings with A's and
+    B's values, and every joint's RMSE, in tables that fit the side panel (no cell overflows its box, none taller
+    than three lines). Screenshots: ``out/e2e/ab_table.png`` and ``/tmp/ab_after.png``."""
+    page, urls, server, errors = dashboard
+    api = _api(urls)
+    assert api.delete("/api/pin").status_code == 200
+    assert api.put("/api/speed", json={"speed": None}).status_code == 200
+    p = api.get("/api/params").json()
+    alpha, rho = p["trigger"]["alpha"], p["controller"]["rho"]
+    T = p["controller"]["T"]
+    body = {"simulation": {"duration": T + 0.5}, "initial": {"offset": 0.1}}
+    assert api.patch("/api/params", json=body).status_code == 200
+    n0 = len(api.get("/api/runs").json()["runs"])
+    assert api.post("/api/reset").status_code == 200
+    assert api.post("/api/resume").status_code == 200
+    wait_for(lambda: len(api.get("/api/runs").json()["runs"]) == n0 + 1, timeout=300.0, what="A past T, kept")
+    a_id = api.get("/api/runs").json()["runs"][-1]["run_id"]
+    assert api.post(f"/api/runs/{a_id}/pin").status_code == 200
+    body = {"trigger": {"alpha": 3 * alpha}, "controller": {"rho": 2 * rho}}
+    assert api.patch("/api/params", json=body).status_code == 200
+    assert api.post("/api/reset").status_code == 200
+    assert api.post("/api/resume").status_code == 200
+    wait_for(lambda: len(api.get("/api/runs").json()["runs"]) == n0 + 2, timeout=300.0, what="B past T, kept")
+    table = api.get("/api/compare").json()
+    assert table["settings_diff"] == [
+        {"path": "controller.rho", "a": rho, "b": 2 * rho},
+        {"path": "trigger.alpha", "a": alpha, "b": 3 * alpha},
+    ]
+    n_joints = len(api.get("/api/runs").json()["runs"][-1]["metrics"]["rmse_q_deg"])
+    _runs_tab(page)
+    _close_notifications(page)
+    wait_for(lambda: "2 settings differ" in page.locator("body").inner_text(), timeout=60.0, what="the settings in the page")
+    time.sleep(1.0)  # the notifications' exit transition, the last refresh
+    tables = wait_for(lambda: len(t := page.evaluate(_LAYOUT_JS)) == 2 and t, timeout=30.0, what="the two A/B tables")
+    settings, metrics = tables
+    assert settings["head"] == ["setting", "A", "B"]
+    assert [r[0] for r in settings["rows"]] == ["controller.rho", "trigger.alpha"]
+    assert settings["rows"][1][1:] == [f"{alpha:.6g}", f"{3 * alpha:.6g}"]
+    joints = {r[0]: r for r in metrics["rows"] if r[0].startswith("RMSE of q, joint")}
+    assert list(joints) == [f"RMSE of q, joint J{i + 1} [deg]" for i in range(n_joints)]
+    want = next(r for r in table["rows"] if r["metric"] == "rmse_q_deg_j1")
+    assert joints["RMSE of q, joint J1 [deg]"][1] == f"{want['a']:.4g}" and want["a"] > 0
+    for t in tables:
+        assert not t["overflowing"], t["overflowing"]  # no number runs into the next
+        assert not t["tall"], t["tall"]  # no cell over three lines
+        assert t["right"] <= t["parentRight"] + 1, (t["right"], t["parentRight"])  # inside the side panel
+    screenshot(page, SHOTS / "ab_table.png")
+    screenshot(page, Path("/tmp/ab_after.png"))
+    assert not errors, errors

@@ -4,11 +4,16 @@ The list is ``session.runs`` (:mod:`server.live.runs`): a run enters it when
 it ends at its duration or is reset after it produced samples. The A/B table
 is ``session.compare()`` (``server.studies.compare.compare_metrics``, the
 table of ``GET /api/compare`` and ``petc compare``): A is the pinned run, B
-the running run (or the last finished one while none runs).
+the running run (or the last finished one while none runs). It lists the
+settings that differ (``settings_diff``, as ``petc compare`` does), then the
+metrics with each joint's RMSE, as HTML tables sized for the side panel at
+1440 px: small tabular figures that never wrap, so numbers do not run into
+each other, and labels that wrap in their own column.
 """
 
 from __future__ import annotations
 
+import html
 import math
 from typing import Any
 
@@ -16,17 +21,23 @@ import viser
 
 from server.live.runs import RunNotKept, RunSummary
 from server.live.session import Snapshot
-from server.studies.compare import format_markdown
+from server.studies.compare import format_row
 
 from ._format import fmt
 from .base import Panel, PanelContext
 
-__all__ = ["RunsPanel", "LATEST", "runs_markdown", "compare_markdown"]
+__all__ = ["RunsPanel", "LATEST", "runs_markdown", "compare_markdown", "setting_text"]
 
 LATEST = "latest finished run"
 """The run selector's first choice: the newest kept run, whichever it is."""
 
 _LIST_ROWS = 20
+_DIFF_ROWS = 12
+"""Settings listed in the A/B table at most (``GET /api/compare`` has them all)."""
+_TABLE = '<table style="font-size: 12px; font-variant-numeric: tabular-nums; width: 100%">'
+_TH = '<th style="padding: 2px 4px; text-align: {align}">'
+_TEXT = '<td style="padding: 2px 4px">'
+_NUM = '<td style="padding: 2px 4px; text-align: right; white-space: nowrap">'
 
 
 def _max_finite(xs: Any) -> float | None:
@@ -60,16 +71,61 @@ def runs_markdown(runs: list[RunSummary], pinned: int | None) -> str:
     return "\n".join(lines)
 
 
-def compare_markdown(table: dict[str, Any]) -> str:
-    """The A/B table of ``session.compare()`` as Markdown, with which runs A and B are."""
-    a, b = table["a"], table["b"]
-    head = (
-        f"**A**: run {a['run_id']} ({a['preset']}; {a['settings'].get('text', '')})  \n"
-        f"**B**: run {b['run_id']} ({b['preset']}, {b['which']})"
+def _html_table(head: tuple[tuple[str, str], ...], body: list[tuple[tuple[str, str], ...]]) -> str:
+    """An HTML table (one line per row: Markdown ends a raw HTML block at a blank line).
+
+    ``head`` and each row are (text, ``"num"`` or ``"text"``) per column; texts are escaped here.
+    """
+    th = "".join(_TH.format(align="right" if kind == "num" else "left") + html.escape(t) + "</th>" for t, kind in head)
+    rows = ["<tr>" + "".join((_NUM if k == "num" else _TEXT) + html.escape(t) + "</td>" for t, k in r) + "</tr>" for r in body]
+    return _TABLE + "<thead><tr>" + th + "</tr></thead><tbody>" + "".join(rows) + "</tbody></table>"
+
+
+def setting_text(v: Any) -> str:
+    """A setting's value in the A/B table: numbers to 6 significant digits, a list in full up to 8 entries."""
+    if isinstance(v, bool) or v is None or isinstance(v, str):
+        return "–" if v is None else str(v)
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, list):
+        items = [setting_text(x) for x in v]
+        return "[" + ", ".join(items if len(items) <= 8 else [*items[:3], f"… ({len(items)} values)"]) + "]"
+    return str(v)
+
+
+def _diff_part(table: dict[str, Any]) -> str:
+    diff = table.get("settings_diff")
+    if table.get("same_run"):
+        return ""
+    if diff is None:
+        return "_Which settings differ is not known: a run's record, which holds its settings, was dropped to bound memory._"
+    if not diff:
+        return "**Same settings** (in force at the end of each run; B: now): only the run itself differs."
+    shown = diff[:_DIFF_ROWS]
+    body = [((d["path"], "text"), (setting_text(d["a"]), "text"), (setting_text(d["b"]), "text")) for d in shown]
+    more = f" (+{len(diff) - _DIFF_ROWS} more in GET /api/compare)" if len(diff) > _DIFF_ROWS else ""
+    return (
+        f"**{len(diff)} setting{'s' if len(diff) != 1 else ''} differ{'s' if len(diff) == 1 else ''}** "
+        f"(in force at the end of each run; B: now){more}:\n\n"
+        + _html_table((("setting", "text"), ("A", "text"), ("B", "text")), body)
     )
+
+
+def compare_markdown(table: dict[str, Any]) -> str:
+    """The A/B table of ``session.compare()``: which runs A and B are, the settings that differ, the metrics.
+
+    The metrics come one per row (each joint's RMSE among them) with A, B, B - A and the change in %.
+    """
+    a, b = table["a"], table["b"]
+    head = f"**A**: run {a['run_id']} ({a['preset']})  \n**B**: run {b['run_id']} ({b['preset']}, {b['which']})"
     if table.get("same_run"):
         head += "  \n_B is A itself: change a setting and reset (or let the next run go) to compare._"
-    return head + "\n\n" + format_markdown(table["rows"], f"run {a['run_id']}", f"run {b['run_id']}")
+    body = [
+        ((r["label"] + (f" [{r['unit']}]" if r["unit"] else ""), "text"), *((c, "num") for c in format_row(r)))
+        for r in table["rows"]
+    ]
+    metrics = _html_table((("metric", "text"), ("A", "num"), ("B", "num"), ("B − A", "num"), ("change", "num")), body)
+    return "\n\n".join(part for part in (head, _diff_part(table), metrics) if part)
 
 
 class RunsPanel(Panel):

@@ -6,7 +6,10 @@ samples (in the runner's keeper thread, one run after another, so that
 the next run need not wait for the last one's metrics); the list itself
 (last 20, records under a memory budget) is
 :class:`server.live.runs.RunHistory`. B of the A/B view is the running run
-while it has samples, else the last finished.
+while it has samples, else the last finished. The A/B table says which
+settings differ (``server.studies.compare.settings_diff``, as ``petc compare``
+does), those in force at the end of each run (its last retune's, else its
+start's; the running B's now), read from the runs' records.
 """
 
 from __future__ import annotations
@@ -21,14 +24,23 @@ from server.engine.simulation import Simulation
 from server.live.runs import NothingPinned, RunHistory, RunNotKept, RunSummary, settings_summary, trimmed_record
 from server.live.session.reading import metrics_of
 from server.schema import Preset
-from server.studies.compare import compare_metrics
+from server.studies.compare import compare_metrics, settings_diff
 
-__all__ = ["RunArchive", "RunB"]
+__all__ = ["RunArchive", "RunB", "settings_in_force"]
 
 log = logging.getLogger(__name__)
 
-RunB = tuple[dict[str, Any], str, int, str]
-"""(metrics, preset name, run id, which) of the run compared as B; ``which``: ``"running"`` or ``"last finished"``."""
+RunB = tuple[dict[str, Any], str, int, str, RunRecord | None]
+"""(metrics, preset name, run id, which, record) of the run compared as B; ``which``: ``"running"`` or
+``"last finished"``; its record (None: dropped) gives its settings."""
+
+
+def settings_in_force(rec: RunRecord | None) -> dict[str, Any] | None:
+    """The resolved settings in force at the end of a record so far (its last retune's, else its start's); None: no record."""
+    if rec is None:
+        return None
+    changes = list(rec.param_changes)
+    return changes[-1]["params"] if changes else rec.params
 
 
 class RunArchive:
@@ -102,10 +114,12 @@ class RunArchive:
         last = self.runs.latest()
         if last is None:
             return None
-        return last.metrics, last.preset, last.run_id, "last finished"
+        return last.metrics, last.preset, last.run_id, "last finished", last.record
 
     def compare(self, run_b: Callable[[], RunB | None]) -> dict[str, Any]:
-        """The A/B table: the pinned run (A) against ``run_b()``, one row per metric (``compare_metrics``).
+        """The A/B table: the pinned run (A) against ``run_b()``, one row per metric (``compare_metrics``),
+        and ``settings_diff``: ``{"path", "a", "b"}`` per setting that differs (in force at each run's end;
+        None when a run's record, which holds its settings, was dropped).
 
         Raises:
             NothingPinned: no run is pinned as A.
@@ -118,11 +132,14 @@ class RunArchive:
             )
         b = run_b()
         if b is None:  # A is a kept run, so there is always a last finished one
-            b = (a.metrics, a.preset, a.run_id, "last finished")
-        m_b, preset_b, id_b, which = b
+            b = (a.metrics, a.preset, a.run_id, "last finished", a.record)
+        m_b, preset_b, id_b, which, rec_b = b
+        sa, sb = settings_in_force(a.record), settings_in_force(rec_b)
+        diff = None if sa is None or sb is None else [{"path": p, "a": va, "b": vb} for p, va, vb in settings_diff(sa, sb)]
         return {
             "a": {"run_id": a.run_id, "preset": a.preset, "settings": a.settings},
             "b": {"run_id": id_b, "preset": preset_b, "which": which},
             "same_run": id_b == a.run_id,
+            "settings_diff": diff,
             "rows": compare_metrics(a.metrics, m_b),
         }

@@ -221,13 +221,13 @@ class LiveSession:
         return self._archive.pinned_record()
 
     def run_b(self) -> RunB | None:
-        """(metrics, preset name, run id, which) of B: the running run if it has samples, else the last finished.
+        """(metrics, preset name, run id, which, record) of B: the running run if it has samples, else the last finished.
 
         ``which`` is ``"running"`` or ``"last finished"``; None when there is neither.
         """
         snap = self._runner.snapshot
         if snap.n_samples > 0 and snap.run_id != self._archive.kept_id:
-            return self.metrics(), snap.preset.name, snap.run_id, "running"
+            return self.metrics(), snap.preset.name, snap.run_id, "running", snap.record
         return self._archive.last_finished()
 
     def compare(self) -> dict[str, Any]:
