@@ -134,7 +134,7 @@ def compare_metrics(a: Mapping[str, Any], b: Mapping[str, Any]) -> list[dict[str
         if key == "rmse_q_deg_max":
             ra, rb = a.get("rmse_q_deg") or [], b.get("rmse_q_deg") or []
             for i in range(max(len(ra), len(rb))):
-                rows.append(_row(f"rmse_q_deg_j{i + 1}", f"RMSE of q, joint J{i + 1}", "deg", _joint(ra, i), _joint(rb, i)))
+                rows.append(_row(f"rmse_q_deg_j{i + 1}", f"RMSE of q, J{i + 1}", "deg", _joint(ra, i), _joint(rb, i)))
     return rows
 
 

@@ -19,7 +19,7 @@ def test_the_table_has_a_b_the_difference_and_the_relative_change():
     at = keys.index("rmse_q_deg_max") + 1
     assert [r for r in rows] == [*keys[:at], "rmse_q_deg_j1", "rmse_q_deg_j2", *keys[at:]]  # each joint's RMSE
     j1, j2 = rows["rmse_q_deg_j1"], rows["rmse_q_deg_j2"]
-    assert (j1["a"], j1["b"], j1["label"], j1["unit"]) == (0.1, 0.2, "RMSE of q, joint J1", "deg")
+    assert (j1["a"], j1["b"], j1["label"], j1["unit"]) == (0.1, 0.2, "RMSE of q, J1", "deg")
     assert j1["diff"] == pytest.approx(0.1) and j1["rel_pct"] == pytest.approx(100.0)
     assert (j2["a"], j2["b"], j2["diff"]) == (0.3, None, None)  # a NaN joint: no value
     assert [r["metric"] for r in compare_metrics(a, {"rmse_q_deg": [0.1, 0.2, 0.3]})].count("rmse_q_deg_j3") == 1
@@ -30,7 +30,7 @@ def test_the_table_has_a_b_the_difference_and_the_relative_change():
     assert rows["iet_mean_ms"]["a"] is None and rows["iet_mean_ms"]["diff"] is None  # missing: no value
     md = format_markdown(list(rows.values()), "a.npz", "b.npz")
     assert "| transmission [%] | 4 | 3 | -1 | -25.0 % |" in md
-    assert "| RMSE of q, joint J2 [deg] | 0.3 | - | - | - |" in md
+    assert "| RMSE of q, J2 [deg] | 0.3 | - | - | - |" in md
     assert "transmission [%]" in format_table(list(rows.values()))
 
 

@@ -73,12 +73,12 @@ def test_the_ab_table_lists_the_differing_settings_and_each_joints_rmse_as_table
     }
     md = compare_markdown(table)
     assert md.startswith("**A**: run 1 (p)  \n**B**: run 2 (p, running)") and "**2 settings differ**" in md
-    assert '<td style="padding: 2px 4px">trigger.alpha</td>' in md and ">0.0290001</td>" in md  # 6 digits
+    assert '<td style="padding: 2px 3px 2px 7px">trigger.alpha</td>' in md and ">0.0290001</td>" in md  # 6 digits
     assert ">a&lt;b</td>" in compare_markdown({**table, "settings_diff": [{"path": "a<b", "a": 1, "b": 2}]})  # escaped
     assert ">[2, 2, 2, 2, 2, 2, 2]</td>" in md
     # Each joint's RMSE, the numbers right-aligned in cells that never wrap.
-    nowrap = '<td style="padding: 2px 4px; text-align: right; white-space: nowrap">'
-    assert "RMSE of q, joint J2 [deg]</td>" + nowrap + "0.3</td>" + nowrap + "0.25</td>" in md
+    nowrap = '<td style="padding: 2px 3px 2px 7px; text-align: right; white-space: nowrap">'
+    assert "RMSE of q, J2 [deg]</td>" + nowrap + "0.3</td>" + nowrap + "0.25</td>" in md
     assert "\n\n" not in md.split("<table", 1)[1].split("</table>")[0]  # one HTML block (a blank line would end it)
     assert setting_text(list(range(20))).endswith("… (20 values)]") and setting_text(None) == "–"
     # Many differences: the first twelve, and how many more; a dropped record: unknown; the same settings: said.
@@ -238,17 +238,24 @@ def test_the_ab_table_shows_the_differing_settings_and_each_joints_rmse_at_1440_
     T = p["controller"]["T"]
     body = {"simulation": {"duration": T + 0.5}, "initial": {"offset": 0.1}}
     assert api.patch("/api/params", json=body).status_code == 200
-    n0 = len(api.get("/api/runs").json()["runs"])
-    assert api.post("/api/reset").status_code == 200
-    assert api.post("/api/resume").status_code == 200
-    wait_for(lambda: len(api.get("/api/runs").json()["runs"]) == n0 + 1, timeout=300.0, what="A past T, kept")
-    a_id = api.get("/api/runs").json()["runs"][-1]["run_id"]
+
+    def run_to_its_end() -> int:
+        """Reset, run the new run to its end and wait until it is kept; returns its id."""
+        run_id = api.get("/api/state").json()["run_id"] + 1
+        assert api.post("/api/reset").status_code == 200
+        assert api.post("/api/resume").status_code == 200
+        wait_for(
+            lambda: any(r["run_id"] == run_id and r["ended"] == "end" for r in api.get("/api/runs").json()["runs"]),
+            timeout=300.0,
+            what=f"run {run_id} past T, kept",
+        )
+        return run_id
+
+    a_id = run_to_its_end()
     assert api.post(f"/api/runs/{a_id}/pin").status_code == 200
     body = {"trigger": {"alpha": 3 * alpha}, "controller": {"rho": 2 * rho}}
     assert api.patch("/api/params", json=body).status_code == 200
-    assert api.post("/api/reset").status_code == 200
-    assert api.post("/api/resume").status_code == 200
-    wait_for(lambda: len(api.get("/api/runs").json()["runs"]) == n0 + 2, timeout=300.0, what="B past T, kept")
+    run_to_its_end()
     table = api.get("/api/compare").json()
     assert table["settings_diff"] == [
         {"path": "controller.rho", "a": rho, "b": 2 * rho},
@@ -264,10 +271,10 @@ def test_the_ab_table_shows_the_differing_settings_and_each_joints_rmse_at_1440_
     assert settings["head"] == ["setting", "A", "B"]
     assert [r[0] for r in settings["rows"]] == ["controller.rho", "trigger.alpha"]
     assert settings["rows"][1][1:] == [f"{alpha:.6g}", f"{3 * alpha:.6g}"]
-    joints = {r[0]: r for r in metrics["rows"] if r[0].startswith("RMSE of q, joint")}
-    assert list(joints) == [f"RMSE of q, joint J{i + 1} [deg]" for i in range(n_joints)]
+    joints = {r[0]: r for r in metrics["rows"] if r[0].startswith("RMSE of q, J")}
+    assert list(joints) == [f"RMSE of q, J{i + 1} [deg]" for i in range(n_joints)]
     want = next(r for r in table["rows"] if r["metric"] == "rmse_q_deg_j1")
-    assert joints["RMSE of q, joint J1 [deg]"][1] == f"{want['a']:.4g}" and want["a"] > 0
+    assert joints["RMSE of q, J1 [deg]"][1] == f"{want['a']:.4g}" and want["a"] > 0
     for t in tables:
         assert not t["overflowing"], t["overflowing"]  # no number runs into the next
         assert not t["tall"], t["tall"]  # no cell over three lines

@@ -34,10 +34,10 @@ LATEST = "latest finished run"
 _LIST_ROWS = 20
 _DIFF_ROWS = 12
 """Settings listed in the A/B table at most (``GET /api/compare`` has them all)."""
-_TABLE = '<table style="font-size: 12px; font-variant-numeric: tabular-nums; width: 100%">'
-_TH = '<th style="padding: 2px 4px; text-align: {align}">'
-_TEXT = '<td style="padding: 2px 4px">'
-_NUM = '<td style="padding: 2px 4px; text-align: right; white-space: nowrap">'
+_TABLE = '<table style="font-size: 12px; font-variant-numeric: tabular-nums; width: 100%; margin-bottom: 10px">'
+_TH = '<th style="padding: 2px 3px 2px 7px; text-align: {align}">'
+_TEXT = '<td style="padding: 2px 3px 2px 7px">'
+_NUM = '<td style="padding: 2px 3px 2px 7px; text-align: right; white-space: nowrap">'
 
 
 def _max_finite(xs: Any) -> float | None:
