@@ -425,7 +425,7 @@ class HealthMonitor:
             "amber",
             f.count,
             f.first_s,
-            f"trigger at its floor: min inter-event time after T = h = {_ms(h)} ({f.count:,} events one period "
+            f"trigger at its floor (min inter-event time after T = h = {_ms(h)}: {f.count:,} events one period "
             "after the last): trigger.h sets the floor, and the trigger may have wanted to fire sooner; "
             "lower h, or space the events with a larger trigger.alpha or beta0",
             "steady",

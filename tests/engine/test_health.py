@@ -97,8 +97,8 @@ def test_the_papers_iiwa_case_is_amber_with_its_trigger_at_its_floor(iiwa_defaul
     n, first = _steady_intervals_at_h(iiwa_default)
     assert w.count == n > 1000 and w.first_s == pytest.approx(first)
     assert iiwa_default.metrics["iet_min_s"] == pytest.approx(iiwa_default.preset.trigger.h)
-    assert v.headline().startswith("🟠 amber: trigger at its floor: min inter-event time after T = h = 0.2 ms (")
-    assert "trigger.h sets the floor" in w.text and v.short() == "trigger at its floor: min inter-event time after T = h = 0.2 ms"
+    assert v.headline().startswith(f"🟠 amber: trigger at its floor (min inter-event time after T = h = 0.2 ms: {n:,} events")
+    assert "trigger.h sets the floor" in w.text and v.short() == "trigger at its floor"  # the label over the arm
     assert v.as_dict()["findings"][0]["setting"] == "trigger.h"
     # Its ||xi|| stays below 0.8 omega: the floor is its one thin margin.
     assert [f.kind for f in v.findings if f.level != "info"] == ["floor"]

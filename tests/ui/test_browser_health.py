@@ -98,7 +98,7 @@ def test_the_papers_default_is_green_before_T_and_amber_at_its_floor_after(dashb
     line = _verdict(page)
     assert "min inter-event time after T = h = 0.2 ms" in line and "trigger.h sets the floor" in line, line
     assert _dot_colour(page) == _COLOURS["amber"]
-    wait_for(lambda: _label(server).startswith("AMBER: trigger at its floor: "), 10.0, "the verdict over the arm", 0.1)
+    wait_for(lambda: _label(server).startswith("AMBER: trigger at its floor · "), 10.0, "the verdict over the arm", 0.1)
     # The label's transmission is the Metrics tab's (events over base samples), and it holds while paused.
     # The metrics are cached for a quarter of a second: read them once they are the paused run's.
     st = wait_for(
