@@ -411,7 +411,8 @@ class HealthMonitor:
             "amber",
             n.count,
             n.first_s,
-            f"max ‖xi‖ / omega = {self._xi_max:.2f} (> {XI_NEAR:g} at {n.count:,} instants; omega = {omega:g} rad/s): "
+            f"max ‖xi‖ / omega = {self._xi_max:.2f} (> {XI_NEAR:g} at {n.count:,} instant{'s' if n.count != 1 else ''}; "
+            f"omega = {omega:g} rad/s): "
             "the barrier is close; raise controller.omega (its radius) or controller.rho (its gain), "
             "or transmit more often (lower trigger.alpha)",
             setting="controller.omega, controller.rho",

@@ -148,7 +148,7 @@ def test_thin_margin_to_the_barrier_is_amber_above_0_8(fr3_default: RunResult) -
     v = at(0.81)
     assert v.level == "amber" and v.worst is not None and v.worst.kind == "xi_near" and v.worst.count == 1
     assert v.worst.first_s == pytest.approx(t_mon[j])
-    assert v.worst.text.startswith("max ‖xi‖ / omega = 0.81 (> 0.8 at 1 instants; omega = 5 rad/s): the barrier is close")
+    assert v.worst.text.startswith("max ‖xi‖ / omega = 0.81 (> 0.8 at 1 instant; omega = 5 rad/s): the barrier is close")
     assert at(1.0).worst.kind == "breach"  # at omega: a breach, red, not a thin margin
 
 
