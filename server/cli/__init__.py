@@ -12,7 +12,7 @@
     petc reproduce [--out DIR] [--quick] [--jobs N]
     petc compare a.npz b.npz [--out DIR]
     petc tune --preset NAME [--trials N] [--space FILE] [--objectives transmission,rmse]
-              [--scenario FILE ...] [--jobs J] [--ray ADDRESS] [--storage PATH] [--seed S] [--out DIR]
+              [--scenario FILE ...] [--max-rmse DEG|Nx] [--jobs J] [--ray ADDRESS] [--storage PATH] [--seed S] [--out DIR]
 
 Bad input (an unknown preset, a value out of range, a malformed file) ends
 with a one-paragraph message on stderr and exit status 2, never a traceback.
@@ -224,6 +224,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="trials asked at once, NSGA-II's population (default min(trials, 40); a stored study keeps its own)",
     )
     st.add_argument("--duration", type=_positive_duration, metavar="S", help="simulated time per run [s] (default: the preset's)")
+    st.add_argument(
+        "--max-rmse",
+        default="none",
+        metavar="DEG|Nx|none",
+        help="error cap, a constraint: a trial whose max steady-state RMSE of q is above DEG degrees (or N times "
+        "the starting point's, e.g. 10x) is infeasible, off the front (default none)",
+    )
     st.set_defaults(func=_cmd_tune)
     return ap
 

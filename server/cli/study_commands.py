@@ -202,6 +202,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         spec = tune.load_space_file(args.space) if args.space else None
         space = tune.build_space(preset, spec, source=f"--space {args.space}" if args.space else "space")
         objectives = tune.parse_objectives(args.objectives)
+        cap = tune.parse_max_rmse(args.max_rmse)
         scenarios = [tune.load_scenario(f, preset, space) for f in args.scenario or ()]
         if args.duration is not None and args.duration < float(preset.controller.T) + 10 * float(preset.simulation.dt):
             return bad(f"--duration {args.duration:g} s ends before T = {preset.controller.T:g} s: no steady state to measure")
@@ -219,6 +220,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
             storage=args.storage,
             out=Path(args.out),
             duration=args.duration,
+            max_rmse=cap,
         )
         pool = tune.make_pool(cfg)
     except tune.TuneError as e:
@@ -237,6 +239,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     print(
         f"  objectives: {', '.join(f'{o.name} ({o.direction})' for o in objectives)}; constraints: {', '.join(tune.CONSTRAINTS)} <= 0"
     )
+    print(f"  error cap: {cap.describe(cap.deg)}")
     if scenarios:
         print(f"  scenarios (worst kept): {', '.join(s.name for s in scenarios)}")
     print(f"  study: {cfg.storage_url()}" + (f" (resumed: {kept} trials stored)" if kept else ""), flush=True)
@@ -277,6 +280,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         f"{len(result.rows)} trials in the study ({result.trials_run} run now in {result.wall_s:.1f} s, {rate:.2f}/s): "
         f"{n_ok} finished, {n_feas} feasible, {len(result.front)} on the front"
     )
+    if cap.times is not None:
+        print(f"error cap: {cap.describe(tune.cap_of(cfg, result.study))}")
     if result.start:
         st = result.start
         vals = ", ".join(f"{o.name} {st[o.name]:.4g}" for o in objectives) if not st.get("error") else st["error"]

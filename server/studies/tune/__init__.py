@@ -22,7 +22,8 @@ The pieces, one module each:
   ``simulation.dt``; the per-joint K as one scale of the preset's K.
 - :mod:`~server.studies.tune.objectives`: :data:`OBJECTIVES` by name,
   :data:`CONSTRAINTS` (optuna's convention: feasible when every value is
-  <= 0, so infeasible trials are kept and shown apart).
+  <= 0, so infeasible trials are kept and shown apart), the error cap
+  (:class:`ErrorCap`, ``--max-rmse``) one of them.
 - :mod:`~server.studies.tune.scenarios`: robust tuning's :class:`Scenario`
   (one plant condition; a trial's worst over them is kept).
 - :mod:`~server.studies.tune.pools`: :class:`LocalPool` (worker processes)
@@ -51,17 +52,21 @@ modules above is re-exported here: import them from :mod:`server.studies.tune`.
 from server.studies.tune.errors import TuneError as TuneError
 from server.studies.tune.figures import figure as figure
 from server.studies.tune.figures import figure_rgb as figure_rgb
+from server.studies.tune.figures import front_plotly as front_plotly
 from server.studies.tune.figures import paper_point as paper_point
 from server.studies.tune.figures import plot as plot
 from server.studies.tune.job import TuneJob as TuneJob
 from server.studies.tune.job import default_root as default_root
 from server.studies.tune.objectives import CONSTRAINTS as CONSTRAINTS
 from server.studies.tune.objectives import OBJECTIVES as OBJECTIVES
+from server.studies.tune.objectives import ErrorCap as ErrorCap
 from server.studies.tune.objectives import Objective as Objective
 from server.studies.tune.objectives import constraint_values as constraint_values
+from server.studies.tune.objectives import parse_max_rmse as parse_max_rmse
 from server.studies.tune.objectives import parse_objectives as parse_objectives
 from server.studies.tune.outputs import format_front as format_front
 from server.studies.tune.outputs import pareto_presets as pareto_presets
+from server.studies.tune.outputs import setting_text as setting_text
 from server.studies.tune.outputs import summary as summary
 from server.studies.tune.outputs import trial_preset as trial_preset
 from server.studies.tune.outputs import write_outputs as write_outputs
@@ -71,8 +76,12 @@ from server.studies.tune.pools import evaluate as evaluate
 from server.studies.tune.pools import make_pool as make_pool
 from server.studies.tune.results import TuneResult as TuneResult
 from server.studies.tune.results import collect as collect
+from server.studies.tune.results import first_choice as first_choice
+from server.studies.tune.results import importances as importances
 from server.studies.tune.scenarios import Scenario as Scenario
+from server.studies.tune.scenarios import has_noise as has_noise
 from server.studies.tune.scenarios import load_scenario as load_scenario
+from server.studies.tune.scenarios import scenario_of as scenario_of
 from server.studies.tune.space import DEFAULT_FIELDS as DEFAULT_FIELDS
 from server.studies.tune.space import LOG_DECADES as LOG_DECADES
 from server.studies.tune.space import OPEN_FLOOR as OPEN_FLOOR
@@ -84,6 +93,7 @@ from server.studies.tune.space import searchable_fields as searchable_fields
 from server.studies.tune.space import settings_of as settings_of
 from server.studies.tune.study import STUDY_NAME as STUDY_NAME
 from server.studies.tune.study import TuneConfig as TuneConfig
+from server.studies.tune.study import cap_of as cap_of
 from server.studies.tune.study import open_study as open_study
 from server.studies.tune.study import run_study as run_study
 from server.studies.tune.study import start_params as start_params

@@ -2,9 +2,12 @@
 
 The study runs in a child process (:func:`_drive`) on niced worker
 processes, so the server's live loop shares no interpreter lock with its
-asking, telling, storage writes and figures; the child reports its progress,
-each round's front and figure over a queue. The studies go under
-:func:`default_root`, one folder each.
+asking, telling, storage writes and figures; the child reports its progress
+and each round's summary (the front, every trial, the importances:
+:func:`server.studies.tune.outputs.summary`) over a queue. The studies go
+under :func:`default_root`, one folder each. A study set here takes what
+``petc tune`` takes: the fields and their ranges, the objectives, a scenario
+(a noise scenario, say), the run length and the error cap.
 """
 
 from __future__ import annotations
@@ -18,10 +21,10 @@ from typing import TYPE_CHECKING, Any
 
 from server.studies._pool import mp_context
 from server.studies.tune.errors import TuneError
-from server.studies.tune.figures import figure_rgb
-from server.studies.tune.objectives import parse_objectives
+from server.studies.tune.objectives import parse_max_rmse, parse_objectives
 from server.studies.tune.outputs import summary, trial_preset, write_outputs
 from server.studies.tune.pools import LocalPool, _worker_init
+from server.studies.tune.scenarios import scenario_of
 from server.studies.tune.space import build_space
 from server.studies.tune.study import TuneConfig, open_study, run_study
 
@@ -52,7 +55,7 @@ def _drive(cfg: TuneConfig, stop: Any, queue: Any) -> None:
             cfg,
             pool=pool,
             progress=lambda done, total: queue.put(("progress", done, total)),
-            on_batch=lambda r: queue.put(("round", summary(r), figure_rgb(r))),
+            on_batch=lambda r: queue.put(("round", summary(r))),
             stop=stop,
         )
         error = ""
@@ -60,9 +63,9 @@ def _drive(cfg: TuneConfig, stop: Any, queue: Any) -> None:
             write_outputs(res)
         except OSError as e:
             error = f"cannot write into {cfg.out}: {e.strerror or e}"
-        queue.put(("end", summary(res), figure_rgb(res), "stopped" if res.interrupted else "done", error))
+        queue.put(("end", summary(res), "stopped" if res.interrupted else "done", error))
     except Exception as e:  # shown on the page and in GET /api/tune
-        queue.put(("end", None, None, "failed", f"{type(e).__name__}: {e}"))
+        queue.put(("end", None, "failed", f"{type(e).__name__}: {e}"))
     finally:
         if pool is not None:
             pool.close()
@@ -73,8 +76,8 @@ class TuneJob:
 
     The study's asking, telling, storage writes and figures all run in the
     child, so the server's live loop shares no interpreter lock with them;
-    the child reports its progress, each round's front and figure over a
-    queue, which a thread of this process reads.
+    the child reports its progress and each round's summary over a queue,
+    which a thread of this process reads.
 
     Args:
         root: Where each study gets its folder (``<preset>-<date>-<time>``: the storage and the outputs).
@@ -94,7 +97,6 @@ class TuneJob:
         self._error = ""
         self._done = self._total = 0
         self._summary: dict[str, Any] | None = None
-        self._image: Any = None
         self._config: TuneConfig | None = None
         self._version = 0
 
@@ -113,9 +115,23 @@ class TuneJob:
         population: int | None = None,
         seed: int = 0,
         sampler: str = "nsga2",
+        scenario: Mapping[str, Any] | None = None,
+        duration: float | None = None,
+        max_rmse: str | float | None = "10x",
     ) -> TuneConfig:
-        """A study of ``preset`` in a new folder under :attr:`root` (raises :class:`TuneError` on bad input)."""
+        """A study of ``preset`` in a new folder under :attr:`root` (raises :class:`TuneError` on bad input).
+
+        As ``petc tune`` takes them: ``space`` the ranges (a ``--space`` file's mapping), ``scenario`` one
+        scenario's field -> value (``{"simulation.noise.dq_std": 0.02}``; each trial runs under it),
+        ``duration`` the run length [s] (default the preset's), ``max_rmse`` the error cap
+        (:func:`~server.studies.tune.objectives.parse_max_rmse`: degrees, ``"10x"`` the starting point's,
+        or None).
+        """
         dims = build_space(preset, space, fields=fields)
+        cap = parse_max_rmse(max_rmse, "max_rmse")
+        if duration is not None:
+            _check_duration(preset, duration)
+        scenarios = [scenario_of("scenario", scenario, preset, dims, source="scenario")] if scenario else []
         stamp = time.strftime("%Y%m%d-%H%M%S")
         out = self.root / f"{preset.name}-{stamp}"
         k = 1
@@ -135,11 +151,10 @@ class TuneJob:
             jobs=self.jobs,
             out=out,
             nice=self.nice,
+            scenarios=scenarios,
+            duration=None if duration is None else float(duration),
+            max_rmse=cap,
         )
-
-    def image(self) -> Any:
-        """The front as an RGB array (:func:`figure_rgb`), redrawn after each round; None before the first."""
-        return self._image
 
     def start(self, cfg: TuneConfig) -> None:
         """Start ``cfg``'s study (its storage opened here: a bad one raises :class:`TuneError` now)."""
@@ -150,7 +165,7 @@ class TuneJob:
             open_study(cfg)  # refuse a storage of other settings before starting
             ctx = mp_context()
             self._stop, queue = ctx.Event(), ctx.Queue()
-            self._config, self._summary, self._error, self._image = cfg, None, "", None
+            self._config, self._summary, self._error = cfg, None, ""
             self._done, self._total, self._state = 0, cfg.trials, "running"
             self._version += 1
             # Not a daemon: the driver has worker processes of its own.
@@ -173,12 +188,12 @@ class TuneJob:
             if msg[0] == "progress":
                 self._done, self._total = msg[1], msg[2]
             elif msg[0] == "round":
-                self._summary, self._image = msg[1], msg[2]
+                self._summary = msg[1]
                 self._version += 1
             elif msg[0] == "end":
                 if msg[1] is not None:
-                    self._summary, self._image = msg[1], msg[2]
-                end = (msg[3], msg[4])
+                    self._summary = msg[1]
+                end = (msg[2], msg[3])
         proc.join(10.0)
         # The state changes once the process has ended: a study read as done or stopped is no longer running.
         if end is None:
@@ -212,7 +227,13 @@ class TuneJob:
         return self._version
 
     def status(self) -> dict[str, Any]:
-        """State, progress and the front (JSON-safe): what GET /api/tune answers."""
+        """State, progress and the front (JSON-safe): what GET /api/tune answers.
+
+        Beside the front: ``selected`` (the point offered first), ``units``, the error cap
+        (``max_rmse`` [deg], ``max_rmse_text``), ``noise``, the paper's point and note, the
+        ``importances``, the searched ``space`` and the study's ``duration`` and ``scenarios``
+        (:func:`server.studies.tune.outputs.summary`); every trial is :meth:`trials`.
+        """
         cfg, summ = self._config, self._summary or {}
         return {
             "state": self._state,
@@ -227,7 +248,24 @@ class TuneJob:
             "feasible": summ.get("feasible", 0),
             "front": summ.get("front", []),
             "start": summ.get("start"),
+            "selected": summ.get("selected"),
+            "units": summ.get("units", {o.name: o.unit for o in cfg.objectives} if cfg else {}),
+            "max_rmse": summ.get("max_rmse"),
+            "max_rmse_text": summ.get("max_rmse_text", cfg.max_rmse.describe(None) if cfg else ""),
+            "noise": summ.get("noise"),
+            "paper": summ.get("paper"),
+            "paper_note": summ.get("paper_note", ""),
+            "importances": summ.get("importances"),
+            "space": summ.get("space", [{**d.as_dict(), "name": d.name} for d in cfg.space] if cfg else []),
+            "dt": summ.get("dt", float(cfg.preset.simulation.dt) if cfg else None),
+            "duration": (cfg.duration if cfg.duration is not None else float(cfg.preset.simulation.duration)) if cfg else None,
+            "scenarios": [{"name": s.name, "values": dict(s.values)} for s in cfg.scenarios] if cfg else [],
         }
+
+    def trials(self) -> list[dict[str, Any]]:
+        """Every counted trial of the study so far (number, state, feasible, pareto, objectives, settings,
+        the constraints it violates, error): the Tune tab's table and GET /api/tune/trials."""
+        return list((self._summary or {}).get("rows", []))
 
     def preset_of(self, number: int) -> Preset:
         """The starting preset with trial ``number``'s settings (a point of the front, or any finished trial).
@@ -245,3 +283,28 @@ class TuneJob:
             done = [p["number"] for p in (self._summary or {}).get("front", [])]
             raise TuneError(f"trial {number} is not a finished trial of the study; the front's: {done}")
         return trial_preset(cfg, number, t.params)
+
+
+def _check_duration(preset: Preset, duration: float) -> None:
+    """A run length a study can measure: past T by ten samples, and within the schema's range.
+
+    Raises:
+        TuneError: naming ``duration`` and what is allowed.
+    """
+    import math
+
+    from server.schema import PresetError
+    from server.studies.tune.scenarios import _preset_with
+
+    floor = float(preset.controller.T) + 10 * float(preset.simulation.dt)
+    if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not math.isfinite(duration):
+        raise TuneError(f"duration = {duration!r}: allowed: a number of seconds >= T + 10 dt = {floor:g} s")
+    if duration < floor:
+        raise TuneError(
+            f"duration = {duration:g} s ends before T = {preset.controller.T:g} s (+ 10 dt): no steady state to measure; "
+            f"allowed: >= {floor:g} s"
+        )
+    try:
+        _preset_with(preset, None, {"simulation.duration": float(duration)})
+    except PresetError as e:
+        raise TuneError(f"duration = {duration:g} s: {e}") from None

@@ -4,7 +4,9 @@
 is :func:`server.studies.tune.figures.plot`'s); :func:`trial_preset` is the
 starting preset with one trial's settings, named ``<preset>_t<N>`` (a Pareto
 file, or the dashboard's Load point). :func:`format_front` is the table
-``petc tune`` prints, :func:`summary` what the dashboard shows.
+``petc tune`` prints, :func:`summary` what the dashboard shows (the front, every
+trial, the point offered first, the error cap, the importances),
+:func:`setting_text` one searched setting as a reader reads it.
 """
 
 from __future__ import annotations
@@ -16,10 +18,12 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from server.studies.tune.figures import plot
+from server.studies.tune.figures import paper_note, paper_point, plot
 from server.studies.tune.objectives import CONSTRAINTS
-from server.studies.tune.scenarios import _preset_with
+from server.studies.tune.results import first_choice, importances
+from server.studies.tune.scenarios import _preset_with, has_noise
 from server.studies.tune.space import settings_of
+from server.studies.tune.study import cap_of
 
 if TYPE_CHECKING:
     from server.schema import Preset
@@ -102,7 +106,7 @@ def format_front(result: TuneResult, limit: int = 20) -> str:
     """The front as a table, sorted along the first objective."""
     cfg = result.config
     lines = []
-    head = ["trial"] + [o.name for o in cfg.objectives] + [d.name for d in cfg.space]
+    head = ["trial"] + [f"{o.name} [{o.unit}]" if o.unit else o.name for o in cfg.objectives] + [d.name for d in cfg.space]
     lines.append("  ".join(f"{h:>14}" for h in head))
     for r in result.front[:limit]:
         cells = [f"{r['number']:>14d}"] + [f"{r[o.name]:>14.5g}" for o in cfg.objectives]
@@ -113,17 +117,62 @@ def format_front(result: TuneResult, limit: int = 20) -> str:
     return "\n".join(lines)
 
 
+def setting_text(dim: Mapping[str, Any], value: Any, dt: float) -> str:
+    """One searched setting as read: ``alpha 0.0312``, ``h 3 ms (3 dt)``, ``K x 1.25 (the preset's)``.
+
+    ``dim`` is a :meth:`Dim.as_dict` (with ``name``); ``value`` the trial's optuna parameter.
+    """
+    short = str(dim["path"]).rsplit(".", 1)[-1]
+    if not isinstance(value, (int, float)):
+        return f"{short} -"
+    if dim["kind"] == "steps":
+        return f"{short} {int(value) * dt * 1e3:.6g} ms ({int(value)} dt)"
+    if dim["kind"] == "scale":
+        return f"{short} x {value:.4g} (the preset's)"
+    return f"{short} {value:.4g}"
+
+
+def _trial_row(cfg: TuneConfig, r: Mapping[str, Any]) -> dict[str, Any]:
+    out = {k: r[k] for k in ("number", "state", "feasible", "pareto")}
+    out.update({o.name: r[o.name] for o in cfg.objectives})
+    out["settings"] = {d.name: r[d.name] for d in cfg.space}
+    out["violated"] = [c for c in CONSTRAINTS if isinstance(r[c], float) and r[c] > 0]
+    out["error"] = str(r["error"])[:200]
+    return out
+
+
 def summary(result: TuneResult) -> dict[str, Any]:
-    """What the dashboard shows of a study (JSON-safe): counts, the front with each point's settings, the start."""
+    """What the dashboard shows of a study (JSON-safe).
+
+    The counts; the front with each point's settings; the start; ``selected``, the point offered first
+    (:func:`~server.studies.tune.results.first_choice`); ``units`` of the objectives; ``max_rmse`` [deg]
+    (the error cap, None without one) and ``max_rmse_text``; ``noise`` (whether the runs measure with
+    noise); ``paper`` (the paper's published point, when it gives the two objectives) and ``paper_note``;
+    ``space`` (each searched dimension, with ``name``) and ``dt`` [s]; ``rows``, every trial
+    (:func:`_trial_row`); ``importances`` (:func:`~server.studies.tune.results.importances`).
+    """
     cfg = result.config
     front = []
     for r in result.front:
         point = {"number": r["number"], **{o.name: r[o.name] for o in cfg.objectives}}
         point["settings"] = {d.name: r[d.name] for d in cfg.space}
         front.append(point)
+    cap = cap_of(cfg, result.study)
+    noise = has_noise(cfg.preset, cfg.scenarios)
     return {
         "trials": len(result.rows),
         "feasible": sum(1 for r in result.rows if r["feasible"]),
         "front": front,
         "start": result.start,
+        "selected": first_choice(result.front, result.start, cfg.objectives),
+        "units": {o.name: o.unit for o in cfg.objectives},
+        "max_rmse": cap,
+        "max_rmse_text": cfg.max_rmse.describe(cap),
+        "noise": noise,
+        "paper": paper_point(cfg),
+        "paper_note": paper_note(cfg, noise),
+        "space": [{**d.as_dict(), "name": d.name} for d in cfg.space],
+        "dt": float(cfg.preset.simulation.dt),
+        "rows": [_trial_row(cfg, r) for r in result.rows],
+        "importances": importances(cfg, result.study),
     }

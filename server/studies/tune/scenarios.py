@@ -50,19 +50,41 @@ def load_scenario(path: str | os.PathLike[str], preset: Preset, space: Sequence[
         raise TuneError(f"--scenario {path}: cannot read it: {e.strerror or e}") from None
     except (PresetError, UnicodeDecodeError) as e:
         raise TuneError(f"--scenario {e}") from None
+    return scenario_of(p.stem, data, preset, space, source=f"--scenario {path}")
+
+
+def scenario_of(name: str, data: Any, preset: Preset, space: Sequence[Dim], *, source: str = "scenario") -> Scenario:
+    """A scenario from a mapping of field path (or nested sections) -> value, checked on ``preset``.
+
+    Raises:
+        TuneError: not a mapping, an unknown field, a bad value, or a searched field; ``source`` begins the message.
+    """
     if not isinstance(data, Mapping) or not data:
-        raise TuneError(f"--scenario {path}: expected a mapping of field -> value, e.g. plant.payload_kg: 1.0")
+        raise TuneError(f"{source}: expected a mapping of field -> value, e.g. plant.payload_kg: 1.0")
     values = tuple(leaf_values(data).items())
     searched = {d.path for d in space}
     for k, _ in values:
         if k in searched:
-            raise TuneError(f"--scenario {path}: {k} is searched by the study; a scenario sets what it does not search")
-    sc = Scenario(p.stem, values)
+            raise TuneError(f"{source}: {k} is searched by the study; a scenario sets what it does not search")
+    sc = Scenario(name, values)
     try:
         _preset_with(preset, sc, {})
     except PresetError as e:
-        raise TuneError(f"--scenario {path}: {e}") from None
+        raise TuneError(f"{source}: {e}") from None
     return sc
+
+
+NOISE_FIELDS = ("simulation.noise.q_std", "simulation.noise.dq_std")
+"""The measurement noise's standard deviations (q [rad], dq [rad/s]): a study has noise when one is above 0."""
+
+
+def has_noise(preset: Preset, scenarios: Sequence[Scenario]) -> bool:
+    """Whether a study's runs measure with noise: the preset's own, or a scenario's (any of them)."""
+    from server.schema.paths import read_path
+
+    if any(float(read_path(preset, f)) > 0 for f in NOISE_FIELDS):
+        return True
+    return any(k in NOISE_FIELDS and float(v) > 0 for sc in scenarios for k, v in sc.values)
 
 
 def _data_with(base: Mapping[str, Any], scenario: Scenario | None, settings: Mapping[str, Any]) -> dict[str, Any]:

@@ -15,6 +15,11 @@ resumes it, its population kept (a study extended needs no ``--population``).
 The rounds run in an in-memory copy of the stored study
 (:func:`working_copy`), each finished trial appended to the store whole.
 
+The error cap (:attr:`TuneConfig.max_rmse`, ``--max-rmse``) is a constraint
+like the others; a cap given as a multiple of the starting point's RMSE is
+resolved when trial 0 is told (the first told) and stored with the study
+(:data:`CAP_ATTR`), so a resumed study keeps it.
+
 A resumed study draws exactly the trials of one run through, wherever it was
 stopped: each round starts by storing the sampler's random state with the
 study (:data:`SAMPLER_ATTR`), and a rerun restarts the last round from it,
@@ -36,7 +41,7 @@ from typing import TYPE_CHECKING, Any
 
 from server.schema.paths import read_path
 from server.studies.tune.errors import TuneError
-from server.studies.tune.objectives import CONSTRAINTS, Objective, constraint_values, parse_objectives
+from server.studies.tune.objectives import CONSTRAINTS, ErrorCap, Objective, constraint_values, parse_objectives, rmse_of
 from server.studies.tune.pools import make_pool
 from server.studies.tune.results import TuneResult, collect
 from server.studies.tune.space import settings_of
@@ -60,6 +65,9 @@ SAMPLER_ATTR = "petc_sampler"
 (:func:`sampler_state`).
 """
 
+CAP_ATTR = "petc_max_rmse"
+"""The stored study's user attribute holding its error cap once resolved: ``{"deg": cap or None, "why": text}``."""
+
 
 @dataclass
 class TuneConfig:
@@ -79,6 +87,7 @@ class TuneConfig:
     out: Path = Path("out/tune")
     duration: float | None = None
     nice: int = 0
+    max_rmse: ErrorCap = field(default_factory=ErrorCap)
 
     @property
     def batch(self) -> int:
@@ -90,8 +99,8 @@ class TuneConfig:
         return max(2, self.population if self.population is not None else min(40, self.trials))
 
     def identity(self) -> dict[str, Any]:
-        """What must match for a rerun to resume a stored study."""
-        return {
+        """What must match for a rerun to resume a stored study (a study without a cap as before caps were)."""
+        ident = {
             "preset": self.preset.model_dump(mode="json"),
             "space": [d.as_dict() for d in self.space],
             "objectives": [o.name for o in self.objectives],
@@ -101,6 +110,9 @@ class TuneConfig:
             "batch": self.batch,
             "duration": self.duration,
         }
+        if self.max_rmse != ErrorCap():
+            ident["max_rmse"] = self.max_rmse.text
+        return ident
 
     def storage_url(self) -> str:
         return self.storage or str(Path(self.out) / "study.journal")
@@ -290,8 +302,29 @@ def _counted(study: optuna.Study) -> int:
     )
 
 
-def _aggregate(cfg: TuneConfig, res: Mapping[str, Any], h: float) -> tuple[list[float], list[float]]:
-    """(objective values, constraint values) of a trial: the worst over its scenarios."""
+def cap_of(cfg: TuneConfig, study: optuna.Study) -> float | None:
+    """The study's error cap [deg]: given, resolved from the starting point (:data:`CAP_ATTR`), or None."""
+    if cfg.max_rmse.deg is not None:
+        return cfg.max_rmse.deg
+    if cfg.max_rmse.times is None:
+        return None
+    return (study.user_attrs.get(CAP_ATTR) or {}).get("deg")
+
+
+def _settle_cap(cfg: TuneConfig, study: optuna.Study, res: Mapping[str, Any]) -> None:
+    """Resolve a cap relative to the starting point from its run ``res`` (once; none if it has no RMSE)."""
+    times = cfg.max_rmse.times
+    if times is None or CAP_ATTR in study.user_attrs:
+        return
+    rmse = max((rmse_of(m) for m in res["runs"]), default=math.nan) if not res["error"] else math.nan
+    if math.isfinite(rmse) and rmse > 0:
+        study.set_user_attr(CAP_ATTR, {"deg": times * rmse, "why": f"{times:g}x the starting point's {rmse:.4g} deg"})
+    else:
+        study.set_user_attr(CAP_ATTR, {"deg": None, "why": "none: the starting point has no RMSE (its run failed)"})
+
+
+def _aggregate(cfg: TuneConfig, res: Mapping[str, Any], h: float, cap: float | None = None) -> tuple[list[float], list[float]]:
+    """(objective values, constraint values) of a trial: the worst over its scenarios, under the error cap ``cap`` [deg]."""
     values, cons = [], [0.0] * len(CONSTRAINTS)
     for o in cfg.objectives:
         per = [o.value(m) for m in res["runs"]]
@@ -299,7 +332,7 @@ def _aggregate(cfg: TuneConfig, res: Mapping[str, Any], h: float) -> tuple[list[
             raise ValueError(f"{o.name} is undefined (a run ends before T = {cfg.preset.controller.T:g} s?)")
         values.append(max(per) if o.direction == "minimize" else min(per))
     for m in res["runs"]:
-        cons = [max(a, b) for a, b in zip(cons, constraint_values(m, h))]
+        cons = [max(a, b) for a, b in zip(cons, constraint_values(m, h, cap))]
     return values, cons
 
 
@@ -345,7 +378,12 @@ def run_study(
     stored = durable.get_trials(deepcopy=False)[len(study.get_trials(deepcopy=False)) :]  # the last round's
     saved = durable.user_attrs.get(SAMPLER_ATTR)
 
+    cap_unsaved = [cfg.max_rmse.times is not None and CAP_ATTR not in durable.user_attrs]
+
     def keep(number: int) -> None:
+        if cap_unsaved[0] and CAP_ATTR in study.user_attrs:  # resolved by trial 0: stored before the trials it judged
+            durable.set_user_attr(CAP_ATTR, study.user_attrs[CAP_ATTR])
+            cap_unsaved[0] = False
         durable.add_trial(study.get_trials(deepcopy=False)[number])  # (study.trials deep-copies them all)
 
     base = cfg.preset.model_dump(mode="json")
@@ -371,7 +409,8 @@ def run_study(
         elif p0 is None and "start" not in study.user_attrs:  # outside the space: run it apart, for the figure
             res = pool.map([_task(cfg, base, {})], stop=stop)[0]
             if res is not None:
-                study.set_user_attr("start", _start_row(cfg, res, h0))
+                _settle_cap(cfg, study, res)
+                study.set_user_attr("start", _start_row(cfg, res, h0, cap_of(cfg, study)))
                 durable.set_user_attr("start", study.user_attrs["start"])
         while _counted(study) < cfg.trials and not (stop is not None and stop.is_set()):
             at = len(study.get_trials(deepcopy=False))
@@ -472,16 +511,18 @@ def start_params(cfg: TuneConfig) -> dict[str, Any] | None:
 def _tell(
     cfg: TuneConfig, study: optuna.Study, tr: optuna.Trial, s: Mapping[str, Any], res: Mapping[str, Any], h0: float
 ) -> None:
-    """Tell one trial: its objectives and constraints, or a failure with its error."""
+    """Tell one trial: its objectives and constraints, or a failure with its error (trial 0 resolves a relative cap)."""
     from optuna.trial import TrialState
 
+    if tr.user_attrs.get("start"):
+        _settle_cap(cfg, study, res)
     tr.set_user_attr("wall_s", sum(m["wall_s"] for m in res["runs"]))
     if res["error"]:
         tr.set_user_attr("error", res["error"][:500])
         study.tell(tr, state=TrialState.FAIL)
         return
     try:
-        values, cons = _aggregate(cfg, res, s.get("trigger.h", h0))
+        values, cons = _aggregate(cfg, res, s.get("trigger.h", h0), cap_of(cfg, study))
     except ValueError as e:
         tr.set_user_attr("error", str(e))
         study.tell(tr, state=TrialState.FAIL)
@@ -497,11 +538,11 @@ def _scenario_summary(cfg: TuneConfig, m: Mapping[str, Any]) -> dict[str, float]
     return {o.name: o.value(m) for o in cfg.objectives}
 
 
-def _start_row(cfg: TuneConfig, res: Mapping[str, Any], h: float) -> dict[str, Any]:
+def _start_row(cfg: TuneConfig, res: Mapping[str, Any], h: float, cap: float | None) -> dict[str, Any]:
     if res["error"]:
         return {"error": res["error"][:500]}
     try:
-        values, cons = _aggregate(cfg, res, h)
+        values, cons = _aggregate(cfg, res, h, cap)
     except ValueError as e:
         return {"error": str(e)}
     out: dict[str, Any] = {o.name: v for o, v in zip(cfg.objectives, values)}
