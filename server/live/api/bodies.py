@@ -137,6 +137,22 @@ class TuneBody(_Body):
         0, description="the sampler's seed", json_schema_extra={"allowed": "a whole number in [0, 4294967295]"}
     )
     sampler: Literal["nsga2", "tpe"] = Field("nsga2", description="optuna's sampler", json_schema_extra={"allowed": "nsga2, tpe"})
+    max_rmse: Annotated[float, Field(strict=True, gt=0, le=180)] | str | None = Field(
+        "10x",
+        description="the error cap, a constraint: degrees, a multiple of the starting point's RMSE ('10x'), or null for none",
+        json_schema_extra={"allowed": "a number of degrees in (0, 180], 'Nx' with N in [1, 1e6], or null"},
+    )
+    scenario: dict[str, Any] | None = Field(
+        None,
+        description="one scenario every trial runs under, as a petc tune --scenario file: field -> value "
+        "(e.g. {'simulation.noise.dq_std': 0.02})",
+        json_schema_extra={"allowed": "field -> value of fields the study does not search, or null"},
+    )
+    duration: Annotated[float, Field(strict=True, gt=0)] | None = Field(
+        None,
+        description="simulated time per run [s]; null: the preset's",
+        json_schema_extra={"allowed": "a number of seconds >= T + 10 dt, or null"},
+    )
 
 
 def _allowed_by_field() -> dict[str, str]:

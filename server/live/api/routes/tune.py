@@ -3,7 +3,8 @@
 ``POST /api/tune`` starts a study (``server.studies.tune.TuneJob``) of the
 session's configured preset on niced worker processes, so that the live arm
 keeps real time; ``GET /api/tune`` answers its progress and the front sorted
-along the first objective; ``DELETE /api/tune`` stops it (what finished is
+along the first objective (with the point offered first, the error cap and the
+parameter importances); ``GET /api/tune/trials`` every trial; ``DELETE /api/tune`` stops it (what finished is
 kept in its folder); ``POST /api/tune/trials/{number}/load`` loads a trial's
 settings into the live session as a new run and pins the run it replaces as A.
 """
@@ -46,7 +47,11 @@ def tune_status(config: ConfigDep) -> dict[str, Any]:
     responses={**WITH_BODY, 404: _NO_TUNER, 409: error_doc("a study is running"), 422: error_doc("a bad field, range or value")},
 )
 def tune_start(body: TuneBody, session: SessionDep, config: ConfigDep) -> dict[str, Any]:
-    """Start a study of the configured settings: ``{"fields": ["trigger.alpha", "trigger.h"], "trials": 200}``."""
+    """Start a study of the configured settings: ``{"fields": ["trigger.alpha", "trigger.h"], "trials": 200}``.
+
+    As ``petc tune`` takes them: ``space`` (the ranges), ``scenario`` (field -> value every trial runs under),
+    ``duration`` [s] and ``max_rmse`` (the error cap: degrees, ``"10x"`` the starting point's, the default, or null).
+    """
     job = _job(config)
     if job.running:
         raise ApiError(409, "a study is running: stop it first (DELETE /api/tune)")
@@ -60,11 +65,21 @@ def tune_start(body: TuneBody, session: SessionDep, config: ConfigDep) -> dict[s
             population=body.population,
             seed=body.seed,
             sampler=body.sampler,
+            scenario=body.scenario,
+            duration=body.duration,
+            max_rmse=body.max_rmse,
         )
         job.start(cfg)
     except TuneError as e:
         raise ApiError(409 if "is running" in str(e) else 422, str(e)) from None
     return json_safe(job.status())
+
+
+@router.get("/tune/trials", responses={404: _NO_TUNER})
+def tune_trials(config: ConfigDep) -> list[dict[str, Any]]:
+    """Every trial of the study so far: number, state, feasible, pareto, objectives, settings, the constraints it
+    violates and its error (trials.csv's rows, as the last round left them)."""
+    return json_safe(_job(config).trials())
 
 
 @router.delete("/tune", responses={404: _NO_TUNER})
