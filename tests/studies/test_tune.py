@@ -133,9 +133,13 @@ def test_a_scenario_may_not_set_a_searched_field(tmp_path: Path, capsys) -> None
 
 def test_constraint_values_are_the_runs_limits_after_T() -> None:
     m = {"violations_steady": {"q": 0, "dq": 3, "u": 0}, "barrier_breaches": 2, "iet_min_s": 0.001}
-    assert tune.constraint_values(m, 0.002) == [0.0, 3.0, 0.0, 2.0, pytest.approx(0.001)]
-    m = {"violations_steady": {"q": 0, "dq": 0, "u": 0}, "barrier_breaches": 0, "iet_min_s": None}
-    assert tune.constraint_values(m, 0.002) == [0.0] * 5
+    m["rmse_q_deg"] = [0.1, 0.3, float("nan")]
+    assert tune.constraint_values(m, 0.002) == [0.0, 3.0, 0.0, 2.0, pytest.approx(0.001), 0.0]  # no cap
+    assert tune.constraint_values(m, 0.002, 0.2)[5] == pytest.approx(0.1)  # 0.3 deg: 0.1 over the cap
+    assert tune.constraint_values(m, 0.002, 0.5)[5] == 0.0
+    m = {"violations_steady": {"q": 0, "dq": 0, "u": 0}, "barrier_breaches": 0, "iet_min_s": None, "rmse_q_deg": []}
+    assert tune.constraint_values(m, 0.002) == [0.0] * 6
+    assert tune.constraint_values(m, 0.002, 0.2)[5] == float("inf")  # no RMSE (a run ending before T): not within any cap
 
 
 # -- the study ----------------------------------------------------------------
@@ -357,3 +361,149 @@ def test_the_dashboards_studies_go_beside_the_user_presets_unless_told(monkeypat
     assert tune.default_root() == tmp_path / "tune"
     cfg = tune.TuneJob(tmp_path / "root").configure(load_preset("fr3_paper_h1"), fields=["trigger.alpha"], trials=4)
     assert cfg.out.parent == tmp_path / "root" and cfg.out.name.startswith("fr3_paper_h1-") and not cfg.out.exists()
+
+
+# -- the error cap, the front's points ------------------------------------------
+
+
+def _wide_space(tmp_path: Path) -> Path:
+    """alpha, h and K wide enough that some feasible trials (no cap) track worse than 0.2 deg."""
+    return _space_file(
+        tmp_path,
+        "trigger.alpha: [0.005, 0.9]\ntrigger.h: [0.001, 0.02]\ncontroller.K: [0.05, 2]\n"
+        "trigger.beta0: fixed\ncontroller.rho: fixed\ncontroller.omega: fixed\ncontroller.gamma1: fixed\ncontroller.gamma2: fixed\n",
+        "wide.yaml",
+    )
+
+
+def _wide_study(tmp_path: Path, out: Path, *extra: str) -> list[dict[str, str]]:
+    args = [
+        *SHORT,
+        "--trials",
+        "12",
+        "--population",
+        "6",
+        "--jobs",
+        "2",
+        "--space",
+        str(_wide_space(tmp_path)),
+        "--out",
+        str(out),
+    ]
+    assert main(["tune", *args, *extra]) == 0
+    return list(csv.DictReader((out / "trials.csv").open()))
+
+
+def test_max_rmse_keeps_every_feasible_trial_within_the_cap(tmp_path: Path, capsys) -> None:
+    free = _wide_study(tmp_path, tmp_path / "free")
+    assert any(r["feasible"] == "True" and float(r["rmse"]) > 0.2 for r in free)  # without a cap, some are over
+    capped = _wide_study(tmp_path, tmp_path / "capped", "--max-rmse", "0.2")
+    assert "error cap: max RMSE 0.2 deg" in capsys.readouterr().out
+    feasible = [r for r in capped if r["feasible"] == "True"]
+    assert feasible and all(float(r["rmse"]) <= 0.2 for r in feasible)
+    over = [r for r in capped if r["state"] == "COMPLETE" and float(r["rmse"]) > 0.2]
+    assert over and all(r["feasible"] == "False" and float(r["rmse_over_cap"]) > 0 for r in over)
+    for r in capped:  # the constraint's value is the excess over the cap, in degrees
+        if r["state"] == "COMPLETE":
+            assert float(r["rmse_over_cap"]) == pytest.approx(max(0.0, float(r["rmse"]) - 0.2))
+    front = list(csv.DictReader((tmp_path / "capped" / "pareto.csv").open()))
+    assert front and all(float(r["rmse"]) <= 0.2 for r in front)
+
+
+def test_a_cap_relative_to_the_start_is_resolved_from_trial_0_and_kept(tmp_path: Path, capsys) -> None:
+    rows = _wide_study(tmp_path, tmp_path / "x3", "--max-rmse", "3x")
+    start = float(rows[0]["rmse"])
+    assert f"error cap: max RMSE {3 * start:.4g} deg (3x the starting point's" in capsys.readouterr().out
+    for r in rows:
+        if r["state"] == "COMPLETE":
+            assert float(r["rmse_over_cap"]) == pytest.approx(max(0.0, float(r["rmse"]) - 3 * start))
+            assert (r["feasible"] == "True") <= (float(r["rmse"]) <= 3 * start)
+    cfg = _cfg(tmp_path, "x3", trials=12, population=6, max_rmse=tune.parse_max_rmse("3x"))
+    cfg.space = tune.build_space(cfg.preset, tune.load_space_file(_wide_space(tmp_path)))
+    cfg.out = tmp_path / "x3"
+    assert tune.cap_of(cfg, tune.open_study(cfg)) == pytest.approx(3 * start)  # stored with the study: a rerun keeps it
+
+
+@pytest.mark.parametrize(
+    ("text", "says"),
+    [
+        ("0", "--max-rmse '0': outside (0, 180] deg"),
+        ("abc", "--max-rmse 'abc': allowed: a number of degrees"),
+        ("0.5x", "the multiple is outside [1, 1e6]"),
+    ],
+)
+def test_a_bad_max_rmse_exits_2_and_writes_nothing(tmp_path: Path, capsys, text: str, says: str) -> None:
+    out = tmp_path / "out"
+    assert main(["tune", *SHORT, "--trials", "2", "--max-rmse", text, "--out", str(out)]) == 2
+    assert says in capsys.readouterr().err and not out.exists()
+
+
+def test_the_point_offered_first_is_the_lowest_transmission_at_or_below_the_starts_rmse() -> None:
+    objs = tune.parse_objectives("transmission,rmse")
+    front = [
+        {"number": 7, "transmission": 2.0, "rmse": 0.5},  # cheapest, but tracks worse than the start
+        {"number": 3, "transmission": 5.0, "rmse": 0.11},
+        {"number": 9, "transmission": 8.0, "rmse": 0.09},
+    ]
+    assert tune.first_choice(front, {"transmission": 12.0, "rmse": 0.117, "error": ""}, objs) == 3
+    assert tune.first_choice(front, {"transmission": 12.0, "rmse": 0.05, "error": ""}, objs) == 9  # none below: the best rmse
+    assert tune.first_choice(front, None, objs) == 7
+    assert tune.first_choice([], None, objs) is None
+    iet = tune.parse_objectives("iet,rmse")  # a maximized first objective: the largest at or below the start's rmse
+    pts = [
+        {"number": 1, "iet": 0.004, "rmse": 0.2},
+        {"number": 2, "iet": 0.003, "rmse": 0.1},
+        {"number": 4, "iet": 0.001, "rmse": 0.05},
+    ]
+    assert tune.first_choice(pts, {"iet": 0.001, "rmse": 0.1, "error": ""}, iet) == 2
+
+
+def test_the_front_lists_identical_settings_once_and_the_summary_has_units_and_importances(tmp_path: Path) -> None:
+    import optuna
+    from optuna.distributions import FloatDistribution
+
+    cfg = _cfg(tmp_path, "dup")
+    cfg.space = [tune.Dim("trigger.alpha", "float", 0.001, 0.5, True)]
+    study = optuna.create_study(directions=["minimize", "minimize"])
+    dist = {"trigger.alpha": FloatDistribution(0.001, 0.5, log=True)}
+    ok = dict.fromkeys(tune.CONSTRAINTS, 0.0)
+    pts = [(0.03, (12.0, 0.11)), (0.1, (6.0, 0.2)), (0.1, (6.0, 0.2)), (0.3, (3.0, 0.6)), (0.2, (1.0, 9.0)), (0.05, (7.0, 0.1))]
+    for i, (a, v) in enumerate(pts):
+        cons = {**ok, "rmse_over_cap": 8.0} if v[1] > 1 else ok  # the last: over a cap of 1 deg
+        study.add_trial(
+            optuna.trial.create_trial(params={"trigger.alpha": a}, distributions=dist, values=list(v), constraints=cons,
+                                      user_attrs={"start": True} if i == 0 else {})
+        )  # fmt: skip
+    rows, front, start = tune.collect(cfg, study)
+    assert [r["number"] for r in front] == [3, 1, 5]  # trial 2 is trial 1 again: listed once; trial 4 is over the cap
+    assert rows[2]["pareto"] and not rows[4]["feasible"] and not rows[0]["pareto"]  # trial 5 dominates the start
+    summ = tune.summary(tune.TuneResult(cfg, study, rows, front, start))
+    assert summ["selected"] == 5  # the lowest transmission at or below the start's 0.11 deg (not #3 at 0.6 deg)
+    assert summ["units"] == {"transmission": "%", "rmse": "deg"}
+    assert summ["max_rmse"] is None and summ["max_rmse_text"] == "no error cap"
+    assert not summ["noise"] and "measured on the robot" in summ["paper_note"]  # fr3: the paper's point is the robot's
+    assert summ["rows"][4]["violated"] == ["rmse_over_cap"]
+    imp = summ["importances"]
+    assert set(imp) == {"front", "transmission", "rmse"} and imp["rmse"] == {"trigger.alpha": pytest.approx(1.0)}
+    noisy = tune.scenario_of("noise", {"simulation": {"noise": {"dq_std": 0.02}}}, cfg.preset, cfg.space)
+    assert tune.has_noise(cfg.preset, [noisy]) and not tune.has_noise(cfg.preset, [])
+    cfg.scenarios = [noisy]
+    assert tune.summary(tune.TuneResult(cfg, study, rows, front, start))["paper_note"] == ""  # a noisy study: no note
+
+
+def test_the_plotly_front_shows_the_gains_on_hover_and_rings_the_loaded_point(tmp_path: Path) -> None:
+    pytest.importorskip("plotly")
+    cfg = _cfg(tmp_path, "fig", trials=6, population=4, jobs=1, max_rmse=tune.parse_max_rmse("10x"))
+    res = tune.run_study(cfg)
+    summ = {**tune.summary(res), "objectives": ["transmission", "rmse"]}
+    n = summ["front"][0]["number"]
+    fig = tune.front_plotly(summ, loaded=n)
+    names = [t.name for t in fig.data]
+    assert any(x.startswith("Pareto front") for x in names) and f"loaded: #{n}" in names and "starting point" in names
+    front = next(t for t in fig.data if t.name.startswith("Pareto front"))
+    assert list(front.x) == sorted(front.x) and len(front.x) == len(summ["front"])
+    hover = front.text[0]
+    assert "%" in hover and "deg" in hover and "alpha " in hover and "h " in hover and "ms" in hover and "K x " in hover
+    assert "the paper (robot, with noise)" in names  # fr3 without noise: the paper's point says where it was measured
+    cap = [s for s in fig.layout.shapes if s.y0 == s.y1]
+    assert cap and cap[0].y0 == pytest.approx(summ["max_rmse"])  # the cap drawn where it is

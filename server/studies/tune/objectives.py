@@ -85,7 +85,8 @@ OBJECTIVES: dict[str, Objective] = {
 CONSTRAINTS = ("q_after_T", "dq_after_T", "u_after_T", "barrier_breaches", "miet_below_h", "rmse_over_cap")
 """The constraint values of a run, each feasible when <= 0: samples at t >= T out of the q, dq, u
 limits; monitoring instants with ||xi|| >= omega (all the run); h - MIET [s] (0 with fewer than two events);
-the max steady-state RMSE of q minus the error cap [deg] (0 without a cap, infinite when the run has no RMSE)."""
+how far the max steady-state RMSE of q is above the error cap [deg] (0 within it or without a cap, infinite
+when the run has no RMSE)."""
 
 
 def constraint_values(m: Mapping[str, Any], h: float, max_rmse: float | None = None) -> list[float]:
@@ -99,7 +100,7 @@ def constraint_values(m: Mapping[str, Any], h: float, max_rmse: float | None = N
         float(vs["u"]),
         float(m["barrier_breaches"]),
         0.0 if miet is None else max(0.0, float(h) - float(miet) - 1e-9 * h),
-        0.0 if max_rmse is None else (rmse - float(max_rmse) if math.isfinite(rmse) else math.inf),
+        0.0 if max_rmse is None else (max(0.0, rmse - float(max_rmse)) if math.isfinite(rmse) else math.inf),
     ]
 
 
