@@ -37,6 +37,11 @@ def _problems(r) -> str:
         ({"objectives": ["transmission", "speed"]}, "objectives"),
         ({"space": {"trigger.alpha": [0.01, 2.0]}}, "trigger.alpha: [0.01, 2] is outside the allowed range (0, 1)"),
         ({"trials": 10, "extra": 1}, "extra"),
+        ({"max_rmse": "0x"}, "max_rmse '0x': the multiple is outside [1, 1e6]"),
+        ({"max_rmse": -1.0}, "max_rmse"),
+        ({"duration": 3.0}, "duration = 3 s ends before T = 4 s"),
+        ({"scenario": {"simulation.noise.dq_std": 5.0}}, "scenario: "),
+        ({"fields": ["trigger.alpha"], "scenario": {"trigger.alpha": 0.1}}, "trigger.alpha is searched by the study"),
     ],
 )
 def test_a_bad_body_names_the_field_and_starts_nothing(client, body, says) -> None:
@@ -89,3 +94,46 @@ def test_no_tuner_answers_404(live_session) -> None:
     with TestClient(create_app(session, ApiConfig()), base_url=API) as c:
         r = c.get("/api/tune")
         assert r.status_code == 404 and "no tuner" in r.json()["detail"]["message"]
+
+
+def test_a_study_with_a_cap_a_noise_scenario_and_a_run_length_as_petc_tune_takes_them(client, wait_for) -> None:
+    c, _, job = client
+    body = {
+        "fields": ["trigger.alpha", "trigger.h", "controller.K"],
+        "space": {"trigger.alpha": [0.005, 0.9], "trigger.h": [0.001, 0.02], "controller.K": [0.05, 2]},
+        "trials": 10,
+        "population": 5,
+        "max_rmse": 0.2,
+        "scenario": {"simulation.noise.dq_std": 0.001},
+        "duration": 4.5,
+    }
+    assert c.post("/api/tune", json=body).status_code == 202
+    st = wait_for(lambda: (s := c.get("/api/tune").json())["state"] == "done" and s, timeout=120.0, what="the study done")
+    assert st["max_rmse"] == 0.2 and st["max_rmse_text"] == "max RMSE 0.2 deg" and st["duration"] == 4.5
+    assert st["noise"] is True and st["paper_note"] == ""  # a noisy study: the paper's robot point needs no note
+    assert st["scenarios"] == [{"name": "scenario", "values": {"simulation.noise.dq_std": 0.001}}]
+    assert st["units"] == {"transmission": "%", "rmse": "deg"}
+    trials = c.get("/api/tune/trials").json()
+    assert len(trials) == st["trials"] == 10
+    assert all(t["rmse"] <= 0.2 for t in trials if t["feasible"])
+    assert any(t["state"] == "COMPLETE" and t["rmse"] > 0.2 and "rmse_over_cap" in t["violated"] for t in trials)
+    assert {p["number"] for p in st["front"]} <= {t["number"] for t in trials if t["feasible"]}
+    assert st["selected"] in {p["number"] for p in st["front"]}
+    start_rmse = st["start"]["rmse"]
+    below = [p for p in st["front"] if p["rmse"] <= start_rmse]
+    assert below  # the start is feasible: it, or a point dominating it, is on the front
+    assert st["selected"] == min(below, key=lambda p: p["transmission"])["number"]  # the lowest transmission there
+    if st["importances"] is not None:
+        assert set(st["importances"]) == {"front", "transmission", "rmse"}
+        assert sum(st["importances"]["rmse"].values()) == pytest.approx(1.0)
+    point = job.preset_of(st["front"][0]["number"])
+    assert point.simulation.duration == 4.5 and point.simulation.noise.dq_std == 0.0  # the scenario is not the point
+
+
+def test_the_default_cap_is_ten_times_the_starting_points_rmse(client, wait_for) -> None:
+    c, _, _ = client
+    assert c.post("/api/tune", json={"fields": ["trigger.alpha"], "trials": 4, "population": 3}).status_code == 202
+    st = wait_for(lambda: (s := c.get("/api/tune").json())["state"] == "done" and s, timeout=120.0, what="the study done")
+    assert st["max_rmse"] == pytest.approx(10 * st["start"]["rmse"])
+    assert st["max_rmse_text"].endswith("(10x the starting point's)")
+    assert st["paper_note"] and "measured on the robot" in st["paper_note"]  # fr3, no noise

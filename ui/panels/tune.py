@@ -30,7 +30,7 @@ import viser
 from server.live.session import Snapshot
 from server.schema import Preset
 from server.schema.paths import field_meta
-from server.studies.tune import DEFAULT_FIELDS, TuneError, TuneJob, build_space, front_plotly, setting_text
+from server.studies.tune import DEFAULT_FIELDS, TuneError, TuneJob, build_space, front_plotly
 
 from .base import Panel, PanelContext
 
@@ -71,6 +71,17 @@ NOISE_STD_MAX = 1.0
 """The noise scenario's standard deviations: [0, 1] rad and rad/s, as the schema allows."""
 
 _NO_POINT = "(no feasible point yet)"
+
+BROKEN = {
+    "q_after_T": "q",
+    "dq_after_T": "dq",
+    "u_after_T": "u",
+    "barrier_breaches": "barrier",
+    "miet_below_h": "MIET < h",
+    "rmse_over_cap": "cap",
+}
+"""The trial table's short names of the constraints a trial breaks (``server.studies.tune.CONSTRAINTS``): the
+limits of q, dq, u after T, a barrier breach, MIET below h, the error cap."""
 
 
 def point_label(p: Mapping[str, Any], objectives: Sequence[str], units: Mapping[str, str] | None = None) -> str:
@@ -118,10 +129,10 @@ def trials_markdown(st: Mapping[str, Any], rows: Sequence[Mapping[str, Any]], li
         return rank, v if isinstance(v, (int, float)) and math.isfinite(v) else math.inf
 
     head = [
-        "#",
+        "trial",
         *(f"{o} [{units[o]}]" if units.get(o) else o for o in objs),
         "verdict",
-        *(d["path"].rsplit(".", 1)[-1] for d in space),
+        *(_setting_head(d) for d in space),
     ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in sorted(rows, key=key)[:limit]:
@@ -132,14 +143,26 @@ def trials_markdown(st: Mapping[str, Any], rows: Sequence[Mapping[str, Any]], li
         elif r["feasible"]:
             verdict = "feasible"
         else:
-            verdict = "over " + ", ".join(r.get("violated") or ["?"])
+            verdict = "breaks " + ", ".join(BROKEN.get(c, c) for c in r.get("violated") or ["?"])
         settings = r.get("settings", {})
-        cells = [f"{r['number']}", *(_cell(r.get(o)) for o in objs), verdict]
-        cells += [setting_text(d, settings.get(d["name"]), st.get("dt") or 0.0).split(" ", 1)[1] for d in space]
+        cells = [f"#{r['number']}", *(_cell(r.get(o)) for o in objs), verdict]
+        cells += [_setting_cell(d, settings.get(d["name"]), st.get("dt") or 0.0) for d in space]
         lines.append("| " + " | ".join(cells) + " |")
     if len(rows) > limit:
         lines.append(f"\n{len(rows) - limit} more in trials.csv when the study ends.")
     return "\n".join(lines)
+
+
+def _setting_head(d: Mapping[str, Any]) -> str:
+    short = str(d["path"]).rsplit(".", 1)[-1]
+    return {"steps": f"{short} [ms]", "scale": f"{short} [x]"}.get(d["kind"], short)
+
+
+def _setting_cell(d: Mapping[str, Any], v: Any, dt: float) -> str:
+    """A searched setting in the table, its unit in the header: h in ms, K as a scale of the preset's."""
+    if d["kind"] == "steps" and isinstance(v, (int, float)):
+        return f"{int(v) * dt * 1e3:.6g}"
+    return _cell(v)
 
 
 def importances_markdown(st: Mapping[str, Any]) -> str:
