@@ -86,7 +86,7 @@ def figure(result: TuneResult, *, size: tuple[float, float] = (8.0, 5.6), dpi: i
             s=22,
             color="tab:red",
             alpha=0.55,
-            label=f"infeasible ({len(infeasible)}: a limit after T, a breach or MIET < h)",
+            label=f"infeasible ({len(infeasible)}: a limit after T, a breach, MIET < h or over the cap)",
         )
     if dominated:
         ax.scatter(
@@ -129,9 +129,13 @@ def figure(result: TuneResult, *, size: tuple[float, float] = (8.0, 5.6), dpi: i
             color="tab:orange",
             edgecolors="black",
             zorder=6,
-            label="the paper's published values"
-            + (" (robot, with sensor noise; this study: none)" if paper_note(cfg, _noise(cfg)) else ""),
+            label="the paper's published values" + (" (robot, noisy; here none)" if paper_note(cfg, _noise(cfg)) else ""),
         )
+    from server.studies.tune.study import cap_of
+
+    cap = cap_of(cfg, result.study)
+    if cap is not None and len(objs) >= 2 and objs[1].name == "rmse":
+        ax.axhline(cap, color="tab:red", ls="--", lw=1, label=f"error cap {cap:.3g} deg (--max-rmse)")
     pos = [y(r) for r in done if math.isfinite(y(r)) and y(r) > 0]
     if len(objs) >= 2 and len(pos) >= 2 and max(pos) > 30 * min(pos):
         ax.set_yscale("log")
@@ -286,6 +290,14 @@ def front_plotly(summ: Mapping[str, Any], *, loaded: int | None = None) -> Any:
 
     xa = {"title": {"text": "trial"}} if one else axis(objs[0], [x(r) for r in rows])
     ya = axis(objs[0] if one else objs[1], [y(r) for r in rows])
+    if not one and objs[1] == "rmse" and ya["type"] == "linear":
+        # the front, the start, the paper and the cap in view; trials far above (a diverging gain) zoomed out of it
+        seen = [y(r) for r in rows if r["feasible"]] + [v for v in (cap, (paper or [None, None])[1]) if v is not None]
+        if start and not start.get("error"):
+            seen.append(start[objs[1]])
+        seen = [v for v in seen if isinstance(v, (int, float)) and math.isfinite(v)]
+        if seen:
+            ya["range"] = [0.0, 1.3 * max(seen)]
     fig.update_layout(
         xaxis=xa,
         yaxis=ya,
