@@ -507,3 +507,25 @@ def test_the_plotly_front_shows_the_gains_on_hover_and_rings_the_loaded_point(tm
     assert "the paper (robot, with noise)" in names  # fr3 without noise: the paper's point says where it was measured
     cap = [s for s in fig.layout.shapes if s.y0 == s.y1]
     assert cap and cap[0].y0 == pytest.approx(summ["max_rmse"])  # the cap drawn where it is
+
+
+def test_a_round_recomputes_the_importances_only_when_they_are_ten_times_their_cost_old(monkeypatch) -> None:
+    import time
+
+    from server.studies.tune import job as job_mod
+
+    calls = []
+
+    def fake_summary(result, *, with_importances=True):
+        calls.append(with_importances)
+        if with_importances:
+            time.sleep(0.1)  # their cost: the next are due 1 s later
+        return {"importances": {"front": {"trigger.alpha": float(len(calls))}} if with_importances else None}
+
+    monkeypatch.setattr(job_mod, "summary", fake_summary)
+    rounds = job_mod._Rounds()
+    got = [rounds.summary(None)["importances"] for _ in range(3)]
+    assert calls == [True, False, False]  # the rounds right after report the last ones
+    assert got == [{"front": {"trigger.alpha": 1.0}}] * 3
+    time.sleep(1.1)
+    assert rounds.summary(None)["importances"] == {"front": {"trigger.alpha": 4.0}} and calls[-1] is True

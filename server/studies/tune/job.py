@@ -12,6 +12,7 @@ under :func:`default_root`, one folder each. A study set here takes what
 
 from __future__ import annotations
 
+import math
 import os
 import threading
 import time
@@ -42,6 +43,30 @@ def default_root() -> Path:
     return presets_root().parent / "tune"
 
 
+class _Rounds:
+    """Each round's summary, its importances recomputed only when the last are ten times their cost old.
+
+    The rounds wait for :func:`summary` (the workers idle meanwhile), and optuna's importances over
+    thousands of trials take a second or two: so they cost a round at most a tenth of its time, and
+    between two computations a round reports the last ones.
+    """
+
+    def __init__(self) -> None:
+        self._imp: Any = None
+        self._at = -math.inf
+        self._cost = 0.0
+
+    def summary(self, result: Any) -> dict[str, Any]:
+        now = time.perf_counter()
+        fresh = now - self._at >= 10 * self._cost
+        out = summary(result, with_importances=fresh)
+        if fresh:
+            self._imp, self._at, self._cost = out["importances"], now, time.perf_counter() - now
+        else:
+            out["importances"] = self._imp
+        return out
+
+
 def _drive(cfg: TuneConfig, stop: Any, queue: Any) -> None:
     """The study of a :class:`TuneJob`, in its own process: rounds, figures and outputs, reported on ``queue``."""
     import signal
@@ -49,13 +74,14 @@ def _drive(cfg: TuneConfig, stop: Any, queue: Any) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the server's Ctrl+C stops it through ``stop``
     _worker_init(cfg.nice)
     pool = None
+    rounds = _Rounds()
     try:
         pool = LocalPool(cfg.jobs or 1, nice=0, in_process=False)  # niced already: the workers inherit it
         res = run_study(
             cfg,
             pool=pool,
             progress=lambda done, total: queue.put(("progress", done, total)),
-            on_batch=lambda r: queue.put(("round", summary(r))),
+            on_batch=lambda r: queue.put(("round", rounds.summary(r))),
             stop=stop,
         )
         error = ""
@@ -291,8 +317,6 @@ def _check_duration(preset: Preset, duration: float) -> None:
     Raises:
         TuneError: naming ``duration`` and what is allowed.
     """
-    import math
-
     from server.schema import PresetError
     from server.studies.tune.scenarios import _preset_with
 

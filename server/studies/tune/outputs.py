@@ -141,7 +141,7 @@ def _trial_row(cfg: TuneConfig, r: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def summary(result: TuneResult) -> dict[str, Any]:
+def summary(result: TuneResult, *, with_importances: bool = True) -> dict[str, Any]:
     """What the dashboard shows of a study (JSON-safe).
 
     The counts; the front with each point's settings; the start; ``selected``, the point offered first
@@ -149,7 +149,8 @@ def summary(result: TuneResult) -> dict[str, Any]:
     (the error cap, None without one) and ``max_rmse_text``; ``noise`` (whether the runs measure with
     noise); ``paper`` (the paper's published point, when it gives the two objectives) and ``paper_note``;
     ``space`` (each searched dimension, with ``name``) and ``dt`` [s]; ``rows``, every trial
-    (:func:`_trial_row`); ``importances`` (:func:`~server.studies.tune.results.importances`).
+    (:func:`_trial_row`); ``importances`` (:func:`~server.studies.tune.results.importances`; None
+    without ``with_importances``).
     """
     cfg = result.config
     front = []
@@ -174,5 +175,5 @@ def summary(result: TuneResult) -> dict[str, Any]:
         "space": [{**d.as_dict(), "name": d.name} for d in cfg.space],
         "dt": float(cfg.preset.simulation.dt),
         "rows": [_trial_row(cfg, r) for r in result.rows],
-        "importances": importances(cfg, result.study),
+        "importances": importances(cfg, result.study) if with_importances else None,
     }
