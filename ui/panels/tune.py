@@ -221,7 +221,7 @@ class TunePanel(Panel):
         with self._tab:
             gui.add_markdown(
                 "Search the gains for the trade-off between **transmissions** and **tracking error**, "
-                f"every run kept within the limits after T, with no barrier breach. The study runs on "
+                "every run kept within the limits after T, with no barrier breach and within the error cap. The study runs on "
                 f"{self.job.jobs} background worker{'s' if self.job.jobs != 1 else ''}; the arm keeps real time."
             )
             preset = self.ctx.session.configured
