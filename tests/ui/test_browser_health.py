@@ -117,7 +117,9 @@ def test_h_1ms_turns_the_verdict_red_within_2_s_of_sim_time(dashboard, wait_for,
     api = _api(urls)
     run0 = server.session.snapshot().run_id
     assert api.patch("/api/params", json={"trigger": {"h": 0.001}}).status_code == 200
-    assert api.put("/api/speed", json={"speed": 1.0}).status_code == 200
+    # At 0.25x: 2 s of simulated time are 8 s of wall time, so a page refresh that a loaded machine (a
+    # full suite, CI) delays by a second or two is not counted as the verdict's lateness.
+    assert api.put("/api/speed", json={"speed": 0.25}).status_code == 200
     assert api.post("/api/reset").status_code == 200
     assert api.post("/api/resume").status_code == 200
     wait_for(lambda: api.get("/api/state").json()["in_force"]["trigger"]["h"] == 0.001, 30.0, "h = 1 ms in force")
