@@ -18,7 +18,6 @@ and their budget is the seat's share of the disk.
 
 from __future__ import annotations
 
-import functools
 import threading
 import time
 from collections import deque
@@ -28,8 +27,8 @@ from typing import Any
 import numpy as np
 
 from server.engine.record import RunRecord, is_spilled, json_safe, release_pages
-from server.schema import Preset, load_preset, shipped_dir
-from server.schema.paths import leaf_values, split_path
+from server.schema import Preset, preset_from_dict
+from server.schema.lineage import TUNED_SUFFIX, changed_against, derived_description, is_shipped, lineage_of, shipped_preset
 
 __all__ = [
     "MAX_RUNS",
@@ -51,11 +50,13 @@ MAX_RECORD_BYTES = 512 * 1024 * 1024
 _KEY_PATHS = (
     ("rho", ("controller", "rho")),
     ("omega", ("controller", "omega")),
+    ("gamma1", ("controller", "gamma1")),
+    ("gamma2", ("controller", "gamma2")),
+    ("T", ("controller", "T")),
     ("alpha", ("trigger", "alpha")),
     ("beta0", ("trigger", "beta0")),
     ("h", ("trigger", "h")),
 )
-_SKIP = ("name", "description", "paper")
 
 
 class RunNotKept(KeyError):
@@ -100,17 +101,6 @@ def trimmed_record(rec: RunRecord) -> RunRecord:
     )
 
 
-@functools.lru_cache(maxsize=64)
-def _shipped(name: str) -> dict[str, Any] | None:
-    """The resolved shipped preset ``name`` (None if there is none): presets are immutable, so read once."""
-    if not name or not shipped_dir().joinpath(f"{name}.yaml").is_file():
-        return None
-    try:
-        return load_preset(name).resolved()
-    except Exception:  # a shipped file that does not load: no diff, the key gains still
-        return None
-
-
 def _short(v: Any) -> str:
     if isinstance(v, float):
         return f"{v:.4g}"
@@ -121,26 +111,46 @@ def _short(v: Any) -> str:
     return str(v)
 
 
-def settings_summary(preset: Preset) -> dict[str, Any]:
-    """What sets a run apart: ``key`` (K scale, rho, omega, alpha, beta0, h, controller), ``changed``, ``text``.
+def _k_scale(base: Preset | None, res: dict[str, Any]) -> float | None:
+    """K over the shipped preset's K when every joint is scaled alike, else None."""
+    if base is None:
+        return None
+    k0 = np.asarray(base.resolved()["controller"]["K"], dtype=float)
+    k1 = np.asarray(res["controller"]["K"], dtype=float)
+    if k0.shape == k1.shape and np.all(k0 > 0):
+        r = k1 / k0
+        if np.allclose(r, r[0], rtol=1e-9):
+            return float(r[0])
+    return None
 
-    ``changed`` maps each dotted path that differs from the shipped preset of
-    the same name to ``[shipped value, run value]`` (empty when it is a user
-    preset or as shipped); ``K_scale`` is K over the shipped K when every
-    joint is scaled alike (None otherwise); ``text`` is one line for a list.
+
+def _leaf_names(paths: Any) -> str:
+    """``controller.omega, trigger.alpha`` as ``omega, alpha`` (the whole path where two leaves share a name)."""
+    paths = list(paths)
+    leaves = [p.rsplit(".", 1)[-1] for p in paths]
+    return ", ".join(leaf if leaves.count(leaf) == 1 else p for p, leaf in zip(paths, leaves, strict=True))
+
+
+def settings_summary(preset: Preset, origin: Preset | None = None) -> dict[str, Any]:
+    """What sets a run apart, labelled by where its settings came from.
+
+    Args:
+        preset: The settings of the run.
+        origin: The preset as it was loaded for the run (a study point, a user preset, a shipped one);
+            the fields the run changed against it are ``edited``. None, or another preset's name: none.
+
+    Returns:
+        ``key``: K scale, rho, omega, gamma1, gamma2, T, alpha, beta0, h, the controller; ``shipped``: the
+        shipped preset the settings descend from (``server.schema.lineage``; None when none is known);
+        ``origin``: where they came from (``"study point #226"``, ``"user preset mine"``, the shipped
+        name); ``changed``: every dotted path that differs from the shipped preset, ``[shipped, run]``;
+        ``edited``: the paths changed against ``origin``; ``text``: one line for a list. ``K_scale`` is K
+        over the shipped K when every joint is scaled alike (None otherwise, or with no shipped preset).
     """
     res = preset.resolved()
-    base = _shipped(preset.name)
-    key: dict[str, Any] = {}
-    k_scale = None
-    if base is not None:
-        k0 = np.asarray(base["controller"]["K"], dtype=float)
-        k1 = np.asarray(res["controller"]["K"], dtype=float)
-        if k0.shape == k1.shape and np.all(k0 > 0):
-            r = k1 / k0
-            if np.allclose(r, r[0], rtol=1e-9):
-                k_scale = float(r[0])
-    key["K_scale"] = k_scale
+    lin = lineage_of(preset)
+    base = shipped_preset(lin.shipped) if lin is not None else None
+    key: dict[str, Any] = {"K_scale": _k_scale(base, res)}
     for name, path in _KEY_PATHS:
         v: Any = res
         for p in path:
@@ -148,21 +158,29 @@ def settings_summary(preset: Preset) -> dict[str, Any]:
         key[name] = v
     baseline = res.get("baseline")
     key["controller"] = baseline["kind"] if isinstance(baseline, dict) and baseline.get("kind") else "petc"
-    changed: dict[str, list[Any]] = {}
-    if base is not None:
-        la, lb = leaf_values(base), leaf_values(res)
-        for p in sorted(la.keys() | lb.keys()):
-            if split_path(p)[0] in _SKIP:
-                continue
-            if la.get(p) != lb.get(p):
-                changed[p] = [la.get(p), lb.get(p)]
-    if base is None:
-        text = "user preset: " + ", ".join(f"{k} {_short(v)}" for k, v in key.items() if v is not None)
-    elif not changed:
-        text = "as shipped"
+    changed = changed_against(base, res) if base is not None else {}
+    edited = changed_against(origin, res) if origin is not None and origin.name == preset.name else {}
+    shown = ", ".join(f"{p} {_short(a)} -> {_short(b)}" for p, (a, b) in changed.items()) or "as shipped"
+    if lin is None:
+        text = f"user preset {preset.name} (no shipped preset in its lineage): " + ", ".join(
+            f"{k} {_short(v)}" for k, v in key.items() if v is not None
+        )
+    elif not lin.via:
+        text = shown
     else:
-        text = ", ".join(f"{p} {_short(a)} -> {_short(b)}" for p, (a, b) in changed.items())
-    return json_safe({"key": key, "changed": changed, "text": text})
+        text = f"{lin.origin} of {lin.shipped}" + (f", {_leaf_names(edited)} changed" if edited else "")
+        text += f"; against {lin.shipped}: {shown}"
+    return json_safe(
+        {
+            "key": key,
+            "shipped": lin.shipped if lin is not None else None,
+            "origin": lin.origin if lin is not None else f"user preset {preset.name}",
+            "lineage": lin.text() if lin is not None else None,
+            "changed": changed,
+            "edited": edited,
+            "text": text,
+        }
+    )
 
 
 @dataclass
@@ -178,6 +196,10 @@ class RunSummary:
         sim_s: [s] Simulated time it reached.
         metrics: ``controller.metrics.summarize`` of the run, as ``LiveSession.metrics`` gives it.
         record: The filled part of its record; None once dropped to bound memory.
+        config: The settings in force at its end ("Use these settings", ``GET /api/runs/{run_id}/preset.yaml``);
+            None for a summary made without them.
+        notes: Why ``petc simulate`` of :meth:`preset_yaml` would not give its metrics exactly (retuned
+            while it ran, kicked, cut short, another plant); empty: it does.
     """
 
     run_id: int
@@ -188,6 +210,8 @@ class RunSummary:
     sim_s: float
     metrics: dict[str, Any]
     record: RunRecord | None = field(default=None, repr=False)
+    config: Preset | None = field(default=None, repr=False)
+    notes: tuple[str, ...] = ()
 
     @property
     def record_bytes(self) -> int:
@@ -205,6 +229,8 @@ class RunSummary:
                 "end_time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(self.end_time)),
                 "sim_s": self.sim_s,
                 "has_record": self.record is not None,
+                "reproducible": self.config is not None and not self.notes,
+                "notes": list(self.notes),
                 "metrics": self.metrics,
             }
         )
@@ -222,6 +248,38 @@ class RunSummary:
                 f"{MAX_RECORD_BYTES // 2**20} MB (its metrics are kept)"
             )
         return rec.npz_bytes()
+
+    def exported_preset(self) -> Preset:
+        """The run's settings as a preset to keep: its lineage in the description, every changed field named.
+
+        A shipped name whose settings differ from the shipped file is renamed ``<name>-tuned``, so the file is
+        never taken for the shipped preset. Raises :class:`RunNotKept` for a summary kept without its settings.
+        """
+        conf = self.config
+        if conf is None:
+            raise RunNotKept(f"run {self.run_id} was kept without its settings")
+        data = conf.model_dump(mode="json")
+        desc = derived_description(conf)
+        if desc is not None and (not is_shipped(conf.name) or self.settings.get("changed")):
+            data["description"] = desc
+        if is_shipped(conf.name) and self.settings.get("changed"):
+            data["name"] = conf.name + TUNED_SUFFIX
+        return preset_from_dict(data, source=f"run {self.run_id}")
+
+    def preset_yaml(self) -> str:
+        """:meth:`exported_preset` as YAML, its first lines saying which run it is and whether
+        ``petc simulate`` on it gives the run's metrics exactly (:attr:`notes` say why not)."""
+        preset = self.exported_preset()
+        head = [
+            f"# the settings of run {self.run_id} ({self.preset}) of the live session, ended "
+            f"{time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime(self.end_time))} at t = {self.sim_s:.6g} s",
+        ]
+        if self.notes:
+            head.append("# petc simulate on this file does not give the run's metrics exactly:")
+            head += [f"#   - {n}" for n in self.notes]
+        else:
+            head.append("# petc simulate --preset <this file> reproduces the run's metrics")
+        return "\n".join(head) + "\n" + preset.to_yaml()
 
 
 class RunHistory:

@@ -171,7 +171,7 @@ def test_a_pause_made_because_the_browser_left_is_undone_at_its_return_and_only_
     assert not away.session.snapshot().paused  # back: runs on
     assert paused.session.snapshot().paused  # back: still paused, as its student left it
     t = paused.session.snapshot().t
-    # A run that holds at its end is not restarted by a return either (a resume of a finished run is a reset).
+    # A run that holds at its end is not restarted by a return either (a finished run does not resume).
     held.session.set_loop_runs(False)
     wait_for(lambda: held.session.snapshot().done, what="the third run to end and hold")
     c.disconnected(held)

@@ -50,8 +50,8 @@ def test_the_loop_toggle_turned_on_while_the_end_is_kept_starts_the_next_run(liv
     s = live_session(short(), speed=math.inf)
     keep = s._archive.keep
 
-    def archive_then_toggle(*args):
-        keep(*args)
+    def archive_then_toggle(*args, **kw):
+        keep(*args, **kw)
         if s.snapshot().run_id == 0:
             s.set_loop_runs(True)
 
@@ -192,17 +192,18 @@ def test_compare_is_a_409_until_a_run_is_pinned_then_a_against_b(api, wait_for):
     assert client.get("/api/compare").status_code == 409
 
 
-def test_a_held_run_runs_on_after_a_reset_or_resume_but_a_user_pause_stays(live_session, wait_for):
+def test_a_held_run_runs_on_after_a_reset_a_resume_says_it_is_finished_and_a_user_pause_stays(live_session, wait_for):
     s = live_session(short(), speed=math.inf, start=True)
     wait_for(lambda: s.snapshot().done and s.snapshot().paused, what="the run to hold")
     s.reset()
     wait_for(lambda: s.snapshot().run_id == 1 and s.snapshot().done, what="the next run to run to its end")
-    s.resume()  # play after the end: the run again
-    wait_for(lambda: s.snapshot().run_id == 2 and s.snapshot().done, what="a resume to start it again")
-    wait_for(lambda: [r.run_id for r in s.runs.list()] == [0, 1, 2], what="the three runs kept")
+    assert s.resume() is False  # play after the end: finished, no duplicate run
+    wait_for(lambda: s.snapshot().run_id == 1, timeout=0.3)
+    assert s.snapshot().run_id == 1 and s.snapshot().done and s.snapshot().paused
+    wait_for(lambda: [r.run_id for r in s.runs.list()] == [0, 1], what="the two runs kept")
     s.pause()  # the user's pause
     s.reset()
-    wait_for(lambda: s.snapshot().run_id == 3, what="the reset")
+    wait_for(lambda: s.snapshot().run_id == 2, what="the reset")
     wait_for(lambda: s.snapshot().t == 0.0, timeout=0.3)
     assert s.snapshot().paused and s.snapshot().t == 0.0
 

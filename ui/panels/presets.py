@@ -1,4 +1,15 @@
-"""The Presets folder: load a shipped or user preset, import / export YAML, save as, the downloads and the links."""
+"""The Presets folder: load a shipped or user preset, import / export YAML, save as, the downloads and the links.
+
+Save preset and Export YAML write the *configured* settings (what the next
+reset runs). A note under them says so, and warns, naming the fields, when
+those differ from the run on screen (edits typed but not yet run, or a run
+retuned while it ran); the Runs tab exports a run's own settings. What they
+write keeps its lineage (``server.schema.lineage``): the description names the
+shipped preset it descends from and every field changed against it. A preset
+loaded from elsewhere (a study point, the REST API, a run's settings) is
+listed as ``loaded: <name>``, so Load preset can load it again rather than
+silently replace it by the preset the list showed.
+"""
 
 from __future__ import annotations
 
@@ -10,11 +21,23 @@ import viser
 
 from server.live.session import Snapshot
 from server.schema import Preset, PresetError, list_presets, load_preset, preset_from_dict, preset_from_upload
+from server.schema.lineage import TUNED_SUFFIX, changed_against, derived_description, is_shipped
 from server.schema.store import PresetExistsError, UserPresets
 
 from .base import Panel, PanelContext
 
-__all__ = ["PresetsPanel", "USER_PREFIX", "IMPORTED_PREFIX", "TUNED_SUFFIX", "changed_fields", "derived_preset", "new_tab_link"]
+__all__ = [
+    "PresetsPanel",
+    "USER_PREFIX",
+    "IMPORTED_PREFIX",
+    "LOADED_PREFIX",
+    "TUNED_SUFFIX",
+    "changed_fields",
+    "derived_preset",
+    "new_tab_link",
+    "unrun_changes",
+    "writes_markdown",
+]
 
 log = logging.getLogger(__name__)
 
@@ -22,10 +45,12 @@ USER_PREFIX = "user: "
 """The dropdown's prefix of a user preset (the shipped ones have none)."""
 IMPORTED_PREFIX = "imported: "
 """The dropdown's prefix of the preset last imported from a file (held in memory, not saved)."""
-TUNED_SUFFIX = "-tuned"
-"""Added to the loaded preset's name when the settings differ from it (an export, a download)."""
+LOADED_PREFIX = "loaded: "
+"""The dropdown's prefix of the preset loaded from elsewhere (a study point, REST, a run's settings) that is not in the list."""
 _SHOWN_CHANGES = 6
-"""A derived preset's description names at most this many changed fields."""
+"""A derived preset's description without a known shipped preset names at most this many changed fields."""
+_SHOWN_VALUES = 4
+"""The note under Save and Export names at most this many differing fields with their values."""
 
 
 def _flatten(data: Any, prefix: str = "") -> dict[str, Any]:
@@ -46,21 +71,83 @@ def changed_fields(base: Preset, conf: Preset) -> list[str]:
 
 
 def derived_preset(base: Preset, conf: Preset) -> Preset:
-    """``conf`` as itself when it equals ``base``; else renamed ``<base>-tuned``, its description naming the changes.
+    """``conf`` as exported after loading ``base``: renamed ``<base>-tuned`` when it differs from ``base``, and
+    described by its lineage (``derived from <shipped> (via ...), changed: <every field changed against it>``).
 
-    So an exported set-up is never mistaken for the shipped preset it was tuned from.
+    A shipped preset exported as loaded is itself. So an exported set-up is never mistaken for the shipped
+    preset it was tuned from, nor loses the link to it (a study point's, a user preset's).
     """
     changed = changed_fields(base, conf)
-    if not changed:
+    if not changed and is_shipped(conf.name):
         return conf
-    name = base.name if base.name.endswith(TUNED_SUFFIX) else base.name + TUNED_SUFFIX
-    shown = ", ".join(changed[:_SHOWN_CHANGES]) + (
-        f" and {len(changed) - _SHOWN_CHANGES} more" if len(changed) > _SHOWN_CHANGES else ""
-    )
-    description = f"derived from {base.name}, changed: {shown}"
+    name = conf.name
+    if changed:
+        name = base.name if base.name.endswith(TUNED_SUFFIX) else base.name + TUNED_SUFFIX
+    description = derived_description(conf, parent=base)
+    if description is None:  # no shipped preset known behind it: the fields changed against the loaded one
+        if not changed:
+            return conf
+        shown = ", ".join(changed[:_SHOWN_CHANGES]) + (
+            f" and {len(changed) - _SHOWN_CHANGES} more" if len(changed) > _SHOWN_CHANGES else ""
+        )
+        description = f"derived from {base.name}, changed: {shown}"
     data = conf.model_dump(mode="json")
     data.update(name=name, description=description)
     return preset_from_dict(data, source="export")
+
+
+def _fmt_value(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, list):
+        return "[" + ", ".join(_fmt_value(x) for x in v[:3]) + (", ...]" if len(v) > 3 else "]")
+    return str(v)
+
+
+def unrun_changes(snap: Snapshot) -> tuple[dict[str, list[Any]], dict[str, list[Any]]]:
+    """How the configured settings differ from the run on screen.
+
+    Returns:
+        ``(not_run, before_retune)``: ``{"path": [the run's value, the configured value]}`` of the fields
+        the run does not have in force (edits not yet run); and of the fields it ran with other values
+        before a live change while it ran (its start against the configured settings), the first aside.
+    """
+    conf = snap.configured
+    not_run = changed_against(snap.preset, conf)
+    before: dict[str, list[Any]] = {}
+    if snap.record.param_changes:
+        before = {p: v for p, v in changed_against(snap.record.params, conf).items() if p not in not_run}
+    return not_run, before
+
+
+def _fields(diff: dict[str, list[Any]]) -> str:
+    shown = [f"`{p}` ({_fmt_value(b)}; the run: {_fmt_value(a)})" for p, (a, b) in list(diff.items())[:_SHOWN_VALUES]]
+    more = len(diff) - _SHOWN_VALUES
+    return ", ".join(shown) + (f" and {more} more: {', '.join(list(diff)[_SHOWN_VALUES:])}" if more > 0 else "")
+
+
+def writes_markdown(snap: Snapshot) -> str:
+    """The note under Save preset and Export YAML: which settings they write, and a warning naming each
+    field in which those differ from the run on screen."""
+    not_run, before = unrun_changes(snap)
+    run = f"run {snap.run_id}"
+    if not not_run and not before:
+        return f"Save preset and Export YAML write the **configured settings**: those of {run} on screen."
+    md = "⚠ Save preset and Export YAML write the **configured settings**, not those of " + run + " on screen"
+    if not_run:
+        md += f"; they differ in {_fields(not_run)}: press **Reset** to run them"
+    if before:
+        md += f"; {run} ran other values before a live change while it ran: {_fields(before)}"
+    return md + ". The Runs tab's **Export this run's YAML** writes a kept run's own settings."
+
+
+def writes_warning(snap: Snapshot) -> str | None:
+    """The warning a Save or an Export shows when what it writes differs from the run on screen (None: it does not)."""
+    not_run, before = unrun_changes(snap)
+    if not not_run and not before:
+        return None
+    diff = {**not_run, **before}
+    return f"these are the configured settings, not run {snap.run_id}'s on screen: they differ in {', '.join(diff)}"
 
 
 def new_tab_link(text: str, url: str) -> str:
@@ -108,6 +195,8 @@ class PresetsPanel(Panel):
         self._name_shown: str | None = None  # conf.name the dropdown last selected
         self._base: Preset | None = None  # the preset last loaded: an export differing from it is named as derived
         self._imported: Preset | None = None  # the preset last imported from a file (its dropdown option)
+        self._other: Preset | None = None  # loaded elsewhere and not in the list (a study point): "loaded: <name>"
+        self._writes_key: tuple[Any, ...] = ()
         self.overwrite: viser.GuiCheckboxHandle | None = None
 
     def setup(self, gui: viser.GuiApi, snap: Snapshot) -> None:
@@ -130,6 +219,7 @@ class PresetsPanel(Panel):
                 "overwrite", False, hint="Replace a user preset of the same name (unticked: an existing name is refused)"
             )
             save_btn = gui.add_button("Save preset", hint="Save the configured settings as a user preset")
+            self.writes_md = gui.add_markdown(writes_markdown(snap))
             npz_btn = gui.add_button("Download run .npz", hint="The run record (format of petc simulate --out)")
             rrd_btn = gui.add_button(
                 "Download .rrd",
@@ -166,13 +256,29 @@ class PresetsPanel(Panel):
         if conf.name == self._name_shown:
             return
         self._name_shown = conf.name
-        self._base = conf  # loaded elsewhere (REST): the new base of "derived"
+        loaded = getattr(self.ctx.session, "loaded", conf)
+        self._base = loaded if loaded.name == conf.name else conf  # loaded elsewhere (REST): the new base of "derived"
         option = _option(conf.name, self.dropdown.options)
-        if option is not None:
+        if option is None and not self._is_imported(conf.name):
+            self._other = self._base  # a study point, a run's settings: listed, so Load preset can load it again
+            self._refresh()
+            option = LOADED_PREFIX + conf.name
+        elif option is None:
+            option = IMPORTED_PREFIX + conf.name
+        if option in self.dropdown.options:
             self.dropdown.value = option
+
+    def _is_imported(self, name: str) -> bool:
+        return self._imported is not None and self._imported.name == name
 
     def update(self, snap: Snapshot) -> None:
         self._refresh()
+        key = (snap.run_id, snap.version, len(snap.record.param_changes), id(snap.preset), id(snap.configured))
+        if key != self._writes_key:
+            self._writes_key = key
+            md = writes_markdown(snap)
+            if md != self.writes_md.content:
+                self.writes_md.content = md
 
     # -- the options ----------------------------------------------------------------
 
@@ -189,6 +295,8 @@ class PresetsPanel(Panel):
             log.warning("user presets: %s", e)
         if self._imported is not None:
             names.append(IMPORTED_PREFIX + self._imported.name)
+        if self._other is not None:
+            names.append(LOADED_PREFIX + self._other.name)
         return names
 
     def _refresh(self) -> None:
@@ -217,6 +325,8 @@ class PresetsPanel(Panel):
                 preset = self._store.load(option[len(USER_PREFIX) :])
             elif self._imported is not None and option == IMPORTED_PREFIX + self._imported.name:
                 preset = self._imported
+            elif self._other is not None and option == LOADED_PREFIX + self._other.name:
+                preset = self._other
             elif option in self._shipped_names():
                 preset = load_preset(option)
             else:
@@ -263,9 +373,7 @@ class PresetsPanel(Panel):
         """The configured settings (or ``conf``) as exported: named after the loaded preset, ``-tuned`` if they differ."""
         if conf is None:
             conf = self.ctx.session.snapshot().configured
-        base = self._base
-        if base is None or base.name != conf.name:
-            return conf
+        base = self._base if self._base is not None and self._base.name == conf.name else conf
         try:
             return derived_preset(base, conf)
         except PresetError:  # pragma: no cover - conf is valid, a new name and description keep it so
@@ -283,9 +391,13 @@ class PresetsPanel(Panel):
         Settings that differ from the loaded preset are named as derived from
         it (``iiwa14_paper-tuned.yaml``, its description naming the changed fields).
         """
-        preset = self.exported()
+        snap = self.ctx.session.snapshot()
+        preset = self.exported(snap.configured)
         text = preset.to_yaml()
         self.ctx.send(f"{preset.name}.yaml", text.encode("utf-8"), client)
+        warning = writes_warning(snap)
+        if warning is not None:
+            self.ctx.notify("Exported the configured settings", f"{preset.name}.yaml: {warning}.", client, color="yellow")
         return text
 
     def save_preset(self, name: str, *, overwrite: bool | None = None, client: viser.ClientHandle | None = None) -> bool:
@@ -298,8 +410,9 @@ class PresetsPanel(Panel):
         if overwrite is None:
             overwrite = bool(self.overwrite is not None and self.overwrite.value)
         name = name.strip()
+        snap = ctx.session.snapshot()
         try:
-            path = self._store.save(ctx.session.snapshot().configured, name, overwrite=overwrite)
+            path = self._store.save(self.to_save(snap.configured), name, overwrite=overwrite)
         except PresetExistsError:
             msg = f"save as {name!r}: a user preset of that name exists; tick 'overwrite' and save again to replace it, or choose another name"
             ctx.refuse(PresetError.one(msg, source="save"), client)
@@ -312,8 +425,23 @@ class PresetsPanel(Panel):
         self.dropdown.value = USER_PREFIX + name
         if self.overwrite is not None:
             self.overwrite.value = False  # one overwrite per tick
-        ctx.notify("Preset saved", str(path), client)
+        warning = writes_warning(snap)
+        if warning is None:
+            ctx.notify("Preset saved", str(path), client)
+        else:
+            ctx.notify("Saved the configured settings", f"{path}: {warning}.", client, color="yellow")
         return True
+
+    def to_save(self, conf: Preset) -> Preset:
+        """``conf`` as Save preset writes it: its description its lineage (``derived from <shipped> (via ...),
+        changed: ...``), every field changed against the shipped preset named; as it is with no shipped preset known."""
+        base = self._base if self._base is not None and self._base.name == conf.name else conf
+        description = derived_description(conf, parent=base)
+        if description is None or description == conf.description:
+            return conf
+        data = conf.model_dump(mode="json")
+        data["description"] = description
+        return preset_from_dict(data, source="save")
 
     def download(self, filename: str, make: Callable[[], bytes], client: viser.ClientHandle | None) -> None:
         """Send ``make()`` as ``filename``; a failure to make it is shown, the page stays alive."""

@@ -14,7 +14,16 @@ from server.schema.comparisons import label_of
 from ._format import fmt
 from .base import Panel, PanelContext
 
-__all__ = ["RunPanel", "SPEEDS", "pending_markdown", "slowed_note", "speed_label", "speed_value", "verdict_markdown"]
+__all__ = [
+    "RunPanel",
+    "SPEEDS",
+    "finished_note",
+    "pending_markdown",
+    "slowed_note",
+    "speed_label",
+    "speed_value",
+    "verdict_markdown",
+]
 
 SPEEDS: tuple[tuple[str, float], ...] = (
     ("0.1x", 0.1),
@@ -101,10 +110,11 @@ class RunPanel(Panel):
 
         @self.pause_btn.on_click
         def _(ev: viser.GuiEvent) -> None:
-            if session.snapshot().paused:
-                session.resume()
-            else:
+            snap = session.snapshot()
+            if not (snap.paused or snap.done):
                 session.pause()
+            elif not session.resume():
+                ctx.notify("Finished", finished_note(session.snapshot()), ev.client, color="yellow")
 
         self.step_btn.on_click(lambda ev: ctx.call(session.step, ev.client))
         self.reset_btn.on_click(lambda ev: session.reset())
@@ -147,6 +157,14 @@ class RunPanel(Panel):
         md = verdict_markdown(self.ctx.health(snap))
         if md != self.verdict_md.content:
             self.verdict_md.content = md
+
+
+def finished_note(snap: Snapshot) -> str:
+    """What Resume says of a run at its end: it is finished, and Reset starts a new one (with the configured settings)."""
+    return (
+        f"Run {snap.run_id} is finished (t = {snap.t:.2f} s of {snap.preset.simulation.duration:g} s): "
+        "Reset starts a new run with the configured settings; the finished one is in the Runs tab."
+    )
 
 
 def status_markdown(snap: Snapshot, a: float | None) -> str:

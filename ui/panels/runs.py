@@ -1,4 +1,10 @@
-"""The Runs tab: the last finished runs, "Pin as A", a kept run's record, and the A/B table while A is pinned.
+"""The Runs tab: the last finished runs, "Pin as A", a kept run's record and settings, and the A/B table while A is pinned.
+
+For the run selected: its settings in full (where they came from, every field
+changed against the shipped preset they descend from), "Use these settings"
+(load them as the current settings, a new run), "Export this run's YAML" (the
+file of ``GET /api/runs/{run_id}/preset.yaml``, which ``petc simulate``
+reproduces the run from, or whose first lines say why not).
 
 The list is ``session.runs`` (:mod:`server.live.runs`): a run enters it when
 it ends at its duration or is reset after it produced samples. The A/B table
@@ -16,12 +22,13 @@ import viser
 
 from server.live.runs import RunNotKept, RunSummary
 from server.live.session import Snapshot
+from server.schema import PresetError
 from server.studies.compare import format_markdown
 
 from ._format import fmt
 from .base import Panel, PanelContext
 
-__all__ = ["RunsPanel", "LATEST", "runs_markdown", "compare_markdown"]
+__all__ = ["RunsPanel", "LATEST", "runs_markdown", "compare_markdown", "run_markdown", "pin_note"]
 
 LATEST = "latest finished run"
 """The run selector's first choice: the newest kept run, whichever it is."""
@@ -60,6 +67,51 @@ def runs_markdown(runs: list[RunSummary], pinned: int | None) -> str:
     return "\n".join(lines)
 
 
+def _value(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, list):
+        return "[" + ", ".join(_value(x) for x in v) + "]"
+    return "–" if v is None else str(v)
+
+
+def run_markdown(run: RunSummary | None) -> str:
+    """The selected run's settings: where they came from, every field changed against the shipped preset
+    (shipped -> run), the ones changed against the preset as loaded, and whether its YAML reproduces it."""
+    if run is None:
+        return "_No finished run selected._"
+    st = run.settings
+    origin = st.get("origin") or run.preset
+    lineage = st.get("lineage")
+    md = f"**run {run.run_id}**: {_cell(str(origin))}" + (f", derived from {_cell(lineage)}" if lineage else "")
+    edited = st.get("edited") or {}
+    if edited:
+        md += "  \nchanged against " + _cell(str(origin)) + ": " + ", ".join(f"`{p}`" for p in edited)
+    changed = st.get("changed") or {}
+    shipped = st.get("shipped")
+    if shipped and changed:
+        md += f"\n\n| against {_cell(shipped)} | shipped | this run |\n|---|---:|---:|\n"
+        md += "\n".join(f"| `{p}` | {_cell(_value(a))} | {_cell(_value(b))} |" for p, (a, b) in changed.items())
+    elif shipped:
+        md += f"  \nas shipped ({_cell(shipped)})"
+    else:
+        md += "  \n" + _cell(str(st.get("text", "")))
+    if run.notes:
+        md += "\n\n⚠ its YAML does not reproduce it exactly: " + "; ".join(_cell(n) for n in run.notes)
+    elif run.config is not None:
+        md += "\n\n`petc simulate` on its YAML reproduces its metrics."
+    return md
+
+
+def pin_note(run: RunSummary | None, *, kept: bool) -> str:
+    """What A is after a load (``LiveSession.load_and_pin``): the user's pin kept, or the replaced run pinned."""
+    if run is None:
+        return "no run is pinned as A (the replaced run had no samples)"
+    origin = run.settings.get("origin") or run.preset
+    which = "your pin, kept" if kept else "the run it replaced"
+    return f"A is run {run.run_id} ({origin}, {which}): the Runs tab compares the two"
+
+
 def compare_markdown(table: dict[str, Any]) -> str:
     """The A/B table of ``session.compare()`` as Markdown, with which runs A and B are."""
     a, b = table["a"], table["b"]
@@ -79,6 +131,8 @@ class RunsPanel(Panel):
         list_md: The run list.
         select: Which kept run the buttons act on (:data:`LATEST` or ``"run N"``).
         pin_btn, unpin_btn, download_btn: Pin the selected run as A, unpin, download its ``.npz``.
+        use_btn, yaml_btn: Load the selected run's settings as the current settings; download them as YAML.
+        run_md: The selected run's settings (:func:`run_markdown`).
         compare_md: The A/B table (hidden while no run is pinned).
     """
 
@@ -98,12 +152,22 @@ class RunsPanel(Panel):
             )
             self.unpin_btn = gui.add_button("Unpin A", hint="Compare with no run", disabled=True)
             self.download_btn = gui.add_button("Download run .npz", hint="The selected run's record (petc compare reads it)")
+            self.use_btn = gui.add_button(
+                "Use these settings", hint="Load the selected run's settings as the current settings (a new run)"
+            )
+            self.yaml_btn = gui.add_button(
+                "Export this run's YAML", hint="The selected run's settings as a preset file (petc simulate reproduces it)"
+            )
+            self.run_md = gui.add_markdown(run_markdown(None))
             self.compare_md = gui.add_markdown("", visible=False)
             self.list_md = gui.add_markdown(runs_markdown([], None))
 
         self.pin_btn.on_click(lambda ev: self.pin_selected(client=ev.client))
         self.unpin_btn.on_click(lambda ev: self.unpin())
         self.download_btn.on_click(lambda ev: self.download_selected(client=ev.client))
+        self.use_btn.on_click(lambda ev: self.use_selected(client=ev.client))
+        self.yaml_btn.on_click(lambda ev: self.export_selected(client=ev.client))
+        self.select.on_update(lambda ev: self._refresh())
 
     # -- actions (tests call them too) -----------------------------------------------------
 
@@ -148,6 +212,35 @@ class RunsPanel(Panel):
         self.ctx.send(name, data, client)
         return name
 
+    def use_selected(self, *, client: viser.ClientHandle | None = None) -> int | None:
+        """Load the selected run's settings as the current settings (a new run); returns its id (None: refused)."""
+        run = self.selected()
+        if run is None or run.config is None:
+            self.ctx.notify("Use these settings", "No finished run with its settings yet.", client, color="yellow")
+            return None
+        try:
+            self.ctx.session.load(run.config)
+        except PresetError as e:
+            self.ctx.refuse(e, client)
+            return None
+        self.ctx.clear_error()
+        self.ctx.notify(
+            "Settings loaded", f"run {run.run_id}'s settings ({run.settings.get('origin', run.preset)}) run now.", client
+        )
+        return run.run_id
+
+    def export_selected(self, *, client: viser.ClientHandle | None = None) -> str | None:
+        """Send the selected run's settings as ``<preset>_run<id>.yaml``; returns the YAML (None: nothing to send)."""
+        run = self.selected()
+        if run is None or run.config is None:
+            self.ctx.notify("Export", "No finished run with its settings yet.", client, color="yellow")
+            return None
+        text = run.preset_yaml()
+        self.ctx.send(f"{run.preset}_run{run.run_id}.yaml", text.encode("utf-8"), client)
+        if run.notes:
+            self.ctx.notify("Exported, with a caveat", "; ".join(run.notes), client, color="yellow")
+        return text
+
     # -- drawing ------------------------------------------------------------------------------
 
     def update(self, snap: Snapshot) -> None:
@@ -158,7 +251,7 @@ class RunsPanel(Panel):
         runs = session.runs.list()
         pinned = session.pinned()
         pid = pinned.run_id if pinned is not None else None
-        key = (tuple(r.run_id for r in runs), pid, tuple(r.record is not None for r in runs))
+        key = (tuple(r.run_id for r in runs), pid, tuple(r.record is not None for r in runs), self.select.value)
         if key != self._shown:
             self._shown = key
             self.list_md.content = runs_markdown(runs, pid)
@@ -168,6 +261,9 @@ class RunsPanel(Panel):
                 self.select.options = options
                 self.select.value = value if value in options else LATEST
             self.unpin_btn.disabled = pinned is None
+            md = run_markdown(self.selected())
+            if md != self.run_md.content:
+                self.run_md.content = md
         if pinned is None:
             if self.compare_md.visible:
                 self.compare_md.visible = False

@@ -20,6 +20,7 @@ from server.schema.paths import field_meta
 from server.studies.tune import DEFAULT_FIELDS, TuneError, TuneJob
 
 from .base import Panel, PanelContext
+from .runs import pin_note
 
 __all__ = ["TunePanel", "OBJECTIVE_CHOICES", "FIELD_LABELS", "TRIALS_RANGE", "point_label"]
 
@@ -101,7 +102,7 @@ class TunePanel(Panel):
             self.load_btn = gui.add_button(
                 "Load point (pins this run as A)",
                 disabled=True,
-                hint="Run the chosen point's settings as a new run; the run it replaces is pinned as A (Runs tab)",
+                hint="Run the chosen point's settings as a new run; a run you pinned stays A, else the run it replaces is pinned as A (Runs tab)",
             )
         self.start_btn.on_click(lambda ev: self.start(client=ev.client))
         self.stop_btn.on_click(lambda ev: self.stop())
@@ -151,11 +152,12 @@ class TunePanel(Panel):
             return None
         try:
             preset = self.job.preset_of(number)
+            before = self.ctx.session.pinned()
             pinned = self.ctx.session.load_and_pin(preset)
         except (TuneError, ValueError) as e:
             self.ctx.refuse(e, client)
             return None
-        a = f"run {pinned} is pinned as A: the Runs tab compares the two" if pinned is not None else "no run to pin as A"
+        a = pin_note(self.ctx.session.pinned(), kept=before is not None and before.run_id == pinned)
         self.ctx.notify("Loaded", f"trial {number} ({preset.name}) runs now; {a}.", client)
         return number
 

@@ -13,22 +13,57 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
+from server.engine.plant import MujocoPlant
 from server.engine.record import RunRecord
 from server.engine.simulation import Simulation
 from server.live.runs import NothingPinned, RunHistory, RunNotKept, RunSummary, settings_summary, trimmed_record
 from server.live.session.reading import metrics_of
 from server.schema import Preset
+from server.schema.lineage import changed_against
 from server.studies.compare import compare_metrics
 
-__all__ = ["RunArchive", "RunB"]
+__all__ = ["RunArchive", "RunB", "reproduction_notes"]
 
 log = logging.getLogger(__name__)
 
 RunB = tuple[dict[str, Any], str, int, str]
 """(metrics, preset name, run id, which) of the run compared as B; ``which``: ``"running"`` or ``"last finished"``."""
+
+
+def reproduction_notes(sim: Simulation, ended: str, kicks: Sequence[float] = ()) -> tuple[str, ...]:
+    """Why ``petc simulate`` of a run's settings (those in force at its end) would not give its metrics exactly.
+
+    A live change while it ran (the record's ``param_changes``), a kick, a run cut short by a reset or a load,
+    a plant other than the preset's MuJoCo model. Empty: the file reproduces the run.
+    """
+    notes = []
+    rec = sim.record
+    if rec.param_changes:
+        t_at = []
+        for c in rec.param_changes:
+            j = int(c["mon_index"])
+            mon = rec.arrays.get("mon_idx")
+            k = int(mon[j]) if mon is not None and j < rec.n_monitor else sim.k
+            t_at.append(f"{k * sim.dt:.4g}")
+        first = changed_against(rec.params, rec.param_changes[0]["params"])
+        what = ", ".join(first) or "no field"
+        notes.append(
+            f"retuned while it ran (at t = {', '.join(t_at[:5])}{' ...' if len(t_at) > 5 else ''} s; first {what}): "
+            "the file holds the settings in force at its end, from t = 0"
+        )
+    if kicks:
+        notes.append(f"kicked at t = {', '.join(f'{t:.4g}' for t in list(kicks)[:5])} s (a kick is not a setting)")
+    if ended != "end" and sim.k < sim.n_samples:
+        notes.append(
+            f"cut short by a {'load' if ended == 'replaced' else 'reset'} at t = {sim.k * sim.dt:.4g} s of "
+            f"{sim.duration:g} s: petc simulate runs the whole {sim.duration:g} s"
+        )
+    if not isinstance(sim.plant, MujocoPlant):
+        notes.append(f"ran on a {type(sim.plant).__name__}, and petc simulate runs the preset's MuJoCo model")
+    return tuple(notes)
 
 
 class RunArchive:
@@ -44,7 +79,16 @@ class RunArchive:
         self.kept_id = -1
         """The run id last kept (or given up on): each run is kept once."""
 
-    def keep(self, sim: Simulation, preset: Preset, ended: str, run_id: int) -> None:
+    def keep(
+        self,
+        sim: Simulation,
+        preset: Preset,
+        ended: str,
+        run_id: int,
+        *,
+        origin: Preset | None = None,
+        kicks: Sequence[float] = (),
+    ) -> None:
         """Keep ``sim``'s run (once per run id; not a run without samples). Runner thread.
 
         Args:
@@ -52,6 +96,8 @@ class RunArchive:
             preset: The settings in force at its end.
             ended: ``"end"``, ``"reset"`` or ``"replaced"``.
             run_id: Its id.
+            origin: The preset it was loaded as (its summary names the fields changed against it).
+            kicks: [s] When each kick it was given started.
         """
         rec = sim.record
         if run_id == self.kept_id or rec.n_samples == 0:
@@ -61,12 +107,14 @@ class RunArchive:
             summary = RunSummary(
                 run_id=run_id,
                 preset=preset.name,
-                settings=settings_summary(preset),
+                settings=settings_summary(preset, origin),
                 ended=ended,
                 end_time=time.time(),
                 sim_s=sim.k * sim.dt,
                 metrics=m,
                 record=trimmed_record(rec),
+                config=preset,
+                notes=reproduction_notes(sim, ended, kicks),
             )
         except Exception:  # keeping a finished run must never stop the loop
             log.exception("keeping run %d in the run list failed", run_id)

@@ -262,6 +262,11 @@ class LiveSession:
         """The configured settings (what the next reset runs; live changes included)."""
         return self._settings.configured
 
+    @property
+    def loaded(self) -> Preset:
+        """The preset last loaded whole (:meth:`load`, or the first): what the configured settings were edited from."""
+        return self._settings.loaded
+
     def export_yaml(self) -> str:
         """The configured settings as preset YAML (import it to run the same again)."""
         return self._settings.configured.to_yaml()
@@ -326,6 +331,7 @@ class LiveSession:
             if not override_locks:
                 settings.check_locks(preset)
             settings.configured = preset
+            settings.loaded = preset
             runner.queue.drop(ApplyLive)  # the reset runs the new settings whole
             runner.queue.queue_reset()
             settings.update_pending_reset(runner.queue.pending_live)
@@ -333,11 +339,12 @@ class LiveSession:
         runner.wake()
 
     def load_and_pin(self, preset: Preset, *, timeout_s: float = 30.0) -> int | None:
-        """:meth:`load` ``preset`` as a new run and pin the run it replaces as A (the A/B view).
+        """:meth:`load` ``preset`` as a new run, with a run pinned as A (the A/B view).
 
-        Returns the pinned run's id; None when the replaced run had no samples
-        (nothing to keep) or was not kept within ``timeout_s`` (the loop keeps
-        it at the reset it runs).
+        A run the user pinned stays A (their reference, say the shipped preset's run); with none pinned,
+        the run it replaces is pinned. Returns A's id; None when nothing was pinned and the replaced run
+        had no samples (nothing to keep) or was not kept within ``timeout_s`` (the loop keeps it at the
+        reset it runs).
 
         Raises:
             As :meth:`load`.
@@ -345,6 +352,9 @@ class LiveSession:
         snap = self.snapshot()
         rid = snap.run_id if snap.n_samples > 0 else None
         self.load(preset)
+        pinned = self.pinned()
+        if pinned is not None:
+            return pinned.run_id
         if rid is None:
             return None
         deadline = time.monotonic() + timeout_s
@@ -394,9 +404,10 @@ class LiveSession:
     def pause(self) -> None:
         self._runner.pause()
 
-    def resume(self) -> None:
-        """Run on, paced at the target speed; a run that ended and holds starts again (a reset)."""
-        self._runner.resume()
+    def resume(self) -> bool:
+        """Run on, paced at the target speed. Returns False, and changes nothing, for a run at its end:
+        it is finished (:meth:`reset` starts a new run), and resuming it would only run it again."""
+        return self._runner.resume()
 
     def step(self, periods: int = 1) -> None:
         """While paused, advance ``periods`` monitoring periods (pauses if running)."""

@@ -150,6 +150,10 @@ class Runner:
         self.changes: list[AppliedChange] = []
         """The retunes as applied (the last 1000), for the latency benchmark."""
         self._events = EventCount()
+        self.origin: Preset | None = settings.loaded
+        """The preset the running run was loaded as (a study point, a user preset): what its summary's ``edited`` is against."""
+        self.kicks: list[float] = []
+        """[s] When each kick of the running run started (its summary says it was kicked)."""
         self._snapshot = self._take()
 
     def _build(self, preset: Preset, *, reset_plant: bool = False) -> Simulation:
@@ -274,14 +278,16 @@ class Runner:
             self.paused = True
             self.bump()
 
-    def resume(self) -> None:
-        """Run on, paced at the target speed; a run that ended and holds starts again (a reset)."""
+    def resume(self) -> bool:
+        """Run on, paced at the target speed; returns False for a run at its end, which stays as it is
+        (a reset starts a new run: resuming it would only run the same settings again)."""
         with self._lock:
-            if self.sim.done:
-                self.queue.queue_reset()
+            if self.sim.done and not self.starting:
+                return False
             self.paused = False
             self.bump()
         self._wake.set()
+        return True
 
     def step(self, periods: int = 1) -> None:
         """While paused, advance ``periods`` monitoring periods (pauses if running)."""
@@ -348,6 +354,7 @@ class Runner:
                     self._steps += cmd.periods
                 elif isinstance(cmd, Kick):
                     self._kick = (np.asarray(cmd.tau, dtype=float), max(1, int(round(cmd.duration_s / self.sim.dt))))
+                    self.kicks.append(self.sim.k * self.sim.dt)
                 else:
                     kept = self._retune(cmd)
         if kept is not None:
@@ -414,6 +421,7 @@ class Runner:
             return False
         sim, preset = built.sim, built.preset
         old, running, old_id = self.sim, self.settings.running, self.run_id
+        old_origin, old_kicks = self.origin, self.kicks
         ended = "end" if old.done else ("replaced" if preset.name != running.name else "reset")
         with self._lock:
             sim.begin()  # the old run drives its plant no more (the factory may have handed back the same)
@@ -429,6 +437,9 @@ class Runner:
             self._steps = 0
             self._kick = None
             self._applied = None
+            loaded = self.settings.loaded
+            self.origin = loaded if loaded is not None and loaded.name == preset.name else None
+            self.kicks = []
             if self.held:  # the run held at its end: the new one runs
                 self.held, self.paused = False, False
             self.starting = False
@@ -438,7 +449,7 @@ class Runner:
             self._events.restart()
             self.settings.update_pending_reset(self.queue.pending_live)
             self.publish()
-        self._keep(old, running, ended, old_id)
+        self._keep(old, running, ended, old_id, origin=old_origin, kicks=old_kicks)
         return True
 
     def _build_failed(self, built: Built) -> None:
@@ -454,9 +465,22 @@ class Runner:
         else:
             log.error("reset failed", exc_info=e)
 
-    def _keep(self, sim: Simulation, preset: Preset, ended: str, run_id: int, *, wait: bool = False) -> None:
-        """Keep a run in the archive, in the keeper's thread (one after another, in order); ``wait``: until it is kept."""
-        future = self._keeper.submit(self.archive.keep, sim, preset, ended, run_id)
+    def _keep(
+        self,
+        sim: Simulation,
+        preset: Preset,
+        ended: str,
+        run_id: int,
+        *,
+        origin: Preset | None = None,
+        kicks: Sequence[float] = (),
+        wait: bool = False,
+    ) -> None:
+        """Keep a run in the archive, in the keeper's thread (one after another, in order); ``wait``: until it is kept.
+
+        ``origin``: the preset it was loaded as; ``kicks``: [s] when each kick started.
+        """
+        future = self._keeper.submit(self.archive.keep, sim, preset, ended, run_id, origin=origin, kicks=tuple(kicks))
         if wait:
             future.result()
 
@@ -507,7 +531,7 @@ class Runner:
                 self._drop_steps()
                 self.rtf = 0.0
                 self.publish()
-            self._keep(sim, self.settings.running, "end", self.run_id, wait=True)
+            self._keep(sim, self.settings.running, "end", self.run_id, origin=self.origin, kicks=self.kicks, wait=True)
             if self.archive.kept_id != self.run_id:  # keeping it failed (logged): do not try every 0.1 s
                 self.archive.kept_id = self.run_id
         with self._lock:

@@ -1,10 +1,12 @@
 """The live session's settings: configured, in force, pending until a reset, locked, last changed.
 
-Three presets describe a live run's settings at any moment:
+Four presets describe a live run's settings at any moment:
 
 - **configured**: what the user set, every change included (what the next
   reset runs, what "Export YAML" writes);
 - **in force** (``running``): what the loop simulates with now;
+- **loaded**: the preset last loaded whole, before any edit (a run's summary
+  names the fields changed against it);
 - **pending live**: what a queued :class:`~server.live.session.commands.ApplyLive`
   puts in force at the next monitoring instant (held by the command queue).
 
@@ -158,6 +160,9 @@ class Settings:
         """The settings as the user set them (what the next reset runs; live changes included)."""
         self.running: Preset = preset
         """The settings in force in the run being simulated."""
+        self.loaded: Preset = preset
+        """The preset last loaded whole (the first one, a shipped or user preset, a study point): what the
+        configured settings were edited from."""
         self.pending_reset: tuple[str, ...] = ()
         """Dotted paths whose change waits for a reset."""
         self.locks: frozenset[str] = frozenset()

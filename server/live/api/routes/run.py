@@ -32,9 +32,17 @@ def pause(session: SessionDep) -> dict[str, Any]:
 
 @router.post("/resume")
 def resume(session: SessionDep) -> dict[str, Any]:
-    """Run on, paced at the target speed."""
-    session.resume()
-    return {"ok": True}
+    """Run on, paced at the target speed. A run at its end stays finished (``"finished": true``, a message):
+    ``POST /api/reset`` starts a new run."""
+    if session.resume():
+        return {"ok": True}
+    snap = session.snapshot()
+    return {
+        "ok": True,
+        "finished": True,
+        "message": f"run {snap.run_id} is finished (t = {snap.t:g} s of {snap.preset.simulation.duration:g} s); "
+        "POST /api/reset starts a new run",
+    }
 
 
 @router.post("/step", responses=WITH_BODY)

@@ -73,6 +73,53 @@ def run_npz(run_id: Annotated[int, Path(ge=0)], session: SessionDep) -> Response
     )
 
 
+_YAML = {200: {"content": {"application/x-yaml": {"schema": {"type": "string"}}}, "description": "the preset file"}}
+
+
+@router.get(
+    "/runs/{run_id}/preset.yaml",
+    response_class=Response,
+    responses={
+        **_YAML,
+        404: error_doc("no kept run has that id"),
+        422: error_doc("run_id is not a whole number >= 0"),
+    },
+)
+def run_preset_yaml(run_id: Annotated[int, Path(ge=0)], session: SessionDep) -> Response:
+    """A kept run's settings as a preset file: ``petc simulate --preset <file>`` reproduces its metrics.
+
+    Its description names the shipped preset it descends from and every field changed against it; its first
+    lines say when it would not reproduce the run exactly (``notes`` of ``GET /api/runs``: retuned while it ran,
+    kicked, cut short), header ``X-PETC-Reproduces`` ``true`` or ``false``.
+    """
+    run = _kept(session, run_id)
+    try:
+        text = run.preset_yaml()
+    except RunNotKept as e:
+        raise ApiError(404, str(e)) from None
+    return Response(
+        text,
+        media_type="application/x-yaml",
+        headers={
+            "Content-Disposition": f'attachment; filename="{run.preset}_run{run.run_id}.yaml"',
+            "X-PETC-Reproduces": "false" if run.notes else "true",
+        },
+    )
+
+
+@router.post(
+    "/runs/{run_id}/load",
+    responses={**WITH_BODY, 404: error_doc("no kept run has that id"), 422: error_doc("the settings cannot run live")},
+)
+def load_run(run_id: Annotated[int, Path(ge=0)], session: SessionDep) -> dict[str, Any]:
+    """Use a kept run's settings: load them as the current settings and reset (the Runs tab's "Use these settings")."""
+    run = _kept(session, run_id)
+    if run.config is None:
+        raise ApiError(404, f"run {run_id} was kept without its settings")
+    session.load(run.config)
+    return {"ok": True, "loaded": run.config.name, "from_run": run.run_id}
+
+
 def _pin(session: LiveSession, run_id: int) -> dict[str, Any]:
     try:
         run = session.pin(run_id)
