@@ -144,7 +144,9 @@ def settings_summary(preset: Preset, origin: Preset | None = None) -> dict[str, 
         shipped preset the settings descend from (``server.schema.lineage``; None when none is known);
         ``origin``: where they came from (``"study point #226"``, ``"user preset mine"``, the shipped
         name); ``changed``: every dotted path that differs from the shipped preset, ``[shipped, run]``;
-        ``edited``: the paths changed against ``origin``; ``text``: one line for a list. ``K_scale`` is K
+        ``edited``: the paths changed against ``origin``; ``label``: where they came from and what was changed
+        against it, short (``"study point #226, omega changed"``); ``text``: the label and every change against
+        the shipped preset with its values, one line. ``K_scale`` is K
         over the shipped K when every joint is scaled alike (None otherwise, or with no shipped preset).
     """
     res = preset.resolved()
@@ -162,12 +164,13 @@ def settings_summary(preset: Preset, origin: Preset | None = None) -> dict[str, 
     edited = changed_against(origin, res) if origin is not None and origin.name == preset.name else {}
     shown = ", ".join(f"{p} {_short(a)} -> {_short(b)}" for p, (a, b) in changed.items()) or "as shipped"
     if lin is None:
-        text = f"user preset {preset.name} (no shipped preset in its lineage): " + ", ".join(
-            f"{k} {_short(v)}" for k, v in key.items() if v is not None
-        )
+        label = f"user preset {preset.name} (no shipped preset in its lineage)"
+        text = f"{label}: " + ", ".join(f"{k} {_short(v)}" for k, v in key.items() if v is not None)
     elif not lin.via:
+        label = f"{', '.join(changed)} changed" if changed else "as shipped"
         text = shown
     else:
+        label = lin.origin + (f", {_leaf_names(edited)} changed" if edited else "")
         text = f"{lin.origin} of {lin.shipped}" + (f", {_leaf_names(edited)} changed" if edited else "")
         text += f"; against {lin.shipped}: {shown}"
     return json_safe(
@@ -178,6 +181,7 @@ def settings_summary(preset: Preset, origin: Preset | None = None) -> dict[str, 
             "lineage": lin.text() if lin is not None else None,
             "changed": changed,
             "edited": edited,
+            "label": label,
             "text": text,
         }
     )

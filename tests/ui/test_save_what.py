@@ -105,7 +105,8 @@ def test_the_runs_tab_uses_and_exports_a_kept_runs_settings(dash, session, wait_
     runs.select.value = "run 1"
     runs._refresh()
     md = runs.run_md.content
-    assert "**run 1**: study point #226, derived from fr3_paper_h1 (via study point #226)" in md
+    assert md.startswith("**run 1** (fr3_paper_h1_t226): study point #226 of fr3_paper_h1, omega changed  \n")
+    assert "| 1 | fr3_paper_h1_t226 | study point #226, omega changed (3 fields off fr3_paper_h1) |" in runs.list_md.content
     assert "changed against study point #226: `controller.omega`" in md
     assert "| `controller.omega` | 5 | 7 |" in md and "| `trigger.alpha` | 0.03 | 0.277 |" in md
     assert "reproduces its metrics" in md

@@ -60,7 +60,7 @@ def runs_markdown(runs: list[RunSummary], pinned: int | None) -> str:
         tag = f"**{r.run_id} (A)**" if r.run_id == pinned else str(r.run_id)
         ended = "" if r.ended == "end" else f" ({r.ended} at {r.sim_s:.2f} s)"
         lines.append(
-            f"| {tag} | {_cell(r.preset)}{ended} | {_cell(str(r.settings.get('text', '')))[:120]} | "
+            f"| {tag} | {_cell(r.preset)}{ended} | {_cell(_label(r.settings))} | "
             f"{fmt(m.get('transmission_pct'), '%', 4)} | {'–' if rmse is None else f'{rmse:.3g} deg'} | "
             f"{m.get('barrier_breaches', 0)} |"
         )
@@ -82,13 +82,17 @@ def run_markdown(run: RunSummary | None) -> str:
         return "_No finished run selected._"
     st = run.settings
     origin = st.get("origin") or run.preset
-    lineage = st.get("lineage")
-    md = f"**run {run.run_id}**: {_cell(str(origin))}" + (f", derived from {_cell(lineage)}" if lineage else "")
+    lineage, shipped = st.get("lineage"), st.get("shipped")
+    head, label = str(origin), str(st.get("label") or origin)
+    if shipped and origin != shipped:
+        head += f" of {shipped}" if lineage == f"{shipped} (via {origin})" else f", derived from {lineage}"
+    if label.startswith(str(origin)):
+        head += label[len(str(origin)) :]  # what was changed against it
+    md = f"**run {run.run_id}** ({_cell(run.preset)}): {_cell(head)}"
     edited = st.get("edited") or {}
     if edited:
         md += "  \nchanged against " + _cell(str(origin)) + ": " + ", ".join(f"`{p}`" for p in edited)
     changed = st.get("changed") or {}
-    shipped = st.get("shipped")
     if shipped and changed:
         md += f"\n\n| against {_cell(shipped)} | shipped | this run |\n|---|---:|---:|\n"
         md += "\n".join(f"| `{p}` | {_cell(_value(a))} | {_cell(_value(b))} |" for p, (a, b) in changed.items())
@@ -110,6 +114,16 @@ def pin_note(run: RunSummary | None, *, kept: bool) -> str:
     origin = run.settings.get("origin") or run.preset
     which = "your pin, kept" if kept else "the run it replaced"
     return f"A is run {run.run_id} ({origin}, {which}): the Runs tab compares the two"
+
+
+def _label(settings: dict[str, Any]) -> str:
+    """A run's settings in a few words for the list (every change is in the selected run's table):
+    its label, and how many fields differ from the shipped preset when the label does not list them."""
+    label = str(settings.get("label") or settings.get("text", ""))[:120]
+    n = len(settings.get("changed") or {})
+    if settings.get("shipped") and settings.get("origin") != settings.get("shipped") and n:
+        label += f" ({n} field{'s' if n > 1 else ''} off {settings['shipped']})"
+    return label
 
 
 def compare_markdown(table: dict[str, Any]) -> str:

@@ -1,0 +1,122 @@
+"""Saving the run you look at, in a real browser (issue 21, parts 1 and 5): Debian's Chromium driven by Playwright.
+
+A short run of a study point of ``fr3_paper_h1`` ends and holds; alpha is then
+changed and not run. The page's note under Save preset names ``trigger.alpha``
+with both values, the save warns, and the saved file names the shipped preset
+and every changed field. In the Runs tab, "Export this run's YAML" downloads
+the run's own settings, which ``petc simulate`` runs to the run's metrics, and
+"Use these settings" brings the run's settings back (the warning goes). Resume
+on the finished run says it is finished and starts no run.
+
+Skipped when ``/usr/bin/chromium`` or playwright is missing, unless ``PETC_REQUIRE_BROWSER=1``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+
+import pytest
+
+from server.cli import main
+from server.schema import load_preset, preset_from_dict, preset_from_yaml
+from server.schema.store import UserPresets
+
+_SLOW_MS = 120_000  # a shared, loaded machine renders the page in software: generous timeouts
+
+
+def _point():
+    data = load_preset("fr3_paper_h1").model_dump(mode="json")
+    data["name"] = "fr3_paper_h1_t226"
+    data["trigger"]["alpha"] = 0.277
+    data["controller"]["omega"] = 6.0
+    data["simulation"]["duration"] = 0.5
+    return preset_from_dict(data)
+
+
+@pytest.fixture(scope="module")
+def served(serve_page):
+    return serve_page(_point(), rerun=False, speed=math.inf, viewport=(1440, 1000))
+
+
+def _click(el) -> None:
+    """A click as the page handles it (a DOM click: Playwright's pointer checks time out on a loaded machine)."""
+    el.wait_for(timeout=_SLOW_MS)
+    el.evaluate("e => e.click()")
+
+
+def _tab(page, name: str) -> None:
+    tab = page.get_by_role("tab", name=name)
+    tab.wait_for(timeout=_SLOW_MS)
+    if tab.get_attribute("aria-selected") != "true":
+        tab.click(timeout=_SLOW_MS)
+
+
+def _save_as_box(page):
+    lab = page.locator("label").filter(has_text=re.compile(r"^save as$"))
+    lab.first.wait_for(timeout=_SLOW_MS)
+    return lab.first.locator("xpath=ancestor::div[contains(@class, 'mantine-Flex-root')][1]").locator("input").first
+
+
+def test_the_save_warning_names_the_fields_the_run_on_screen_did_not_run(served, wait_for):
+    page, api = served.page, served.api()
+    wait_for(lambda: api.get("/api/runs").json()["runs"], timeout=120.0, what="run 0 to end and be kept")
+    note = page.get_by_text("Save preset and Export YAML write the configured settings", exact=False)
+    note.first.wait_for(timeout=_SLOW_MS)
+    assert "those of run 0 on screen" in note.first.inner_text()
+    assert api.patch("/api/params", json={"trigger": {"alpha": 0.05}}).status_code == 200  # typed, not run
+    warning = page.get_by_text("not those of run 0 on screen", exact=False)
+    warning.first.wait_for(timeout=_SLOW_MS)
+    text = warning.first.inner_text()
+    assert "trigger.alpha (0.05; the run: 0.277)" in text and "Reset" in text
+    box = _save_as_box(page)
+    box.scroll_into_view_if_needed()
+    box.fill("fast")
+    _click(page.get_by_role("button", name="Save preset"))
+    wait_for(lambda: (served.presets_dir / "fast.yaml").is_file(), 30.0, "the save")
+    page.get_by_text("not run 0's on screen: they differ in trigger.alpha", exact=False).first.wait_for(timeout=_SLOW_MS)
+    saved = UserPresets(served.presets_dir).load("fast")
+    assert saved.trigger.alpha == 0.05
+    assert saved.description == (
+        "derived from fr3_paper_h1 (via study point #226), changed: controller.omega, simulation.duration, trigger.alpha"
+    )
+    served.screenshot("save_warning")
+    assert not served.errors, served.errors
+
+
+def test_resume_of_the_finished_run_says_it_is_finished(served, wait_for):
+    page, api = served.page, served.api()
+    served.close_notifications()
+    _click(page.get_by_role("button", name="Resume"))
+    page.get_by_text("Run 0 is finished", exact=False).first.wait_for(timeout=_SLOW_MS)
+    state = api.get("/api/state").json()
+    assert state["run_id"] == 0 and state["done"]
+
+
+def test_the_runs_tab_exports_the_runs_yaml_and_uses_its_settings(served, wait_for, tmp_path, capsys):
+    page, api = served.page, served.api()
+    served.close_notifications()
+    _tab(page, "Runs")
+    page.get_by_text("petc simulate on its YAML reproduces its metrics", exact=False).first.wait_for(timeout=_SLOW_MS)
+    with page.expect_download(timeout=_SLOW_MS) as dl:
+        _click(page.get_by_role("button", name="Export this run's YAML"))
+    download = dl.value
+    assert download.suggested_filename == "fr3_paper_h1_t226_run0.yaml"
+    path = tmp_path / download.suggested_filename
+    download.save_as(path)
+    preset = preset_from_yaml(path.read_text())
+    assert preset.trigger.alpha == 0.277  # the run's, not the configured 0.05
+    assert preset.description.startswith("derived from fr3_paper_h1 (via study point #226), changed: ")
+    capsys.readouterr()
+    assert main(["simulate", "--preset", str(path), "--json"]) == 0
+    ours = json.loads(capsys.readouterr().out)
+    (run,) = api.get("/api/runs").json()["runs"]
+    for key in ("transmission_pct", "events", "samples", "rmse_q_deg", "iet_min_s", "max_xi_over_omega"):
+        assert ours[key] == run["metrics"][key], key
+    _click(page.get_by_role("button", name="Use these settings"))
+    wait_for(lambda: api.get("/api/params").json()["trigger"]["alpha"] == 0.277, 60.0, "run 0's settings back")
+    wait_for(lambda: api.get("/api/state").json()["run_id"] == 1, 60.0, "a new run of them")
+    page.get_by_text("those of run 1 on screen", exact=False).first.wait_for(timeout=_SLOW_MS)
+    served.screenshot("runs_settings")
+    assert not served.errors, served.errors
