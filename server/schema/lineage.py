@@ -24,7 +24,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from server.schema.loading import load_preset, shipped_dir
+from server.schema.loading import load_preset, preset_from_dict, shipped_dir
 from server.schema.paths import leaf_values, split_path
 from server.schema.preset import Preset
 
@@ -33,6 +33,7 @@ __all__ = [
     "lineage_of",
     "changed_against",
     "derived_description",
+    "with_lineage",
     "is_shipped",
     "shipped_preset",
     "TUNED_SUFFIX",
@@ -188,3 +189,14 @@ def derived_description(preset: Preset, parent: Preset | None = None) -> str | N
     changed = list(changed_against(base, preset))
     what = f"changed: {', '.join(changed)}" if changed else "no setting changed"
     return f"derived from {lin.text()}, {what}"
+
+
+def with_lineage(preset: Preset, parent: Preset | None = None) -> Preset:
+    """``preset`` with :func:`derived_description` as its description (what a save writes); as it is when no
+    shipped preset is known in its lineage, or the description says it already."""
+    description = derived_description(preset, parent)
+    if description is None or description == preset.description:
+        return preset
+    data = preset.model_dump(mode="json")
+    data["description"] = description
+    return preset_from_dict(data, source="save")

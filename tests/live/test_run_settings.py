@@ -159,3 +159,19 @@ def test_load_and_pin_keeps_the_users_pin_and_else_pins_the_replaced_run(held_ed
     s.unpin()
     wait_for(lambda: s.snapshot().done, what="run 2 to end")
     assert s.load_and_pin(study_point(duration=0.2)) == 2 and s.pinned().run_id == 2
+
+
+def test_post_presets_keeps_the_lineage_and_names_what_the_run_on_screen_did_not_run(held_edit, tmp_path):
+    from server.schema.store import UserPresets
+
+    store = UserPresets(tmp_path)
+    with TestClient(create_app(held_edit, ApiConfig(store=store)), base_url=API) as client:
+        r = client.post("/api/presets", json={"name": "as_run"})
+        assert r.status_code == 201 and r.json()["differs_from_run"] == []
+        assert client.patch("/api/params", json={"trigger": {"beta0": 0.03}}).status_code == 200  # not run
+        r = client.post("/api/presets", json={"name": "edited"})
+        assert r.json()["wrote"] == "the configured settings" and r.json()["differs_from_run"] == ["trigger.beta0"]
+    assert store.load("edited").description == (
+        "derived from fr3_paper_h1 (via study point #226), changed: controller.K, controller.T, controller.gamma1, "
+        "controller.omega, simulation.duration, trigger.alpha, trigger.beta0"
+    )

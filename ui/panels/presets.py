@@ -20,8 +20,9 @@ from typing import Any
 import viser
 
 from server.live.session import Snapshot
+from server.live.session.snapshot import unrun_changes
 from server.schema import Preset, PresetError, list_presets, load_preset, preset_from_dict, preset_from_upload
-from server.schema.lineage import TUNED_SUFFIX, changed_against, derived_description, is_shipped
+from server.schema.lineage import TUNED_SUFFIX, derived_description, is_shipped, with_lineage
 from server.schema.store import PresetExistsError, UserPresets
 
 from .base import Panel, PanelContext
@@ -102,22 +103,6 @@ def _fmt_value(v: Any) -> str:
     if isinstance(v, list):
         return "[" + ", ".join(_fmt_value(x) for x in v[:3]) + (", ...]" if len(v) > 3 else "]")
     return str(v)
-
-
-def unrun_changes(snap: Snapshot) -> tuple[dict[str, list[Any]], dict[str, list[Any]]]:
-    """How the configured settings differ from the run on screen.
-
-    Returns:
-        ``(not_run, before_retune)``: ``{"path": [the run's value, the configured value]}`` of the fields
-        the run does not have in force (edits not yet run); and of the fields it ran with other values
-        before a live change while it ran (its start against the configured settings), the first aside.
-    """
-    conf = snap.configured
-    not_run = changed_against(snap.preset, conf)
-    before: dict[str, list[Any]] = {}
-    if snap.record.param_changes:
-        before = {p: v for p, v in changed_against(snap.record.params, conf).items() if p not in not_run}
-    return not_run, before
 
 
 def _fields(diff: dict[str, list[Any]]) -> str:
@@ -436,12 +421,7 @@ class PresetsPanel(Panel):
         """``conf`` as Save preset writes it: its description its lineage (``derived from <shipped> (via ...),
         changed: ...``), every field changed against the shipped preset named; as it is with no shipped preset known."""
         base = self._base if self._base is not None and self._base.name == conf.name else conf
-        description = derived_description(conf, parent=base)
-        if description is None or description == conf.description:
-            return conf
-        data = conf.model_dump(mode="json")
-        data["description"] = description
-        return preset_from_dict(data, source="save")
+        return with_lineage(conf, base)
 
     def download(self, filename: str, make: Callable[[], bytes], client: viser.ClientHandle | None) -> None:
         """Send ``make()`` as ``filename``; a failure to make it is shown, the page stays alive."""

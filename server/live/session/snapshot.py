@@ -11,14 +11,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from server.engine.record import RunRecord
 from server.engine.simulation import Simulation
 from server.schema import Preset
+from server.schema.lineage import changed_against
 
-__all__ = ["Snapshot", "MONITOR_KEYS", "EventCount", "take_snapshot"]
+__all__ = ["Snapshot", "MONITOR_KEYS", "EventCount", "take_snapshot", "unrun_changes"]
 
 MONITOR_KEYS = frozenset(("mon_idx", "u_c", "chi", "event", "xi", "psi_lo", "psi_hi"))
 """The record's arrays with one row per monitoring instant (the others: one per base sample)."""
@@ -172,3 +174,19 @@ def take_snapshot(
         starting=starting,
         rate=rate,
     )
+
+
+def unrun_changes(snap: Snapshot) -> tuple[dict[str, list[Any]], dict[str, list[Any]]]:
+    """How the configured settings (what Save and Export write) differ from the run ``snap`` shows.
+
+    Returns:
+        ``(not_run, before_retune)``: ``{"path": [the run's value, the configured value]}`` of the fields
+        the run does not have in force (edits not yet run); and of the fields it ran with other values
+        before a live change while it ran (its start against the configured settings), the first aside.
+    """
+    conf = snap.configured
+    not_run = changed_against(snap.preset, conf)
+    before: dict[str, list[Any]] = {}
+    if snap.record.param_changes:
+        before = {p: v for p, v in changed_against(snap.record.params, conf).items() if p not in not_run}
+    return not_run, before

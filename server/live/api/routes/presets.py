@@ -11,7 +11,9 @@ from server.live.api.bodies import NAME_PATH, LoadBody, SaveBody
 from server.live.api.deps import SessionDep, StoreDep
 from server.live.api.errors import ApiError, error_doc
 from server.live.api.guard import WITH_BODY
+from server.live.session.snapshot import unrun_changes
 from server.schema import Preset, list_presets, load_preset, preset_from_upload
+from server.schema.lineage import with_lineage
 from server.schema.store import PresetNotFoundError, UserPresets
 
 router = APIRouter(tags=["presets"])
@@ -68,11 +70,23 @@ def preset_yaml(name: Annotated[str, Path(**NAME_PATH)], store: StoreDep) -> Res
     },
 )
 def save_preset(body: SaveBody, session: SessionDep, store: StoreDep) -> dict[str, Any]:
-    """Save the configured settings as a user preset (never into the shipped presets)."""
+    """Save the configured settings as a user preset (never into the shipped presets).
+
+    Its description keeps the lineage (``derived from <shipped> (via ...), changed: <every field>``);
+    ``differs_from_run`` names the fields in which the configured settings are not those of the run on screen.
+    """
     if store is None:
         raise ApiError(503, "no user presets folder is configured")
-    path = store.save(session.snapshot().configured, body.name, overwrite=body.overwrite)
-    return {"name": path.stem, "path": str(path)}
+    snap = session.snapshot()
+    conf, loaded = snap.configured, session.loaded
+    path = store.save(with_lineage(conf, loaded if loaded.name == conf.name else None), body.name, overwrite=body.overwrite)
+    not_run, before = unrun_changes(snap)
+    return {
+        "name": path.stem,
+        "path": str(path),
+        "wrote": "the configured settings",
+        "differs_from_run": sorted({**not_run, **before}),
+    }
 
 
 @router.post("/load", responses={**WITH_BODY, 404: error_doc("no shipped or user preset of that name")})
