@@ -175,3 +175,12 @@ def test_post_presets_keeps_the_lineage_and_names_what_the_run_on_screen_did_not
         "derived from fr3_paper_h1 (via study point #226), changed: controller.K, controller.T, controller.gamma1, "
         "controller.omega, simulation.duration, trigger.alpha, trigger.beta0"
     )
+
+
+def test_a_resume_after_a_reset_of_a_finished_run_runs_the_new_run(live_session, wait_for):
+    s = live_session(study_point(duration=0.2), speed=math.inf, start=True)
+    wait_for(lambda: s.snapshot().done, what="run 0 to end")
+    s.pause()  # the user's pause: a reset alone keeps the new run paused
+    s.reset()
+    assert s.resume() is True  # the new run is on its way: it runs
+    wait_for(lambda: s.snapshot().run_id == 1 and s.snapshot().done, what="run 1 to run to its end")

@@ -280,10 +280,13 @@ class Runner:
 
     def resume(self) -> bool:
         """Run on, paced at the target speed; returns False for a run at its end, which stays as it is
-        (a reset starts a new run: resuming it would only run the same settings again)."""
+        (a reset starts a new run: resuming it would only run the same settings again). After a reset
+        asked for (the new run on its way), the new run runs."""
         with self._lock:
-            if self.sim.done and not self.starting:
-                return False
+            if self.sim.done:
+                if not (self.starting or self.queue.has(Reset)):  # no new run on its way
+                    return False
+                self.held = True  # the end holds it until the new run starts, which then runs
             self.paused = False
             self.bump()
         self._wake.set()
@@ -341,6 +344,9 @@ class Runner:
         """
         with self._lock:
             batch = self.queue.take_all()
+            if not self.starting and any(isinstance(c, Reset) for c in batch):
+                self.starting = True  # taken from the queue: a resume meanwhile knows a new run is on its way
+                self.publish()
         kept: ApplyLive | None = None
         for i, cmd in enumerate(batch):
             if isinstance(cmd, Reset):
