@@ -91,6 +91,12 @@ def test_a_point_loaded_elsewhere_is_listed_so_load_preset_loads_it_again(dash, 
     assert presets.dropdown.value == "fr3_paper_h1"
     assert dash.load_preset(LOADED_PREFIX + "fr3_paper_h1_t40")
     assert session.snapshot().configured.trigger.alpha == 0.1
+    # a shipped name with other settings (a run's, a --set) is not the shipped preset the list has
+    session.load(load_preset("fr3_paper_h1", ["trigger.alpha=0.2"]))
+    dash.update_once(force=True)
+    assert presets.dropdown.value == LOADED_PREFIX + "fr3_paper_h1"
+    assert dash.load_preset("fr3_paper_h1") and dash.load_preset(LOADED_PREFIX + "fr3_paper_h1")
+    assert session.snapshot().configured.trigger.alpha == 0.2
 
 
 def test_the_runs_tab_uses_and_exports_a_kept_runs_settings(dash, session, wait_for):
@@ -112,8 +118,11 @@ def test_the_runs_tab_uses_and_exports_a_kept_runs_settings(dash, session, wait_
     assert "reproduces its metrics" in md
     text = runs.export_selected()
     assert sent.files[-1][0] == "fr3_paper_h1_t226_run1.yaml" and preset_from_yaml(text).controller.omega == 7.0
+    assert dash.save_preset("keep") and dash.panels.presets.dropdown.value == "user: keep"
     runs.select.value = "run 0"
     assert runs.use_selected() == 0
+    dash.update_once(force=True)
+    assert dash.panels.presets.dropdown.value == LOADED_PREFIX + "fr3_paper_h1_t226"  # what runs, not "keep"
     wait_for(lambda: session.snapshot().run_id == 2, what="run 0's settings running")
     assert session.snapshot().configured.controller.omega == 6.0
 

@@ -22,7 +22,7 @@ import viser
 from server.live.session import Snapshot
 from server.live.session.snapshot import unrun_changes
 from server.schema import Preset, PresetError, list_presets, load_preset, preset_from_dict, preset_from_upload
-from server.schema.lineage import TUNED_SUFFIX, derived_description, is_shipped, with_lineage
+from server.schema.lineage import TUNED_SUFFIX, changed_against, derived_description, is_shipped, shipped_preset, with_lineage
 from server.schema.store import PresetExistsError, UserPresets
 
 from .base import Panel, PanelContext
@@ -182,6 +182,7 @@ class PresetsPanel(Panel):
         self._imported: Preset | None = None  # the preset last imported from a file (its dropdown option)
         self._other: Preset | None = None  # loaded elsewhere and not in the list (a study point): "loaded: <name>"
         self._writes_key: tuple[Any, ...] = ()
+        self._loads_seen = -1  # the session's count of loads the dropdown last followed
         self.overwrite: viser.GuiCheckboxHandle | None = None
 
     def setup(self, gui: viser.GuiApi, snap: Snapshot) -> None:
@@ -232,26 +233,39 @@ class PresetsPanel(Panel):
             self.import_preset(f.name, f.content, client=ev.client)
 
     def sync(self, snap: Snapshot) -> None:
-        """Select the configured preset in the dropdown when its name changed (a load, an import).
+        """Select the preset loaded in the dropdown when a load or an import happened (here, in the Tune or
+        Runs tab, over REST), listing it as ``loaded: <name>`` when it is not what the list has under its name.
 
         Only then: at other version changes (a slider, pause, REST) the
         user's choice in the dropdown, not yet loaded, stays selected.
         """
         conf = snap.configured
-        if conf.name == self._name_shown:
-            return
-        self._name_shown = conf.name
         loaded = getattr(self.ctx.session, "loaded", conf)
+        loads = getattr(self.ctx.session, "loads", 0)
+        if conf.name == self._name_shown and loads == self._loads_seen:
+            return
+        self._name_shown, self._loads_seen = conf.name, loads
         self._base = loaded if loaded.name == conf.name else conf  # loaded elsewhere (REST): the new base of "derived"
-        option = _option(conf.name, self.dropdown.options)
-        if option is None and not self._is_imported(conf.name):
-            self._other = self._base  # a study point, a run's settings: listed, so Load preset can load it again
-            self._refresh()
-            option = LOADED_PREFIX + conf.name
-        elif option is None:
-            option = IMPORTED_PREFIX + conf.name
+        if self._is_imported(conf.name):
+            option: str | None = IMPORTED_PREFIX + conf.name
+        else:
+            option = _option(conf.name, self.dropdown.options)
+            if not self._listed_as(option, self._base):
+                self._other = self._base  # a study point, a run's settings: listed, so Load preset can load it again
+                self._refresh()
+                option = LOADED_PREFIX + conf.name
         if option in self.dropdown.options:
             self.dropdown.value = option
+
+    def _listed_as(self, option: str | None, preset: Preset) -> bool:
+        """Whether dropdown ``option`` (a shipped or user preset) holds ``preset``'s settings."""
+        if option is None:
+            return False
+        try:
+            listed = self._store.load(option[len(USER_PREFIX) :]) if option.startswith(USER_PREFIX) else shipped_preset(option)
+        except PresetError:
+            return False
+        return listed is not None and not changed_against(listed, preset)
 
     def _is_imported(self, name: str) -> bool:
         return self._imported is not None and self._imported.name == name
@@ -351,6 +365,7 @@ class PresetsPanel(Panel):
         """``preset`` was loaded from dropdown ``option``: the base of "derived", and selected."""
         self._base = preset
         self._name_shown = preset.name
+        self._loads_seen = getattr(self.ctx.session, "loads", 0)
         if option in self.dropdown.options:
             self.dropdown.value = option
 

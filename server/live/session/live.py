@@ -267,6 +267,11 @@ class LiveSession:
         """The preset last loaded whole (:meth:`load`, or the first): what the configured settings were edited from."""
         return self._settings.loaded
 
+    @property
+    def loads(self) -> int:
+        """How many presets were loaded whole so far (:meth:`load`; 0: the first one only)."""
+        return self._settings.loads
+
     def export_yaml(self) -> str:
         """The configured settings as preset YAML (import it to run the same again)."""
         return self._settings.configured.to_yaml()
@@ -332,6 +337,7 @@ class LiveSession:
                 settings.check_locks(preset)
             settings.configured = preset
             settings.loaded = preset
+            settings.loads += 1
             runner.queue.drop(ApplyLive)  # the reset runs the new settings whole
             runner.queue.queue_reset()
             settings.update_pending_reset(runner.queue.pending_live)

@@ -163,6 +163,8 @@ class Settings:
         self.loaded: Preset = preset
         """The preset last loaded whole (the first one, a shipped or user preset, a study point): what the
         configured settings were edited from."""
+        self.loads = 0
+        """How many times a preset was loaded whole (the same one again counts: the page follows each load)."""
         self.pending_reset: tuple[str, ...] = ()
         """Dotted paths whose change waits for a reset."""
         self.locks: frozenset[str] = frozenset()
