@@ -29,6 +29,7 @@ import numpy as np
 from server.engine.record import RunRecord, is_spilled, json_safe, release_pages
 from server.schema import Preset, preset_from_dict
 from server.schema.lineage import TUNED_SUFFIX, changed_against, derived_description, is_shipped, lineage_of, shipped_preset
+from server.schema.paths import split_path
 
 __all__ = [
     "MAX_RUNS",
@@ -127,7 +128,7 @@ def _k_scale(base: Preset | None, res: dict[str, Any]) -> float | None:
 def _leaf_names(paths: Any) -> str:
     """``controller.omega, trigger.alpha`` as ``omega, alpha`` (the whole path where two leaves share a name)."""
     paths = list(paths)
-    leaves = [p.rsplit(".", 1)[-1] for p in paths]
+    leaves = [split_path(p)[-1] for p in paths]
     return ", ".join(leaf if leaves.count(leaf) == 1 else p for p, leaf in zip(paths, leaves, strict=True))
 
 
