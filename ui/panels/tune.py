@@ -29,7 +29,7 @@ import viser
 
 from server.live.session import Snapshot
 from server.schema import Preset
-from server.schema.paths import field_meta
+from server.schema.paths import field_meta, split_path
 from server.studies.tune import DEFAULT_FIELDS, TuneError, TuneJob, build_space, front_plotly
 
 from .base import Panel, PanelContext
@@ -155,7 +155,7 @@ def trials_markdown(st: Mapping[str, Any], rows: Sequence[Mapping[str, Any]], li
 
 
 def _setting_head(d: Mapping[str, Any]) -> str:
-    short = str(d["path"]).rsplit(".", 1)[-1]
+    short = split_path(str(d["path"]))[-1]
     return {"steps": f"{short} [ms]", "scale": f"{short} [x]"}.get(d["kind"], short)
 
 
@@ -234,7 +234,7 @@ class TunePanel(Panel):
                 for p in DEFAULT_FIELDS:
                     self.field_boxes[p] = gui.add_checkbox(FIELD_LABELS[p], True, hint=f"Search {p} over the range below")
                     self.range_boxes[p] = gui.add_text(
-                        f"{p.rsplit('.', 1)[-1]} range",
+                        f"{split_path(p)[-1]} range",
                         self._defaults[p],
                         hint=f"lo, hi as in a petc tune --space file ({'h in seconds, whole multiples of dt' if p == 'trigger.h' else 'a scale of the preset K' if p == 'controller.K' else field_meta(p).unit or 'no unit'}); the default is the schema's range",
                     )

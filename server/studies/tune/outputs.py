@@ -18,6 +18,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from server.schema.paths import split_path
 from server.studies.tune.figures import paper_note, paper_point, plot
 from server.studies.tune.objectives import CONSTRAINTS
 from server.studies.tune.results import first_choice, importances
@@ -122,7 +123,7 @@ def setting_text(dim: Mapping[str, Any], value: Any, dt: float) -> str:
 
     ``dim`` is a :meth:`Dim.as_dict` (with ``name``); ``value`` the trial's optuna parameter.
     """
-    short = str(dim["path"]).rsplit(".", 1)[-1]
+    short = split_path(str(dim["path"]))[-1]
     if not isinstance(value, (int, float)):
         return f"{short} -"
     if dim["kind"] == "steps":
