@@ -16,16 +16,25 @@ decimation. The charts:
 2. ||u|| [N m], with a point on every bin in which the trigger fired.
 
 While a run is pinned as A (``LiveSession.pinned_record``), charts 1 and 2
-also draw A's ||e|| and ||u|| (violet, dashed) at the same sim times as the
+also draw A's ||e|| and ||u|| (violet, dashed: A's colour everywhere, its ghost
+arm's, :data:`A_COLOR`; no trace of B is violet) at the same sim times as the
 running B: each of B's bins shows the largest of A's values in the same time
 span (:func:`pinned_bins`), NaN where A has no sample (past its end).
-3. The trigger test of eq:petc_mechanism at the monitoring instants:
-   ||u_c - u|| against the threshold alpha ||u|| + beta(t), where u is the
-   input held before the instant (the record's u one sample earlier) and
-   beta(t) = beta0 (T - t) before T (``controller.trigger.gap_and_threshold``). Per bin
-   both series are taken at the instant with the largest ratio of the two,
-   so a bin with an event shows the test crossing its threshold. alpha and
-   beta0 are those in force at each instant (``RunRecord.in_force``).
+3. The trigger test of eq:petc_mechanism at the monitoring instants, as the
+   ratio ||u_c - u|| / (alpha ||u|| + beta(t)) against 1 (an event at >= 1),
+   where u is the input held before the instant (the record's u one sample
+   earlier) and beta(t) = beta0 (T - t) before T
+   (``controller.trigger.gap_and_threshold``); alpha and beta0 are those in
+   force at each instant (``RunRecord.in_force``). When the window holds no
+   more instants than ``max_points`` the chart draws the record itself, one
+   point an instant, with a mark on every event. Otherwise (:func:`trigger_bins`)
+   each bin of instants is drawn as what it is: the band between its smallest
+   and largest ratio, a mark where it holds an event, and on a second axis
+   the share of its instants at or above the threshold, so the drawn share
+   over the window is the record's. (Drawing each bin at its largest ratio,
+   as before, put the test above its threshold in almost every bin of an
+   FR3 run at h = 1 ms that transmits at 12 % of its instants.) The first
+   instant (t = 0) is always an event and no test: not drawn.
 
 The x window is set here, not left to the browser. viser's uPlot component
 keeps an auto-ranged x axis in step with the data by remembering the view
@@ -45,6 +54,7 @@ Threading: not thread-safe; the dashboard's refresh thread calls it.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -55,24 +65,30 @@ from controller.trigger import gap_and_threshold
 from server.engine.record import RunRecord
 
 __all__ = [
+    "A_COLOR",
     "TICK_INCRS",
     "X_STEP_FRACTION",
     "x_window",
     "JointPlots",
     "LivePlots",
     "PlotSnapshot",
+    "RATIO_CAP",
+    "TriggerBins",
     "bins",
     "bin_max",
     "pinned_bins",
+    "trigger_bins",
     "window_edges",
 ]
 
 _DEG = 180.0 / np.pi  # the charts draw angles in degrees
 _LOG_FLOOR = 1e-9  # values a log axis cannot show (<= 0) are drawn here
 _E_COLOR, _DE_COLOR, _U_COLOR, _EV_COLOR = "#d9480f", "#1c7ed6", "#2b8a3e", "#e03131"
-_LHS_COLOR, _RHS_COLOR = "#7048e8", "#868e96"
+_RATIO_COLOR, _RATIO_BAND, _THR_COLOR, _SHARE_COLOR = "#0c8599", "rgba(12, 133, 153, 0.22)", "#868e96", "#e67700"
 _Q_COLOR, _QREF_COLOR, _LIM_COLOR = "#1c7ed6", "#868e96", "#e03131"
-_A_COLOR = "#aa3ce6"  # the run pinned as A: the colour of its ghost arm (ui._scene)
+A_COLOR = "#aa3ce6"
+"""The run pinned as A, in every chart: the colour of its ghost arm (``ui._scene``) and of A in ``petc compare``'s
+figures (``server.studies.compare.A_COLOUR``). No trace of B is drawn in it."""
 
 # Tick steps of the linear y axes. uPlot prints a tick label with its default number
 # format (at most 3 decimals), so a step below 0.001 (its default list goes down to
@@ -135,7 +151,8 @@ def _y_axis(scale: str, label: str, **kw) -> uplot.Axis:
     return uplot.Axis(scale=scale, label=label, incrs=TICK_INCRS, **kw)
 
 
-_TRIGGER_TITLE = "Trigger test (event when the first reaches the second)"
+_TRIGGER_TITLE = "Trigger test ||u_c - u|| / (alpha ||u|| + beta(t)): an event at >= 1"
+_TRIGGER_EXACT, _TRIGGER_BINNED = " (every instant)", " (band: range per bin)"
 
 
 def bin_max(x: np.ndarray, edges: np.ndarray) -> np.ndarray:
@@ -155,16 +172,71 @@ def pinned_bins(t_a: np.ndarray, y_a: np.ndarray, t_edges: np.ndarray) -> np.nda
     return out
 
 
-def _fill_forward(arr: np.ndarray) -> None:
-    """Replace NaNs by the previous finite value in place (leading NaNs by the first one)."""
-    ok = ~np.isnan(arr)
-    if not ok.any() or ok.all():
-        return
-    idx = np.where(ok, np.arange(arr.size), 0)
-    np.maximum.accumulate(idx, out=idx)
-    first = int(np.argmax(ok))
-    idx[:first] = first
-    arr[:] = arr[idx]
+RATIO_CAP = 1e3
+"""The trigger chart draws a ratio above this at this (a threshold of 0, after T with alpha = 0, makes it inf)."""
+
+
+@dataclass(frozen=True)
+class TriggerBins:
+    """What the trigger chart is given over a window of monitoring rows (:func:`trigger_bins`).
+
+    Attributes:
+        x: [s] Each bin's first instant.
+        hi, lo: The largest and smallest ratio ||u_c - u|| / (alpha ||u|| + beta(t)) in the bin
+            (equal when a bin is one instant); NaN in a bin with no test (only t = 0).
+        event: ``hi`` in a bin holding an event, NaN elsewhere (the marks).
+        share: [%] The bin's tested instants at or above the threshold (ratio >= 1); NaN when
+            every bin is one instant (the marks say it) or the bin has no test.
+        tests: Tested instants in each bin (t = 0 is no test).
+        exact: One instant a bin: the record itself.
+    """
+
+    x: np.ndarray
+    hi: np.ndarray
+    lo: np.ndarray
+    event: np.ndarray
+    share: np.ndarray
+    tests: np.ndarray
+    exact: bool
+
+
+def trigger_bins(
+    ratio: np.ndarray, event: np.ndarray, mon_idx: np.ndarray, t: np.ndarray, j0: int, j1: int, max_points: int
+) -> TriggerBins:
+    """The trigger test over the monitoring rows [j0, j1) in at most ``max_points`` bins of whole instants.
+
+    Args:
+        ratio: Per monitoring row, ||u_c - u|| / (alpha ||u|| + beta(t)) (indexed from row 0).
+        event: Per monitoring row, whether u_c was transmitted.
+        mon_idx: Per monitoring row, its base sample.
+        t: [s] Per base sample, its time.
+        j0, j1: The window's rows (j1 > j0: the window holds an instant).
+        max_points: Bins at most; a window of no more rows draws each row.
+    """
+    edges = bins(j0, j1, max_points)
+    r = np.array(ratio[j0:j1], dtype=float)
+    if j0 == 0:
+        r[0] = np.nan  # t = 0: always an event, not a test
+    starts = edges[:-1] - j0
+    tested = np.add.reduceat(~np.isnan(r), starts)
+    above = np.add.reduceat(r >= 1.0, starts)
+    r = np.minimum(r, RATIO_CAP)  # drawn no higher (a threshold of 0 gives inf)
+    hi, lo = np.fmax.reduceat(r, starts), np.fmin.reduceat(r, starts)
+    has_event = np.add.reduceat(np.asarray(event[j0:j1], dtype=bool), starts) > 0
+    exact = bool(np.all(np.diff(edges) == 1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = np.where(tested > 0, 100.0 * above / np.maximum(tested, 1), np.nan)
+    if exact:
+        share = np.full_like(share, np.nan)
+    return TriggerBins(
+        x=np.asarray(t[mon_idx[edges[:-1]]], dtype=float),
+        hi=hi,
+        lo=lo,
+        event=np.where(has_event, hi, np.nan),
+        share=share,
+        tests=tested.astype(np.int64),
+        exact=exact,
+    )
 
 
 class _Cache:
@@ -176,7 +248,7 @@ class _Cache:
         self.u = np.zeros(n_samples)
         self.lhs = np.zeros(n_monitor)
         self.rhs = np.zeros(n_monitor)
-        self.ratio = np.zeros(n_monitor)  # lhs / rhs: >= 1 at an event (petc, cetc)
+        self.ratio = np.zeros(n_monitor)  # lhs / rhs (inf for rhs = 0): >= 1 at an event (petc, cetc)
         self.ev_cum = np.zeros(n_monitor + 1, dtype=np.int64)  # events in rows [0, j)
         self.ns = 0
         self.nm = 0
@@ -226,16 +298,32 @@ class LivePlots:
             legend=uplot.Legend(show=True),
             aspect=1.6,
         )
+        self.trigger_view: TriggerBins | None = None  # what the trigger chart was given last
         self.trigger = gui.add_uplot(
-            (z, z, z),
+            (z,) * 6,
             (
                 uplot.Series(label="t [s]"),
-                uplot.Series(label="||u_c - u||", stroke=_LHS_COLOR, width=1.5, scale="y"),
-                uplot.Series(label="alpha ||u|| + beta(t)", stroke=_RHS_COLOR, width=1.5, dash=(6.0, 3.0), scale="y"),
+                uplot.Series(label="ratio (largest)", stroke=_RATIO_COLOR, width=1.5, scale="y"),
+                uplot.Series(label="(smallest)", stroke=_RATIO_COLOR, width=0.75, scale="y"),
+                uplot.Series(label="threshold 1", stroke=_THR_COLOR, width=1.5, dash=(6.0, 3.0), scale="y"),
+                uplot.Series(
+                    label="event",
+                    stroke=_EV_COLOR,
+                    width=0,
+                    scale="y",
+                    auto=False,
+                    points=uplot.Series_Points(show=True, size=5, fill=_EV_COLOR, stroke=_EV_COLOR),
+                ),
+                uplot.Series(label="at or above 1 [% of bin]", stroke=_SHARE_COLOR, width=1.0, scale="pct"),
             ),
+            bands=({"series": (1, 2), "fill": _RATIO_BAND},),
             title=_TRIGGER_TITLE,
-            scales=self._scales(("y",)),
-            axes=(x_axis, _y_axis("y", "[N m]")),
+            scales=self._trigger_scales(),
+            axes=(
+                x_axis,
+                _y_axis("y", "ratio"),
+                _y_axis("pct", "[% of instants]", side=1, grid={"show": False}),
+            ),
             legend=uplot.Legend(show=True),
             aspect=1.6,
         )
@@ -248,7 +336,7 @@ class LivePlots:
             uplot.Series(label="||de|| [deg/s]", stroke=_DE_COLOR, width=1.5, scale="y2"),
         )
         return out + (
-            (uplot.Series(label="A ||e|| [deg]", stroke=_A_COLOR, width=1.5, dash=(6.0, 3.0), scale="y"),) if with_a else ()
+            (uplot.Series(label="A ||e|| [deg]", stroke=A_COLOR, width=1.5, dash=(6.0, 3.0), scale="y"),) if with_a else ()
         )
 
     @staticmethod
@@ -267,7 +355,7 @@ class LivePlots:
             ),
         )
         return out + (
-            (uplot.Series(label="A ||u|| [N m]", stroke=_A_COLOR, width=1.5, dash=(6.0, 3.0), scale="y"),) if with_a else ()
+            (uplot.Series(label="A ||u|| [N m]", stroke=A_COLOR, width=1.5, dash=(6.0, 3.0), scale="y"),) if with_a else ()
         )
 
     # -- options ----------------------------------------------------------------
@@ -288,7 +376,11 @@ class LivePlots:
     def _send_scales(self) -> None:
         self.errors.scales = self._scales(("y", "y2"))
         self.input.scales = self._scales(("y",))
-        self.trigger.scales = self._scales(("y",))
+        self.trigger.scales = self._trigger_scales()
+
+    def _trigger_scales(self) -> dict[str, uplot.Scale]:
+        # The share is a percentage: a fixed linear axis, on a log scale too.
+        return {**self._scales(("y",)), "pct": uplot.Scale(auto=False, range=(0.0, 100.0))}
 
     def _scales(self, ys: tuple[str, ...]) -> dict[str, uplot.Scale]:
         out: dict[str, uplot.Scale] = {"x": _x_scale(self.x_range)}
@@ -351,10 +443,8 @@ class LivePlots:
         e, de, u = bin_max(c.e, edges), bin_max(c.de, edges), bin_max(c.u, edges)
         # Monitoring rows of each bin: one contiguous segment per bin (mon_idx is sorted).
         seg = np.searchsorted(a["mon_idx"][:nm], edges)
-        count = np.diff(seg)
         has_event = (c.ev_cum[seg[1:]] - c.ev_cum[seg[:-1]]) > 0
         ev = np.where(has_event, u, np.nan)
-        lhs, rhs = self._trigger_bins(c, seg, count)
         f = self._floor
         err = (x, f(e), f(de))
         inp = (x, f(u), ev if not self._log else np.where(has_event, f(u), np.nan))
@@ -373,19 +463,32 @@ class LivePlots:
             self._series_have_a = with_a
         self.errors.data = err
         self.input.data = inp
+        self._draw_trigger(rec, c, seg)
+
+    def _draw_trigger(self, rec: RunRecord, c: _Cache, seg: np.ndarray) -> None:
+        """The trigger chart over the window's monitoring rows (``seg[0]``, ``seg[-1]``): :func:`trigger_bins`."""
+        a = rec.arrays
         baseline = (rec.params or {}).get("baseline")
-        title = (
-            _TRIGGER_TITLE
-            if not baseline
-            else f"Trigger test of the paper's law (not shown: this run uses {baseline.get('kind')})"
-        )
+        j0, j1 = int(seg[0]), int(seg[-1])
+        if j1 > j0:
+            tb = trigger_bins(c.ratio, a["event"], a["mon_idx"], a["t"], j0, j1, self.max_points)
+        else:  # no instant in the window yet
+            nan = np.array([np.nan])
+            tb = TriggerBins(np.array([self.x_range[0]]), nan, nan, nan, nan, np.zeros(1, np.int64), True)
+        if baseline:
+            title = f"Trigger test of the paper's law (not shown: this run uses {baseline.get('kind')})"
+        else:
+            title = _TRIGGER_TITLE + (_TRIGGER_EXACT if tb.exact else _TRIGGER_BINNED)
         if self.trigger.title != title:
             self.trigger.title = title
+        self.trigger_view = tb
+        nan = np.full_like(tb.x, np.nan)
         if baseline:  # its own trigger is another rule (controller/baselines): draw nothing misleading
-            nan = np.full_like(x, np.nan)
-            self.trigger.data = (x, nan, nan)
-        else:
-            self.trigger.data = (x, f(lhs), f(rhs))
+            self.trigger.data = (tb.x, nan, nan, nan, nan, nan)
+            return
+        f = self._floor
+        one = np.ones_like(tb.x)
+        self.trigger.data = (tb.x, f(tb.hi), f(tb.lo), one, f(tb.event), tb.share)
 
     def _floor(self, y: np.ndarray) -> np.ndarray:
         return np.maximum(y, _LOG_FLOOR) if self._log else y
@@ -427,34 +530,10 @@ class LivePlots:
         alpha, beta0 = self._trigger_params(rec, rows)
         T = float(rec.params["controller"]["T"])  # reset-only: the run's own
         c.lhs[j0:nm], c.rhs[j0:nm] = gap_and_threshold(a["u_c"][j0:nm], u_prev, a["t"][k], alpha=alpha, beta0=beta0, T=T)
-        c.ratio[j0:nm] = c.lhs[j0:nm] / np.maximum(c.rhs[j0:nm], 1e-300)
+        with np.errstate(divide="ignore", invalid="ignore"):  # a threshold of 0: the test holds, the ratio is inf
+            c.ratio[j0:nm] = np.where(c.rhs[j0:nm] > 0, c.lhs[j0:nm] / c.rhs[j0:nm], np.inf)
         c.ev_cum[j0 + 1 : nm + 1] = c.ev_cum[j0] + np.cumsum(a["event"][j0:nm])
         c.nm = nm
-
-    @staticmethod
-    def _trigger_bins(c: _Cache, seg: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per bin, ||u_c - u|| and its threshold at the instant with the largest ratio of the two."""
-        nb = len(count)
-        lhs = np.full(nb, np.nan)
-        rhs = np.full(nb, np.nan)
-        full = np.flatnonzero(count > 0)
-        if full.size == 0:
-            return lhs, rhs
-        j0, j1 = int(seg[0]), int(seg[-1])
-        ratio = c.ratio[j0:j1]
-        starts = seg[:-1][full] - j0
-        best = np.maximum.reduceat(ratio, starts)
-        # The first row of each segment that reaches its segment's maximum (no sort: O(rows)).
-        hit = np.flatnonzero(ratio == np.repeat(best, count[full]))
-        owner = np.searchsorted(starts, hit, side="right") - 1
-        first = np.r_[True, owner[1:] != owner[:-1]]
-        pick = hit[first] + j0
-        lhs[full] = c.lhs[pick]
-        rhs[full] = c.rhs[pick]
-        # Bins without a monitoring instant (h longer than a bin) hold the previous instant's values.
-        _fill_forward(lhs)
-        _fill_forward(rhs)
-        return lhs, rhs
 
 
 class JointPlots:

@@ -1,13 +1,24 @@
-"""The plotted data (ui._plots): one joint's series and the y axes' tick steps."""
+"""The plotted data (ui._plots): one joint's series, the y axes' tick steps, A's traces, the trigger test."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from controller.trigger import gap_and_threshold, held_input
 from server.engine.simulation import Simulation
 from server.schema import load_preset
-from ui._plots import TICK_INCRS, X_STEP_FRACTION, JointPlots, LivePlots, pinned_bins, window_edges, x_window
+from ui._plots import (
+    RATIO_CAP,
+    TICK_INCRS,
+    X_STEP_FRACTION,
+    JointPlots,
+    LivePlots,
+    pinned_bins,
+    trigger_bins,
+    window_edges,
+    x_window,
+)
 
 
 class _Snap:
@@ -149,3 +160,82 @@ def test_a_pinned_run_adds_its_norm_traces_at_the_same_sim_times_and_goes_again(
     assert np.all(np.isfinite(u_a[x <= t_end_a - 0.01]))
     plots.update(_Snap(b_sim), pinned=None)  # unpinned: A's series go
     assert len(plots.errors.series) == 3 and len(plots.errors.data) == 3 and len(plots.input.series) == 3
+
+
+# --------------------------------------------------------------------------
+# The trigger-test chart: what it is given agrees with the record over the same window
+
+
+@pytest.fixture(scope="module")
+def trigger_run():
+    """5 s of fr3_paper_h1 (h = 1 ms), alpha raised at 2.5 s: events at about one instant in ten (the issue's case)."""
+    sim = Simulation(load_preset("fr3_paper_h1"), duration=5.0)
+    sim.advance(2500)
+    sim.retune(load_preset("fr3_paper_h1", ["trigger.alpha=0.04"]))
+    sim.advance(2500)
+    return sim
+
+
+def _record_test(sim: Simulation, window_s: float) -> dict[str, np.ndarray]:
+    """The trigger test at every instant of the last ``window_s`` s, rebuilt from the record by controller.trigger alone."""
+    rec = sim.record
+    a, rows = rec.view(), np.arange(rec.n_monitor)
+    u = held_input(a["u_c"], a["event"], np.zeros(a["u_c"].shape[1]))
+    t = a["t"][a["mon_idx"]]
+    alpha, beta0 = rec.in_force(rows, "trigger", "alpha"), rec.in_force(rows, "trigger", "beta0")
+    gap, thr = gap_and_threshold(a["u_c"], u, t, alpha=alpha, beta0=beta0, T=float(rec.params["controller"]["T"]))
+    w = (t >= a["t"][-1] - window_s) & (rows > 0)  # t = 0 is always an event and no test
+    return dict(rows=rows[w], t=t[w], ratio=gap[w] / thr[w], event=a["event"][w])
+
+
+def test_the_binned_trigger_chart_keeps_the_records_share_of_instants_above_the_threshold(gui, trigger_run):
+    window_s, max_points = 4.0, 100
+    plots = LivePlots(gui, window_s=window_s, max_points=max_points)
+    plots.update(_Snap(trigger_run))
+    tb, want = plots.trigger_view, _record_test(trigger_run, window_s)
+    assert not tb.exact and len(tb.x) == max_points and tb.tests.sum() == want["rows"].size >= 4000
+    above = float(np.mean(want["ratio"] >= 1.0))
+    assert 0.02 < above < 0.6  # events happen, and not at most instants
+    assert np.all(want["event"] == (want["ratio"] >= 1.0))  # the test is the loop's decision
+    # The share drawn, weighted by the instants of each bin, is the record's share over the window.
+    assert np.sum(tb.share * tb.tests) / tb.tests.sum() == pytest.approx(100.0 * above, rel=1e-12)
+    # Each bin's band is the range of the record's ratios in it; a mark on a bin iff it holds an event.
+    owner = np.searchsorted(tb.x, want["t"], side="right") - 1
+    for b in (0, 17, max_points // 2, max_points - 1):
+        r = want["ratio"][owner == b]
+        assert tb.hi[b] == pytest.approx(r.max(), rel=1e-9) and tb.lo[b] == pytest.approx(r.min(), rel=1e-9)
+    has_event = np.bincount(owner, weights=want["event"], minlength=max_points) > 0
+    np.testing.assert_array_equal(np.isfinite(tb.event), has_event)
+    # The old chart drew each bin at its largest ratio: above the threshold in far more bins than instants.
+    assert np.mean(tb.hi >= 1.0) > above + 0.2
+    # What the browser is sent: t, the band's two edges, the threshold 1, the marks, the share.
+    x, hi, lo, one, ev, share = plots.trigger.data
+    np.testing.assert_array_equal(hi, tb.hi)
+    np.testing.assert_array_equal(share, tb.share)
+    assert np.all(one == 1.0) and plots.trigger.bands[0]["series"] == (1, 2)
+    assert "range per bin" in plots.trigger.title
+
+
+def test_a_short_window_draws_the_record_itself_with_every_event_marked(gui, trigger_run):
+    window_s = 0.08  # 80 instants, fewer than the points
+    plots = LivePlots(gui, window_s=window_s, max_points=100)
+    plots.update(_Snap(trigger_run))
+    tb, want = plots.trigger_view, _record_test(trigger_run, window_s)
+    assert tb.exact and "every instant" in plots.trigger.title
+    np.testing.assert_array_equal(tb.x, want["t"])
+    np.testing.assert_allclose(tb.hi, want["ratio"], rtol=1e-9)
+    np.testing.assert_array_equal(tb.hi, tb.lo)
+    np.testing.assert_array_equal(np.isfinite(tb.event), want["event"])
+    assert want["event"].any() and not want["event"].all()
+    assert np.mean(tb.hi >= 1.0) == np.mean(want["ratio"] >= 1.0)  # the drawn share is the record's
+    assert np.all(np.isnan(tb.share))  # one instant a bin: the marks say it
+
+
+def test_the_trigger_chart_draws_a_threshold_of_zero_capped_and_counts_it_above():
+    ratio = np.array([np.inf, 0.5, np.inf, 2.0, 0.1, 0.2])  # row 0: t = 0, no test
+    event = np.array([True, False, True, True, False, False])
+    tb = trigger_bins(ratio, event, np.arange(6), np.arange(6) * 0.1, 0, 6, 3)
+    np.testing.assert_array_equal(tb.tests, [1, 2, 2])
+    np.testing.assert_array_equal(tb.share, [0.0, 100.0, 0.0])
+    np.testing.assert_array_equal(tb.hi, [0.5, RATIO_CAP, 0.2])
+    np.testing.assert_array_equal(np.isfinite(tb.event), [True, True, False])  # row 0's event: its bin, at its test

@@ -596,8 +596,8 @@ def test_the_trigger_plot_is_not_drawn_for_a_comparison_controller(server, tmp_p
                 time.sleep(0.01)
             d.update_once(force=True)
             assert "wang2022" in d.panels.plots.live.trigger.title
-            _, lhs, rhs = d.panels.plots.live.trigger.data
-            assert np.all(np.isnan(lhs)) and np.all(np.isnan(rhs))
+            _, *drawn = d.panels.plots.live.trigger.data
+            assert all(np.all(np.isnan(y)) for y in drawn)
             assert np.any(np.isfinite(d.panels.plots.live.errors.data[1]))  # the other plots are drawn
         finally:
             d.stop()
