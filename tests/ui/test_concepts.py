@@ -163,3 +163,21 @@ def test_the_law_says_when_a_comparison_controller_replaces_it():
     assert "comparison controller wang2022" in law_markdown(load_preset("iiwa14_wang2022"))
     paper = law_markdown(load_preset("iiwa14_paper"))
     assert "comparison controller" not in paper and "ω = 25 rad/s" in paper and "ρ = 12.5 N m" in paper
+
+
+def test_the_law_follows_a_change_made_while_paused_once_a_step_runs_it(dash, session, wait_for):
+    """Paused, alpha typed, one step: the step runs the new alpha and bumps no settings version; the tab follows."""
+    _run(session, wait_for)
+    dash.update_once(force=True)
+    concepts = dash.concepts
+    assert "α = 0.0029" in concepts.law_md.content
+    session.patch({"trigger": {"alpha": 0.05, "beta0": 0.5}})
+    dash.update_once(force=True)
+    assert session.snapshot().preset.trigger.alpha == 0.0029  # typed, not yet in force: the tab says what runs
+    assert "α = 0.0029" in concepts.law_md.content
+    session.step(1)
+    wait_for(lambda: session.snapshot().preset.trigger.alpha == 0.05, what="alpha in force")
+    dash.update_once(force=True)
+    assert "α = 0.05" in concepts.law_md.content and "β₀ = 0.5 N m/s" in concepts.law_md.content
+    assert np.asarray(concepts.beta_plot.data[1])[0] == pytest.approx(0.5 * 4.0)  # the chart too
+    assert concepts.now.alpha == 0.05 and "0.05 ×" in concepts.live_md.content

@@ -57,7 +57,7 @@ LIVE_DIGITS = 6
 _CURVE_POINTS = 121
 _PAST_T = 1.2
 """The charts run to 1.2 T: past T, p1, p2 and beta stay 0."""
-_P1_COLOR, _P2_COLOR, _BETA_COLOR, _NOW_COLOR = "#1c7ed6", "#2b8a3e", "#7048e8", "#e03131"
+_P1_COLOR, _P2_COLOR, _BETA_COLOR, _NOW_COLOR = "#1c7ed6", "#2b8a3e", "#0c8599", "#e03131"  # violet is A's (ui._plots)
 
 
 def _now_series() -> uplot.Series:
@@ -303,6 +303,7 @@ class ConceptsPanel(Panel):
         self._curves_key: tuple[float, float] | None = None
         self._curves: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._now_index = -1  # the grid point the "now" marks sit on (-1: not drawn yet)
+        self._law_of: Any = None  # the settings the law's text was written for
 
     def setup(self, gui: viser.GuiApi, snap: Snapshot) -> None:
         z = np.zeros(2)
@@ -311,6 +312,7 @@ class ConceptsPanel(Panel):
         x_scale = {"x": uplot.Scale(time=False, auto=True)}
         with self._keep(self._side.add_tab("Concepts")):
             self.law_md = gui.add_markdown(law_markdown(snap.preset))
+            self._law_of = snap.preset
             self.live_md = gui.add_markdown("_waiting for the first monitoring instant_")
             self.tbg_plot = gui.add_uplot(
                 (z, z, z, nan),
@@ -343,12 +345,26 @@ class ConceptsPanel(Panel):
         self._draw_curves(snap)
 
     def sync(self, snap: Snapshot) -> None:
+        self._follow_settings(snap)
+
+    def _follow_settings(self, snap: Snapshot) -> None:
+        """The law's text and the curves for the settings in force, when they changed.
+
+        Called at every update too: a change typed while paused is in force only
+        once the next step runs it, and that step bumps no settings version
+        (the sync had shown the settings still in force: a step after an edit
+        kept the old alpha on the tab).
+        """
+        if snap.preset is self._law_of:
+            return
+        self._law_of = snap.preset
         md = law_markdown(snap.preset)
         if md != self.law_md.content:
             self.law_md.content = md
         self._draw_curves(snap)
 
     def update(self, snap: Snapshot) -> None:
+        self._follow_settings(snap)
         baseline = (snap.record.params or {}).get("baseline")
         self.now = None if baseline else trigger_now(snap)
         last = None
