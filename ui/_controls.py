@@ -18,7 +18,12 @@ A numeric setting gets two widgets:
   span). A browser's number box blanks itself on letters and sends nothing,
   and rounds to its decimals (h = 0.00025 became 0.0002 without a word); the
   text box sends what was typed, so the server can say what is wrong
-  (:func:`parse_number`) and put the last valid value back.
+  (:func:`parse_number`) and put the last valid value back. Both boxes show six
+  significant digits (:func:`display_number`, :func:`shown_decimals`); the exact
+  value stays behind a box left as shown.
+
+When settings change elsewhere (a preset loaded, REST), every slider goes back
+to the display span of its value (``NumberControl.show(..., fresh=True)``).
 
 Threading: the widgets are created in the caller's thread; :meth:`NumberControl.show`
 sets values from whichever thread holds the dashboard's commit lock.
@@ -48,6 +53,9 @@ __all__ = [
     "ChoiceControl",
     "parse_number",
     "show_number",
+    "display_number",
+    "shown_decimals",
+    "SHOWN_DIGITS",
 ]
 
 _SPAN_FACTOR = 10.0
@@ -58,6 +66,22 @@ _SLIDER_STEPS = 1000
 """About this many steps across a slider."""
 _NUMBER_PRECISION = 10
 """Decimals a number box accepts: the schema, not the widget, decides what is allowed."""
+SHOWN_DIGITS = 6
+"""Significant digits a number box shows (a study's alpha = 0.27712345678901 filled the box and ran under the
+next one). The box keeps the exact value behind the text: left as shown, it is the exact value that stays."""
+
+
+def display_number(x: float) -> str:
+    """``x`` as a number box shows it: :data:`SHOWN_DIGITS` significant digits (``50000``, ``0.00025``, ``0.277123``)."""
+    return f"{float(x):.{SHOWN_DIGITS}g}"
+
+
+def shown_decimals(x: float, step: float) -> int:
+    """Decimals the slider's own box shows for ``x``: its :data:`SHOWN_DIGITS` significant digits, and at least
+    those of the slider's ``step`` (so every slider position reads as itself), at most ``_NUMBER_PRECISION``."""
+    sig = SHOWN_DIGITS - 1 - math.floor(math.log10(abs(x))) if x != 0 and math.isfinite(x) else 0
+    st = -math.floor(math.log10(step) + 1e-9) if step > 0 and math.isfinite(step) else 0
+    return int(min(_NUMBER_PRECISION, max(0, sig, st)))
 
 
 def show_number(x: float) -> str:
@@ -120,7 +144,7 @@ class NumberBox:
         self.step = step
         self.precision = _NUMBER_PRECISION
         self._value = float(value)
-        self.text = gui.add_text(label, show_number(value), hint=hint)
+        self.text = gui.add_text(label, display_number(value), hint=hint)
 
     @property
     def label(self) -> str:
@@ -139,15 +163,15 @@ class NumberBox:
     def value(self) -> float:
         """The number in the box; ``ValueError`` (with what is allowed) when the text is not one."""
         t = self.text.value
-        if t == show_number(self._value):
+        if t == display_number(self._value):  # as shown: the exact value behind it
             return self._value
         return parse_number(t, self.meta, self.key)
 
     @value.setter
     def value(self, v: float) -> None:
-        """Show ``v`` (as a typed number: a change runs the ``on_update`` callbacks)."""
+        """Show ``v`` (as a typed number: a change runs the ``on_update`` callbacks); :func:`display_number`'s digits."""
         self._value = float(v)
-        self.text.value = show_number(v)
+        self.text.value = display_number(v)
 
     def on_update(self, fn: Any) -> Any:
         """Register ``fn(event)`` for every change of the text (a keystroke in a browser)."""
@@ -251,9 +275,10 @@ class NumberControl:
         lo, hi, st = slider_span(rng, value, step=step)
         hint = meta.hint()
         self.slider = gui.add_slider(label, min=lo, max=hi, step=st, initial_value=min(max(float(value), lo), hi), hint=hint)
-        # The slider's own box cuts typed decimals beyond its precision (0.00025 became 0.0002, silently):
-        # it takes as many as the exact box, and the schema says what is allowed.
-        self.slider.precision = _NUMBER_PRECISION
+        # The slider's own box shows and takes this many decimals: the value's six significant digits (ten
+        # decimals filled the box and ran under the next widget), never fewer than its step's (0.00025 in a
+        # box of 4 decimals became 0.0002, silently).
+        self.slider.precision = shown_decimals(float(value), st)
         self._name = name
         self._shown_value = float(value)
         self.number: NumberBox | None = None
@@ -293,21 +318,34 @@ class NumberControl:
         vec[self.index] = float(value)
         return nested_body(self.meta.path, vec)
 
-    def show(self, value: float, *, respan: bool = True) -> None:
+    def show(self, value: float, *, respan: bool = True, fresh: bool = False) -> None:
         """Show ``value`` on both widgets; re-span the slider if it left the span (or is far below it).
+
+        ``fresh``: re-span to the schema's display span of ``value`` (:func:`slider_span`) whatever the
+        span was (a loaded preset: the spans a session widened do not outlive it).
 
         The caller holds the dashboard's guard, so the resulting ``on_update``
         callbacks do not patch back.
         """
         value = float(value)
         s = self.slider
-        if respan and (value < s.min or value > s.max or (value > 0 and value < s.max / 100)):
+        if fresh or (respan and (value < s.min or value > s.max or (value > 0 and value < s.max / 100))):
             self._respan(value)
         else:
             s.value = min(max(value, s.min), s.max)
+        s.precision = shown_decimals(value, s.step)
         self._shown_value = value
         if self.number is not None:
             self.number.value = value
+
+    @property
+    def span(self) -> tuple[float, float, float]:
+        """The slider's (min, max, step) now."""
+        return float(self.slider.min), float(self.slider.max), float(self.slider.step)
+
+    def display_span(self) -> tuple[float, float, float]:
+        """The schema's display span (:func:`slider_span`) of the value shown."""
+        return slider_span(self.meta.range, self._shown_value, step=self._step)  # type: ignore[arg-type]
 
     def set_step(self, step: float) -> None:
         """A new fixed slider step (``trigger.h`` after a change of dt); re-spans around the shown value."""
@@ -346,5 +384,5 @@ class ChoiceControl:
     def body(self, value: str, preset: Preset) -> dict[str, Any]:
         return nested_body(self.key, value)
 
-    def show(self, value: str, *, respan: bool = True) -> None:
+    def show(self, value: str, *, respan: bool = True, fresh: bool = False) -> None:
         self.dropdown.value = value

@@ -14,7 +14,7 @@ import pytest
 
 from server.schema import load_preset, preset_from_yaml
 from server.schema.store import UserPresets
-from ui._controls import field_meta, parse_number, show_number
+from ui._controls import display_number, field_meta, parse_number, show_number, shown_decimals, slider_span
 from ui.panels.presets import IMPORTED_PREFIX, changed_fields, new_tab_link
 
 
@@ -355,3 +355,60 @@ def test_fields_an_instructor_locked_are_disabled_and_say_so(dash, session):
     session.set_locks([])
     dash.update_once(force=True)
     assert not alpha.slider.disabled and not rho.slider.disabled and "locked" not in alpha.slider.hint
+
+
+# --------------------------------------------------------------------------
+# The controls at 1440 px (issue 21): six significant digits; a load gives every slider its display span again
+
+
+def test_number_boxes_show_six_significant_digits_and_keep_the_exact_value(dash, session):
+    exact = 0.27712345678901  # what a study point sets
+    K = list(session.snapshot().configured.controller.K)
+    K[0] = 12345.678901
+    session.patch({"trigger": {"alpha": exact}, "controller": {"K": K}})
+    dash.update_once()
+    alpha, k1 = dash.controls["trigger.alpha"], dash.controls["controller.K[0]"]
+    assert alpha.number.typed == "0.277123" and k1.number.typed == "12345.7"
+    assert alpha.slider.precision == 6 and k1.slider.precision == 1  # the slider's own box: six digits too
+    assert alpha.number.value == exact  # left as shown, the box holds the exact value
+    spy_before = session.snapshot().version
+    dash.flush_edits()
+    assert session.snapshot().version == spy_before  # nothing re-sent, no rounding
+    h = dash.controls["trigger.h"]
+    assert h.number.typed == show_number(session.snapshot().configured.trigger.h) == "0.0002"
+    assert h.slider.precision >= 4  # never fewer decimals than the slider's step (dt = 0.1 ms)
+    alpha.number.text.value = "0.277123"  # the shown text typed again: the value behind it, unchanged
+    dash.flush_edits()
+    assert session.snapshot().configured.trigger.alpha == exact
+    alpha.number.text.value = "0.2771"  # another number: that one
+    dash.flush_edits()
+    assert session.snapshot().configured.trigger.alpha == 0.2771 and alpha.number.typed == "0.2771"
+
+
+def test_display_number_and_shown_decimals():
+    assert display_number(0.00025) == "0.00025" and display_number(50000.0) == "50000" and display_number(4.5) == "4.5"
+    assert display_number(1 / 3) == "0.333333" and display_number(1234567.0) == "1.23457e+06"
+    assert shown_decimals(0.277123456, 5e-4) == 6 and shown_decimals(340.123, 1.0) == 3 and shown_decimals(0.0, 1e-3) == 3
+    assert shown_decimals(1e-12, 1e-3) == 10  # at most the boxes' ten decimals
+
+
+def test_a_preset_load_puts_every_slider_back_on_the_schemas_display_span(dash, session):
+    alpha, rho = dash.controls["trigger.alpha"], dash.controls["controller.rho"]
+    start = {k: c.span for k, c in dash.controls.items() if hasattr(c, "span")}
+    for ctrl, typed in ((alpha, "0.9"), (rho, "400")):  # typed far out: the spans widen
+        ctrl.number.text.value = typed
+    dash.flush_edits()
+    assert alpha.span != start["trigger.alpha"] and rho.span != start["controller.rho"]
+    rho.number.text.value = str(session.snapshot().preset.controller.rho)  # typed back: same value, wide span kept
+    dash.flush_edits()
+    assert rho.span != start["controller.rho"]
+    session.load(load_preset("iiwa14_paper"))
+    dash.update_once()
+    for key, ctrl in dash.controls.items():
+        if hasattr(ctrl, "span"):
+            assert ctrl.span == ctrl.display_span() == start[key], key
+    # Another preset: each slider on the display span of its own value there.
+    session.load(load_preset("iiwa14_hold", ["trigger.alpha=0.3"]))
+    dash.update_once()
+    assert alpha.span == slider_span(field_meta("trigger.alpha").range, 0.3)
+    assert all(c.span == c.display_span() for c in dash.controls.values() if hasattr(c, "span"))

@@ -354,13 +354,18 @@ class ControlsPanel(Panel):
         conf = snap.configured
         if self._h is not None and not same(self._h._step, conf.simulation.dt):
             self._h.set_step(conf.simulation.dt)
-        for key, ctrl in self.controls.items():
-            if key in self._pending:  # the user is typing there
-                continue
-            v = ctrl.read(conf)
-            if key not in self._shown or not same(v, self._shown[key]):
+        values = {key: ctrl.read(conf) for key, ctrl in self.controls.items() if key not in self._pending}  # not typing
+        changed = [key for key, v in values.items() if key not in self._shown or not same(v, self._shown[key])]
+        # Settings changed elsewhere (a preset loaded, REST, another browser): the changed controls show their
+        # values, and every slider goes back to the schema's display span of its value (a span widened by a
+        # value typed earlier does not outlive a load, even where the loaded value is the same).
+        for key, v in values.items():
+            ctrl = self.controls[key]
+            if key in changed:
                 self._shown[key] = v
-                ctrl.show(v)
+                ctrl.show(v, fresh=True)
+            elif changed and isinstance(ctrl, NumberControl) and ctrl.span != ctrl.display_span():
+                ctrl.show(v, fresh=True)
         if self.k_scale is not None:
             K = np.array(conf.controller.K, dtype=float)
             if not np.allclose(K, self.k_scale.value * self._k_base, rtol=1e-9, atol=0):
