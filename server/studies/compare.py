@@ -44,6 +44,10 @@ __all__ = [
     "load_compare_run",
     "metrics_of",
     "write_outputs",
+    "A_COLOUR",
+    "B_COLOUR",
+    "diff_title",
+    "figure_norms",
 ]
 
 
@@ -258,13 +262,36 @@ def _events_t(run: LoadedRun) -> np.ndarray:
     return a["t"][a["mon_idx"][a["event"].astype(bool)]]
 
 
-def _figure_norms(a: CompareRun, b: CompareRun, path: Path) -> Path:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
+A_COLOUR, B_COLOUR = "#aa3ce6", "#d9480f"
+"""A and B in the figures: A violet as on the dashboard (its ghost arm, its traces: ``ui._plots.A_COLOR``), B in the
+orange of the dashboard's own ||e||."""
+
+TITLE_WIDTH = 100
+"""Characters of a figure title's line at most (the figure is 9 in wide): a longer difference wraps."""
+
+
+def diff_title(diff: Sequence[tuple[str, Any, Any]], limit: int = 3, width: int = TITLE_WIDTH) -> str:
+    """The settings B differs in, one per line, each wrapped at ``width`` characters (a K list of 7 joints ran
+    off both sides of the figure on one line); past ``limit`` of them, how many more."""
+    import textwrap
+
+    if not diff:
+        return "B has the same settings as A"
+    lines = ["B differs in:"]
+    for p, va, vb in diff[:limit]:
+        lines += textwrap.wrap(f"{p}: {va} -> {vb}", width=width, subsequent_indent="    ", break_on_hyphens=False)
+    if len(diff) > limit:
+        lines.append(f"and {len(diff) - limit} more (compare.md lists them)")
+    return "\n".join(lines)
+
+
+def figure_norms(a: CompareRun, b: CompareRun) -> Any:
+    """The figure of ``compare_norms.png`` (a matplotlib ``Figure``): ||e|| and ||u|| of A and B, their events."""
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(9.0, 6.4), dpi=120, layout="constrained")
     ax_e, ax_u = fig.subplots(2, 1, sharex=True)
-    for side, colour in ((a, "tab:blue"), (b, "tab:orange")):
+    for side, colour in ((a, A_COLOUR), (b, B_COLOUR)):
         arr = side.run.arrays
         t = arr["t"]
         e = np.degrees(np.linalg.norm(arr["q"] - arr["q_ref"], axis=1))
@@ -290,10 +317,16 @@ def _figure_norms(a: CompareRun, b: CompareRun, path: Path) -> Path:
     ax_u.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncols=4, fontsize="small", frameon=False)
     fig.suptitle(
         "A against B: tracking error and applied torque, events as ticks at the bottom\n"
-        f"B differs in {format_diff(settings_diff(a.run.params, b.run.params), limit=3)}",
+        + diff_title(settings_diff(a.run.params, b.run.params)),
         fontsize="medium",
     )
-    FigureCanvasAgg(fig).print_png(str(path))
+    return fig
+
+
+def _figure_norms(a: CompareRun, b: CompareRun, path: Path) -> Path:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(figure_norms(a, b)).print_png(str(path))
     return path
 
 
@@ -314,7 +347,7 @@ def _figure_iet(a: CompareRun, b: CompareRun, path: Path) -> Path:
         # Inter-event times are whole multiples of h: bins of whole multiples, at most 60 of them.
         step = min(hs) * max(1, math.ceil(allv.max() / min(hs) / 60))
         bins = np.arange(0.5 * step, allv.max() + step, step)
-        for side, colour, x, kind in ((a, "tab:blue", iets[0], "stepfilled"), (b, "tab:orange", iets[1], "step")):
+        for side, colour, x, kind in ((a, A_COLOUR, iets[0], "stepfilled"), (b, B_COLOUR, iets[1], "step")):
             tag = "A" if side is a else "B"
             mean = f", mean {x.mean():.3g} ms" if x.size else ""
             ax.hist(
@@ -326,7 +359,7 @@ def _figure_iet(a: CompareRun, b: CompareRun, path: Path) -> Path:
                 lw=1.6,
                 label=f"{tag}: {side.name} ({x.size} intervals{mean})",
             )
-        for x, colour in ((iets[0], "tab:blue"), (iets[1], "tab:orange")):
+        for x, colour in ((iets[0], A_COLOUR), (iets[1], B_COLOUR)):
             if x.size:
                 ax.axvline(float(x.mean()), color=colour, ls="--", lw=1.0)
         ax.legend(fontsize="small")

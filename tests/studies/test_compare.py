@@ -88,3 +88,36 @@ def test_an_npz_without_the_record_arrays_is_refused(records, tmp_path, capsys):
     np.savez(tmp_path / "other.npz", params=np.array('{"name": "x"}'), t=np.zeros(3))
     assert main(["compare", str(tmp_path / "other.npz"), str(records / "b.npz")]) == 2
     assert "missing arrays q, dq" in capsys.readouterr().err
+
+
+def test_the_norms_figures_title_wraps_a_long_k_list_inside_the_figure(tmp_path):
+    from server.studies.compare import A_COLOUR, B_COLOUR, TITLE_WIDTH, figure_norms, load_compare_run
+
+    K = "[341.123, 324.5, 128.25, 224.125, 196.0625, 64.03125, 64.015625]"
+    for name, sets in (("a", []), ("b", [f"controller.K={K}", "trigger.alpha=0.05", "controller.omega=6", "controller.rho=4"])):
+        args = ["simulate", "--preset", "fr3_paper_h1", "--set", "simulation.duration=0.2"]
+        assert main([*args, *(x for s in sets for x in ("--set", s)), "--out", str(tmp_path / f"{name}.npz")]) == 0
+    fig = figure_norms(load_compare_run(tmp_path / "a.npz"), load_compare_run(tmp_path / "b.npz"))
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    title = fig.get_suptitle()
+    assert all(len(line) <= TITLE_WIDTH for line in title.splitlines())
+    flat = " ".join(line.strip() for line in title.splitlines())
+    assert K in flat and "controller.omega: 5.0 -> 6.0" in flat and "and 1 more" in flat  # 4 differ, 3 shown
+    box, page = fig._suptitle.get_window_extent(canvas.get_renderer()), fig.bbox
+    assert box.x0 >= page.x0 and box.x1 <= page.x1 and box.y1 <= page.y1  # nothing cut off
+    # A in the dashboard's violet, B in its orange: the same colours as the page.
+    from ui._plots import A_COLOR
+
+    assert A_COLOUR == A_COLOR
+    lines = fig.axes[0].get_lines()
+    assert [ln.get_color() for ln in lines] == [A_COLOUR, B_COLOUR]
+
+
+def test_diff_title_says_when_nothing_differs():
+    from server.studies.compare import diff_title
+
+    assert diff_title([]) == "B has the same settings as A"
+    assert diff_title([("trigger.alpha", 0.1, 0.2)]) == "B differs in:\ntrigger.alpha: 0.1 -> 0.2"

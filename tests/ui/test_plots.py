@@ -9,6 +9,7 @@ from controller.trigger import gap_and_threshold, held_input
 from server.engine.simulation import Simulation
 from server.schema import load_preset
 from ui._plots import (
+    A_COLOR,
     RATIO_CAP,
     TICK_INCRS,
     X_STEP_FRACTION,
@@ -239,3 +240,46 @@ def test_the_trigger_chart_draws_a_threshold_of_zero_capped_and_counts_it_above(
     np.testing.assert_array_equal(tb.share, [0.0, 100.0, 0.0])
     np.testing.assert_array_equal(tb.hi, [0.5, RATIO_CAP, 0.2])
     np.testing.assert_array_equal(np.isfinite(tb.event), [True, True, False])  # row 0's event: its bin, at its test
+
+
+def _hue(colour: str) -> tuple[float, float]:
+    """(hue [deg], saturation) of ``#rrggbb``."""
+    import colorsys
+
+    r, g, b = (int(colour[i : i + 2], 16) / 255 for i in (1, 3, 5))
+    h, _, s = colorsys.rgb_to_hls(r, g, b)
+    return 360.0 * h, s
+
+
+def test_one_colour_per_run_violet_is_a_alone(server, trigger_run):
+    """A is violet in every chart and in the scene; no trace of the running run B is drawn in a violet."""
+    from ui import _scene
+    from ui.panels.base import PanelContext
+    from ui.panels.concepts import ConceptsPanel
+
+    assert A_COLOR == "#{:02x}{:02x}{:02x}".format(*_scene._PINNED_RGB)
+    a_hue, _ = _hue(A_COLOR)
+    live, joints = LivePlots(server.gui), JointPlots(server.gui)
+    live.update(_Snap(trigger_run), pinned=trigger_run.record)  # with A's traces
+    charts = [live.errors, live.input, live.trigger, joints.position, joints.torque]
+
+    class _S:  # what ConceptsPanel.setup reads
+        preset = load_preset("fr3_paper_h1")
+        now = None
+
+    concepts = ConceptsPanel(PanelContext.__new__(PanelContext), server.gui.add_panel())
+    concepts.setup(server.gui, _S())
+    charts += [concepts.tbg_plot, concepts.beta_plot]
+    seen_a = 0
+    for chart in charts:
+        for s in chart.series[1:]:
+            stroke = s.get("stroke")
+            if not stroke or not stroke.startswith("#"):
+                continue
+            hue, sat = _hue(stroke)
+            if s["label"].startswith("A "):
+                seen_a += 1
+                assert stroke == A_COLOR, (chart.title, s["label"])
+            elif sat > 0.2:
+                assert abs((hue - a_hue + 180) % 360 - 180) > 35, (chart.title, s["label"], stroke)
+    assert seen_a == 2  # A's ||e|| and ||u||
