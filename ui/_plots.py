@@ -19,7 +19,9 @@ While a run is pinned as A (``LiveSession.pinned_record``), charts 1 and 2
 also draw A's ||e|| and ||u|| (violet, dashed: A's colour everywhere, its ghost
 arm's, :data:`A_COLOR`; no trace of B is violet) at the same sim times as the
 running B: each of B's bins shows the largest of A's values in the same time
-span (:func:`pinned_bins`), NaN where A has no sample (past its end).
+span (:func:`pinned_bins`), NaN where A has no sample (past its end); A's series
+is then left out of the y range (a NaN in an auto-ranged series blanked the chart,
+B's traces too, once B ran past A's end).
 3. The trigger test of eq:petc_mechanism at the monitoring instants, as the
    ratio ||u_c - u|| / (alpha ||u|| + beta(t)) against 1 (an event at >= 1),
    where u is the input held before the instant (the record's u one sample
@@ -275,10 +277,10 @@ class LivePlots:
         x_axis = uplot.Axis(label="t [s]")
         self._pinned: RunRecord | None = None  # A, whose traces the charts draw
         self._pin_norms: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # A's t, ||e||, ||u||
-        self._series_have_a = False  # the charts were sent A's series
+        self._series_have_a: tuple[bool, bool] = (False, True)  # the charts were sent A's series (with, auto-ranged)
         self.errors = gui.add_uplot(
             (z, z, z),
-            self._error_series(False),
+            self._error_series(None),
             title="Tracking error",
             scales=self._scales(("y", "y2")),
             axes=(
@@ -291,7 +293,7 @@ class LivePlots:
         )
         self.input = gui.add_uplot(
             (z, z, z),
-            self._input_series(False),
+            self._input_series(None),
             title="Input ||u|| and trigger events",
             scales=self._scales(("y",)),
             axes=(x_axis, _y_axis("y", "[N m]")),
@@ -329,18 +331,24 @@ class LivePlots:
         )
 
     @staticmethod
-    def _error_series(with_a: bool) -> tuple[uplot.Series, ...]:
+    def _a_series(label: str, auto: bool) -> uplot.Series:
+        # auto=False: left out of the y range. uPlot ranges a scale with Math.min / Math.max over its series,
+        # and a NaN (a bin past A's end) makes the range NaN: the whole chart, B's traces too, went blank.
+        return uplot.Series(label=label, stroke=A_COLOR, width=1.5, dash=(6.0, 3.0), scale="y", auto=auto)
+
+    @classmethod
+    def _error_series(cls, a_auto: bool | None) -> tuple[uplot.Series, ...]:
+        """The tracking error's series; A's last, auto-ranged or not, unless ``a_auto`` is None (no A)."""
         out = (
             uplot.Series(label="t [s]"),
             uplot.Series(label="||e|| [deg]", stroke=_E_COLOR, width=1.5, scale="y"),
             uplot.Series(label="||de|| [deg/s]", stroke=_DE_COLOR, width=1.5, scale="y2"),
         )
-        return out + (
-            (uplot.Series(label="A ||e|| [deg]", stroke=A_COLOR, width=1.5, dash=(6.0, 3.0), scale="y"),) if with_a else ()
-        )
+        return out + ((cls._a_series("A ||e|| [deg]", a_auto),) if a_auto is not None else ())
 
-    @staticmethod
-    def _input_series(with_a: bool) -> tuple[uplot.Series, ...]:
+    @classmethod
+    def _input_series(cls, a_auto: bool | None) -> tuple[uplot.Series, ...]:
+        """The input's series; A's last as in :meth:`_error_series`."""
         out = (
             uplot.Series(label="t [s]"),
             uplot.Series(label="||u|| [N m]", stroke=_U_COLOR, width=1.5, scale="y"),
@@ -354,9 +362,7 @@ class LivePlots:
                 points=uplot.Series_Points(show=True, size=5, fill=_EV_COLOR, stroke=_EV_COLOR),
             ),
         )
-        return out + (
-            (uplot.Series(label="A ||u|| [N m]", stroke=A_COLOR, width=1.5, dash=(6.0, 3.0), scale="y"),) if with_a else ()
-        )
+        return out + ((cls._a_series("A ||u|| [N m]", a_auto),) if a_auto is not None else ())
 
     # -- options ----------------------------------------------------------------
 
@@ -450,17 +456,20 @@ class LivePlots:
         inp = (x, f(u), ev if not self._log else np.where(has_event, f(u), np.nan))
         self._set_pinned(pinned)
         with_a = self._pin_norms is not None
+        a_auto = True
         if with_a:
             t_a, e_a, u_a = self._pin_norms
             t_edges = np.append(x, t[ns - 1] + 1e-9)  # B's bins as times; the last ends past B's last sample
-            err += (f(pinned_bins(t_a, e_a, t_edges)),)
-            inp += (f(pinned_bins(t_a, u_a, t_edges)),)
-        if with_a != self._series_have_a:  # A's series come or go
+            e_pin, u_pin = pinned_bins(t_a, e_a, t_edges), pinned_bins(t_a, u_a, t_edges)
+            a_auto = bool(np.all(np.isfinite(e_pin)))  # A over the whole window: in the y range, else not (NaN)
+            err += (f(e_pin),)
+            inp += (f(u_pin),)
+        if (with_a, a_auto) != self._series_have_a:  # A's series come, go, or leave the y range
             if with_a:  # data first: more data arrays than series is harmless, the other way round is not
                 self.errors.data, self.input.data = err, inp
-            self.errors.series = self._error_series(with_a)
-            self.input.series = self._input_series(with_a)
-            self._series_have_a = with_a
+            self.errors.series = self._error_series(a_auto if with_a else None)
+            self.input.series = self._input_series(a_auto if with_a else None)
+            self._series_have_a = (with_a, a_auto)
         self.errors.data = err
         self.input.data = inp
         self._draw_trigger(rec, c, seg)
@@ -469,7 +478,7 @@ class LivePlots:
         """The trigger chart over the window's monitoring rows (``seg[0]``, ``seg[-1]``): :func:`trigger_bins`."""
         a = rec.arrays
         baseline = (rec.params or {}).get("baseline")
-        j0, j1 = int(seg[0]), int(seg[-1])
+        j0, j1 = max(int(seg[0]), 1), int(seg[-1])  # row 0 (t = 0): always an event, no test
         if j1 > j0:
             tb = trigger_bins(c.ratio, a["event"], a["mon_idx"], a["t"], j0, j1, self.max_points)
         else:  # no instant in the window yet

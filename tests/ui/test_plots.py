@@ -159,6 +159,13 @@ def test_a_pinned_run_adds_its_norm_traces_at_the_same_sim_times_and_goes_again(
     assert not np.allclose(e_a[np.isfinite(e_a)], e_b[np.isfinite(e_a)])
     u_a = plots.input.data[3]
     assert np.all(np.isfinite(u_a[x <= t_end_a - 0.01]))
+    # A ends inside the window: its series leaves the y range (its NaN bins made uPlot's range NaN: a blank chart).
+    assert plots.errors.series[-1]["auto"] is False and plots.input.series[-1]["auto"] is False
+    assert all(s.get("auto", True) for s in plots.errors.series[1:3])  # B's own traces range the axis
+    longer = Simulation(preset, duration=0.5)
+    longer.advance(1000)
+    plots.update(_Snap(b_sim), pinned=longer.record)  # A over the whole window: in the range again
+    assert plots.errors.series[-1]["auto"] is True and np.all(np.isfinite(plots.errors.data[3]))
     plots.update(_Snap(b_sim), pinned=None)  # unpinned: A's series go
     assert len(plots.errors.series) == 3 and len(plots.errors.data) == 3 and len(plots.input.series) == 3
 
