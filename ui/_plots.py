@@ -86,7 +86,8 @@ __all__ = [
 _DEG = 180.0 / np.pi  # the charts draw angles in degrees
 _LOG_FLOOR = 1e-9  # values a log axis cannot show (<= 0) are drawn here
 _E_COLOR, _DE_COLOR, _U_COLOR, _EV_COLOR = "#d9480f", "#1c7ed6", "#2b8a3e", "#e03131"
-_RATIO_COLOR, _RATIO_BAND, _THR_COLOR, _SHARE_COLOR = "#0c8599", "rgba(12, 133, 153, 0.22)", "#868e96", "#e67700"
+_RATIO_COLOR, _RATIO_BAND, _THR_COLOR = "#0c8599", "rgba(12, 133, 153, 0.22)", "#868e96"
+_SHARE_COLOR, _SHARE_FILL = "#e67700", "rgba(230, 119, 0, 0.25)"
 _Q_COLOR, _QREF_COLOR, _LIM_COLOR = "#1c7ed6", "#868e96", "#e03131"
 A_COLOR = "#aa3ce6"
 """The run pinned as A, in every chart: the colour of its ghost arm (``ui._scene``) and of A in ``petc compare``'s
@@ -153,8 +154,8 @@ def _y_axis(scale: str, label: str, **kw) -> uplot.Axis:
     return uplot.Axis(scale=scale, label=label, incrs=TICK_INCRS, **kw)
 
 
-_TRIGGER_TITLE = "Trigger test ||u_c - u|| / (alpha ||u|| + beta(t)): an event at >= 1"
-_TRIGGER_EXACT, _TRIGGER_BINNED = " (every instant)", " (band: range per bin)"
+_TRIGGER_TITLE = "Trigger test ||u_c - u|| / (alpha ||u|| + beta(t))"  # one line in the 1440-px page's side panel
+_TRIGGER_EXACT, _TRIGGER_BINNED = ", every instant", " (band: range per bin)"
 
 
 def bin_max(x: np.ndarray, edges: np.ndarray) -> np.ndarray:
@@ -305,9 +306,9 @@ class LivePlots:
             (z,) * 6,
             (
                 uplot.Series(label="t [s]"),
-                uplot.Series(label="ratio (largest)", stroke=_RATIO_COLOR, width=1.5, scale="y"),
-                uplot.Series(label="(smallest)", stroke=_RATIO_COLOR, width=0.75, scale="y"),
-                uplot.Series(label="threshold 1", stroke=_THR_COLOR, width=1.5, dash=(6.0, 3.0), scale="y"),
+                uplot.Series(label="ratio", stroke=_RATIO_COLOR, width=1.5, scale="y"),
+                uplot.Series(label="smallest in bin", stroke=_RATIO_COLOR, width=0.75, scale="y"),
+                uplot.Series(label="event at >= 1", stroke=_THR_COLOR, width=1.5, dash=(6.0, 3.0), scale="y"),
                 uplot.Series(
                     label="event",
                     stroke=_EV_COLOR,
@@ -316,7 +317,8 @@ class LivePlots:
                     auto=False,
                     points=uplot.Series_Points(show=True, size=5, fill=_EV_COLOR, stroke=_EV_COLOR),
                 ),
-                uplot.Series(label="at or above 1 [% of bin]", stroke=_SHARE_COLOR, width=1.0, scale="pct"),
+                # The bins' share of instants that fired, as an area from the bottom (the right axis).
+                uplot.Series(label="at >= 1 [% of bin]", stroke=_SHARE_COLOR, width=1.0, fill=_SHARE_FILL, scale="pct"),
             ),
             bands=({"series": (1, 2), "fill": _RATIO_BAND},),
             title=_TRIGGER_TITLE,

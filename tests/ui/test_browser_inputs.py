@@ -129,3 +129,22 @@ def test_save_as_an_existing_name_offers_overwrite(dashboard, wait_for, screensh
     wait_for(lambda: UserPresets(user).load("my_case").trigger.alpha == 0.006, 20.0, "the overwrite")
     screenshot(page, SHOTS / "inputs.png")
     assert not errors, errors
+
+
+def test_the_boxes_show_six_significant_digits_uncut_at_1440_px(dashboard, wait_for):
+    """A study's alpha = 0.27712345678901: both boxes read 0.277123, the text whole inside the box."""
+    page, urls, _, errors = dashboard
+    api = _api(urls)
+    assert api.patch("/api/params", json={"trigger": {"alpha": 0.27712345678901}}).status_code == 200
+    box = _slider_box(page, "alpha")
+    wait_for(lambda: box.input_value() == "0.277123", 30.0, "the slider's box at six digits", 0.05)
+    # The whole text fits: the box does not scroll (3 rem cut 0.277123 to 0.27712).
+    fits = box.evaluate("el => el.scrollWidth <= el.clientWidth + 1")
+    width = box.evaluate("el => el.getBoundingClientRect().width")
+    assert fits, f"the box ({width} px) cuts its text"
+    exact = _input_of(page, "alpha", 1)  # the exact-entry box, under "exact values"
+    if not exact.is_visible():
+        page.get_by_text("exact values", exact=True).nth(1).click()
+    wait_for(lambda: exact.input_value() == "0.277123", 30.0, "the exact box at six digits", 0.05)
+    assert api.get("/api/params").json()["trigger"]["alpha"] == 0.27712345678901  # shown short, kept exact
+    assert not errors

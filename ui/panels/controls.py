@@ -87,6 +87,12 @@ _H_STAR_WHAT = (
 )
 
 
+SLIDER_BOX_CSS = "<style>.mantine-Slider-root ~ .mantine-NumberInput-root { width: 4.5rem !important; }</style>"
+"""The box beside each slider 4.5 rem wide, not viser's 3 rem: six significant digits (``0.277123``, eight
+characters) fit in it at 1440 px, where 3 rem cut ``4.12346`` to ``4.1234``. A ``<style>`` in an HTML element
+(innerHTML applies it); a later viser whose markup differs leaves it unmatched, the box as viser draws it."""
+
+
 def h_star_info(h_star: float | None, h: float) -> str:
     """The note under h: the monitoring period beside the theory's h*, worded and styled as information, not a warning.
 
@@ -170,6 +176,7 @@ class ControlsPanel(Panel):
 
     def setup(self, gui: viser.GuiApi, snap: Snapshot) -> None:
         conf = snap.configured
+        self._keep(gui.add_html(SLIDER_BOX_CSS, order=1e9))
         for folder in FOLDERS:
             fields = gui_fields(folder)
             reset_only = not any(m.live for m in fields)
