@@ -87,6 +87,12 @@ _H_STAR_WHAT = (
 )
 
 
+SLIDER_BOX_CSS = "<style>.mantine-Slider-root ~ .mantine-NumberInput-root { width: 4.5rem !important; }</style>"
+"""The box beside each slider 4.5 rem wide, not viser's 3 rem: six significant digits (``0.277123``, eight
+characters) fit in it at 1440 px, where 3 rem cut ``4.12346`` to ``4.1234``. A ``<style>`` in an HTML element
+(innerHTML applies it); a later viser whose markup differs leaves it unmatched, the box as viser draws it."""
+
+
 def h_star_info(h_star: float | None, h: float) -> str:
     """The note under h: the monitoring period beside the theory's h*, worded and styled as information, not a warning.
 
@@ -170,6 +176,7 @@ class ControlsPanel(Panel):
 
     def setup(self, gui: viser.GuiApi, snap: Snapshot) -> None:
         conf = snap.configured
+        self._keep(gui.add_html(SLIDER_BOX_CSS, order=1e9))
         for folder in FOLDERS:
             fields = gui_fields(folder)
             reset_only = not any(m.live for m in fields)
@@ -354,13 +361,18 @@ class ControlsPanel(Panel):
         conf = snap.configured
         if self._h is not None and not same(self._h._step, conf.simulation.dt):
             self._h.set_step(conf.simulation.dt)
-        for key, ctrl in self.controls.items():
-            if key in self._pending:  # the user is typing there
-                continue
-            v = ctrl.read(conf)
-            if key not in self._shown or not same(v, self._shown[key]):
+        values = {key: ctrl.read(conf) for key, ctrl in self.controls.items() if key not in self._pending}  # not typing
+        changed = [key for key, v in values.items() if key not in self._shown or not same(v, self._shown[key])]
+        # Settings changed elsewhere (a preset loaded, REST, another browser): the changed controls show their
+        # values, and every slider goes back to the schema's display span of its value (a span widened by a
+        # value typed earlier does not outlive a load, even where the loaded value is the same).
+        for key, v in values.items():
+            ctrl = self.controls[key]
+            if key in changed:
                 self._shown[key] = v
-                ctrl.show(v)
+                ctrl.show(v, fresh=True)
+            elif changed and isinstance(ctrl, NumberControl) and ctrl.span != ctrl.display_span():
+                ctrl.show(v, fresh=True)
         if self.k_scale is not None:
             K = np.array(conf.controller.K, dtype=float)
             if not np.allclose(K, self.k_scale.value * self._k_base, rtol=1e-9, atol=0):
