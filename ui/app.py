@@ -320,11 +320,19 @@ class DashboardServer:
 
         def reap() -> None:
             while not self._reaper_stop.wait(reap_every):
-                if self.classroom is not None:
-                    self.classroom.reap()
+                self.reap_once()
 
         threading.Thread(target=reap, name="petc-classroom-reaper", daemon=True).start()
         return self.urls
+
+    def reap_once(self) -> list[str]:
+        """One round of the classroom's reaper: free the seats idle too long, then give the heap's free memory back
+        (:func:`server.live.heap.trim_heap`: what the day's pages and runs freed); returns the codes freed."""
+        from server.live.heap import trim_heap
+
+        freed = self.classroom.reap() if self.classroom is not None else []
+        trim_heap()
+        return freed
 
     def _start_uvicorn(self, host: str, port: int) -> None:
         import uvicorn
