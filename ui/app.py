@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from server.live.api import ApiConfig, create_app
+from server.live.heap import trim_heap
 from server.live.origins import OriginPolicy
 from server.live.session import LiveSession
 from server.schema import Preset
@@ -45,6 +46,10 @@ if TYPE_CHECKING:  # imported where they start: rerun and viser load only when a
 __all__ = ["ServeConfig", "DashboardServer", "PortError", "port_problem", "free_port_block"]
 
 log = logging.getLogger(__name__)
+
+TRIM_EVERY_S = 5.0
+"""[s] How often the classroom's reaper thread gives the heap's free memory back (:func:`server.live.heap.trim_heap`,
+a few ms with the GIL released): at its 11-s rounds the soak's RSS swung by 230 MB between two trims."""
 
 _STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 """Ctrl+C, and the signal a container runtime (``docker stop``) or a service manager sends to stop."""
@@ -319,17 +324,22 @@ class DashboardServer:
         reap_every = min(30.0, c.idle_timeout_s / 4)
 
         def reap() -> None:
-            while not self._reaper_stop.wait(reap_every):
-                self.reap_once()
+            last = time.monotonic()
+            while not self._reaper_stop.wait(min(reap_every, TRIM_EVERY_S)):
+                if time.monotonic() - last >= reap_every - 0.01:
+                    last = time.monotonic()
+                    self.reap_once()
+                else:
+                    trim_heap()
 
         threading.Thread(target=reap, name="petc-classroom-reaper", daemon=True).start()
         return self.urls
 
     def reap_once(self) -> list[str]:
         """One round of the classroom's reaper: free the seats idle too long, then give the heap's free memory back
-        (:func:`server.live.heap.trim_heap`: what the day's pages and runs freed); returns the codes freed."""
-        from server.live.heap import trim_heap
+        (:func:`server.live.heap.trim_heap`: what the day's pages and runs freed); returns the codes freed.
 
+        Between two rounds the reaper's thread trims every :data:`TRIM_EVERY_S` as well."""
         freed = self.classroom.reap() if self.classroom is not None else []
         trim_heap()
         return freed

@@ -32,14 +32,14 @@ def test_trim_gives_back_a_fragmented_heaps_free_pages():
 def test_the_classroom_reapers_round_frees_the_idle_seats_then_trims(monkeypatch, wait_for):
     import time
 
-    import server.live.heap as heap
+    import ui.app
     from server.live.classroom import Classroom
     from server.live.session import LiveSession
     from server.schema import load_preset
     from ui.app import DashboardServer
 
     trims: list[int] = []
-    monkeypatch.setattr(heap, "trim_heap", lambda: trims.append(1) or True)
+    monkeypatch.setattr(ui.app, "trim_heap", lambda: trims.append(1) or True)
 
     def factory(preset):
         s = LiveSession(preset)
