@@ -118,6 +118,18 @@ class PlotSnapshot(Protocol):
     n_monitor: int
 
 
+def _event_series() -> uplot.Series:
+    """The events as points only (line width 0), left out of auto-ranging: the bins without one are NaN."""
+    return uplot.Series(
+        label="event",
+        stroke=_EV_COLOR,
+        width=0,
+        scale="y",
+        auto=False,
+        points=uplot.Series_Points(show=True, size=5, fill=_EV_COLOR, stroke=_EV_COLOR),
+    )
+
+
 def bins(i0: int, i1: int, max_points: int) -> np.ndarray:
     """Bin edges (k + 1,) over the rows [i0, i1), at most ``max_points`` bins, each non-empty."""
     k = max(1, min(max_points, i1 - i0))
@@ -309,14 +321,7 @@ class LivePlots:
                 uplot.Series(label="ratio", stroke=_RATIO_COLOR, width=1.5, scale="y"),
                 uplot.Series(label="smallest in bin", stroke=_RATIO_COLOR, width=0.75, scale="y"),
                 uplot.Series(label="event at >= 1", stroke=_THR_COLOR, width=1.5, dash=(6.0, 3.0), scale="y"),
-                uplot.Series(
-                    label="event",
-                    stroke=_EV_COLOR,
-                    width=0,
-                    scale="y",
-                    auto=False,
-                    points=uplot.Series_Points(show=True, size=5, fill=_EV_COLOR, stroke=_EV_COLOR),
-                ),
+                _event_series(),
                 # The bins' share of instants that fired, as an area from the bottom (the right axis).
                 uplot.Series(label="at >= 1 [% of bin]", stroke=_SHARE_COLOR, width=1.0, fill=_SHARE_FILL, scale="pct"),
             ),
@@ -355,14 +360,7 @@ class LivePlots:
             uplot.Series(label="t [s]"),
             uplot.Series(label="||u|| [N m]", stroke=_U_COLOR, width=1.5, scale="y"),
             # Points only (line width 0), left out of auto-ranging: the bins without an event are NaN.
-            uplot.Series(
-                label="event",
-                stroke=_EV_COLOR,
-                width=0,
-                scale="y",
-                auto=False,
-                points=uplot.Series_Points(show=True, size=5, fill=_EV_COLOR, stroke=_EV_COLOR),
-            ),
+            _event_series(),
         )
         return out + ((cls._a_series("A ||u|| [N m]", a_auto),) if a_auto is not None else ())
 
