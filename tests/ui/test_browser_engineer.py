@@ -31,6 +31,9 @@ import yaml
 
 from server.schema import load_preset, preset_from_yaml
 
+from ._page import click as _click
+from ._page import select_tab as _tab
+
 _SLOW_MS = 120_000  # a shared, loaded machine renders the page in software: generous timeouts
 _TRIALS = 60
 _RUN_S = 5.0  # each trial's (and so the loaded point's) run length: past T = 4 s
@@ -45,19 +48,6 @@ def _row_input(page, label: str, nth: int = 0):
     lab = page.locator("label:visible").filter(has_text=pattern).nth(nth)
     lab.wait_for(timeout=_SLOW_MS)
     return lab.locator("xpath=ancestor::div[contains(@class, 'mantine-Flex-root')][1]").locator("input:not([type=hidden])").first
-
-
-def _click(el) -> None:
-    """A click as the page handles it (a DOM click: Playwright's pointer checks time out on a loaded machine)."""
-    el.wait_for(timeout=_SLOW_MS)
-    el.evaluate("e => e.click()")
-
-
-def _tab(page, name: str) -> None:
-    tab = page.get_by_role("tab", name=name)
-    tab.wait_for(timeout=_SLOW_MS)
-    if tab.get_attribute("aria-selected") != "true":
-        tab.click(timeout=_SLOW_MS)
 
 
 def _choose(page, label: str, option: str) -> None:

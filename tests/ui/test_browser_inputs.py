@@ -25,6 +25,8 @@ import pytest
 from server.schema import load_preset
 from server.schema.store import UserPresets
 
+from ._page import click as _click
+
 SHOTS = Path(__file__).resolve().parents[2] / "out" / "e2e"
 
 
@@ -67,12 +69,6 @@ def _type(page, box, text: str) -> None:
 
 def _open_folder(page, title: str, nth: int = 0) -> None:
     _click(page.get_by_text(title, exact=True).nth(nth))
-
-
-def _click(el) -> None:
-    """A click as the page handles it (a DOM click: Playwright's pointer checks time out on a loaded machine)."""
-    el.wait_for(timeout=60_000)
-    el.evaluate("e => e.click()")
 
 
 def test_an_h_off_the_grid_typed_in_the_slider_box_is_refused_with_the_nearest_values(dashboard, wait_for):

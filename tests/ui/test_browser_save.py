@@ -23,6 +23,9 @@ from server.cli import main
 from server.schema import load_preset, preset_from_dict, preset_from_yaml
 from server.schema.store import UserPresets
 
+from ._page import click as _click
+from ._page import select_tab as _tab
+
 _SLOW_MS = 120_000  # a shared, loaded machine renders the page in software: generous timeouts
 
 
@@ -38,19 +41,6 @@ def _point():
 @pytest.fixture(scope="module")
 def served(serve_page):
     return serve_page(_point(), rerun=False, speed=math.inf, viewport=(1440, 1000))
-
-
-def _click(el) -> None:
-    """A click as the page handles it (a DOM click: Playwright's pointer checks time out on a loaded machine)."""
-    el.wait_for(timeout=_SLOW_MS)
-    el.evaluate("e => e.click()")
-
-
-def _tab(page, name: str) -> None:
-    tab = page.get_by_role("tab", name=name)
-    tab.wait_for(timeout=_SLOW_MS)
-    if tab.get_attribute("aria-selected") != "true":
-        tab.click(timeout=_SLOW_MS)
 
 
 def _save_as_box(page):
