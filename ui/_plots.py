@@ -67,6 +67,7 @@ from controller.trigger import gap_and_threshold
 from server.engine.record import RunRecord
 
 __all__ = [
+    "point_series",
     "A_COLOR",
     "TICK_INCRS",
     "X_STEP_FRACTION",
@@ -118,15 +119,15 @@ class PlotSnapshot(Protocol):
     n_monitor: int
 
 
-def _event_series() -> uplot.Series:
-    """The events as points only (line width 0), left out of auto-ranging: the bins without one are NaN."""
+def point_series(label: str, color: str, size: float = 5) -> uplot.Series:
+    """Points only (line width 0), left out of auto-ranging: the rows without one are NaN (events, a "now" mark)."""
     return uplot.Series(
-        label="event",
-        stroke=_EV_COLOR,
+        label=label,
+        stroke=color,
         width=0,
         scale="y",
         auto=False,
-        points=uplot.Series_Points(show=True, size=5, fill=_EV_COLOR, stroke=_EV_COLOR),
+        points=uplot.Series_Points(show=True, size=size, fill=color, stroke=color),
     )
 
 
@@ -321,7 +322,7 @@ class LivePlots:
                 uplot.Series(label="ratio", stroke=_RATIO_COLOR, width=1.5, scale="y"),
                 uplot.Series(label="smallest in bin", stroke=_RATIO_COLOR, width=0.75, scale="y"),
                 uplot.Series(label="event at >= 1", stroke=_THR_COLOR, width=1.5, dash=(6.0, 3.0), scale="y"),
-                _event_series(),
+                point_series("event", _EV_COLOR),
                 # The bins' share of instants that fired, as an area from the bottom (the right axis).
                 uplot.Series(label="at >= 1 [% of bin]", stroke=_SHARE_COLOR, width=1.0, fill=_SHARE_FILL, scale="pct"),
             ),
@@ -360,7 +361,7 @@ class LivePlots:
             uplot.Series(label="t [s]"),
             uplot.Series(label="||u|| [N m]", stroke=_U_COLOR, width=1.5, scale="y"),
             # Points only (line width 0), left out of auto-ranging: the bins without an event are NaN.
-            _event_series(),
+            point_series("event", _EV_COLOR),
         )
         return out + ((cls._a_series("A ||u|| [N m]", a_auto),) if a_auto is not None else ())
 

@@ -33,6 +33,7 @@ from controller.trigger import beta, gap_and_threshold
 from server.live.session import Snapshot
 from server.schema import units
 
+from .._plots import point_series
 from .base import Panel, PanelContext
 
 __all__ = [
@@ -58,18 +59,6 @@ _CURVE_POINTS = 121
 _PAST_T = 1.2
 """The charts run to 1.2 T: past T, p1, p2 and beta stay 0."""
 _P1_COLOR, _P2_COLOR, _BETA_COLOR, _NOW_COLOR = "#1c7ed6", "#2b8a3e", "#0c8599", "#e03131"  # violet is A's (ui._plots)
-
-
-def _now_series() -> uplot.Series:
-    """A point only (line width 0) at the run's time: the other rows are NaN."""
-    return uplot.Series(
-        label="now",
-        stroke=_NOW_COLOR,
-        width=0,
-        scale="y",
-        auto=False,
-        points=uplot.Series_Points(show=True, size=8, fill=_NOW_COLOR, stroke=_NOW_COLOR),
-    )
 
 
 def _num(x: float, unit: str = "") -> str:
@@ -320,7 +309,7 @@ class ConceptsPanel(Panel):
                     uplot.Series(label="t [s]"),
                     uplot.Series(label="p1(t)", stroke=_P1_COLOR, width=1.5, scale="y"),
                     uplot.Series(label="p2(t) [s]", stroke=_P2_COLOR, width=1.5, scale="y"),
-                    _now_series(),
+                    point_series("now", _NOW_COLOR, size=8),
                 ),
                 title="Time-base generator p1, p2 (0 from T on)",
                 scales={**x_scale, "y": uplot.Scale(auto=True)},
@@ -333,7 +322,7 @@ class ConceptsPanel(Panel):
                 (
                     uplot.Series(label="t [s]"),
                     uplot.Series(label="beta(t) [N m]", stroke=_BETA_COLOR, width=1.5, scale="y"),
-                    _now_series(),
+                    point_series("now", _NOW_COLOR, size=8),
                 ),
                 title="Absolute threshold beta(t) = beta0 (T - t), 0 from T on",
                 scales={**x_scale, "y": uplot.Scale(auto=True)},
