@@ -95,6 +95,10 @@ class ServeConfig:
         tune_dir: Where the Tune tab's studies go (``--tune-dir``); None: ``server.studies.tune.default_root()``.
         spill_dir: Where a classroom's seats spill their records (``--spill-dir``); None:
             ``server.engine.record.default_spill_dir()``.
+        robot: Drive this real arm (``--robot``, ``"fr3"``) through ``server.robot`` instead of MuJoCo;
+            None: simulate. Not with ``classroom``.
+        fci: The arm's FCI address (``--fci``); needed with ``robot``.
+        realtime: Ask libfranka for a realtime kernel (``RealtimeConfig.kEnforce``); False: ``--no-realtime``.
     """
 
     host: str = "127.0.0.1"
@@ -114,6 +118,9 @@ class ServeConfig:
     instructor_token: str | None = None
     tune_dir: Path | None = None
     spill_dir: Path | None = None
+    robot: str | None = None
+    fci: str | None = None
+    realtime: bool = True
 
     @property
     def ports(self) -> dict[str, int]:

@@ -7,6 +7,7 @@
     petc serve [--preset NAME] [--host 127.0.0.1] [--port 8080]
                [--api-port P] [--rerun-port P] [--speed X] [--no-rerun] [--loop]
                [--classroom [--max-sessions N] [--idle-timeout MIN] [--instructor-token TOKEN] [--spill-dir DIR]]
+               [--robot fr3 --fci HOST [--no-realtime]]
     petc sweep-h --preset NAME_OR_PATH --h A:B:N|h1,h2,... [--out DIR] [--duration S] [--jobs N]
                  [--set key.path=value ...] [--h-star S]
     petc reproduce [--out DIR] [--quick] [--jobs N]
@@ -37,7 +38,7 @@ import argparse
 from collections.abc import Sequence
 from pathlib import Path
 
-from server.cli.arg_types import _host_name, _minutes, _port, _positive_duration, _samples, _sessions, _speed, _token
+from server.cli.arg_types import _fci_host, _host_name, _minutes, _port, _positive_duration, _samples, _sessions, _speed, _token
 from server.cli.common import EXIT_BAD_INPUT, EXIT_FAILED
 from server.cli.run_commands import _cmd_presets, _cmd_serve, _cmd_simulate, format_table
 from server.cli.study_commands import _cmd_bounds, _cmd_compare, _cmd_reproduce, _cmd_sweep_h, _cmd_tune
@@ -86,9 +87,8 @@ def build_parser() -> argparse.ArgumentParser:
     sv = sub.add_parser("serve", help="the live dashboard: viser page, REST API and rerun viewer")
     sv.add_argument(
         "--preset",
-        default="iiwa14_paper",
         metavar="NAME_OR_PATH",
-        help="shipped or user preset, or a YAML file (default: iiwa14_paper)",
+        help="shipped or user preset, or a YAML file (default: iiwa14_paper; with --robot fr3_paper_h1)",
     )
     sv.add_argument("--set", action="append", metavar="KEY.PATH=VALUE", help="override a preset value (repeatable)")
     sv.add_argument(
@@ -148,6 +148,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--tune-dir",
         metavar="DIR",
         help="where the Tune tab's studies go, one folder each (default $PETC_TUNE_DIR or ~/.local/share/petc-dashboard/tune)",
+    )
+    sv.add_argument(
+        "--robot",
+        choices=("fr3",),
+        help="drive a real arm through libfranka instead of MuJoCo (its simulated twin pinned as A); needs --fci",
+    )
+    sv.add_argument("--fci", type=_fci_host, metavar="HOST", help="with --robot: the arm's FCI address (the robot's IP)")
+    sv.add_argument(
+        "--no-realtime",
+        action="store_true",
+        help="with --robot: do not ask libfranka for a realtime kernel (for a protocol simulator and CI)",
     )
     sv.set_defaults(func=_cmd_serve)
     sw = sub.add_parser("sweep-h", help="sweep the monitoring period h (Remark rem:PETC): CSV, plot, table")

@@ -8,6 +8,7 @@ names what is allowed (exit status 2): a duration in (0, 3600] [s], a port
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import math
 import re
 from typing import Any
@@ -54,6 +55,19 @@ def _host_name(text: str) -> str:
             f"{text[:80]!r} is not a host name; allowed: a DNS name such as mylab-pc or mylab-pc.local (IP addresses need no flag)"
         )
     return text.lower()
+
+
+def _fci_host(text: str) -> str:
+    """``--fci``: the arm's address, an IP address (v4 or v6) or a host name."""
+    try:
+        return str(ipaddress.ip_address(text.strip()))
+    except ValueError:
+        pass
+    if not _HOST_NAME.fullmatch(text.strip()):
+        raise argparse.ArgumentTypeError(
+            f"{text[:80]!r} is not an address; allowed: an IP address such as 172.16.0.2, or a host name"
+        )
+    return text.strip().lower()
 
 
 def _speed(text: str) -> float:

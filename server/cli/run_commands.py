@@ -116,6 +116,17 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _robot_flags_problem(args: argparse.Namespace) -> str | None:
+    """Why the ``--robot`` flags of ``petc serve`` cannot go together (None: they can)."""
+    if args.robot and args.classroom:
+        return "--robot and --classroom cannot go together: one real arm is driven by one session, not a seat per browser"
+    if args.robot and not args.fci:
+        return f"--robot {args.robot} needs --fci HOST, the arm's FCI address (the robot's IP, or 127.0.0.1 for franka-sim)"
+    if not args.robot and (args.fci or args.no_realtime):
+        return "--fci and --no-realtime need --robot fr3"
+    return None
+
+
 def _cmd_serve(args: argparse.Namespace) -> int:
     from server.engine.record import Spill, SpillError, default_spill_dir
     from server.schema import PresetError
@@ -138,7 +149,14 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         instructor_token=args.instructor_token,
         tune_dir=args.tune_dir,
         spill_dir=args.spill_dir,
+        robot=args.robot,
+        fci=args.fci,
+        realtime=not args.no_realtime,
     )
+    refused = _robot_flags_problem(args)
+    if refused:
+        print(f"petc serve: {refused}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     if not args.classroom and (
         args.instructor_token or args.max_sessions != 40 or args.idle_timeout != 30.0 or args.spill_dir is not None
     ):
@@ -151,17 +169,39 @@ def _cmd_serve(args: argparse.Namespace) -> int:
             print(f"petc serve: {e}", file=sys.stderr)
             return EXIT_BAD_INPUT
     try:
-        preset = load_any(args.preset, UserPresets(args.presets_dir), args.set or ())
+        name = args.preset or ("fr3_paper_h1" if args.robot else "iiwa14_paper")
+        preset = load_any(name, UserPresets(args.presets_dir), args.set or ())
     except PresetError as e:
         print(f"petc serve: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if args.robot and preset.plant.model != args.robot:
+        print(
+            f"petc serve: --robot {args.robot} drives an FR3, and preset {preset.name} is for plant.model "
+            f"{preset.plant.model!r}; choose an {args.robot} preset (petc presets), e.g. --preset fr3_paper_h1",
+            file=sys.stderr,
+        )
+        return EXIT_BAD_INPUT
+    from server.engine.plant import SimulationError
+
     server = DashboardServer(preset, cfg)
     try:
         urls = server.start()
     except (PortError, PresetError, SpillError) as e:  # a port taken, a run too long to hold live, a bad --spill-dir
         print(f"petc serve: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    print(f"petc serve: {preset.name} running" + (" (classroom: one session per browser)" if args.classroom else ""), flush=True)
+    except SimulationError as e:  # --robot: the arm did not answer, or refused the connection
+        print(f"petc serve: --fci {args.fci}: {e}", file=sys.stderr)
+        return EXIT_FAILED
+    if args.robot:
+        print(
+            f"petc serve: {preset.name} on the {args.robot.upper()} at {args.fci}: a REAL ARM; it moves when you press "
+            "Start on the page (Stop on the page or POST /api/stop ends the motion)",
+            flush=True,
+        )
+    else:
+        print(
+            f"petc serve: {preset.name} running" + (" (classroom: one session per browser)" if args.classroom else ""), flush=True
+        )
     print(f"  dashboard     {urls['dashboard']}" + ("  (students open this)" if args.classroom else ""))
     if "instructor" in urls:
         print(f"  instructor    {urls['instructor']}  (keep this link to yourself: it holds the instructor's token)")

@@ -36,12 +36,15 @@ draws them):
 - :mod:`~server.live.session.snapshot`: what readers see;
 - :mod:`~server.live.session.archive`: the kept runs, the pin, the A/B table;
 - :mod:`~server.live.session.reading`: metrics and the health verdict;
+- :mod:`~server.live.session.arm`: a real arm under the session (no pacing, the approach, the stop, the twin);
 - :mod:`~server.live.session.live`: :class:`LiveSession`, which composes them.
 """
 
 from server.live.runs import NothingPinned as NothingPinned
 from server.live.runs import RunNotKept as RunNotKept
 from server.live.runs import RunSummary as RunSummary
+from server.live.session.arm import ArmMode as ArmMode
+from server.live.session.arm import ArmStatus as ArmStatus
 from server.live.session.commands import KICK_MAX_S as KICK_MAX_S
 from server.live.session.commands import SPEED_MAX as SPEED_MAX
 from server.live.session.commands import SPEED_MIN as SPEED_MIN
@@ -72,6 +75,8 @@ __all__ = [
     "KICK_MAX_S",
     "LiveSession",
     "PlantFactory",
+    "ArmMode",
+    "ArmStatus",
     "Snapshot",
     "AppliedChange",
     "Command",

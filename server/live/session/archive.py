@@ -28,7 +28,7 @@ from server.schema import Preset
 from server.schema.lineage import changed_against
 from server.studies.compare import compare_metrics, settings_diff
 
-__all__ = ["RunArchive", "RunB", "settings_in_force", "reproduction_notes"]
+__all__ = ["RunArchive", "RunB", "labelled", "settings_in_force", "reproduction_notes"]
 
 log = logging.getLogger(__name__)
 
@@ -69,13 +69,21 @@ def reproduction_notes(sim: Simulation, ended: str, kicks: Sequence[float] = ())
     if kicks:
         notes.append(f"kicked at t = {', '.join(f'{t:.4g}' for t in list(kicks)[:5])} s (a kick is not a setting)")
     if ended != "end" and sim.k < sim.n_samples:
+        how = "load" if ended == "replaced" else "reset" if ended == "reset" else ended  # "stopped: <reason>" (a real arm)
         notes.append(
-            f"cut short by a {'load' if ended == 'replaced' else 'reset'} at t = {sim.k * sim.dt:.4g} s of "
+            f"cut short by a {how} at t = {sim.k * sim.dt:.4g} s of "
             f"{sim.duration:g} s: petc simulate runs the whole {sim.duration:g} s"
         )
     if not isinstance(sim.plant, MujocoPlant):
         notes.append(f"ran on a {type(sim.plant).__name__}, and petc simulate runs the preset's MuJoCo model")
     return tuple(notes)
+
+
+def labelled(settings: dict[str, Any], what: str | None) -> dict[str, Any]:
+    """A run's settings summary (``settings_summary``) whose label and text start with ``what`` (None: as it is)."""
+    if not what:
+        return settings
+    return settings | {"label": f"{what}: {settings.get('label', '')}", "text": f"{what}: {settings.get('text', '')}"}
 
 
 class RunArchive:
@@ -100,16 +108,18 @@ class RunArchive:
         *,
         origin: Preset | None = None,
         kicks: Sequence[float] = (),
+        where: str | None = None,
     ) -> None:
         """Keep ``sim``'s run (once per run id; not a run without samples). Runner thread.
 
         Args:
             sim: The run.
             preset: The settings in force at its end.
-            ended: ``"end"``, ``"reset"`` or ``"replaced"``.
+            ended: ``"end"``, ``"reset"``, ``"replaced"`` or, on a real arm, ``"stopped: <reason>"``.
             run_id: Its id.
             origin: The preset it was loaded as (its summary names the fields changed against it).
             kicks: [s] When each kick it was given started.
+            where: The real arm it ran on (its label says so); None: simulated.
         """
         rec = sim.record
         if run_id == self.kept_id or rec.n_samples == 0:
@@ -119,7 +129,7 @@ class RunArchive:
             summary = RunSummary(
                 run_id=run_id,
                 preset=preset.name,
-                settings=settings_summary(preset, origin),
+                settings=labelled(settings_summary(preset, origin), f"on the {where}" if where else None),
                 ended=ended,
                 end_time=time.time(),
                 sim_s=sim.k * sim.dt,

@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+
+import numpy as np
 
 from server.schema import Preset
 
@@ -35,6 +37,7 @@ SPEED_MIN = 0.1
 SPEED_MAX = 100.0
 STEP_PERIODS_MAX = 10_000
 """Most monitoring periods one :meth:`LiveSession.step` advances."""
+_KICK_FRACTION = 0.25  # default kick: this share of each joint's torque limit
 KICK_MAX_S = 1.0
 """[s] Longest kick (:meth:`LiveSession.kick`)."""
 
@@ -74,6 +77,28 @@ class Kick:
 
     tau: tuple[float, ...]
     duration_s: float
+
+    @classmethod
+    def checked(cls, torque: Sequence[float] | None, duration_s: float, lo: np.ndarray, hi: np.ndarray) -> Kick:
+        """The kick asked for, checked against the arm's torque limits ``lo``, ``hi`` [N m]; None: a quarter of
+        each joint's limit, alternating in sign from joint to joint.
+
+        Raises:
+            ValueError: naming the bad torque or duration and what is allowed.
+        """
+        n = len(hi)
+        if torque is None:
+            tau = _KICK_FRACTION * np.asarray(hi, dtype=float) * np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
+        else:
+            tau = np.asarray(torque, dtype=float)
+            if tau.shape != (n,) or not np.all(np.isfinite(tau)):
+                raise ValueError(f"kick torque must be {n} finite numbers [N m], got {list(np.ravel(tau))}")
+            lim = np.maximum(np.abs(lo), np.abs(hi))
+            if np.any(np.abs(tau) > lim):
+                raise ValueError(f"kick torque must stay within the torque limits ±{lim.tolist()} N m")
+        if not (isinstance(duration_s, (int, float)) and 0 < duration_s <= KICK_MAX_S):
+            raise ValueError(f"kick duration_s = {duration_s!r} must be in (0, {KICK_MAX_S:g}] s")
+        return cls(tuple(float(x) for x in tau), float(duration_s))
 
 
 @dataclass(frozen=True)

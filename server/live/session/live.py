@@ -25,10 +25,12 @@ from typing import Any
 import mujoco
 
 from server.engine.health import Health
+from server.engine.plant import Plant, SimulationError
 from server.engine.record import RunRecord, Spill
 from server.engine.simulation import Simulation
 from server.live.runs import RunHistory, RunNotKept, RunSummary
 from server.live.session.archive import RunArchive, RunB
+from server.live.session.arm import ArmMode
 from server.live.session.commands import AppliedChange, ApplyLive, Command, check_speed
 from server.live.session.pace import Share
 from server.live.session.reading import RunReader
@@ -59,6 +61,8 @@ class LiveSession:
             its settings, at every reset; None: the MuJoCo plant the preset describes.
         spill: Allocate each run's record on disk (``server.engine.record.Spill``: a classroom seat, whose
             memory then holds no record); None: in memory (single-user). :meth:`set_spill` changes it for the next runs.
+        arm: Drive a real arm (``petc serve --robot``, :mod:`server.live.session.arm`): every run on
+            ``arm.plant`` (``plant`` must be None), on the reference path, paced by the arm; its twin pinned as A.
 
     The simulation thread (:meth:`start`) is the only writer of the run; all
     methods are thread-safe and return quickly (a reset is done by the thread).
@@ -75,8 +79,13 @@ class LiveSession:
         tick_s: float = TICK_S,
         plant: PlantFactory | None = None,
         spill: Spill | None = None,
+        arm: ArmMode | None = None,
     ) -> None:
         check_speed(speed)
+        if arm is not None:
+            if plant is not None:
+                raise ValueError("a session drives either a real arm (arm) or the plants of a factory (plant), not both")
+            plant, engine = _arm_factory(arm), "python"
         if not 0.001 <= tick_s <= MAX_CHUNK_S:
             raise ValueError(f"tick_s must be in [0.001, {MAX_CHUNK_S}] s, not {tick_s}")
         check_live_run(preset)
@@ -96,6 +105,7 @@ class LiveSession:
             paused=paused,
             tick_s=tick_s,
             spill=spill,
+            arm=arm,
         )
         self._reader = RunReader(self._snapshot_and_run)
         self._max_bytes: int | None = None  # a run's record at most (limit_memory)
@@ -108,7 +118,9 @@ class LiveSession:
         self._runner.start()
 
     def stop(self, timeout: float = 5.0) -> None:
-        """Stop the simulation thread and wait for it."""
+        """Stop the simulation thread and wait for it (a real arm's motion ends first)."""
+        if self._runner.arm is not None:
+            self._runner.arm.close()
         self._runner.stop(timeout)
 
     @property
@@ -408,7 +420,24 @@ class LiveSession:
         self._runner.reset()
 
     def pause(self) -> None:
+        """Hold the run where it is; on a real arm the motion ends (:meth:`stop_motion`): a run cannot hold an arm still."""
+        self.stop_motion("paused")
+
+    def stop_motion(self, why: str = "stop button") -> bool:
+        """End the motion and pause: on a real arm at its next cycle, the run kept as it is and said stopped
+        (``why``), never resumed (Reset starts a new run, the approach first); on a simulated plant, a pause.
+
+        Returns whether a real arm was moving.
+        """
+        arm = self._runner.arm
+        moving = arm.request_stop(why) if arm is not None else False
         self._runner.pause()
+        return moving
+
+    @property
+    def real_arm(self) -> bool:
+        """Whether the runs drive a real arm (``petc serve --robot``)."""
+        return self._runner.arm is not None
 
     def resume(self) -> bool:
         """Run on, paced at the target speed. Returns False, and changes nothing, for a run at its end:
@@ -416,7 +445,9 @@ class LiveSession:
         return self._runner.resume()
 
     def step(self, periods: int = 1) -> None:
-        """While paused, advance ``periods`` monitoring periods (pauses if running)."""
+        """While paused, advance ``periods`` monitoring periods (pauses if running). Not on a real arm (ValueError)."""
+        if self.real_arm:
+            raise ValueError("step is for a simulated arm: a real arm cannot wait for its command between two periods")
         self._runner.step(periods)
 
     def limit_memory(self, run_bytes: int, kept_bytes: int, *, held_on: str | None = None) -> None:
@@ -466,5 +497,25 @@ class LiveSession:
             torque: [N m] Per joint; None: a quarter of each joint's torque
                 limit, alternating in sign from joint to joint.
             duration_s: [s] In (0, 1].
+
+        Raises:
+            ValueError: a bad torque or duration; on a real arm, always (push it by hand).
         """
+        if self.real_arm:
+            raise ValueError("kick pushes a simulated arm only: a real arm is pushed by hand")
         self._runner.kick(torque, duration_s)
+
+
+def _arm_factory(arm: ArmMode) -> PlantFactory:
+    """The plant factory of a real arm: its one plant for every run whose preset is for that arm."""
+    plant = arm.plant
+
+    def factory(preset: Preset) -> Plant:
+        if preset.plant.model != "fr3" or preset.simulation.dt != plant.dt:
+            raise SimulationError(
+                f"the {arm.name} runs FR3 presets at dt = {plant.dt:g} s: {preset.name} has plant.model "
+                f"{preset.plant.model!r} and dt = {preset.simulation.dt:g} s"
+            )
+        return plant
+
+    return factory

@@ -18,7 +18,8 @@ thread (:class:`~server.live.session.building.RunBuilder`, the latest
 settings winning), the old run goes on meanwhile (its snapshot says
 ``starting``), and the two are swapped at once when the new one is ready;
 the commands queued after the reset wait for the new run. With
-``loop_runs`` the next run is built ahead, shortly before the end.
+``loop_runs`` the next run is built ahead, shortly before the end. On a real arm, what changes is
+:class:`~server.live.session.arm.ArmDriver`'s.
 
 In a classroom the seats share the machine: the runner then holds a
 :class:`~server.live.session.pace.Share` of a budget (:attr:`Runner.pace`),
@@ -33,6 +34,7 @@ settings (what a reset runs, what a live change puts in force) come from
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import threading
@@ -46,9 +48,9 @@ from server.engine.plant import MujocoPlant, Plant
 from server.engine.record import Spill
 from server.engine.simulation import Simulation, SimulationError, plant_config
 from server.live.session.archive import RunArchive
+from server.live.session.arm import ArmDriver, ArmMode
 from server.live.session.building import Built, RunBuilder, reference_elsewhere
 from server.live.session.commands import (
-    KICK_MAX_S,
     STEP_PERIODS_MAX,
     AppliedChange,
     ApplyLive,
@@ -74,7 +76,6 @@ MAX_CHUNK_S = 0.05
 _FAST_CHUNK_S = 0.1  # [s] per iteration when unpaced: few GIL hand-overs per simulated second
 _BEHIND_S = 0.25  # [s] of lag after which pacing gives up catching up (the lag is dropped, the segment still runs)
 _RTF_WINDOW_S = 0.5  # [s] of wall time per real-time-factor measurement
-_KICK_FRACTION = 0.25  # default kick: this share of each joint's torque limit
 _AHEAD_S = 1.0  # [s] of wall time before a run's end (at least twice the last build's) to build the next with loop_runs
 
 PlantFactory = Callable[[Preset], Plant]
@@ -112,6 +113,7 @@ class Runner:
         paused: bool,
         tick_s: float,
         spill: Spill | None = None,
+        arm: ArmMode | None = None,
     ) -> None:
         self.settings = settings
         self.archive = archive
@@ -124,7 +126,8 @@ class Runner:
         self._tick_s = float(tick_s)
         self.spill = spill
         """Where the next runs' records are allocated (``server.engine.record.Spill``); None: in memory."""
-        self.sim = self._build(preset, reset_plant=True)
+        self.arm = ArmDriver(arm, self) if arm is not None else None  # a real arm's side of the loop
+        self.sim = self._build(preset, reset_plant=self.arm is None)  # a real arm moves when the run starts
         self._builder = RunBuilder(self._build, self._wake.set)
         self._keeper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="petc-keep")  # runs enter the archive in order
         self.queue = CommandQueue()
@@ -143,7 +146,7 @@ class Runner:
         self.pace: Share | None = None
         """The session's share of a classroom's budget (None: paced at its own speed alone)."""
         self.version = 0
-        self.run_id = 0
+        self.run_id = 0 if self.arm is None else 1  # on a real arm run i's twin is run i - 1
         self.message = ""
         self.held = False  # the run ended and holds (paused by its end, not by the user)
         self.starting = False  # a reset waits for its new run to be built (the loop thread sets it)
@@ -164,6 +167,8 @@ class Runner:
         run still drives; an expensive reference is computed in a worker process (:func:`reference_elsewhere`).
         """
         plant = MujocoPlant(plant_config(preset)) if self._plant is None else self._plant(preset)
+        if self.arm is not None:
+            preset = self.arm.mode.run_preset(preset)
         if not reset_plant:  # off the loop thread: the long part in a worker process, clear of the interpreter lock
             reference_elsewhere(preset, plant)
         return Simulation(preset, engine=self.engine, plant=plant, reset_plant=reset_plant, spill=self.spill)
@@ -219,6 +224,7 @@ class Runner:
             loop_runs=self.loop_runs,
             starting=self.starting,
             rate=self.rate,
+            arm=self.arm.status if self.arm is not None else None,
         )
 
     def publish(self) -> None:
@@ -277,13 +283,14 @@ class Runner:
             self.held = False
             self.paused = True
             self.bump()
+        self._wake.set()
 
     def resume(self) -> bool:
         """Run on, paced at the target speed; returns False for a run at its end, which stays as it is
         (a reset starts a new run: resuming it would only run the same settings again). After a reset
         asked for (the new run on its way), the new run runs."""
         with self._lock:
-            if self.sim.done:
+            if self.sim.done or (self.arm is not None and self.arm.stopped(self.sim)):
                 if not (self.starting or self.queue.has(Reset)):  # no new run on its way
                     return False
                 self.held = True  # the end holds it until the new run starts, which then runs
@@ -312,21 +319,9 @@ class Runner:
     def kick(self, torque: Sequence[float] | None = None, duration_s: float = 0.05) -> None:
         """Add a short torque impulse to the disturbance (see :meth:`LiveSession.kick`)."""
         plant = self.sim.plant
-        n = plant.n
-        if torque is None:
-            sign = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
-            tau = _KICK_FRACTION * plant.torque_hi * sign
-        else:
-            tau = np.asarray(torque, dtype=float)
-            if tau.shape != (n,) or not np.all(np.isfinite(tau)):
-                raise ValueError(f"kick torque must be {n} finite numbers [N m], got {list(np.ravel(tau))}")
-            lim = np.maximum(np.abs(plant.torque_lo), np.abs(plant.torque_hi))
-            if np.any(np.abs(tau) > lim):
-                raise ValueError(f"kick torque must stay within the torque limits ±{lim.tolist()} N m")
-        if not (isinstance(duration_s, (int, float)) and 0 < duration_s <= KICK_MAX_S):
-            raise ValueError(f"kick duration_s = {duration_s!r} must be in (0, {KICK_MAX_S:g}] s")
+        kick = Kick.checked(torque, duration_s, plant.torque_lo, plant.torque_hi)
         with self._lock:
-            self.queue.append(Kick(tuple(float(x) for x in tau), float(duration_s)))
+            self.queue.append(kick)
         self._wake.set()
 
     # -- the loop (simulation thread) ------------------------------------------
@@ -429,8 +424,11 @@ class Runner:
         old, running, old_id = self.sim, self.settings.running, self.run_id
         old_origin, old_kicks = self.origin, self.kicks
         ended = "end" if old.done else ("replaced" if preset.name != running.name else "reset")
+        if self.arm is not None:
+            self.arm.swapped(old)  # its motion finished; the new run's approach is run by the loop
         with self._lock:
-            sim.begin()  # the old run drives its plant no more (the factory may have handed back the same)
+            if self.arm is None:  # the old run drives its plant no more (the factory may have handed back the same)
+                sim.begin()
             self.sim = sim
             self.settings.running = preset
             # A queued live change was built on the previous run's settings; the new run has the
@@ -449,7 +447,7 @@ class Runner:
             if self.held:  # the run held at its end: the new one runs
                 self.held, self.paused = False, False
             self.starting = False
-            self.run_id += 1
+            self.run_id += 1 if self.arm is None else 2  # (a real arm's run and its twin)
             self.version += 1
             self.message = ""
             self._events.restart()
@@ -486,7 +484,8 @@ class Runner:
 
         ``origin``: the preset it was loaded as; ``kicks``: [s] when each kick started.
         """
-        future = self._keeper.submit(self.archive.keep, sim, preset, ended, run_id, origin=origin, kicks=tuple(kicks))
+        where = self.arm.mode.name if self.arm is not None else None
+        future = self._keeper.submit(self.archive.keep, sim, preset, ended, run_id, origin=origin, kicks=tuple(kicks), where=where)
         if wait:
             future.result()
 
@@ -518,6 +517,8 @@ class Runner:
         the ended one is kept as it is replaced; while it is still being
         built, the ended run holds its last sample.
         """
+        if self.arm is not None:
+            self.arm.at_end(sim)
         if self.loop_runs and not paused:
             if not self.starting:
                 self.reset()
@@ -579,6 +580,8 @@ class Runner:
                 continue
             now = time.perf_counter()
             if paused and steps == 0:  # the queued commands wait for the next step or the resume
+                if self.arm is not None:
+                    self.arm.idle(sim)
                 self._hold_pace()
                 if self.rtf != 0.0:
                     with self._lock:
@@ -598,6 +601,10 @@ class Runner:
                 anchor_wall, anchor_t, last_pace = now, t_sim, pace
             if steps:
                 n = 0  # one monitoring period, below
+            elif self.arm is not None:  # the arm paces the run: segment after segment
+                if self.arm.stopped(sim) or not self.arm.begin(sim):
+                    continue
+                n = max(1, int(round(self.arm.mode.segment_s / sim.dt)))
             elif math.isinf(pace):
                 n = int(round(_FAST_CHUNK_S / sim.dt))
             else:
@@ -661,9 +668,12 @@ class Runner:
             n = min(n, sim.steps_to_instant(left)) if left > 0 else n
             sim.plant.set_disturbance(self.settings.running.resolved()["disturbance"]["d"], tau)
         try:
-            with self._lock:
+            with self._lock if self.arm is None else contextlib.nullcontext():  # a real arm's cycles wait for no lock
                 sim.advance(n)
         except SimulationError as e:
+            if self.arm is not None:
+                self.arm.ended(sim, e)
+                return
             with self._lock:
                 self.message = str(e)
                 self.paused = True

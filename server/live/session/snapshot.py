@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -19,6 +19,9 @@ from server.engine.record import RunRecord
 from server.engine.simulation import Simulation
 from server.schema import Preset
 from server.schema.lineage import changed_against
+
+if TYPE_CHECKING:
+    from server.live.session.arm import ArmStatus
 
 __all__ = ["Snapshot", "MONITOR_KEYS", "EventCount", "take_snapshot", "unrun_changes"]
 
@@ -52,6 +55,8 @@ class Snapshot:
             this is the run it replaces, still going (or holding at its end).
         rate: The share of ``speed`` a classroom's shared budget gives this session (1: all of it;
             below 1: more seats than the machine holds at real time, ``server.live.session.pace``).
+        arm: The real arm the run drives (``server.live.session.arm.ArmStatus``: moving, stopped and why, its
+            counts); None: a simulated plant.
     """
 
     run_id: int
@@ -79,6 +84,7 @@ class Snapshot:
     loop_runs: bool = False
     starting: bool = False
     rate: float = 1.0
+    arm: ArmStatus | None = None
 
     @property
     def qpos_ref(self) -> np.ndarray:
@@ -141,6 +147,7 @@ def take_snapshot(
     loop_runs: bool,
     starting: bool = False,
     rate: float = 1.0,
+    arm: ArmStatus | None = None,
 ) -> Snapshot:
     """The :class:`Snapshot` of the run ``sim`` now (its latest sample and counts), with the loop's state given."""
     rec = sim.record
@@ -173,6 +180,7 @@ def take_snapshot(
         loop_runs=loop_runs,
         starting=starting,
         rate=rate,
+        arm=arm,
     )
 
 
