@@ -143,7 +143,14 @@ class ArmStatus:
 
     def to_json(self) -> dict[str, Any]:
         c = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in self.counters.items()}
-        return {"name": self.name, "state": self.state, "moving": self.moving, "reason": self.reason, "counters": c, "twin": self.twin}
+        return {
+            "name": self.name,
+            "state": self.state,
+            "moving": self.moving,
+            "reason": self.reason,
+            "counters": c,
+            "twin": self.twin,
+        }
 
 
 def _nice() -> None:
@@ -387,5 +394,3 @@ class ArmDriver:
             log.info("twin of robot run %d simulated in %.1f s, pinned as A", run_id, time.perf_counter() - t0)
 
         self._twins.submit(preset, done)
-
-

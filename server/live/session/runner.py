@@ -484,8 +484,8 @@ class Runner:
 
         ``origin``: the preset it was loaded as; ``kicks``: [s] when each kick started.
         """
-        where = self.arm.mode.name if self.arm is not None else None
-        future = self._keeper.submit(self.archive.keep, sim, preset, ended, run_id, origin=origin, kicks=tuple(kicks), where=where)
+        on = self.arm.mode.name if self.arm is not None else None  # the real arm it ran on
+        future = self._keeper.submit(self.archive.keep, sim, preset, ended, run_id, origin=origin, kicks=tuple(kicks), where=on)
         if wait:
             future.result()
 
