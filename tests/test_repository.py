@@ -115,6 +115,7 @@ LAYERS = {
     "server.schema": 1,
     "server.engine": 2,
     "server.studies": 3,
+    "server.robot": 3,
     "server.live": 4,
     "ui": 5,
     "server.cli": 5,
@@ -199,4 +200,4 @@ def test_server_top_holds_only_the_package_file_and_the_cli():
     top = sorted(p.name for p in entries if p.is_file() and p.suffix != ".pyc")
     assert top == ["__init__.py"]
     subs = sorted(p.name for p in entries if p.is_dir())
-    assert subs == ["cli", "engine", "live", "schema", "studies"]
+    assert subs == ["cli", "engine", "live", "robot", "schema", "studies"]

@@ -39,6 +39,7 @@ from pathlib import Path
 
 from server.cli.arg_types import _host_name, _minutes, _port, _positive_duration, _samples, _sessions, _speed, _token
 from server.cli.common import EXIT_BAD_INPUT, EXIT_FAILED
+from server.cli.robot_command import add_robot_parser
 from server.cli.run_commands import _cmd_presets, _cmd_serve, _cmd_simulate, format_table
 from server.cli.study_commands import _cmd_bounds, _cmd_compare, _cmd_reproduce, _cmd_sweep_h, _cmd_tune
 
@@ -68,6 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--engine", choices=ENGINES, default="auto", help="closed-loop engine (default: compiled if numba is present)"
     )
     ss.set_defaults(func=_cmd_simulate)
+    add_robot_parser(sub)
     sb = sub.add_parser("bounds", help="the paper's bounds (eps_bar, a, l_1, nu, h*) beside what a run measured")
     sb.add_argument("--preset", required=True, metavar="NAME_OR_PATH", help="a shipped preset name or a YAML file")
     sb.add_argument("--set", action="append", metavar="KEY.PATH=VALUE", help="override a preset value (repeatable)")

@@ -1,0 +1,129 @@
+"""One run of a preset's law on the robot, and the simulation's prediction of it.
+
+:func:`run_on_robot` drives a :class:`~server.robot.franka.FrankaPlant` with
+the same :class:`~server.engine.simulation.Simulation` loop as ``petc
+simulate`` (its reference path, one monitoring period per segment, so that
+a stop loses at most one period), and returns the same run record: ``q`` and
+``dq`` are what the robot measured, ``u`` the law's held torque (what
+``check_record`` checks), plus the array ``u_sent``, the torque written after
+the shaper (``server.robot.safety``). The robot's sensors bring their own
+noise, so the preset's simulated sensor noise is left out of the robot run
+(:func:`robot_preset`); the prediction keeps the preset as it is.
+"""
+
+from __future__ import annotations
+
+import gc
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from server.engine.record import RunRecord
+from server.engine.simulation import Simulation, simulate
+from server.robot.franka import FrankaPlant, RobotStop
+from server.schema import Preset, preset_from_dict
+
+__all__ = ["RobotResult", "robot_preset", "run_on_robot", "predict"]
+
+
+@dataclass
+class RobotResult:
+    """A robot run: its record (``u_sent`` included), metrics, and why it ended early (None: it ran to its end)."""
+
+    record: RunRecord
+    metrics: dict[str, Any]
+    preset: Preset
+    stop: RobotStop | None
+
+
+def robot_preset(preset: Preset) -> Preset:
+    """``preset`` without its simulated sensor noise (``simulation.noise`` zeroed): what runs on the arm."""
+    data = preset.model_dump(mode="json")
+    noise = data["simulation"]["noise"]
+    if noise.get("q_std", 0) == 0 and noise.get("dq_std", 0) == 0:
+        return preset
+    noise["q_std"] = 0.0
+    noise["dq_std"] = 0.0
+    return preset_from_dict(data, source=f"{preset.name} on the robot")
+
+
+def attach_sent(record: RunRecord, plant: FrankaPlant) -> None:
+    """Put the plant's ``u_sent`` (one row per recorded sample) in the record's arrays."""
+    sent = np.zeros_like(record.arrays["u"])
+    m = min(record.n_samples, len(plant.u_sent))
+    sent[:m] = plant.u_sent[:m]
+    record.arrays["u_sent"] = sent
+
+
+def robot_metrics(sim: Simulation, plant: FrankaPlant, stop: RobotStop | None) -> dict[str, Any]:
+    """The run's metrics (as ``petc simulate``'s), with the robot's own counts under ``robot``."""
+    m = sim.metrics()
+    c = plant.counters
+    m["robot"] = {
+        "host": plant.host,
+        "cycles": int(c["cycles"]),
+        "clipped": int(c["clipped"]),
+        "rate_limited": int(c["rate_limited"]),
+        "success_rate": c["success_rate"],
+        "worst_gap_s": c["worst_gap_s"],
+        "stop_reason": None if stop is None else stop.reason,
+        "stop_detail": None if stop is None else str(stop),
+    }
+    return m
+
+
+def run_on_robot(
+    preset: Preset,
+    plant: FrankaPlant,
+    *,
+    duration: float | None = None,
+    progress: Callable[[float], None] | None = None,
+    on_start: Callable[[], None] | None = None,
+    quiet_gc: bool = True,
+) -> RobotResult:
+    """Move the arm to the initial posture, run the law to the end (or to a stop), finish the motion.
+
+    Args:
+        on_start: Called once the arm is at the initial posture, as the law starts.
+        quiet_gc: Keep Python's cyclic garbage collector still while the law runs (a full collection can take
+            tens of milliseconds, many cycles; what a cycle allocates is freed by reference counting anyway).
+            Process-wide: a caller with other threads (the dashboard) may want False.
+
+    Raises:
+        RobotStop: before the law started (the approach refused, stopped or failed): nothing recorded.
+    """
+    sim = Simulation(robot_preset(preset), duration=duration, engine="python", plant=plant)  # the approach
+    if on_start is not None:
+        on_start()
+    stop: RobotStop | None = None
+    gc_was = gc.isenabled()
+    if quiet_gc:
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+    try:
+        step = sim.steps_per_monitor
+        while not sim.done:
+            sim.advance(step)
+            if progress is not None and sim.k % 250 < step:
+                progress(sim.k / sim.n_samples)
+    except RobotStop as e:
+        stop = e
+    finally:
+        if quiet_gc:
+            if gc_was:
+                gc.enable()
+            gc.unfreeze()
+        try:
+            plant.finish()
+        except RobotStop as e:  # the robot had stopped it already: its reason wins if none was known
+            stop = stop or e
+    attach_sent(sim.record, plant)
+    return RobotResult(record=sim.record, metrics=robot_metrics(sim, plant, stop), preset=sim.preset, stop=stop)
+
+
+def predict(preset: Preset, *, duration: float | None = None) -> dict[str, Any]:
+    """The simulation's metrics of the same preset (its MuJoCo FR3): what the robot run is held against."""
+    return simulate(preset, duration=duration).metrics
