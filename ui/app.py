@@ -6,6 +6,9 @@ Ports (all on ``host``, loopback unless the user asks otherwise):
 - ``api_port`` (port + 1): the FastAPI app, OpenAPI at ``/docs``;
 - ``rerun_port`` (port + 2): rerun's gRPC server, and its web viewer on rerun_port + 1.
 
+With ``--robot fr3 --fci HOST`` (:meth:`DashboardServer._robot_session`) the loop drives that arm through
+``server.robot`` instead of MuJoCo, its simulated twin pinned as A (``server.live.session.arm``).
+
 Threads: the simulation loop (``server.live.session``, the only writer of the run),
 viser's own server thread, the dashboard refresh (``ui.dashboard``), uvicorn,
 and the rerun pump (``server.live.telemetry``). :meth:`DashboardServer.stop` stops
@@ -24,7 +27,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from server.live.api import ApiConfig, create_app
 from server.live.heap import trim_heap
@@ -46,6 +49,10 @@ if TYPE_CHECKING:  # imported where they start: rerun and viser load only when a
 __all__ = ["ServeConfig", "DashboardServer", "PortError", "port_problem", "free_port_block"]
 
 log = logging.getLogger(__name__)
+
+ARM_SWITCH_INTERVAL_S = 0.0005
+"""[s] The interpreter's switch interval with a real arm (``--robot``): a thread waiting for the lock gets it
+within this (``sys.setswitchinterval``; CPython's default, 5 ms, is five of the arm's cycles)."""
 
 TRIM_EVERY_S = 5.0
 """[s] How often the classroom's reaper thread gives the heap's free memory back (:func:`server.live.heap.trim_heap`,
@@ -99,6 +106,7 @@ class ServeConfig:
             None: simulate. Not with ``classroom``.
         fci: The arm's FCI address (``--fci``); needed with ``robot``.
         realtime: Ask libfranka for a realtime kernel (``RealtimeConfig.kEnforce``); False: ``--no-realtime``.
+        safety: The arm's safety rules (``server.robot.SafetyConfig``: ``--watchdog-ms``, ...); None: the defaults.
     """
 
     host: str = "127.0.0.1"
@@ -121,6 +129,7 @@ class ServeConfig:
     robot: str | None = None
     fci: str | None = None
     realtime: bool = True
+    safety: Any = None
 
     @property
     def ports(self) -> dict[str, int]:
@@ -205,6 +214,7 @@ class DashboardServer:
         self.classroom: Classroom | None = None
         self._page: ClassroomPage | None = None
         self._reaper_stop = threading.Event()
+        self._plant: Any = None  # --robot: the connected arm (server.robot.FrankaPlant), closed last
 
     def start(self) -> dict[str, str]:
         """Start everything; returns name -> URL. Raises :class:`PortError` if a port is taken."""
@@ -222,7 +232,10 @@ class DashboardServer:
         ports = c.ports
         if c.classroom:
             return self._start_classroom(h, ports)
-        self.session = LiveSession(self.preset, engine=c.engine, speed=c.speed, loop_runs=c.loop_runs)
+        if c.robot:
+            self.session = self._robot_session()
+        else:
+            self.session = LiveSession(self.preset, engine=c.engine, speed=c.speed, loop_runs=c.loop_runs)
         from server.schema.store import UserPresets
 
         store = UserPresets(c.presets_dir)
@@ -277,6 +290,35 @@ class DashboardServer:
             self._ui.start()
         self._start_uvicorn(c.host, api_port)
         return self.urls
+
+    def _robot_session(self) -> LiveSession:
+        """``--robot``: connect the arm (``server.robot``, RobotStop within seconds when nothing answers) and a
+        session that drives it, paused: nothing moves before the user presses Start (``server.live.session.arm``)."""
+        import sys
+
+        from server.live.session import ArmMode
+        from server.robot import FrankaPlant, SafetyConfig, robot_preset
+        from server.robot.run import attach_sent
+
+        c = self.config
+        if c.classroom or not c.fci:
+            raise ValueError("--robot needs --fci and cannot go with --classroom")
+        plant = FrankaPlant.connect(c.fci, robot_preset(self.preset), realtime=c.realtime, safety=c.safety or SafetyConfig())
+        self._plant = plant
+        # The arm's cycles wait for the interpreter lock whenever another thread (the page's refresh, the API)
+        # holds it: a short switch interval hands it back within a cycle (CPython's default is 5 ms).
+        sys.setswitchinterval(ARM_SWITCH_INTERVAL_S)
+        mode = ArmMode(
+            plant,
+            name=f"{c.robot.upper()} at {c.fci}",
+            run_preset=robot_preset,
+            attach=lambda rec: attach_sent(rec, plant),
+        )
+        try:
+            return LiveSession(self.preset, arm=mode, paused=True, loop_runs=False)
+        except Exception:
+            plant.close()
+            raise
 
     def _start_classroom(self, h: str, ports: dict[str, int]) -> dict[str, str]:
         """``--classroom``: the seats, their REST routes and the per-browser page (rerun: each seat's ``.rrd`` download, no stream)."""
@@ -366,7 +408,9 @@ class DashboardServer:
             time.sleep(0.02)
 
     def stop(self) -> None:
-        """Stop everything (idempotent) and free the ports."""
+        """Stop everything (idempotent) and free the ports; a real arm's motion ends first."""
+        if self.session is not None and self.session.real_arm:
+            self.session.stop_motion("the dashboard stopped")
         if self._uvicorn is not None:
             self._uvicorn.should_exit = True
             if self._uvicorn_thread is not None:
@@ -394,6 +438,9 @@ class DashboardServer:
         if self._rerun is not None:
             self._rerun.close()
             self._rerun = None
+        if self._plant is not None:  # after the session: its loop finished the motion
+            self._plant.close()
+            self._plant = None
 
     def serve_forever(self) -> None:
         """Block until Ctrl+C or SIGTERM, then stop.

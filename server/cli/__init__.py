@@ -7,7 +7,8 @@
     petc serve [--preset NAME] [--host 127.0.0.1] [--port 8080]
                [--api-port P] [--rerun-port P] [--speed X] [--no-rerun] [--loop]
                [--classroom [--max-sessions N] [--idle-timeout MIN] [--instructor-token TOKEN] [--spill-dir DIR]]
-               [--robot fr3 --fci HOST [--no-realtime]]
+               [--robot fr3 --fci HOST [--no-realtime] [--approach-speed RAD_S] [--approach-max RAD]
+                [--watchdog-ms MS] [--stall-ms MS]]
     petc sweep-h --preset NAME_OR_PATH --h A:B:N|h1,h2,... [--out DIR] [--duration S] [--jobs N]
                  [--set key.path=value ...] [--h-star S]
     petc reproduce [--out DIR] [--quick] [--jobs N]
@@ -40,7 +41,7 @@ from pathlib import Path
 
 from server.cli.arg_types import _fci_host, _host_name, _minutes, _port, _positive_duration, _samples, _sessions, _speed, _token
 from server.cli.common import EXIT_BAD_INPUT, EXIT_FAILED
-from server.cli.robot_command import add_robot_parser
+from server.cli.robot_command import add_robot_parser, add_safety_flags
 from server.cli.run_commands import _cmd_presets, _cmd_serve, _cmd_simulate, format_table
 from server.cli.study_commands import _cmd_bounds, _cmd_compare, _cmd_reproduce, _cmd_sweep_h, _cmd_tune
 
@@ -162,6 +163,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="with --robot: do not ask libfranka for a realtime kernel (for a protocol simulator and CI)",
     )
+    add_safety_flags(sv)  # with --robot: the safety rules, as petc robot's
     sv.set_defaults(func=_cmd_serve)
     sw = sub.add_parser("sweep-h", help="sweep the monitoring period h (Remark rem:PETC): CSV, plot, table")
     sw.add_argument("--preset", required=True, metavar="NAME_OR_PATH", help="a shipped preset name or a YAML file")

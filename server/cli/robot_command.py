@@ -25,7 +25,6 @@ EXIT_INTERRUPTED = 130
 
 def add_robot_parser(sub: Any) -> None:
     """The ``robot`` subcommand and its flags."""
-    from server.robot.safety import SAFETY_RANGES
 
     sr = sub.add_parser("robot", help="run a preset's law on a Franka Research 3 through libfranka (pip install '.[robot]')")
     sr.add_argument(
@@ -41,8 +40,17 @@ def add_robot_parser(sub: Any) -> None:
     )
     sr.add_argument("--json", action="store_true", help="print one JSON object (robot and prediction) instead of the tables")
     sr.add_argument("--no-prediction", action="store_true", help="do not simulate the same preset for comparison")
+    add_safety_flags(sr)
+    sr.add_argument("--duration", type=_positive_duration, metavar="S", help="run time [s], overrides simulation.duration")
+    sr.set_defaults(func=_cmd_robot)
+
+
+def add_safety_flags(p: Any) -> None:
+    """The flags of the safety rules (``server.robot.SafetyConfig``), for ``petc robot`` and ``petc serve --robot``."""
+    from server.robot.safety import SAFETY_RANGES
+
     lo, hi = SAFETY_RANGES["approach_speed"]
-    sr.add_argument(
+    p.add_argument(
         "--approach-speed",
         type=_in_range(float, lo, hi, "a speed", " rad/s"),
         default=0.25,
@@ -50,7 +58,7 @@ def add_robot_parser(sub: Any) -> None:
         help=f"peak joint speed of the move to the initial posture (default 0.25; allowed {lo:g}-{hi:g} rad/s)",
     )
     lo, hi = SAFETY_RANGES["approach_max_rad"]
-    sr.add_argument(
+    p.add_argument(
         "--approach-max",
         type=_in_range(float, lo, hi, "an angle", " rad"),
         default=1.0,
@@ -58,7 +66,7 @@ def add_robot_parser(sub: Any) -> None:
         help=f"refuse when the arm is farther than this from the initial posture on any joint (default 1.0; allowed {lo:g}-{hi:g} rad)",
     )
     lo, hi = SAFETY_RANGES["overrun_s"]
-    sr.add_argument(
+    p.add_argument(
         "--watchdog-ms",
         type=_in_range(float, 1e3 * lo, 1e3 * hi, "a time", " ms"),
         default=5.0,
@@ -66,15 +74,25 @@ def add_robot_parser(sub: Any) -> None:
         help=f"end the run when the law's computation of one cycle takes longer (default 5; allowed {1e3 * lo:g}-{1e3 * hi:g} ms)",
     )
     lo, hi = SAFETY_RANGES["stall_s"]
-    sr.add_argument(
+    p.add_argument(
         "--stall-ms",
         type=_in_range(float, 1e3 * lo, 1e3 * hi, "a time", " ms"),
         default=100.0,
         metavar="MS",
         help=f"end the run when the robot's next state is this late (default 100; allowed {1e3 * lo:g}-{1e3 * hi:g} ms)",
     )
-    sr.add_argument("--duration", type=_positive_duration, metavar="S", help="run time [s], overrides simulation.duration")
-    sr.set_defaults(func=_cmd_robot)
+
+
+def safety_of(args: argparse.Namespace) -> Any:
+    """The ``SafetyConfig`` of the flags of :func:`add_safety_flags`."""
+    from server.robot import SafetyConfig
+
+    return SafetyConfig(
+        approach_speed=args.approach_speed,
+        approach_max_rad=args.approach_max,
+        overrun_s=args.watchdog_ms / 1e3,
+        stall_s=args.stall_ms / 1e3,
+    )
 
 
 def format_beside(robot: dict[str, Any], sim: dict[str, Any] | None) -> str:
@@ -116,14 +134,9 @@ def _cmd_robot(args: argparse.Namespace) -> int:
         print(f"petc robot: plant.model = {preset.plant.model!r}; the robot is an FR3 (allowed: fr3)", file=sys.stderr)
         return EXIT_BAD_INPUT
     from server.engine.simulation import SimulationError
-    from server.robot import FrankaPlant, RobotStop, SafetyConfig, predict, run_on_robot
+    from server.robot import FrankaPlant, RobotStop, predict, run_on_robot
 
-    safety = SafetyConfig(
-        approach_speed=args.approach_speed,
-        approach_max_rad=args.approach_max,
-        overrun_s=args.watchdog_ms / 1e3,
-        stall_s=args.stall_ms / 1e3,
-    )
+    safety = safety_of(args)
     print(f"petc robot: connecting to {args.fci} ...", file=sys.stderr, flush=True)
     try:
         plant = FrankaPlant.connect(args.fci, preset, realtime=not args.no_realtime, safety=safety)

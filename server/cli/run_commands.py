@@ -118,16 +118,20 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 def _robot_flags_problem(args: argparse.Namespace) -> str | None:
     """Why the ``--robot`` flags of ``petc serve`` cannot go together (None: they can)."""
+    from server.cli.robot_command import safety_of
+    from server.robot import SafetyConfig
+
     if args.robot and args.classroom:
         return "--robot and --classroom cannot go together: one real arm is driven by one session, not a seat per browser"
     if args.robot and not args.fci:
         return f"--robot {args.robot} needs --fci HOST, the arm's FCI address (the robot's IP, or 127.0.0.1 for franka-sim)"
-    if not args.robot and (args.fci or args.no_realtime):
-        return "--fci and --no-realtime need --robot fr3"
+    if not args.robot and (args.fci or args.no_realtime or safety_of(args) != SafetyConfig()):
+        return "--fci, --no-realtime, --approach-speed, --approach-max, --watchdog-ms and --stall-ms need --robot fr3"
     return None
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
+    from server.cli.robot_command import safety_of
     from server.engine.record import Spill, SpillError, default_spill_dir
     from server.schema import PresetError
     from server.schema.store import UserPresets, load_any
@@ -152,6 +156,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         robot=args.robot,
         fci=args.fci,
         realtime=not args.no_realtime,
+        safety=safety_of(args) if args.robot else None,
     )
     refused = _robot_flags_problem(args)
     if refused:

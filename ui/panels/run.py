@@ -12,6 +12,7 @@ from server.schema import Preset
 from server.schema.comparisons import label_of
 
 from ._format import fmt
+from .arm import ArmControls
 from .base import Panel, PanelContext
 
 __all__ = [
@@ -86,6 +87,9 @@ class RunPanel(Panel):
     def setup(self, gui: viser.GuiApi, snap: Snapshot) -> None:
         ctx, session = self.ctx, self.ctx.session
         ctx.error_md = self._keep(gui.add_markdown("", visible=False))
+        self.arm = ArmControls(ctx, gui, snap) if snap.arm is not None else None  # a real arm: its banner, Stop
+        for h in self.arm.handles if self.arm is not None else ():
+            self._keep(h)
         with self._keep(gui.add_folder("Run")):
             self.status_md = gui.add_markdown("")
             self.verdict_md = gui.add_markdown("")
@@ -114,7 +118,9 @@ class RunPanel(Panel):
             if not (snap.paused or snap.done):
                 session.pause()
             elif not session.resume():
-                ctx.notify("Finished", finished_note(session.snapshot()), ev.client, color="yellow")
+                snap = session.snapshot()
+                stopped = snap.arm is not None and snap.arm.state == "stopped"
+                ctx.notify("Stopped" if stopped else "Finished", finished_note(snap), ev.client, color="yellow")
 
         self.step_btn.on_click(lambda ev: ctx.call(session.step, ev.client))
         self.reset_btn.on_click(lambda ev: session.reset())
@@ -144,13 +150,19 @@ class RunPanel(Panel):
         if label not in self.speed.options:
             self.speed.options = tuple(s[0] for s in SPEEDS) + (label,)
         self.speed.value = label
-        self.pause_btn.label = "Resume" if snap.paused or snap.done else "Pause"
+        if snap.arm is None:
+            self.pause_btn.label = "Resume" if snap.paused or snap.done else "Pause"
+        else:  # a real arm: Start (the approach, then the law); a pause ends the motion
+            self.pause_btn.label = "Start" if snap.paused or snap.done else "Pause (ends the motion)"
+            self.step_btn.visible = self.speed.visible = False  # the arm paces itself and cannot wait for a step
         self.loop_cb.value = snap.loop_runs
         if snap.pending_reset:
             self.pending_md.content = pending_markdown(snap.pending_reset, snap.configured)
         self.pending_md.visible = bool(snap.pending_reset)
 
     def update(self, snap: Snapshot) -> None:
+        if self.arm is not None:
+            self.arm.update(snap)
         md = status_markdown(snap, (self.ctx.theory or {}).get("a"))
         if md != self.status_md.content:
             self.status_md.content = md
@@ -161,6 +173,11 @@ class RunPanel(Panel):
 
 def finished_note(snap: Snapshot) -> str:
     """What Resume says of a run at its end: it is finished, and Reset starts a new one (with the configured settings)."""
+    if snap.arm is not None and snap.arm.state == "stopped":
+        return (
+            f"Run {snap.run_id} was stopped at t = {snap.t:.2f} s ({snap.arm.reason}): a stopped run does not resume. "
+            "Reset starts a new run (the arm first moves to the start posture); the stopped one is in the Runs tab."
+        )
     return (
         f"Run {snap.run_id} is finished (t = {snap.t:.2f} s of {snap.preset.simulation.duration:g} s): "
         "Reset starts a new run with the configured settings; the finished one is in the Runs tab."

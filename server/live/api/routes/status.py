@@ -68,5 +68,6 @@ def state_of(session: LiveSession) -> dict[str, Any]:
             "health": session.health().as_dict(),
             "loop": s.loop_runs,
             "starting": s.starting,
+            "arm": s.arm.to_json() if s.arm is not None else None,  # a real arm (petc serve --robot); null: simulated
         }
     )
