@@ -54,6 +54,10 @@ ARM_SWITCH_INTERVAL_S = 0.0005
 """[s] The interpreter's switch interval with a real arm (``--robot``): a thread waiting for the lock gets it
 within this (``sys.setswitchinterval``; CPython's default, 5 ms, is five of the arm's cycles)."""
 
+ROBOT_PAGE_RATES = {"scene_hz": 10.0, "plot_hz": 10.0}
+"""The page's refresh rates with a real arm (``--robot``; 30 Hz each otherwise): each refresh costs the interpreter lock
+the arm's loop needs every cycle, and a browser on the same machine redraws at that rate."""
+
 TRIM_EVERY_S = 5.0
 """[s] How often the classroom's reaper thread gives the heap's free memory back (:func:`server.live.heap.trim_heap`,
 a few ms with the GIL released): at its 11-s rounds the soak's RSS swung by 230 MB between two trims."""
@@ -286,6 +290,7 @@ class DashboardServer:
                 store=store,
                 theory=theory,
                 tune=self.tune,
+                **(ROBOT_PAGE_RATES if c.robot else {}),
             )
             self._ui.start()
         self._start_uvicorn(c.host, api_port)

@@ -19,7 +19,7 @@ from collections.abc import Mapping
 import viser
 
 from server.live.session import ArmStatus, Snapshot
-from server.live.session.arm import APPROACH, CONNECTED, ENDED, MOVING, STOPPED
+from server.live.session.arm import APPROACH, CONNECTED, ENDED, MOVING, PREPARING, STOPPED
 
 from .base import PanelContext
 
@@ -59,6 +59,9 @@ def banner_html(arm: ArmStatus, t: float = 0.0) -> str:
         why = html.escape(arm.reason or "stopped")
         colour, head = _AMBER, f"A real arm is connected ({name}): stopped"
         line = f"<b>reason: {why}</b>. Nothing moves until you press Reset (the arm then moves to the start posture)."
+    elif arm.state == PREPARING:
+        colour, head = _AMBER, f"A real arm is connected ({name}): about to move"
+        line = "simulating its twin (the same settings on the model) first; then the arm moves to the start posture"
     elif arm.state == ENDED:
         colour, head, line = _GREY, f"A real arm is connected ({name})", "the run reached its end; Reset starts a new run"
     else:

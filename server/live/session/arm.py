@@ -14,7 +14,8 @@ changes in these points, all held by :class:`ArmDriver`:
 - **The approach, off the lock.** A run's start (``Plant.reset``: a slow
   move to the initial posture, seconds) happens when the loop is about to
   run it, never under the state lock; the snapshot says "moving to the
-  start posture" meanwhile (:attr:`ArmStatus.state`), and the page stays
+  start posture" meanwhile (:attr:`ArmStatus.state`), its posture is
+  published every 0.1 s (the scene follows the arm), and the page stays
   live. A new session starts paused: nothing moves until the user presses
   Start (resume) or Reset.
 - **A stop ends the run.** The Stop button, ``POST /api/stop``, a pause, a
@@ -27,9 +28,10 @@ changes in these points, all held by :class:`ArmDriver`:
   ``motion_finished``, so it never waits for a command that will not come.
 - **The twin.** When a run starts, the same settings (the preset as it is,
   its simulated noise included) are simulated on the MuJoCo FR3 in a worker
-  process (:class:`Twins`, niced: the arm's loop and its peer come first),
-  kept in the archive beside it and pinned as A: the violet ghost, A's
-  traces and the A/B table then show the gap between the model and the arm.
+  process (:class:`Twins`, niced), before the arm moves ("simulating its
+  twin": on a loaded machine its CPU would delay the arm's answers), kept in
+  the archive beside it and pinned as A: the violet ghost, A's traces and the
+  A/B table then show the gap between the model and the arm.
 - **Step and kick are refused** on a real arm (a kick would push it; a step
   would leave it with no command between two periods).
 """
@@ -56,12 +58,26 @@ if TYPE_CHECKING:
     from server.engine.simulation import Simulation
     from server.live.session.runner import Runner
 
-__all__ = ["ArmMode", "ArmDriver", "ArmStatus", "RealArm", "Twins", "CONNECTED", "APPROACH", "MOVING", "STOPPED", "ENDED"]
+__all__ = [
+    "ArmMode",
+    "ArmDriver",
+    "ArmStatus",
+    "RealArm",
+    "Twins",
+    "CONNECTED",
+    "PREPARING",
+    "APPROACH",
+    "MOVING",
+    "STOPPED",
+    "ENDED",
+]
 
 log = logging.getLogger(__name__)
 
 CONNECTED = "connected"
 """A real arm is connected and nothing moves (a run not started yet)."""
+PREPARING = "simulating its twin"
+"""A run was started; its twin is simulated before the arm moves (the arm is still)."""
 APPROACH = "moving to the start posture"
 """The arm moves slowly to the run's initial posture (``Plant.reset``)."""
 MOVING = "moving"
@@ -71,6 +87,7 @@ STOPPED = "stopped"
 ENDED = "ended"
 """The run reached its end and the motion was finished."""
 
+_FOLLOW_S = 0.1  # [s] between two snapshots of the arm during the approach
 _TWIN_NICE = 10  # the twin's worker process yields the cores to the arm's loop and its peer
 
 
@@ -104,6 +121,11 @@ class ArmMode:
         attach: Puts the arm's own arrays in a finished run's record (``u_sent``: the torque written), or None.
         segment_s: [s] Of the arm's time per ``apply`` segment (a stop loses at most that much of the record).
         twin: Simulate each run's twin and pin it as A.
+        twin_wait_s: [s] How long a run's start waits for its twin before the arm moves (then it moves anyway; the
+            twin is pinned when it arrives).
+        nice: The loop thread's nice value while it drives the arm (where allowed; a real arm with libfranka's
+            ``kEnforce`` gets a realtime priority from libfranka itself); None: unchanged. The page, the API and
+            a browser on the same machine then wait for the arm's cycles, not the other way round.
     """
 
     plant: RealArm
@@ -112,6 +134,8 @@ class ArmMode:
     attach: Callable[[RunRecord], None] | None = None
     segment_s: float = 0.01
     twin: bool = True
+    twin_wait_s: float = 30.0
+    nice: int | None = -10
 
     def __post_init__(self) -> None:
         if not (isinstance(self.segment_s, (int, float)) and 0.001 <= self.segment_s <= 0.05):
@@ -197,20 +221,20 @@ class Twins:
                 self._pool.submit(int).result()  # the worker started
             return self._pool
 
-    def submit(self, preset: Preset, done: Callable[[tuple[RunRecord, dict[str, Any], float]], None]) -> None:
-        """Simulate ``preset``'s twin; ``done(result)`` is called in the twins' thread when it is simulated."""
+    def submit(self, preset: Preset, done: Callable[[tuple[RunRecord, dict[str, Any], float] | None], None]) -> None:
+        """Simulate ``preset``'s twin; ``done(result)`` is called in the twins' thread when it is simulated
+        (``done(None)``: it failed, logged)."""
 
         def job() -> None:
-            pool = self._get_pool()
-            if pool is None:
-                return
+            result = None
             try:
-                result = pool.submit(simulate_twin, preset).result()
+                pool = self._get_pool()
+                if pool is not None:
+                    result = pool.submit(simulate_twin, preset).result()
             except CancelledError:  # the session stops
-                return
+                pass
             except Exception:
                 log.exception("the twin of %s failed", preset.name)
-                return
             done(result)
 
         if not self._closed:  # (not under the lock, which the worker's start holds)
@@ -244,6 +268,7 @@ class ArmDriver:
         self._asked = ""  # the stop asked for (the page, the API, a pause), until the loop sees it
         self.twin_id: int | None = None
         self._twins = Twins() if mode.twin else None
+        self._niced = False
 
     # -- any thread ---------------------------------------------------------------------------------
 
@@ -279,17 +304,37 @@ class ArmDriver:
         if self._stopped is sim:
             return False
         r = self._runner
+        self._prioritise()
         with r._lock:
-            self.state, self.reason = APPROACH, ""
+            self.state, self.reason = PREPARING, ""
             self._asked = ""
             r.message = ""
             r.publish()
-        self._twin(sim, r.settings.running, r.run_id)
+        twin = self._twin(sim, r.settings.running, r.run_id)
+        deadline = time.monotonic() + self.mode.twin_wait_s
+        while twin is not None and not twin.wait(0.05) and not self._asked and time.monotonic() < deadline:
+            pass  # simulated while the arm is still: on a loaded machine its CPU would delay the arm's answers
+        if self._asked:  # stopped while the twin was simulated: nothing moved
+            self.ended(sim, SimulationError(self._asked))
+            return False
+        with r._lock:
+            self.state = APPROACH
+            r.publish()
+        approached = threading.Event()
+
+        def follow() -> None:  # the snapshot (the scene, the banner) follows the arm while it moves to the start
+            while not approached.wait(_FOLLOW_S):
+                with r._lock:
+                    r.publish()
+
+        threading.Thread(target=follow, name="petc-arm-follow", daemon=True).start()
         try:
             sim.begin()
         except SimulationError as e:
             self.ended(sim, e)
             return False
+        finally:
+            approached.set()
         self._begun = sim
         with r._lock:
             self.state = MOVING
@@ -351,6 +396,17 @@ class ArmDriver:
 
     # -- helpers ------------------------------------------------------------------------------------
 
+    def _prioritise(self) -> None:
+        """Raise the loop thread's scheduling priority to :attr:`ArmMode.nice` (once; where the system allows it)."""
+        nice = self.mode.nice
+        if nice is None or self._niced:
+            return
+        self._niced = True
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+        except OSError as e:  # not allowed (no CAP_SYS_NICE): the loop runs at the process's priority
+            log.info("the arm's loop keeps its priority (nice %d refused: %s)", nice, e)
+
     def _finish(self) -> None:
         try:
             self.plant.finish()
@@ -365,16 +421,24 @@ class ArmDriver:
             except Exception:
                 log.exception("attaching the arm's arrays to the record failed")
 
-    def _twin(self, sim: Simulation, preset: Preset, run_id: int) -> None:
-        """Ask for the twin of run ``run_id`` (id ``run_id - 1``, kept and pinned as A when it is simulated)."""
+    def _twin(self, sim: Simulation, preset: Preset, run_id: int) -> threading.Event | None:
+        """Ask for the twin of run ``run_id`` (id ``run_id - 1``, kept and pinned as A when it is simulated);
+        returns an event set when it is (or failed), None without twins."""
         if self._twins is None:
-            return
+            return None
+        finished = threading.Event()
         twin_id = run_id - 1
         self.twin_id = twin_id
         t0 = time.perf_counter()
 
-        def done(result: tuple[RunRecord, dict[str, Any], float]) -> None:
-            record, metrics, sim_s = result
+        def done(result: tuple[RunRecord, dict[str, Any], float] | None) -> None:
+            try:
+                if result is not None:
+                    keep(*result)
+            finally:
+                finished.set()
+
+        def keep(record: RunRecord, metrics: dict[str, Any], sim_s: float) -> None:
             summary = RunSummary(
                 run_id=twin_id,
                 preset=preset.name,
@@ -394,3 +458,4 @@ class ArmDriver:
             log.info("twin of robot run %d simulated in %.1f s, pinned as A", run_id, time.perf_counter() - t0)
 
         self._twins.submit(preset, done)
+        return finished

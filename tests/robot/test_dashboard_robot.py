@@ -1,0 +1,149 @@
+"""``petc serve --robot fr3 --fci 127.0.0.1 --no-realtime`` against the libfranka peer, in Chromium.
+
+The dashboard drives the peer's FR3 (franka-sim) instead of MuJoCo: the page
+says plainly that a real arm is connected, then moving; Start moves the arm to
+the initial posture and runs the law; the 3D arm draws the measured q; the
+same settings simulated on MuJoCo are the run's twin, pinned as A; the page's
+Stop button and ``POST /api/stop`` end the motion (the peer leaves its Move
+mode), the page says stopped with the reason, the run is kept and its record
+passes ``check_record``. On this loaded 2-core machine the peer runs well
+below 1 kHz: the tests check behaviour, not the rate, and give the watchdog
+and the stall check a loaded machine's slack (the safety rules' own tests are
+``tests/robot/test_safety.py``).
+"""
+
+from __future__ import annotations
+
+import io
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+from server.engine.record import load_run
+from server.engine.record_check import check_record
+from server.schema import load_preset
+
+from ..ui._page import SLOW_MS, click
+from ..ui.conftest import _screenshot, chromium, new_page  # noqa: F401 (the page's fixtures)
+
+DOCS_IMG = Path(__file__).resolve().parents[2] / "docs" / "img"
+OVERRIDES = ["simulation.duration=8", "initial.offset=0.05"]  # the law runs ~8000 cycles: time to look and to stop
+
+
+@pytest.fixture
+def robot_dashboard(peer, new_page, tmp_path):
+    """``petc serve --robot fr3 --fci <peer> --no-realtime`` (in this process, as ``serve_page`` does) and its page."""
+    from server.robot import SafetyConfig
+    from ui.app import DashboardServer, ServeConfig, free_port_block
+
+    base = free_port_block(4)
+    cfg = ServeConfig(
+        port=base,
+        api_port=base + 1,
+        rerun=False,
+        presets_dir=tmp_path / "user",
+        tune_dir=tmp_path / "tune",
+        robot="fr3",
+        fci=peer.host,
+        realtime=False,
+        safety=SafetyConfig(overrun_s=0.1, stall_s=1.0),  # a loaded machine's slack (behaviour, not rate)
+    )
+    server = DashboardServer(load_preset("fr3_paper_h1", OVERRIDES), cfg)
+    urls = server.start()
+    errors: list[str] = []
+    try:
+        page = new_page(urls["dashboard"], viewport=(1440, 900), errors=errors)
+        api = httpx.Client(base_url=urls["api"].rsplit("/api", 1)[0], timeout=10.0)
+        yield page, server, api, errors
+    finally:
+        server.stop()
+
+
+def _banner(page, state: str):
+    el = page.locator(f".petc-arm-banner[data-arm-state='{state}']")
+    el.first.wait_for(timeout=SLOW_MS)
+    return el.first
+
+
+def _arm(api) -> dict:
+    return api.get("/api/state").json()
+
+
+def _robot_mode(plant):
+    """The peer's robot mode now (read between motions: the plant's own connection, idle)."""
+    return plant._robot.read_once().robot_mode
+
+
+def test_the_page_drives_the_arm_shows_its_twin_and_stops_it_from_the_page_and_the_api(robot_dashboard, wait_for):
+    import pylibfranka as pf
+
+    page, server, api, errors = robot_dashboard
+    plant, session = server._plant, server.session
+    # Connected, still: the banner says so, the large Stop is there, and nothing moved.
+    banner = _banner(page, "connected")
+    assert "A real arm is connected" in banner.inner_text() and "not moving" in banner.inner_text()
+    page.get_by_role("button", name="STOP THE ARM").wait_for(timeout=SLOW_MS)
+    assert _arm(api)["arm"]["state"] == "connected" and _robot_mode(plant) != pf.RobotMode.Move
+    # Start: the approach, then the law; the banner turns to "moving".
+    click(page.get_by_role("button", name="Start"))
+    assert "A REAL ARM IS MOVING" in _banner(page, "moving").inner_text()
+    state = wait_for(lambda: (s := _arm(api))["arm"]["state"] == "moving" and s["t"] > 0.2 and s, timeout=60.0, what="the law")
+    run_id = state["run_id"]
+    assert plant._state.robot_mode == pf.RobotMode.Move
+    # The 3D arm draws the measured q: it changes as the peer's state does, and each posture drawn is one the arm measured.
+    scene = server._ui.panels.scene.arm
+    drawn = []
+    for _ in range(2):
+        wait_for(lambda: scene._last_q is not None and (not drawn or not np.allclose(scene._last_q, drawn[-1])), timeout=30.0)
+        drawn.append(scene._last_q.copy())
+        time.sleep(0.3)
+    rec = session.simulation.record
+    measured = rec.arrays["q"][: rec.n_samples]
+    for q in drawn:
+        assert np.min(np.abs(measured - q).max(axis=1)) < 1e-9, "the scene drew a posture the arm did not measure"
+    assert np.abs(drawn[1] - drawn[0]).max() > 1e-6
+    # A is the twin: the same settings on MuJoCo, kept, pinned; its ghost drawn, the A/B table against the arm.
+    pin = wait_for(lambda: (p := api.get("/api/pin").json())["pinned"] and p, timeout=90.0, what="the twin pinned as A")
+    assert pin["run_id"] == run_id - 1
+    runs = {r["run_id"]: r for r in api.get("/api/runs").json()["runs"]}
+    assert runs[run_id - 1]["settings"]["label"].startswith(f"simulated twin of run {run_id}")
+    assert runs[run_id - 1]["sim_s"] == pytest.approx(8.0)
+    ab = api.get("/api/compare").json()
+    assert ab["a"]["run_id"] == run_id - 1 and ab["b"]["run_id"] == run_id and ab["b"]["which"] == "running"
+    wait_for(lambda: scene._last_qa is not None, timeout=30.0, what="A's ghost")
+    if _arm(api)["arm"]["state"] == "moving":  # the picture of the page while the arm moves (docs/img/robot.png)
+        _screenshot(page, DOCS_IMG / "robot.png")
+    # Stop from the page: the motion ends at the next cycle, the page says stopped and why, the run is kept.
+    click(page.get_by_role("button", name="STOP THE ARM"))
+    stopped = _banner(page, "stopped").inner_text()
+    assert "stopped" in stopped and "reason: stop button" in stopped and "Reset" in stopped
+    s = _arm(api)
+    assert s["arm"]["state"] == "stopped" and s["arm"]["reason"] == "stop button" and s["paused"] and not s["done"]
+    assert _robot_mode(plant) != pf.RobotMode.Move
+    kept = wait_for(lambda: {r["run_id"]: r for r in api.get("/api/runs").json()["runs"]}.get(run_id), timeout=30.0)
+    assert kept["ended"] == "stopped: stop button" and kept["settings"]["label"].startswith("on the FR3 at 127.0.0.1")
+    assert 0 < kept["sim_s"] < 8.0
+    run = load_run(io.BytesIO(api.get("/api/run.npz").content))
+    report = check_record(run.arrays, run.params, run.param_changes)
+    assert report.instants == run.arrays["mon_idx"].size > 10 and run.params["simulation"]["noise"]["q_std"] == 0
+    sent = run.arrays["u_sent"]
+    assert sent.shape == run.arrays["u"].shape and np.all(np.abs(sent) <= np.asarray(plant.torque_hi) + 1e-9)
+    # A stopped run does not resume: Start says so; nothing moves.
+    assert api.post("/api/resume").json().get("finished") is True
+    time.sleep(0.5)
+    assert _arm(api)["arm"]["state"] == "stopped" and _robot_mode(plant) != pf.RobotMode.Move
+    # Reset: a new run, the approach first (from where the arm stopped), then the law; POST /api/stop ends it too.
+    assert api.post("/api/reset").json()["ok"]
+    wait_for(lambda: (s := _arm(api))["run_id"] == run_id + 2 and s["arm"]["state"] == "moving" and s["t"] > 0.1, timeout=90.0)
+    assert plant._state.robot_mode == pf.RobotMode.Move
+    assert api.post("/api/stop").json() == {"ok": True, "was_moving": True}
+    s = wait_for(lambda: (s := _arm(api))["arm"]["state"] == "stopped" and s, timeout=30.0, what="the stop")
+    assert s["arm"]["reason"] == "stop (REST API)" and "stop (REST API)" in s["message"]
+    assert _robot_mode(plant) != pf.RobotMode.Move
+    assert "reason: stop (REST API)" in _banner(page, "stopped").inner_text()
+    # A real arm neither steps nor takes a kick.
+    assert api.post("/api/step").status_code == 409 and api.post("/api/kick", json={}).status_code == 409
+    assert not errors, errors
