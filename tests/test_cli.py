@@ -174,6 +174,18 @@ def test_progress_bar_only_on_a_terminal_and_only_for_long_runs():
         (["--spill-dir", "records"], ["--spill-dir", "need --classroom"]),
         (["--classroom", "--spill-dir", "/dev/null/records"], ["--spill-dir /dev/null/records: cannot write a file there"]),
         (["--classroom", "--spill-dir", "/dev/shm/petc"], ["--spill-dir /dev/shm/petc", "memory, not disk"]),
+        (["--robot", "fr3", "--fci", "127.0.0.1", "--classroom"], ["--robot and --classroom cannot go together"]),
+        (["--robot", "fr3"], ["--robot fr3 needs --fci HOST"]),
+        (["--fci", "127.0.0.1"], ["need --robot fr3"]),
+        (["--no-realtime"], ["need --robot fr3"]),
+        (["--watchdog-ms", "20"], ["--watchdog-ms", "need --robot fr3"]),
+        (["--robot", "iiwa"], ["--robot", "invalid choice: 'iiwa'"]),
+        (["--robot", "fr3", "--fci", "not a host"], ["--fci", "is not an address"]),
+        (["--robot", "fr3", "--fci", "127.0.0.1", "--stall-ms", "0"], ["--stall-ms", "outside the allowed range"]),
+        (
+            ["--robot", "fr3", "--fci", "127.0.0.1", "--preset", "iiwa14_hold"],
+            ["--robot fr3 drives an FR3, and preset iiwa14_hold is for plant.model 'iiwa14_authors'", "--preset fr3_paper_h1"],
+        ),
     ],
 )
 def test_serve_refuses_bad_flags_with_exit_2(args, needles, tmp_path):

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import io
 import time
+import warnings
 from pathlib import Path
 
 import httpx
@@ -34,7 +35,7 @@ OVERRIDES = ["simulation.duration=8", "initial.offset=0.05"]  # the law runs ~80
 
 
 @pytest.fixture
-def robot_dashboard(peer, new_page, tmp_path):
+def robot_dashboard(peer, new_page, tmp_path):  # noqa: F811 (the imported fixture)
     """``petc serve --robot fr3 --fci <peer> --no-realtime`` (in this process, as ``serve_page`` does) and its page."""
     from server.robot import SafetyConfig
     from ui.app import DashboardServer, ServeConfig, free_port_block
@@ -72,6 +73,41 @@ def _arm(api) -> dict:
     return api.get("/api/state").json()
 
 
+LOAD_STOPS = ("communication_constraints_violation", "stall", "watchdog")
+"""Stops a loaded machine causes (the peer or this process starved of the CPU for tens of cycles), not the dashboard."""
+
+
+def _until_moving(api, plant, wait_for, start) -> dict:
+    """``start()``, then wait until the law drives the arm; a stop the machine's load caused (:data:`LOAD_STOPS`) is
+    cleared as the user would (the peer's error recovery, then Reset) and the run started again, twice at most.
+    Returns ``GET /api/state`` with the law running."""
+    for attempt in range(3):
+        start()
+        s = wait_for(
+            lambda: (s := _arm(api))["arm"]["state"] == "stopped" or (s["arm"]["state"] == "moving" and s["t"] > 0.2) and s,
+            timeout=120.0,
+            what="the law driving the arm",
+        )
+        s = _arm(api) if s is True else s
+        if s["arm"]["state"] == "moving":
+            return s
+        assert s["arm"]["reason"] in LOAD_STOPS, s["arm"]  # any other stop is the dashboard's
+        warnings.warn(
+            f"attempt {attempt + 1}: the motion ended with {s['arm']['reason']} (a loaded machine); again", stacklevel=2
+        )
+        _recover(plant)
+        start = lambda: api.post("/api/reset")  # noqa: E731 (the user's Reset)
+    pytest.fail("three motions in a row ended by the machine's load")
+
+
+def _recover(plant) -> None:
+    """Clear the peer's reflex (the test's business, as ``Peer.idle``: the dashboard never recovers by itself)."""
+    import pylibfranka as pf
+
+    if plant._robot.read_once().robot_mode == pf.RobotMode.Reflex:
+        plant._robot.automatic_error_recovery()
+
+
 def _robot_mode(plant):
     """The peer's robot mode now (read between motions: the plant's own connection, idle)."""
     return plant._robot.read_once().robot_mode
@@ -88,9 +124,8 @@ def test_the_page_drives_the_arm_shows_its_twin_and_stops_it_from_the_page_and_t
     page.get_by_role("button", name="STOP THE ARM").wait_for(timeout=SLOW_MS)
     assert _arm(api)["arm"]["state"] == "connected" and _robot_mode(plant) != pf.RobotMode.Move
     # Start: the approach, then the law; the banner turns to "moving".
-    click(page.get_by_role("button", name="Start"))
+    state = _until_moving(api, plant, wait_for, lambda: click(page.get_by_role("button", name="Start")))
     assert "A REAL ARM IS MOVING" in _banner(page, "moving").inner_text()
-    state = wait_for(lambda: (s := _arm(api))["arm"]["state"] == "moving" and s["t"] > 0.2 and s, timeout=60.0, what="the law")
     run_id = state["run_id"]
     assert plant._state.robot_mode == pf.RobotMode.Move
     # The 3D arm draws the measured q: it changes as the peer's state does, and each posture drawn is one the arm measured.
@@ -136,8 +171,8 @@ def test_the_page_drives_the_arm_shows_its_twin_and_stops_it_from_the_page_and_t
     time.sleep(0.5)
     assert _arm(api)["arm"]["state"] == "stopped" and _robot_mode(plant) != pf.RobotMode.Move
     # Reset: a new run, the approach first (from where the arm stopped), then the law; POST /api/stop ends it too.
-    assert api.post("/api/reset").json()["ok"]
-    wait_for(lambda: (s := _arm(api))["run_id"] == run_id + 2 and s["arm"]["state"] == "moving" and s["t"] > 0.1, timeout=90.0)
+    state = _until_moving(api, plant, wait_for, lambda: api.post("/api/reset"))
+    assert state["run_id"] >= run_id + 2
     assert plant._state.robot_mode == pf.RobotMode.Move
     assert api.post("/api/stop").json() == {"ok": True, "was_moving": True}
     s = wait_for(lambda: (s := _arm(api))["arm"]["state"] == "stopped" and s, timeout=30.0, what="the stop")

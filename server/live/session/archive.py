@@ -45,7 +45,7 @@ def settings_in_force(rec: RunRecord | None) -> dict[str, Any] | None:
     return changes[-1]["params"] if changes else rec.params
 
 
-def reproduction_notes(sim: Simulation, ended: str, kicks: Sequence[float] = ()) -> tuple[str, ...]:
+def reproduction_notes(sim: Simulation, ended: str, kicks: Sequence[float] = (), where: str | None = None) -> tuple[str, ...]:
     """Why ``petc simulate`` of a run's settings (those in force at its end) would not give its metrics exactly.
 
     A live change while it ran (the record's ``param_changes``), a kick, a run cut short by a reset or a load,
@@ -74,7 +74,9 @@ def reproduction_notes(sim: Simulation, ended: str, kicks: Sequence[float] = ())
             f"cut short by a {how} at t = {sim.k * sim.dt:.4g} s of "
             f"{sim.duration:g} s: petc simulate runs the whole {sim.duration:g} s"
         )
-    if not isinstance(sim.plant, MujocoPlant):
+    if where:
+        notes.append(f"ran on the {where}, and petc simulate runs the preset's MuJoCo model")
+    elif not isinstance(sim.plant, MujocoPlant):
         notes.append(f"ran on a {type(sim.plant).__name__}, and petc simulate runs the preset's MuJoCo model")
     return tuple(notes)
 
@@ -136,7 +138,7 @@ class RunArchive:
                 metrics=m,
                 record=trimmed_record(rec),
                 config=preset,
-                notes=reproduction_notes(sim, ended, kicks),
+                notes=reproduction_notes(sim, ended, kicks, where),
             )
         except Exception:  # keeping a finished run must never stop the loop
             log.exception("keeping run %d in the run list failed", run_id)

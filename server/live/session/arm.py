@@ -351,8 +351,7 @@ class ArmDriver:
             self._stopped = sim
             self.state, self.reason = STOPPED, reason
             r.message = f"the motion stopped: {error}"
-            if not r.paused:
-                r.held = True  # a reset starts the next run at once (the user's own act), a resume does not
+            r.held = True  # Reset starts the next run at once (the user's own act, the approach first); Start does not
             r.paused = True
             r._applied = None
             r.version += 1
