@@ -57,6 +57,7 @@ def robot_dashboard(peer, new_page, tmp_path):  # noqa: F811 (the imported fixtu
     errors: list[str] = []
     try:
         page = new_page(urls["dashboard"], viewport=(1440, 900), errors=errors)
+        page.set_default_timeout(SLOW_MS)  # a loaded machine: evaluate and inner_text wait too
         api = httpx.Client(base_url=urls["api"].rsplit("/api", 1)[0], timeout=10.0)
         yield page, server, api, errors
     finally:
@@ -77,24 +78,29 @@ LOAD_STOPS = ("communication_constraints_violation", "stall", "watchdog")
 """Stops a loaded machine causes (the peer or this process starved of the CPU for tens of cycles), not the dashboard."""
 
 
-def _until_moving(api, plant, wait_for, start) -> dict:
-    """``start()``, then wait until the law drives the arm; a stop the machine's load caused (:data:`LOAD_STOPS`) is
-    cleared as the user would (the peer's error recovery, then Reset) and the run started again, twice at most.
-    Returns ``GET /api/state`` with the law running."""
+def _until_moving(page, api, plant, wait_for, start, *, new_run: bool) -> dict:
+    """``start()``, then wait until the law drives the arm and the page's banner says so; a stop the machine's load
+    caused (:data:`LOAD_STOPS`) is cleared as the user would (the peer's error recovery, then Reset) and the run started
+    again, twice at most. ``new_run``: ``start`` begins a new run (Reset). Returns ``GET /api/state`` with the law running."""
     for attempt in range(3):
+        before = _arm(api)["run_id"]
         start()
-        s = wait_for(
-            lambda: (s := _arm(api))["arm"]["state"] == "stopped" or (s["arm"]["state"] == "moving" and s["t"] > 0.2) and s,
-            timeout=120.0,
-            what="the law driving the arm",
-        )
-        s = _arm(api) if s is True else s
+        fresh = new_run or attempt > 0
+
+        def seen() -> dict | None:
+            s = _arm(api)
+            if fresh and s["run_id"] == before:
+                return None
+            if s["arm"]["state"] == "stopped":
+                return s
+            banner = page.locator(".petc-arm-banner").first.get_attribute("data-arm-state")
+            return s if s["arm"]["state"] == "moving" and s["t"] > 0.2 and banner == "moving" else None
+
+        s = wait_for(seen, timeout=180.0, poll_s=0.25, what="the law driving the arm, said on the page")
         if s["arm"]["state"] == "moving":
             return s
         assert s["arm"]["reason"] in LOAD_STOPS, s["arm"]  # any other stop is the dashboard's
-        warnings.warn(
-            f"attempt {attempt + 1}: the motion ended with {s['arm']['reason']} (a loaded machine); again", stacklevel=2
-        )
+        warnings.warn(f"attempt {attempt + 1}: the motion ended with {s['arm']['reason']} (a loaded machine)", stacklevel=2)
         _recover(plant)
         start = lambda: api.post("/api/reset")  # noqa: E731 (the user's Reset)
     pytest.fail("three motions in a row ended by the machine's load")
@@ -124,7 +130,7 @@ def test_the_page_drives_the_arm_shows_its_twin_and_stops_it_from_the_page_and_t
     page.get_by_role("button", name="STOP THE ARM").wait_for(timeout=SLOW_MS)
     assert _arm(api)["arm"]["state"] == "connected" and _robot_mode(plant) != pf.RobotMode.Move
     # Start: the approach, then the law; the banner turns to "moving".
-    state = _until_moving(api, plant, wait_for, lambda: click(page.get_by_role("button", name="Start")))
+    state = _until_moving(page, api, plant, wait_for, lambda: click(page.get_by_role("button", name="Start")), new_run=False)
     assert "A REAL ARM IS MOVING" in _banner(page, "moving").inner_text()
     run_id = state["run_id"]
     assert plant._state.robot_mode == pf.RobotMode.Move
@@ -171,7 +177,7 @@ def test_the_page_drives_the_arm_shows_its_twin_and_stops_it_from_the_page_and_t
     time.sleep(0.5)
     assert _arm(api)["arm"]["state"] == "stopped" and _robot_mode(plant) != pf.RobotMode.Move
     # Reset: a new run, the approach first (from where the arm stopped), then the law; POST /api/stop ends it too.
-    state = _until_moving(api, plant, wait_for, lambda: api.post("/api/reset"))
+    state = _until_moving(page, api, plant, wait_for, lambda: api.post("/api/reset"), new_run=True)
     assert state["run_id"] >= run_id + 2
     assert plant._state.robot_mode == pf.RobotMode.Move
     assert api.post("/api/stop").json() == {"ok": True, "was_moving": True}
