@@ -50,7 +50,7 @@ def robot_dashboard(peer, new_page, tmp_path):  # noqa: F811 (the imported fixtu
         robot="fr3",
         fci=peer.host,
         realtime=False,
-        safety=SafetyConfig(overrun_s=0.1, stall_s=1.0),  # a loaded machine's slack (behaviour, not rate)
+        safety=SafetyConfig(overrun_s=0.1, stall_s=3.0),  # a loaded machine's slack (behaviour, not rate)
     )
     server = DashboardServer(load_preset("fr3_paper_h1", OVERRIDES), cfg)
     urls = server.start()
@@ -81,8 +81,8 @@ LOAD_STOPS = ("communication_constraints_violation", "stall", "watchdog")
 def _until_moving(page, api, plant, wait_for, start, *, new_run: bool) -> dict:
     """``start()``, then wait until the law drives the arm and the page's banner says so; a stop the machine's load
     caused (:data:`LOAD_STOPS`) is cleared as the user would (the peer's error recovery, then Reset) and the run started
-    again, twice at most. ``new_run``: ``start`` begins a new run (Reset). Returns ``GET /api/state`` with the law running."""
-    for attempt in range(3):
+    again, once. ``new_run``: ``start`` begins a new run (Reset). Returns ``GET /api/state`` with the law running."""
+    for attempt in range(2):
         before = _arm(api)["run_id"]
         start()
         fresh = new_run or attempt > 0
@@ -103,7 +103,7 @@ def _until_moving(page, api, plant, wait_for, start, *, new_run: bool) -> dict:
         warnings.warn(f"attempt {attempt + 1}: the motion ended with {s['arm']['reason']} (a loaded machine)", stacklevel=2)
         _recover(plant)
         start = lambda: api.post("/api/reset")  # noqa: E731 (the user's Reset)
-    pytest.fail("three motions in a row ended by the machine's load")
+    pytest.fail("two motions in a row ended by the machine's load")
 
 
 def _recover(plant) -> None:
@@ -157,6 +157,9 @@ def test_the_page_drives_the_arm_shows_its_twin_and_stops_it_from_the_page_and_t
     wait_for(lambda: scene._last_qa is not None, timeout=30.0, what="A's ghost")
     if _arm(api)["arm"]["state"] == "moving":  # the picture of the page while the arm moves (docs/img/robot.png)
         _screenshot(page, DOCS_IMG / "robot.png")
+    if _arm(api)["arm"]["state"] != "moving":  # the law's end, or a stop the load caused (full-resolution drawing)
+        _recover(plant)
+        run_id = _until_moving(page, api, plant, wait_for, lambda: api.post("/api/reset"), new_run=True)["run_id"]
     # Stop from the page: the motion ends at the next cycle, the page says stopped and why, the run is kept.
     click(page.get_by_role("button", name="STOP THE ARM"))
     stopped = _banner(page, "stopped").inner_text()
