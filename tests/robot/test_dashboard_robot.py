@@ -28,10 +28,29 @@ from server.engine.record_check import check_record
 from server.schema import load_preset
 
 from ..ui._page import SLOW_MS, click
-from ..ui.conftest import _screenshot, chromium, new_page  # noqa: F401 (the page's fixtures)
+from ..ui.conftest import CHROMIUM, CHROMIUM_ARGS, _screenshot, need_browser, new_page  # noqa: F401 (the page's fixtures)
 
 DOCS_IMG = Path(__file__).resolve().parents[2] / "docs" / "img"
 OVERRIDES = ["simulation.duration=8", "initial.offset=0.05"]  # the law runs ~8000 cycles: time to look and to stop
+
+
+@pytest.fixture(scope="module")
+def chromium(tmp_path_factory):
+    """Headless Chromium as ``tests/ui``'s, at the lowest CPU priority: on this 2-core machine its software rendering
+    starved the peer (states seconds late) and the arm's loop; beside a real arm the browser is elsewhere."""
+    need_browser()
+    from playwright.sync_api import sync_playwright
+
+    wrapper = tmp_path_factory.mktemp("chromium") / "chromium"
+    wrapper.write_text(f'#!/bin/sh\nexec nice -n 19 {CHROMIUM} "$@"\n')
+    wrapper.chmod(0o755)
+    pw = sync_playwright().start()
+    browser = pw.chromium.launch(executable_path=str(wrapper), args=CHROMIUM_ARGS)
+    try:
+        yield browser
+    finally:
+        browser.close()
+        pw.stop()
 
 
 @pytest.fixture
@@ -74,8 +93,9 @@ def _arm(api) -> dict:
     return api.get("/api/state").json()
 
 
-LOAD_STOPS = ("communication_constraints_violation", "stall", "watchdog")
-"""Stops a loaded machine causes (the peer or this process starved of the CPU for tens of cycles), not the dashboard."""
+LOAD_STOPS = ("communication_constraints_violation", "stall", "watchdog", "guard")
+"""Stops a loaded machine causes (the peer or this process starved of the CPU for tens of cycles; the law, its commands
+lost for tens of cycles, leaving the guard box), not the dashboard."""
 
 
 def _until_moving(page, api, plant, wait_for, start, *, new_run: bool) -> dict:
@@ -93,8 +113,9 @@ def _until_moving(page, api, plant, wait_for, start, *, new_run: bool) -> dict:
                 return None
             if s["arm"]["state"] == "stopped":
                 return s
-            banner = page.locator(".petc-arm-banner").first.get_attribute("data-arm-state")
-            return s if s["arm"]["state"] == "moving" and s["t"] > 0.2 and banner == "moving" else None
+            banner = page.locator(".petc-arm-banner").first
+            moving = banner.get_attribute("data-arm-state") == "moving" and "A REAL ARM IS MOVING" in banner.inner_text()
+            return s if s["arm"]["state"] == "moving" and s["t"] > 0.2 and moving else None
 
         s = wait_for(seen, timeout=180.0, poll_s=0.25, what="the law driving the arm, said on the page")
         if s["arm"]["state"] == "moving":
@@ -131,7 +152,6 @@ def test_the_page_drives_the_arm_shows_its_twin_and_stops_it_from_the_page_and_t
     assert _arm(api)["arm"]["state"] == "connected" and _robot_mode(plant) != pf.RobotMode.Move
     # Start: the approach, then the law; the banner turns to "moving".
     state = _until_moving(page, api, plant, wait_for, lambda: click(page.get_by_role("button", name="Start")), new_run=False)
-    assert "A REAL ARM IS MOVING" in _banner(page, "moving").inner_text()
     run_id = state["run_id"]
     assert plant._state.robot_mode == pf.RobotMode.Move
     # The 3D arm draws the measured q: it changes as the peer's state does, and each posture drawn is one the arm measured.

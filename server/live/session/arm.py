@@ -38,6 +38,7 @@ changes in these points, all held by :class:`ArmDriver`:
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import os
@@ -320,6 +321,11 @@ class ArmDriver:
         with r._lock:
             self.state = APPROACH
             r.publish()
+        # The collector's full passes over the process's heap (the page, the models, the presets) held the
+        # interpreter lock for up to ~0.1 s in whichever thread allocated: done now, while the arm is still, and
+        # the survivors frozen out of the next passes (they stay alive anyway).
+        gc.collect()
+        gc.freeze()
         approached = threading.Event()
 
         def follow() -> None:  # the snapshot (the scene, the banner) follows the arm while it moves to the start
