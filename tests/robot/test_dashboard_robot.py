@@ -144,37 +144,26 @@ def test_the_page_drives_the_arm_shows_its_twin_and_stops_it_from_the_page_and_t
     import pylibfranka as pf
 
     page, server, api, errors = robot_dashboard
-    plant, session = server._plant, server.session
+    plant = server._plant
     # Connected, still: the banner says so, the large Stop is there, and nothing moved.
     banner = _banner(page, "connected")
     assert "A real arm is connected" in banner.inner_text() and "not moving" in banner.inner_text()
     page.get_by_role("button", name="STOP THE ARM").wait_for(timeout=SLOW_MS)
     assert _arm(api)["arm"]["state"] == "connected" and _robot_mode(plant) != pf.RobotMode.Move
     # Start: the approach, then the law; the banner turns to "moving".
-    state = _until_moving(page, api, plant, wait_for, lambda: click(page.get_by_role("button", name="Start")), new_run=False)
-    run_id = state["run_id"]
-    assert plant._state.robot_mode == pf.RobotMode.Move
-    # The 3D arm draws the measured q: it changes as the peer's state does, and each posture drawn is one the arm measured.
-    scene = server._ui.panels.scene.arm
-    drawn = []
-    for _ in range(2):
-        wait_for(lambda: scene._last_q is not None and (not drawn or not np.allclose(scene._last_q, drawn[-1])), timeout=30.0)
-        drawn.append(scene._last_q.copy())
-        time.sleep(0.3)
-    rec = session.simulation.record
-    measured = rec.arrays["q"][: rec.n_samples]
-    for q in drawn:
-        assert np.min(np.abs(measured - q).max(axis=1)) < 1e-9, "the scene drew a posture the arm did not measure"
-    assert np.abs(drawn[1] - drawn[0]).max() > 1e-6
-    # A is the twin: the same settings on MuJoCo, kept, pinned; its ghost drawn, the A/B table against the arm.
-    pin = wait_for(lambda: (p := api.get("/api/pin").json())["pinned"] and p, timeout=90.0, what="the twin pinned as A")
-    assert pin["run_id"] == run_id - 1
-    runs = {r["run_id"]: r for r in api.get("/api/runs").json()["runs"]}
-    assert runs[run_id - 1]["settings"]["label"].startswith(f"simulated twin of run {run_id}")
-    assert runs[run_id - 1]["sim_s"] == pytest.approx(8.0)
-    ab = api.get("/api/compare").json()
-    assert ab["a"]["run_id"] == run_id - 1 and ab["b"]["run_id"] == run_id and ab["b"]["which"] == "running"
-    wait_for(lambda: scene._last_qa is not None, timeout=30.0, what="A's ghost")
+    start = lambda: click(page.get_by_role("button", name="Start"))  # noqa: E731
+    for attempt in range(2):
+        run_id = _until_moving(page, api, plant, wait_for, start, new_run=attempt > 0)["run_id"]
+        try:
+            _follows_with_its_twin(server, api, wait_for, run_id)
+            break
+        except AssertionError:
+            s = _arm(api)["arm"]
+            if attempt or s["state"] != "stopped" or s["reason"] not in LOAD_STOPS:
+                raise
+            warnings.warn(f"the motion ended with {s['reason']} while the page was read (a loaded machine)", stacklevel=2)
+            _recover(plant)
+            start = lambda: api.post("/api/reset")  # noqa: E731
     if _arm(api)["arm"]["state"] == "moving":  # the picture of the page while the arm moves (docs/img/robot.png)
         _screenshot(page, DOCS_IMG / "robot.png")
     if _arm(api)["arm"]["state"] != "moving":  # the law's end, or a stop the load caused (full-resolution drawing)
@@ -211,3 +200,36 @@ def test_the_page_drives_the_arm_shows_its_twin_and_stops_it_from_the_page_and_t
     # A real arm neither steps nor takes a kick.
     assert api.post("/api/step").status_code == 409 and api.post("/api/kick", json={}).status_code == 409
     assert not errors, errors
+
+
+def _follows_with_its_twin(server, api, wait_for, run_id: int) -> None:
+    """The law drives the arm: the 3D arm draws the measured q, and A is the twin (its ghost, the A/B table)."""
+    import pylibfranka as pf
+
+    plant, session = server._plant, server.session
+    assert plant._state.robot_mode == pf.RobotMode.Move
+    # The 3D arm draws the measured q: it changes as the peer's state does, and each posture drawn is one the arm measured.
+    scene = server._ui.panels.scene.arm
+    drawn = []
+    for _ in range(2):
+        wait_for(
+            lambda: scene._last_q is not None and (not drawn or not np.allclose(scene._last_q, drawn[-1])),
+            timeout=30.0,
+            what="the scene's arm to move",
+        )
+        drawn.append(scene._last_q.copy())
+        time.sleep(0.3)
+    rec = session.simulation.record
+    measured = rec.arrays["q"][: rec.n_samples]
+    for q in drawn:
+        assert np.min(np.abs(measured - q).max(axis=1)) < 1e-9, "the scene drew a posture the arm did not measure"
+    assert np.abs(drawn[1] - drawn[0]).max() > 1e-6
+    # A is the twin: the same settings on MuJoCo, kept, pinned; its ghost drawn, the A/B table against the arm.
+    pin = wait_for(lambda: api.get("/api/pin").json()["pinned"], timeout=90.0, what="the twin pinned as A")
+    assert pin["run_id"] == run_id - 1
+    runs = {r["run_id"]: r for r in api.get("/api/runs").json()["runs"]}
+    assert runs[run_id - 1]["settings"]["label"].startswith(f"simulated twin of run {run_id}")
+    assert runs[run_id - 1]["sim_s"] == pytest.approx(8.0)
+    ab = api.get("/api/compare").json()
+    assert ab["a"]["run_id"] == run_id - 1 and ab["b"]["run_id"] == run_id and ab["b"]["which"] == "running"
+    wait_for(lambda: scene._last_qa is not None, timeout=30.0, what="A's ghost")
