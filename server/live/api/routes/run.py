@@ -9,7 +9,7 @@ from fastapi import APIRouter, Query
 
 from server.live.api.bodies import KickBody, SpeedBody
 from server.live.api.deps import SessionDep
-from server.live.api.errors import ApiError, refused_as
+from server.live.api.errors import ApiError, error_doc, refused_as
 from server.live.api.guard import WITH_BODY
 from server.live.session import STEP_PERIODS_MAX, LiveSession
 
@@ -54,7 +54,10 @@ def resume(session: SessionDep) -> dict[str, Any]:
     }
 
 
-@router.post("/step", responses=WITH_BODY)
+_REAL_ARM = {409: error_doc("the dashboard drives a real arm (petc serve --robot)")}
+
+
+@router.post("/step", responses={**WITH_BODY, **_REAL_ARM})
 def step(
     session: SessionDep,
     periods: Annotated[int, Query(ge=1, le=STEP_PERIODS_MAX, description=f"monitoring periods, 1-{STEP_PERIODS_MAX}")] = 1,
@@ -72,7 +75,7 @@ def speed(body: SpeedBody, session: SessionDep) -> dict[str, Any]:
     return {"ok": True}
 
 
-@router.post("/kick", responses=WITH_BODY)
+@router.post("/kick", responses={**WITH_BODY, **_REAL_ARM})
 def kick(body: KickBody, session: SessionDep) -> dict[str, Any]:
     """A short torque impulse on the arm; 409 on a real arm."""
     _simulated_only(session, "kick")
