@@ -165,6 +165,7 @@ def test_the_page_drives_the_arm_shows_its_twin_and_stops_it_from_the_page_and_t
             _recover(plant)
             start = lambda: api.post("/api/reset")  # noqa: E731
     if _arm(api)["arm"]["state"] == "moving":  # the picture of the page while the arm moves (docs/img/robot.png)
+        page.evaluate("() => document.querySelectorAll('.mantine-Notification-closeButton').forEach(b => b.click())")
         _screenshot(page, DOCS_IMG / "robot.png")
     if _arm(api)["arm"]["state"] != "moving":  # the law's end, or a stop the load caused (full-resolution drawing)
         _recover(plant)
