@@ -161,7 +161,7 @@ def _cmd_robot(args: argparse.Namespace) -> int:
             print(f"petc robot: cannot write --out {args.out}: {e.strerror}", file=sys.stderr)
             return EXIT_BAD_INPUT
     sim = None
-    if not args.no_prediction:
+    if not args.no_prediction and m["sim_s"] > 0:
         sim = predict(preset, duration=m["sim_s"] if result.stop is not None else args.duration)
     if args.json:
         print(json.dumps(json_safe({"preset": preset.name, **m, "prediction": sim})))

@@ -141,6 +141,8 @@ class FrankaPlant:
         state = self._call(robot.read_once)
         self._q = np.array(state.q, dtype=float)
         self._dq = np.array(state.dq, dtype=float)
+        self.robot_mode: str = state.robot_mode.name
+        """The robot's mode when last read outside a motion (``Idle``, ``Move``, ``Reflex``, ...)."""
 
     # -- building --------------------------------------------------------------------------------
     @classmethod
@@ -206,6 +208,11 @@ class FrankaPlant:
         return self._sent[: self._samples]
 
     @property
+    def held(self) -> np.ndarray:
+        """[N m] The torque last sent (the robot holds it until the next cycle), a copy."""
+        return self._shaper.last.copy()
+
+    @property
     def compute_s(self) -> np.ndarray:
         """[s] For each :meth:`apply` since :meth:`reset`: the time from the pending state's arrival to the call (a view)."""
         return self._compute[: self._n_compute]
@@ -216,6 +223,15 @@ class FrankaPlant:
         c = dict(self._counters)
         c.update(cycles=self._samples, clipped=self._shaper.clipped, rate_limited=self._shaper.rate_limited)
         return c
+
+    def read(self) -> tuple[np.ndarray, np.ndarray]:
+        """(q, dq) read from the robot now, outside a motion (during one: the last state of the cycle)."""
+        if self._ctrl is None:
+            state = self._call(self._robot.read_once)
+            self._q = np.array(state.q, dtype=float)
+            self._dq = np.array(state.dq, dtype=float)
+            self.robot_mode = state.robot_mode.name
+        return self.q, self.dq
 
     def set_disturbance(self, d: np.ndarray | None, extra: np.ndarray | None = None) -> None:
         """Add the disturbance d of eq:ptcuel_eom to what is sent (u - d - extra), shaped like every command."""

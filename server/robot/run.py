@@ -94,15 +94,21 @@ def run_on_robot(
     Raises:
         RobotStop: before the law started (the approach refused, stopped or failed): nothing recorded.
     """
-    sim = Simulation(robot_preset(preset), duration=duration, engine="python", plant=plant)  # the approach
-    if on_start is not None:
-        on_start()
+    # Built with the plant left as it is, so that nothing runs between the approach's last cycle and the law's first.
+    sim = Simulation(robot_preset(preset), duration=duration, engine="python", plant=plant, reset_plant=False)
     stop: RobotStop | None = None
     gc_was = gc.isenabled()
     if quiet_gc:
         gc.collect()
         gc.freeze()
         gc.disable()
+    try:
+        sim.begin()  # the approach: RobotStop here means nothing was recorded
+    except BaseException:
+        _restore_gc(quiet_gc, gc_was)
+        raise
+    if on_start is not None:
+        on_start()
     try:
         step = sim.steps_per_monitor
         while not sim.done:
@@ -112,16 +118,20 @@ def run_on_robot(
     except RobotStop as e:
         stop = e
     finally:
-        if quiet_gc:
-            if gc_was:
-                gc.enable()
-            gc.unfreeze()
+        _restore_gc(quiet_gc, gc_was)
         try:
             plant.finish()
         except RobotStop as e:  # the robot had stopped it already: its reason wins if none was known
             stop = stop or e
     attach_sent(sim.record, plant)
     return RobotResult(record=sim.record, metrics=robot_metrics(sim, plant, stop), preset=sim.preset, stop=stop)
+
+
+def _restore_gc(quiet: bool, was_enabled: bool) -> None:
+    if quiet:
+        if was_enabled:
+            gc.enable()
+        gc.unfreeze()
 
 
 def predict(preset: Preset, *, duration: float | None = None) -> dict[str, Any]:
