@@ -35,7 +35,7 @@ except ImportError:  # pragma: no cover - exercised only without numba
     numba = None
     HAVE_NUMBA = False
 
-__all__ = ["HAVE_NUMBA", "MODE_CODES", "mj_step_function", "run_segment", "replay"]
+__all__ = ["HAVE_NUMBA", "MODE_CODES", "mj_step_function", "no_step_function", "run_segment", "replay"]
 
 MODE_CODES = {"petc": 0, "cetc": 1, "time": 2}
 
@@ -76,12 +76,13 @@ if HAVE_NUMBA:
 
     @numba.extending.typeof_impl.register(_MjStep)
     def _typeof_mj_step(val, c):
-        # numba would build this type anew at every call (about 20 us, holding the GIL): once is enough.
-        return _mj_step_type(val)
+        # numba would build this type anew at every call (about 20 us, holding the GIL): once is enough
+        # (one type for every step of this signature: MuJoCo's and the no-op's).
+        return _mj_step_type()
 
     @lru_cache(maxsize=1)
-    def _mj_step_type(val):
-        return _nbt.FunctionType(val.signature())
+    def _mj_step_type():
+        return _nbt.FunctionType(_nbt.void(_nbt.intp, _nbt.intp))
 
 
 @lru_cache(maxsize=1)
@@ -90,6 +91,29 @@ def mj_step_function():
     if not HAVE_NUMBA:
         raise RuntimeError("numba is not installed; use engine='python'")
     return _MjStep()
+
+
+@lru_cache(maxsize=1)
+def no_step_function():
+    """A step that does nothing, in ``mj_step``'s place, for a plant the kernel does not step (a real arm).
+
+    The kernel then computes the law, the trigger and the record for one sample and leaves the command in
+    ``ctrl``; the caller sends it and puts the next measured state in ``qpos``, ``qvel``
+    (``server.engine.simulation``, "the compiled law on another plant").
+    """
+    if not HAVE_NUMBA:
+        raise RuntimeError("numba is not installed; use engine='python'")
+
+    @numba.cfunc(_nbt.void(_nbt.intp, _nbt.intp))
+    def _nothing(m, d):  # pragma: no cover - compiled
+        return
+
+    class _NoStep(_MjStep):
+        def __init__(self) -> None:
+            self._fn = _nothing  # kept alive: its address is called
+            self._addr = _nothing.address
+
+    return _NoStep()  # typed as _MjStep is (a subclass)
 
 
 def _run_segment_py(

@@ -17,7 +17,8 @@ paper's law on a :class:`MujocoPlant` may take the compiled fast path
 (``server/engine/kernel.py``), which steps :attr:`MujocoPlant.model` and
 :attr:`MujocoPlant.data` itself; :meth:`MujocoPlant.step` is the reference it
 must match, including the clip count (see :meth:`MujocoPlant.step`). Any other
-plant runs on the reference path, through :class:`Plant` alone.
+plant runs through :class:`Plant` alone: on the reference path, or with the
+kernel's law a sample at a time (``engine="compiled"``: a real arm).
 """
 
 from __future__ import annotations

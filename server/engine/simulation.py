@@ -14,7 +14,9 @@ record:
 The run drives its plant through :class:`server.engine.plant.Plant` only; the
 compiled engine is the fast path of a :class:`~server.engine.plant.MujocoPlant`
 (it steps MuJoCo's model and data itself). Another plant (``Simulation(plant=...)``)
-runs on the reference path.
+runs on the reference path by default; asked for ``engine="compiled"``, it gets
+the kernel's law one sample at a time, the plant applying each command (a real
+arm's 1 kHz budget: ``server.robot``).
 
 Parameters may be replaced between segments (at a monitoring instant), which
 is what the dashboard does when a slider moves.
@@ -203,12 +205,9 @@ class Simulation:
     ) -> None:
         if engine not in ENGINES:
             raise ValueError(f"engine = {engine!r} is not one of {', '.join(ENGINES)}")
-        if plant is not None and not isinstance(plant, MujocoPlant):
-            # The compiled kernel steps MuJoCo's model and data itself: other plants take the reference path.
-            if engine == "compiled":
-                raise SimulationError(
-                    f"engine 'compiled' steps a MuJoCo plant itself; a {type(plant).__name__} needs engine 'python'"
-                )
+        if plant is not None and not isinstance(plant, MujocoPlant) and engine == "auto":
+            # The compiled kernel steps a MuJoCo plant itself; on another plant (a real arm) it computes the law
+            # one sample at a time and the plant does the rest (_advance_compiled_io): asked for, never by default.
             engine = "python"
         if preset.baseline is not None:
             # The comparison controllers run in the plain loop (controller.baselines).
@@ -290,10 +289,13 @@ class Simulation:
         self._bstate: Any = None
         self.k = 0
         self.k_phase = 0  # the sample where the current monitoring period began
-        if engine == "compiled":
-            clips = self.plant.clips
-            self._advance_compiled(0, 0)  # compile or load the cached kernel now, not in the timed loop
-            self.plant.clips = clips  # (a plant another run still drives keeps its count)
+        if engine == "compiled":  # compile or load the cached kernel now, not in the timed loop
+            if isinstance(self.plant, MujocoPlant):
+                clips = self.plant.clips
+                self._advance_compiled(0, 0)
+                self.plant.clips = clips  # (a plant another run still drives keeps its count)
+            else:
+                self._advance_compiled_io(0, 0)  # runs no sample, applies nothing
         self.setup_s = time.perf_counter() - t0
         self.wall_s = 0.0
 
@@ -388,22 +390,75 @@ class Simulation:
         self.plant.check()
 
     def _advance_compiled(self, k0: int, k1: int) -> None:
+        plant = self.plant
+        if not isinstance(plant, MujocoPlant):
+            self._advance_compiled_io(k0, k1)
+            return
+        m, d = plant.model, plant.data
+        args = self._kernel_args(_kernel.mj_step_function(), m._address, d._address, d.qpos, d.qvel, d.ctrl, d.qfrc_gravcomp)
+        args[7], args[8] = k0, k1
+        _kernel.run_segment(*args)
+        plant.clips = int(self._counters[1])
+
+    def _advance_compiled_io(self, k0: int, k1: int) -> None:
+        """The compiled law on a plant the kernel does not step (a real arm): one sample per kernel call.
+
+        The kernel reads the state from ``q``, ``dq``, computes and records sample k as on a MuJoCo plant,
+        leaves the held command in ``ctrl`` and calls a step that does nothing; the plant then holds that
+        command for one base period (:meth:`~server.engine.plant.Plant.apply`) and its next state goes
+        into ``q``, ``dq``. The same record as the reference loop (``check_record`` holds both to the law),
+        at a few tens of microseconds a sample instead of a few hundred: a 1 kHz robot's budget.
+        """
+        plant = self.plant
+        q, dq = plant.q, plant.dq
+        ctrl = np.zeros(self.n)
+        no_gravity = np.zeros(self.n)  # the plant compensates gravity itself, if at all
+        args = self._kernel_args(_kernel.no_step_function(), 0, 0, q, dq, ctrl, no_gravity, gcomp=False)
+        if k1 <= k0:  # load the compiled kernel (the constructor's warm-up), run no sample
+            args[7] = args[8] = k0
+            _kernel.run_segment(*args)
+            return
+        run, apply = _kernel.run_segment, plant.apply
+        k = k0
+        try:
+            for k in range(k0, k1):
+                args[7], args[8] = k, k + 1
+                run(*args)
+                qs, dqs = apply(ctrl, 1)
+                q[:] = qs[0]
+                dq[:] = dqs[0]
+        except SimulationError:
+            # The plant stopped within the segment (a real arm's fault or stop): the record keeps the samples
+            # whose command went out, 0 .. k - 1, and is consistent there (check_record holds it).
+            self._cut(k)
+            raise
+        finally:
+            self._counters[1] = plant.clips
+
+    def _cut(self, k: int) -> None:
+        """End the run's record at sample k (exclusive): the samples and monitoring rows before it."""
+        rows = int(np.searchsorted(self.record.arrays["mon_idx"][: int(self._counters[0])], k))
+        self._counters[0] = rows
+        self.k = k
+        self.record.n_samples = k
+        self.record.n_monitor = rows
+
+    def _kernel_args(self, mj_step, m_ptr, d_ptr, qpos, qvel, ctrl, qfrc_gravcomp, *, gcomp: bool | None = None) -> list:
+        """The kernel's arguments (``server.engine.kernel.run_segment``), k_start and k_end (items 7, 8) left to set."""
         p = self.params
         lp, tp, lim = p.law, p.trigger, p.limits
         plant = self.plant
-        assert isinstance(plant, MujocoPlant)  # the engine is chosen so in __init__
-        m, d = plant.model, plant.data
         a = self.record.arrays
-        _kernel.run_segment(
-            _kernel.mj_step_function(),
-            m._address,
-            d._address,
-            d.qpos,
-            d.qvel,
-            d.ctrl,
-            d.qfrc_gravcomp,
-            k0,
-            k1,
+        return [
+            mj_step,
+            m_ptr,
+            d_ptr,
+            qpos,
+            qvel,
+            ctrl,
+            qfrc_gravcomp,
+            0,
+            0,
             self.dt,
             p.steps_per_monitor,
             self.k_phase,
@@ -425,7 +480,7 @@ class Simulation:
             float(lim.eta),
             plant.torque_lo,
             plant.torque_hi,
-            bool(plant.gravity_compensation),
+            bool(plant.gravity_compensation) if gcomp is None else gcomp,
             self.q_ref,
             self.dq_ref,
             self.noise_q,
@@ -450,8 +505,7 @@ class Simulation:
             a["psi_lo"],
             a["psi_hi"],
             self._counters,
-        )
-        plant.clips = int(self._counters[1])
+        ]
 
     def _measure(self, k: int, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """What the controller sees from sample k on (the plant's state ``q``, ``dq``, plus noise), recorded.

@@ -194,10 +194,6 @@ class FrankaPlant:
         """Cycles since :meth:`reset` whose torque the shaper clipped or rate limited."""
         return int(self._shaper.limited)
 
-    @clips.setter
-    def clips(self, value: int) -> None:  # a Simulation restores the count of a plant another run drives
-        self._shaper.limited = int(value)
-
     @property
     def warnings(self) -> dict[str, int]:
         return {}

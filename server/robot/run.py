@@ -2,8 +2,8 @@
 
 :func:`run_on_robot` drives a :class:`~server.robot.franka.FrankaPlant` with
 the same :class:`~server.engine.simulation.Simulation` loop as ``petc
-simulate`` (its reference path, one monitoring period per segment, so that
-a stop loses at most one period), and returns the same run record: ``q`` and
+simulate`` (the compiled law a sample at a time; a stop keeps every sample
+whose command went out), and returns the same run record: ``q`` and
 ``dq`` are what the robot measured, ``u`` the law's held torque (what
 ``check_record`` checks), plus the array ``u_sent``, the torque written after
 the shaper (``server.robot.safety``). The robot's sensors bring their own
@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from server.engine.kernel import HAVE_NUMBA
 from server.engine.record import RunRecord
 from server.engine.simulation import Simulation, simulate
 from server.robot.franka import FrankaPlant, RobotStop
@@ -95,7 +96,9 @@ def run_on_robot(
         RobotStop: before the law started (the approach refused, stopped or failed): nothing recorded.
     """
     # Built with the plant left as it is, so that nothing runs between the approach's last cycle and the law's first.
-    sim = Simulation(robot_preset(preset), duration=duration, engine="python", plant=plant, reset_plant=False)
+    # The kernel's law a sample at a time (tens of microseconds of the 1 ms cycle), where numba is.
+    engine = "compiled" if HAVE_NUMBA else "python"
+    sim = Simulation(robot_preset(preset), duration=duration, engine=engine, plant=plant, reset_plant=False)
     stop: RobotStop | None = None
     gc_was = gc.isenabled()
     if quiet_gc:
@@ -110,10 +113,12 @@ def run_on_robot(
     if on_start is not None:
         on_start()
     try:
-        step = sim.steps_per_monitor
+        # Segments of 50 cycles: a stop within one keeps the samples before it (the compiled path cuts the
+        # record there); the python path (no numba) loses at most the one monitoring period under way.
+        step = sim.steps_to_instant(50) if sim.engine == "compiled" else sim.steps_per_monitor
         while not sim.done:
             sim.advance(step)
-            if progress is not None and sim.k % 250 < step:
+            if progress is not None:
                 progress(sim.k / sim.n_samples)
     except RobotStop as e:
         stop = e

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from server.engine.plant import MujocoPlant, Plant
-from server.engine.simulation import Simulation, SimulationError, plant_config
+from server.engine.simulation import Simulation, plant_config
 from server.schema import Preset, load_preset
 
 
@@ -76,9 +76,40 @@ def test_a_run_on_another_plant_is_the_reference_run_on_mujoco(name, seconds, mo
     assert starts == sorted(starts) and starts[0] == 0
 
 
-def test_the_compiled_engine_is_refused_for_another_plant(logged_plants):
-    preset = _short("fr3_paper_h1", 0.1)
-    with pytest.raises(
-        SimulationError, match="engine 'compiled' steps a MuJoCo plant itself; a LoggedPlant needs engine 'python'"
-    ):
-        Simulation(preset, engine="compiled", plant=logged_plants(preset))
+@pytest.mark.parametrize(
+    "name, seconds, more",
+    [
+        ("fr3_paper_h1", 1.0, ("simulation.noise.q_std=0.0001",)),  # h = dt, noise
+        ("iiwa14_paper", 0.2, ()),  # h = 2 dt: samples between the instants
+    ],
+)
+def test_the_compiled_law_on_another_plant_gives_the_reference_record(name, seconds, more, logged_plants):
+    # The robot's fast path: the kernel computes the law a sample at a time, the plant applies it (apply(u, 1)).
+    preset = _short(name, seconds, *more)
+    plant = logged_plants(preset)
+    fast = Simulation(preset, engine="compiled", plant=plant)
+    assert fast.engine == "compiled"
+    fast.run()
+    ref = Simulation(preset, engine="python").run()
+    a, b = fast.record.view(), ref.record.view()
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_allclose(a[k], b[k], rtol=1e-9, atol=1e-9, err_msg=k)
+    assert fast.metrics()["actuator_clips"] == ref.metrics["actuator_clips"]
+    applies = [c for c in plant.calls if c[0] == "apply"]
+    assert len(applies) == fast.n_samples and all(c[2] == 1 for c in applies)
+
+
+def test_a_compiled_run_on_another_plant_retunes_at_an_instant(logged_plants):
+    preset = _short("fr3_paper_h1", 0.6)
+    fast = Simulation(preset, engine="compiled", plant=logged_plants(preset))
+    ref = Simulation(preset, engine="python")
+    changed = load_preset("fr3_paper_h1", ["simulation.duration=0.6", "trigger.alpha=0.2", "controller.omega=4.0"])
+    for sim in (fast, ref):
+        sim.advance(300)
+        sim.retune(changed)
+        sim.run()
+    a, b = fast.record.view(), ref.record.view()
+    for k in a:
+        np.testing.assert_allclose(a[k], b[k], rtol=1e-9, atol=1e-9, err_msg=k)
+    assert fast.record.param_changes == ref.record.param_changes
