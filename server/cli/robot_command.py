@@ -61,9 +61,9 @@ def add_robot_parser(sub: Any) -> None:
     sr.add_argument(
         "--watchdog-ms",
         type=_in_range(float, 1e3 * lo, 1e3 * hi, "a time", " ms"),
-        default=5.0,
         metavar="MS",
-        help=f"end the run when the law's computation of one cycle takes longer (default 5; allowed {1e3 * lo:g}-{1e3 * hi:g} ms)",
+        help="end the run when the law's computation of one cycle takes longer (default 5 ms on a realtime kernel, "
+        f"20 ms with --no-realtime, where the FCI's own limit of 20 lost cycles is the bound; allowed {1e3 * lo:g}-{1e3 * hi:g} ms)",
     )
     lo, hi = SAFETY_RANGES["stall_s"]
     sr.add_argument(
@@ -121,7 +121,7 @@ def _cmd_robot(args: argparse.Namespace) -> int:
     safety = SafetyConfig(
         approach_speed=args.approach_speed,
         approach_max_rad=args.approach_max,
-        overrun_s=args.watchdog_ms / 1e3,
+        overrun_s=(args.watchdog_ms or (20.0 if args.no_realtime else 5.0)) / 1e3,
         stall_s=args.stall_ms / 1e3,
     )
     print(f"petc robot: connecting to {args.fci} ...", file=sys.stderr, flush=True)
@@ -168,7 +168,7 @@ def _cmd_robot(args: argparse.Namespace) -> int:
     else:
         from server.cli.run_commands import format_table
 
-        print(format_table(f"{preset.name} on the robot at {args.fci}", m, None))
+        print(format_table(f"{preset.name} on the robot at {args.fci}", m, None, ran="run"))
         r = m["robot"]
         print(
             f"\nrobot: {r['cycles']} cycles, success rate {_pct(r['success_rate'])}, worst gap between states "

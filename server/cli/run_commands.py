@@ -23,13 +23,13 @@ def _times(info: dict[str, Any]) -> str:
     return f"{info['count']} (from {info['first_s']:.4f} s to {info['last_s']:.4f} s)"
 
 
-def format_table(name: str, m: dict[str, Any], paper: dict[str, Any] | None) -> str:
-    """The readable summary of a run, with the paper's figures beside ours."""
+def format_table(name: str, m: dict[str, Any], paper: dict[str, Any] | None, *, ran: str = "simulated") -> str:
+    """The readable summary of a run, with the paper's figures beside ours (``ran``: "simulated", or "run" on a robot)."""
     from server.schema.units import fmt
 
     n = len(m["rmse_q_deg"])
     lines = [
-        f"{name}: {m['sim_s']:g} s simulated in {m['wall_s']:.2f} s ({m['engine']} loop, setup {m['setup_s']:.2f} s)",
+        f"{name}: {m['sim_s']:g} s {ran} in {m['wall_s']:.2f} s ({m['engine']} loop, setup {m['setup_s']:.2f} s)",
         "",
     ]
     p = paper or {}
