@@ -25,8 +25,6 @@ EXIT_INTERRUPTED = 130
 
 def add_robot_parser(sub: Any) -> None:
     """The ``robot`` subcommand and its flags."""
-    from server.robot.safety import SAFETY_RANGES
-
     sr = sub.add_parser("robot", help="run a preset's law on a Franka Research 3 through libfranka (pip install '.[robot]')")
     sr.add_argument(
         "--preset", required=True, metavar="NAME_OR_PATH", help="a shipped preset name or a YAML file (an FR3 preset)"
@@ -41,40 +39,55 @@ def add_robot_parser(sub: Any) -> None:
     )
     sr.add_argument("--json", action="store_true", help="print one JSON object (robot and prediction) instead of the tables")
     sr.add_argument("--no-prediction", action="store_true", help="do not simulate the same preset for comparison")
-    lo, hi = SAFETY_RANGES["approach_speed"]
-    sr.add_argument(
+    _safety_flag(
+        sr,
         "--approach-speed",
-        type=_in_range(float, lo, hi, "a speed", " rad/s"),
-        default=0.25,
-        metavar="RAD_S",
-        help=f"peak joint speed of the move to the initial posture (default 0.25; allowed {lo:g}-{hi:g} rad/s)",
+        "approach_speed",
+        "RAD_S",
+        "rad/s",
+        1.0,
+        0.25,
+        "peak joint speed of the move to the initial posture (default 0.25)",
     )
-    lo, hi = SAFETY_RANGES["approach_max_rad"]
-    sr.add_argument(
+    _safety_flag(
+        sr,
         "--approach-max",
-        type=_in_range(float, lo, hi, "an angle", " rad"),
-        default=1.0,
-        metavar="RAD",
-        help=f"refuse when the arm is farther than this from the initial posture on any joint (default 1.0; allowed {lo:g}-{hi:g} rad)",
+        "approach_max_rad",
+        "RAD",
+        "rad",
+        1.0,
+        1.0,
+        "refuse when the arm is farther than this from the initial posture on any joint (default 1.0)",
     )
-    lo, hi = SAFETY_RANGES["overrun_s"]
-    sr.add_argument(
+    _safety_flag(
+        sr,
         "--watchdog-ms",
-        type=_in_range(float, 1e3 * lo, 1e3 * hi, "a time", " ms"),
-        metavar="MS",
-        help="end the run when the law's computation of one cycle takes longer (default 5 ms on a realtime kernel, "
-        f"20 ms with --no-realtime, where the FCI's own limit of 20 lost cycles is the bound; allowed {1e3 * lo:g}-{1e3 * hi:g} ms)",
+        "overrun_s",
+        "MS",
+        "ms",
+        1e3,
+        None,
+        "end the run when the law's computation of one cycle takes longer (default 5 ms on a realtime kernel, 20 ms with --no-realtime, where the FCI's own limit of 20 lost cycles is the bound)",
     )
-    lo, hi = SAFETY_RANGES["stall_s"]
-    sr.add_argument(
-        "--stall-ms",
-        type=_in_range(float, 1e3 * lo, 1e3 * hi, "a time", " ms"),
-        default=100.0,
-        metavar="MS",
-        help=f"end the run when the robot's next state is this late (default 100; allowed {1e3 * lo:g}-{1e3 * hi:g} ms)",
+    _safety_flag(
+        sr, "--stall-ms", "stall_s", "MS", "ms", 1e3, 100.0, "end the run when the robot's next state is this late (default 100)"
     )
     sr.add_argument("--duration", type=_positive_duration, metavar="S", help="run time [s], overrides simulation.duration")
     sr.set_defaults(func=_cmd_robot)
+
+
+def _safety_flag(sr: Any, flag: str, field: str, metavar: str, unit: str, scale: float, default: float | None, text: str) -> None:
+    """A flag for one :class:`~server.robot.safety.SafetyConfig` field (in ``unit``: the field times ``scale``), its range the field's."""
+    from server.robot.safety import SAFETY_RANGES
+
+    lo, hi = (scale * v for v in SAFETY_RANGES[field])
+    sr.add_argument(
+        flag,
+        type=_in_range(float, lo, hi, f"a number of {unit}", f" {unit}"),
+        default=default,
+        metavar=metavar,
+        help=f"{text}; allowed {lo:g}-{hi:g} {unit}",
+    )
 
 
 def format_beside(robot: dict[str, Any], sim: dict[str, Any] | None) -> str:
