@@ -116,11 +116,16 @@ class FrankaPlant:
         self.torque_lo = np.maximum(np.broadcast_to(np.asarray(lim.u_lo, dtype=float), (7,)), -fr3)
         self.torque_hi = np.minimum(np.broadcast_to(np.asarray(lim.u_hi, dtype=float), (7,)), fr3)
         self._shaper = TorqueShaper(self.torque_lo, self.torque_hi, safety.rate_fraction * FR3_TORQUE_RATE * self._dt)
-        self.guard = StateGuard(lim.q_lo, lim.q_hi, lim.dq_lo, lim.dq_hi, q_margin=safety.q_margin, dq_margin=safety.dq_margin)
+        try:
+            self.guard = StateGuard(
+                lim.q_lo, lim.q_hi, lim.dq_lo, lim.dq_hi, q_margin=safety.q_margin, dq_margin=safety.dq_margin
+            )
+        except ValueError as e:
+            raise RobotStop("guard", f"the preset's limits: {e}") from None
         # The approach starts wherever the arm is, maybe outside the preset's box: it keeps the FR3's own joint
-        # ranges and a speed a little above its own.
+        # ranges and a speed with room for the PD's lag above the move's own.
         rng = twin.q_range
-        v = safety.approach_speed + safety.dq_margin
+        v = 1.5 * safety.approach_speed + safety.dq_margin
         self._approach_guard = StateGuard(rng[:, 0], rng[:, 1], -v, v, q_margin=0.0, dq_margin=0.0)
         self._active_guard = self.guard
         self._d = np.zeros(7)

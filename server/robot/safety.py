@@ -9,9 +9,10 @@ Pure numpy, no robot library: each piece is tested on its own
   ``controller_torque_discontinuity``). A held torque that jumps at an event
   (``eq:petc_mechanism``) thus reaches the robot as a ramp of a few
   milliseconds; every sample changed by either rule is counted.
-- :class:`StateGuard` ends a run when the measured state leaves the preset's
-  box (``limits.q_lo``/``q_hi``, ``dq_lo``/``dq_hi``) by more than a margin,
-  naming the joint and the bound.
+- :class:`StateGuard` ends a run when the measured state comes within a
+  margin of the preset's box (``limits.q_lo``/``q_hi``, ``dq_lo``/``dq_hi``):
+  its bounds sit inside the box, so the run ends before a limit is reached,
+  naming the joint, the value and the bound.
 - :func:`min_jerk` is the slow joint move from wherever the arm is to the
   preset's initial posture before the law starts; :func:`approach_gains` the
   joint PD that follows it.
@@ -55,8 +56,8 @@ class SafetyConfig:
         approach_stiffness: [N m/rad] The joint PD that follows the move (per joint).
         approach_damping: [N m s/rad] Its damping (per joint).
         rate_fraction: The shaper's rate limit as a fraction of :data:`FR3_TORQUE_RATE`.
-        q_margin: [rad] The guard ends the run this far outside the preset's joint box.
-        dq_margin: [rad/s] The guard ends the run this far outside the preset's velocity box.
+        q_margin: [rad] The guard ends the run this close to the preset's joint limits (its bounds inside them).
+        dq_margin: [rad/s] The guard ends the run this close to the preset's velocity limits.
         overrun_s: [s] A law computation longer than this ends the run (the watchdog): 5 ms, 5 lost
             cycles, well before the 20 in a row after which the FCI stops with
             ``communication_constraints_violation``.
@@ -73,7 +74,7 @@ class SafetyConfig:
     approach_damping: tuple[float, ...] = (50.0, 50.0, 50.0, 50.0, 30.0, 25.0, 15.0)
     rate_fraction: float = 0.8
     q_margin: float = 0.02
-    dq_margin: float = 0.1
+    dq_margin: float = 0.05
     overrun_s: float = 0.005
     stall_s: float = 0.1
     connect_timeout_s: float = 3.0
@@ -151,17 +152,27 @@ class TorqueShaper:
 
 
 class StateGuard:
-    """The box a run must keep: the preset's joint and velocity limits widened by a margin.
+    """The box a run must keep: the preset's joint and velocity limits, each moved inward by a margin.
 
     :meth:`check` returns None inside, else a sentence naming the first joint
     out, its value and the bound (the run's stop reason).
+
+    Raises:
+        ValueError: a margin leaves no room on some joint (its bounds would cross).
     """
 
     def __init__(self, q_lo, q_hi, dq_lo, dq_hi, *, q_margin: float, dq_margin: float) -> None:
-        self.q_lo = np.asarray(q_lo, dtype=float) - q_margin
-        self.q_hi = np.asarray(q_hi, dtype=float) + q_margin
-        self.dq_lo = np.asarray(dq_lo, dtype=float) - dq_margin
-        self.dq_hi = np.asarray(dq_hi, dtype=float) + dq_margin
+        self.q_lo = np.asarray(q_lo, dtype=float) + q_margin
+        self.q_hi = np.asarray(q_hi, dtype=float) - q_margin
+        self.dq_lo = np.asarray(dq_lo, dtype=float) + dq_margin
+        self.dq_hi = np.asarray(dq_hi, dtype=float) - dq_margin
+        for name, lo, hi, m in (("q", self.q_lo, self.q_hi, q_margin), ("dq", self.dq_lo, self.dq_hi, dq_margin)):
+            bad = np.flatnonzero(lo >= hi)
+            if bad.size:
+                i = int(bad[0])
+                raise ValueError(
+                    f"the guard's margin {m:g} leaves no room on {name}[{i + 1}]: its limits are less than {2 * m:g} apart"
+                )
 
     def check(self, q: np.ndarray, dq: np.ndarray) -> str | None:
         if np.all(q >= self.q_lo) and np.all(q <= self.q_hi) and np.all(dq >= self.dq_lo) and np.all(dq <= self.dq_hi):

@@ -48,14 +48,19 @@ def test_the_default_rate_is_inside_the_fr3s():
     assert s.rate_fraction * FR3_TORQUE_RATE < FR3_TORQUE_RATE
 
 
-def test_the_guard_names_the_joint_the_value_and_the_bound():
+def test_the_guard_sits_inside_the_box_and_names_the_joint_the_value_and_the_bound():
     g = StateGuard([-1, -1], [1, 1], [-0.5, -0.5], [0.5, 0.5], q_margin=0.1, dq_margin=0.05)
-    assert g.check(np.array([1.05, 0.0]), np.zeros(2)) is None  # inside the margin
-    msg = g.check(np.array([0.0, -1.2]), np.zeros(2))
-    assert msg.startswith("q[2] = -1.2000 rad") and "[-1.1000, 1.1000]" in msg
-    msg = g.check(np.zeros(2), np.array([0.0, 0.6]))
-    assert msg.startswith("dq[2] = 0.6000 rad/s") and "0.5500" in msg
+    assert g.check(np.array([0.85, 0.0]), np.array([0.0, -0.44])) is None
+    msg = g.check(np.array([0.0, -0.95]), np.zeros(2))  # inside the limits, within the margin of one
+    assert msg.startswith("q[2] = -0.9500 rad") and "[-0.9000, 0.9000]" in msg
+    msg = g.check(np.zeros(2), np.array([0.0, 0.46]))
+    assert msg.startswith("dq[2] = 0.4600 rad/s") and "0.4500" in msg
     assert g.check(np.array([np.nan, 0.0]), np.zeros(2)) is not None
+
+
+def test_a_margin_that_leaves_no_room_is_refused():
+    with pytest.raises(ValueError, match=r"margin 0.3 leaves no room on dq\[1\]"):
+        StateGuard([-1], [1], [-0.2], [0.2], q_margin=0.1, dq_margin=0.3)
 
 
 def test_the_approach_is_a_min_jerk_move_at_the_speed_asked():
