@@ -26,8 +26,10 @@ from server.robot import FrankaPlant, RobotStop, SafetyConfig
 from server.robot.safety import FR3_TORQUE_LIMIT, FR3_TORQUE_RATE
 from server.schema import load_preset
 
-# A shortened fr3_paper_h1: T = 1.5 s, 2.5 s in all, a small offset; the approach at its fastest.
-SHORT = ("controller.T=1.5", "simulation.duration=2.5", "initial.offset=0.05")
+# A shortened fr3_paper_h1: 5 s in all (T = 4 s, the paper's), a small offset; the approach at its fastest.
+# (A shorter T is no shortcut: with the FCI's one-cycle delay, T = 1.5 s drives the peer's arm near its limits.)
+SHORT = ("simulation.duration=5", "initial.offset=0.05")
+T = 4.0
 LOOSE = SafetyConfig(approach_speed=0.5, overrun_s=1.0, stall_s=2.0)  # behaviour, not rate, on a loaded machine
 
 
@@ -88,14 +90,14 @@ def test_a_short_petc_run_ends_without_a_reflex_passes_check_record_and_tracks_a
     assert proc.returncode == 0, stderr
     m = json.loads(stdout)
     assert m["robot"]["stop_reason"] is None
-    assert m["robot"]["cycles"] == 2500 and m["samples"] == 2500
+    assert m["robot"]["cycles"] == 5000 and m["samples"] == 5000
     run = load_run(out)
     arrays = run.arrays
     report = check_record(arrays, run.params, run.param_changes)
-    assert report.instants == 2500 and report.events == m["events"] > 0
+    assert report.instants == 5000 and report.events == m["events"] > 0
     # u is the law's held torque, u_sent what was written: the same once the shaper's ramps are over.
     u, sent = arrays["u"], arrays["u_sent"]
-    assert sent.shape == u.shape == (2500, 7)
+    assert sent.shape == u.shape == (5000, 7)
     assert np.all(np.abs(sent) <= 6.0 + 1e-12)
     assert np.abs(np.diff(sent, axis=0)).max() <= 0.8 * FR3_TORQUE_RATE * 1e-3 + 1e-9
     assert np.mean(np.all(sent == u, axis=1)) > 0.9
@@ -103,7 +105,7 @@ def test_a_short_petc_run_ends_without_a_reflex_passes_check_record_and_tracks_a
     e = np.linalg.norm(arrays["q"] - arrays["q_ref"], axis=1)
     t = arrays["t"]
     assert e[0] > 0.05  # the offset, 0.05 rad per joint
-    assert np.degrees(e[t >= 1.5]).max() < 1.0
+    assert np.degrees(e[t >= T]).max() < 1.0
     pred = m["prediction"]
     assert pred["settle_s"] is not None and m["settle_s"] is not None
     assert max(m["rmse_q_deg"]) < 5 * max(pred["rmse_q_deg"]) + 0.05
