@@ -25,7 +25,6 @@ EXIT_INTERRUPTED = 130
 
 def add_robot_parser(sub: Any) -> None:
     """The ``robot`` subcommand and its flags."""
-
     sr = sub.add_parser("robot", help="run a preset's law on a Franka Research 3 through libfranka (pip install '.[robot]')")
     sr.add_argument(
         "--preset", required=True, metavar="NAME_OR_PATH", help="a shipped preset name or a YAML file (an FR3 preset)"
@@ -47,51 +46,64 @@ def add_robot_parser(sub: Any) -> None:
 
 def add_safety_flags(p: Any) -> None:
     """The flags of the safety rules (``server.robot.SafetyConfig``), for ``petc robot`` and ``petc serve --robot``."""
-    from server.robot.safety import SAFETY_RANGES
-
-    lo, hi = SAFETY_RANGES["approach_speed"]
-    p.add_argument(
+    _safety_flag(
+        p,
         "--approach-speed",
-        type=_in_range(float, lo, hi, "a speed", " rad/s"),
-        default=0.25,
-        metavar="RAD_S",
-        help=f"peak joint speed of the move to the initial posture (default 0.25; allowed {lo:g}-{hi:g} rad/s)",
+        "approach_speed",
+        "RAD_S",
+        "rad/s",
+        1.0,
+        0.25,
+        "peak joint speed of the move to the initial posture (default 0.25)",
     )
-    lo, hi = SAFETY_RANGES["approach_max_rad"]
-    p.add_argument(
+    _safety_flag(
+        p,
         "--approach-max",
-        type=_in_range(float, lo, hi, "an angle", " rad"),
-        default=1.0,
-        metavar="RAD",
-        help=f"refuse when the arm is farther than this from the initial posture on any joint (default 1.0; allowed {lo:g}-{hi:g} rad)",
+        "approach_max_rad",
+        "RAD",
+        "rad",
+        1.0,
+        1.0,
+        "refuse when the arm is farther than this from the initial posture on any joint (default 1.0)",
     )
-    lo, hi = SAFETY_RANGES["overrun_s"]
-    p.add_argument(
+    _safety_flag(
+        p,
         "--watchdog-ms",
-        type=_in_range(float, 1e3 * lo, 1e3 * hi, "a time", " ms"),
-        default=5.0,
-        metavar="MS",
-        help=f"end the run when the law's computation of one cycle takes longer (default 5; allowed {1e3 * lo:g}-{1e3 * hi:g} ms)",
+        "overrun_s",
+        "MS",
+        "ms",
+        1e3,
+        None,
+        "end the run when the law's computation of one cycle takes longer (default 5 ms on a realtime kernel, 20 ms with --no-realtime, where the FCI's own limit of 20 lost cycles is the bound)",
     )
-    lo, hi = SAFETY_RANGES["stall_s"]
-    p.add_argument(
-        "--stall-ms",
-        type=_in_range(float, 1e3 * lo, 1e3 * hi, "a time", " ms"),
-        default=100.0,
-        metavar="MS",
-        help=f"end the run when the robot's next state is this late (default 100; allowed {1e3 * lo:g}-{1e3 * hi:g} ms)",
+    _safety_flag(
+        p, "--stall-ms", "stall_s", "MS", "ms", 1e3, 100.0, "end the run when the robot's next state is this late (default 100)"
     )
 
 
 def safety_of(args: argparse.Namespace) -> Any:
-    """The ``SafetyConfig`` of the flags of :func:`add_safety_flags`."""
+    """The ``SafetyConfig`` of the flags of :func:`add_safety_flags` (``args.no_realtime`` sets the watchdog's default)."""
     from server.robot import SafetyConfig
 
     return SafetyConfig(
         approach_speed=args.approach_speed,
         approach_max_rad=args.approach_max,
-        overrun_s=args.watchdog_ms / 1e3,
+        overrun_s=(args.watchdog_ms or (20.0 if args.no_realtime else 5.0)) / 1e3,
         stall_s=args.stall_ms / 1e3,
+    )
+
+
+def _safety_flag(sr: Any, flag: str, field: str, metavar: str, unit: str, scale: float, default: float | None, text: str) -> None:
+    """A flag for one :class:`~server.robot.safety.SafetyConfig` field (in ``unit``: the field times ``scale``), its range the field's."""
+    from server.robot.safety import SAFETY_RANGES
+
+    lo, hi = (scale * v for v in SAFETY_RANGES[field])
+    sr.add_argument(
+        flag,
+        type=_in_range(float, lo, hi, f"a number of {unit}", f" {unit}"),
+        default=default,
+        metavar=metavar,
+        help=f"{text}; allowed {lo:g}-{hi:g} {unit}",
     )
 
 
@@ -174,14 +186,14 @@ def _cmd_robot(args: argparse.Namespace) -> int:
             print(f"petc robot: cannot write --out {args.out}: {e.strerror}", file=sys.stderr)
             return EXIT_BAD_INPUT
     sim = None
-    if not args.no_prediction:
+    if not args.no_prediction and m["sim_s"] > 0:
         sim = predict(preset, duration=m["sim_s"] if result.stop is not None else args.duration)
     if args.json:
         print(json.dumps(json_safe({"preset": preset.name, **m, "prediction": sim})))
     else:
         from server.cli.run_commands import format_table
 
-        print(format_table(f"{preset.name} on the robot at {args.fci}", m, None))
+        print(format_table(f"{preset.name} on the robot at {args.fci}", m, None, ran="run"))
         r = m["robot"]
         print(
             f"\nrobot: {r['cycles']} cycles, success rate {_pct(r['success_rate'])}, worst gap between states "

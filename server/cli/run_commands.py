@@ -23,13 +23,13 @@ def _times(info: dict[str, Any]) -> str:
     return f"{info['count']} (from {info['first_s']:.4f} s to {info['last_s']:.4f} s)"
 
 
-def format_table(name: str, m: dict[str, Any], paper: dict[str, Any] | None) -> str:
-    """The readable summary of a run, with the paper's figures beside ours."""
+def format_table(name: str, m: dict[str, Any], paper: dict[str, Any] | None, *, ran: str = "simulated") -> str:
+    """The readable summary of a run, with the paper's figures beside ours (``ran``: "simulated", or "run" on a robot)."""
     from server.schema.units import fmt
 
     n = len(m["rmse_q_deg"])
     lines = [
-        f"{name}: {m['sim_s']:g} s simulated in {m['wall_s']:.2f} s ({m['engine']} loop, setup {m['setup_s']:.2f} s)",
+        f"{name}: {m['sim_s']:g} s {ran} in {m['wall_s']:.2f} s ({m['engine']} loop, setup {m['setup_s']:.2f} s)",
         "",
     ]
     p = paper or {}
@@ -118,14 +118,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 def _robot_flags_problem(args: argparse.Namespace) -> str | None:
     """Why the ``--robot`` flags of ``petc serve`` cannot go together (None: they can)."""
-    from server.cli.robot_command import safety_of
-    from server.robot import SafetyConfig
-
     if args.robot and args.classroom:
         return "--robot and --classroom cannot go together: one real arm is driven by one session, not a seat per browser"
     if args.robot and not args.fci:
         return f"--robot {args.robot} needs --fci HOST, the arm's FCI address (the robot's IP, or 127.0.0.1 for franka-sim)"
-    if not args.robot and (args.fci or args.no_realtime or safety_of(args) != SafetyConfig()):
+    safety_set = (args.approach_speed, args.approach_max, args.watchdog_ms, args.stall_ms) != (0.25, 1.0, None, 100.0)
+    if not args.robot and (args.fci or args.no_realtime or safety_set):
         return "--fci, --no-realtime, --approach-speed, --approach-max, --watchdog-ms and --stall-ms need --robot fr3"
     return None
 

@@ -116,11 +116,16 @@ class FrankaPlant:
         self.torque_lo = np.maximum(np.broadcast_to(np.asarray(lim.u_lo, dtype=float), (7,)), -fr3)
         self.torque_hi = np.minimum(np.broadcast_to(np.asarray(lim.u_hi, dtype=float), (7,)), fr3)
         self._shaper = TorqueShaper(self.torque_lo, self.torque_hi, safety.rate_fraction * FR3_TORQUE_RATE * self._dt)
-        self.guard = StateGuard(lim.q_lo, lim.q_hi, lim.dq_lo, lim.dq_hi, q_margin=safety.q_margin, dq_margin=safety.dq_margin)
+        try:
+            self.guard = StateGuard(
+                lim.q_lo, lim.q_hi, lim.dq_lo, lim.dq_hi, q_margin=safety.q_margin, dq_margin=safety.dq_margin
+            )
+        except ValueError as e:
+            raise RobotStop("guard", f"the preset's limits: {e}") from None
         # The approach starts wherever the arm is, maybe outside the preset's box: it keeps the FR3's own joint
-        # ranges and a speed a little above its own.
+        # ranges and a speed with room for the PD's lag above the move's own.
         rng = twin.q_range
-        v = safety.approach_speed + safety.dq_margin
+        v = 1.5 * safety.approach_speed + safety.dq_margin
         self._approach_guard = StateGuard(rng[:, 0], rng[:, 1], -v, v, q_margin=0.0, dq_margin=0.0)
         self._active_guard = self.guard
         self._d = np.zeros(7)
@@ -141,6 +146,8 @@ class FrankaPlant:
         state = self._call(robot.read_once)
         self._q = np.array(state.q, dtype=float)
         self._dq = np.array(state.dq, dtype=float)
+        self.robot_mode: str = state.robot_mode.name
+        """The robot's mode when last read outside a motion (``Idle``, ``Move``, ``Reflex``, ...)."""
 
     # -- building --------------------------------------------------------------------------------
     @classmethod
@@ -192,10 +199,6 @@ class FrankaPlant:
         """Cycles since :meth:`reset` whose torque the shaper clipped or rate limited."""
         return int(self._shaper.limited)
 
-    @clips.setter
-    def clips(self, value: int) -> None:  # a Simulation restores the count of a plant another run drives
-        self._shaper.limited = int(value)
-
     @property
     def warnings(self) -> dict[str, int]:
         return {}
@@ -204,6 +207,11 @@ class FrankaPlant:
     def u_sent(self) -> np.ndarray:
         """[N m] The torque written in each cycle since :meth:`reset`, shape (cycles, 7) (a view)."""
         return self._sent[: self._samples]
+
+    @property
+    def held(self) -> np.ndarray:
+        """[N m] The torque last sent (the robot holds it until the next cycle), a copy."""
+        return self._shaper.last.copy()
 
     @property
     def compute_s(self) -> np.ndarray:
@@ -216,6 +224,15 @@ class FrankaPlant:
         c = dict(self._counters)
         c.update(cycles=self._samples, clipped=self._shaper.clipped, rate_limited=self._shaper.rate_limited)
         return c
+
+    def read(self) -> tuple[np.ndarray, np.ndarray]:
+        """(q, dq) read from the robot now, outside a motion (during one: the last state of the cycle)."""
+        if self._ctrl is None:
+            state = self._call(self._robot.read_once)
+            self._q = np.array(state.q, dtype=float)
+            self._dq = np.array(state.dq, dtype=float)
+            self.robot_mode = state.robot_mode.name
+        return self.q, self.dq
 
     def set_disturbance(self, d: np.ndarray | None, extra: np.ndarray | None = None) -> None:
         """Add the disturbance d of eq:ptcuel_eom to what is sent (u - d - extra), shaped like every command."""
