@@ -82,7 +82,10 @@ class Plant(Protocol):
       The live session's runner calls :meth:`apply` while it holds the
       session's state lock, in segments of at most 0.05 s of simulated time at
       1x (``server.live.session.runner``): a settings change waits for the
-      segment's end, and a plant that blocks for wall time makes it wait that long.
+      segment's end. A real arm (``server.live.session.arm``) is driven without
+      that lock, in segments of 10 ms back to back, and its :meth:`reset` runs
+      off the lock too, so that neither a settings change nor the page waits for
+      the arm's cycles, nor the arm for them.
     - **Errors.** :class:`SimulationError` from :meth:`check` (or from any call)
       when the plant cannot go on; the run stops and says why.
 
