@@ -142,6 +142,14 @@ class ArmMode:
         if not (isinstance(self.segment_s, (int, float)) and 0.001 <= self.segment_s <= 0.05):
             raise ValueError(f"segment_s = {self.segment_s!r} must be in [0.001, 0.05] s")
 
+    @staticmethod
+    def engine_for(engine: str) -> str:
+        """The engine of a run on the arm: "auto" is the kernel's law a sample at a time where numba is (tens of
+        microseconds of the arm's 1 ms cycle, against a few hundred for the reference loop)."""
+        from server.engine.kernel import HAVE_NUMBA
+
+        return "compiled" if engine == "auto" and HAVE_NUMBA else engine
+
 
 @dataclass(frozen=True)
 class ArmStatus:

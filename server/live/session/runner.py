@@ -171,7 +171,8 @@ class Runner:
             preset = self.arm.mode.run_preset(preset)
         if not reset_plant:  # off the loop thread: the long part in a worker process, clear of the interpreter lock
             reference_elsewhere(preset, plant)
-        return Simulation(preset, engine=self.engine, plant=plant, reset_plant=reset_plant, spill=self.spill)
+        engine = self.engine if self.arm is None else self.arm.mode.engine_for(self.engine)
+        return Simulation(preset, engine=engine, plant=plant, reset_plant=reset_plant, spill=self.spill)
 
     # -- lifecycle -----------------------------------------------------------
 
