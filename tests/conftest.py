@@ -3,6 +3,18 @@
 The tests stand in folders that mirror the packages (``controller/``,
 ``schema/``, ``engine/``, ``studies/``, ``live/``, ``ui/``); the CLI's tests
 are at the top.
+
+The suite runs in two processes (pytest-xdist's ``-n 2 --dist loadgroup`` in
+pyproject's addopts; ``-n 0`` runs it in one). :func:`pytest_collection_modifyitems`
+sends each test module to one worker as a whole (its module-scoped fixtures, a
+served dashboard or a simulated run, are built once, and its tests run in their
+order), and the browser modules first (the longest: a long module started last would
+keep one worker busy alone at the end). A test that needs a resource of the machine
+that only one test may hold at a time declares it with
+``pytestmark = pytest.mark.xdist_group("<resource>")``: every test of that name runs
+in one worker, one after the other. Everything under ``tests/robot/`` is in the
+group :data:`FRANKA_PEER` without saying so: those tests all talk to the one
+``franka-sim`` on TCP port 1337.
 """
 
 from __future__ import annotations
@@ -22,6 +34,38 @@ from server.engine.plant import MujocoPlant, PlantConfig
 from server.engine.simulation import plant_config
 from server.live.telemetry import TIMELINE
 from server.schema import Preset, load_preset
+
+FRANKA_PEER = "franka_peer"
+"""The xdist group of the tests that drive the protocol peer on TCP 1337 (all of ``tests/robot/``)."""
+
+_TESTS = Path(__file__).resolve().parent
+_FIRST = ("ui/test_browser",)
+"""Module paths (relative to ``tests/``) that start with one of these are handed out first."""
+
+
+def _module_of(item: pytest.Item) -> str:
+    """``item``'s file relative to ``tests/`` (``ui/test_browser.py``), or its full path outside ``tests/``."""
+    path = item.path.resolve()
+    return path.relative_to(_TESTS).as_posix() if path.is_relative_to(_TESTS) else path.as_posix()
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Register ``xdist_group`` (pytest-xdist does too; without it, as with ``-p no:xdist``, the mark only groups nothing)."""
+    config.addinivalue_line("markers", "xdist_group(name): run every test of this name in one xdist worker, in turn")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Give every test an xdist group (see the module's docstring), and put the browser modules first.
+
+    A test's group is its own ``xdist_group`` mark, else :data:`FRANKA_PEER` under ``tests/robot/``,
+    else its module. The order is stable otherwise: a worker takes the groups in this order (pyproject
+    sets ``--no-loadscope-reorder``, which would otherwise hand out the groups with the most tests first)."""
+    module = {id(item): _module_of(item) for item in items}
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            rel = module[id(item)]
+            item.add_marker(pytest.mark.xdist_group(FRANKA_PEER if rel.startswith("robot/") else rel))
+    items.sort(key=lambda item: not module[id(item)].startswith(_FIRST))
 
 
 def _wait_for(pred: Callable[[], Any], timeout: float = 20.0, what: str = "condition", poll_s: float = 0.005) -> Any:
