@@ -5,16 +5,22 @@ The tests stand in folders that mirror the packages (``controller/``,
 are at the top.
 
 The suite runs in two processes (pytest-xdist's ``-n 2 --dist loadgroup`` in
-pyproject's addopts; ``-n 0`` runs it in one). :func:`pytest_collection_modifyitems`
-sends each test module to one worker as a whole (its module-scoped fixtures, a
-served dashboard or a simulated run, are built once, and its tests run in their
-order), and the browser modules first (the longest: a long module started last would
-keep one worker busy alone at the end). A test that needs a resource of the machine
-that only one test may hold at a time declares it with
-``pytestmark = pytest.mark.xdist_group("<resource>")``: every test of that name runs
-in one worker, one after the other. Everything under ``tests/robot/`` is in the
-group :data:`FRANKA_PEER` without saying so: those tests all talk to the one
-``franka-sim`` on TCP port 1337.
+pyproject's addopts; ``pytest -n 0`` runs it in one). :func:`pytest_collection_modifyitems`
+puts every test in an xdist group, and one worker runs a group's tests one after the
+other, in their order:
+
+- the browser tests (``tests/ui/test_browser*.py``) are the group :data:`BROWSER`, handed
+  out first: one Chromium at a time (two pages drawing software WebGL at once starved
+  each other on a 2-core machine, and their waits timed out), and the longest group
+  (started last, it would keep one worker busy alone at the end);
+- everything under ``tests/robot/`` is the group :data:`FRANKA_PEER` without saying so:
+  those tests all talk to the one ``franka-sim`` on TCP port 1337;
+- any other module is a group of its own (its module-scoped fixtures, a served
+  dashboard or a simulated run, are built once, and its tests run in their order).
+
+A test that needs a resource of the machine that only one test may hold at a time
+declares it with ``pytestmark = pytest.mark.xdist_group("<resource>")`` (or the mark
+on the test): every test of that name runs in one worker, in turn.
 """
 
 from __future__ import annotations
@@ -37,10 +43,10 @@ from server.schema import Preset, load_preset
 
 FRANKA_PEER = "franka_peer"
 """The xdist group of the tests that drive the protocol peer on TCP 1337 (all of ``tests/robot/``)."""
+BROWSER = "browser"
+"""The xdist group of the browser tests (``tests/ui/test_browser*.py``): one Chromium at a time, handed out first."""
 
 _TESTS = Path(__file__).resolve().parent
-_FIRST = ("ui/test_browser",)
-"""Module paths (relative to ``tests/``) that start with one of these are handed out first."""
 
 
 def _module_of(item: pytest.Item) -> str:
@@ -54,18 +60,30 @@ def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "xdist_group(name): run every test of this name in one xdist worker, in turn")
 
 
-def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Give every test an xdist group (see the module's docstring), and put the browser modules first.
+def _group_of(module: str) -> str:
+    """The xdist group of the tests in ``module`` (relative to ``tests/``) that name none."""
+    if module.startswith("robot/"):
+        return FRANKA_PEER
+    if module.startswith("ui/test_browser"):
+        return BROWSER
+    return module
 
-    A test's group is its own ``xdist_group`` mark, else :data:`FRANKA_PEER` under ``tests/robot/``,
-    else its module. The order is stable otherwise: a worker takes the groups in this order (pyproject
-    sets ``--no-loadscope-reorder``, which would otherwise hand out the groups with the most tests first)."""
-    module = {id(item): _module_of(item) for item in items}
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Give every test an xdist group (its own ``xdist_group`` mark, else :func:`_group_of` its module; see the
+    module's docstring), and put the browser group first.
+
+    The order is stable otherwise: a worker takes the groups in this order (pyproject sets
+    ``--no-loadscope-reorder``, which would otherwise hand out the groups with the most tests first)."""
+    first: set[int] = set()
     for item in items:
-        if item.get_closest_marker("xdist_group") is None:
-            rel = module[id(item)]
-            item.add_marker(pytest.mark.xdist_group(FRANKA_PEER if rel.startswith("robot/") else rel))
-    items.sort(key=lambda item: not module[id(item)].startswith(_FIRST))
+        mark = item.get_closest_marker("xdist_group")
+        group = _group_of(_module_of(item)) if mark is None else (mark.args or [mark.kwargs.get("name")])[0]
+        if mark is None:
+            item.add_marker(pytest.mark.xdist_group(group))
+        if group == BROWSER:
+            first.add(id(item))
+    items.sort(key=lambda item: id(item) not in first)
 
 
 def _wait_for(pred: Callable[[], Any], timeout: float = 20.0, what: str = "condition", poll_s: float = 0.005) -> Any:
