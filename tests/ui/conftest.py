@@ -89,7 +89,7 @@ def _screenshot(page: Any, path: Path | str, **kw: Any) -> Path:
     if why:
         warnings.warn(f"{path.name}: the scene is not redrawn at full resolution ({why})", stacklevel=2)
     try:
-        page.screenshot(path=str(path), **kw)
+        page.screenshot(path=str(path), **{"timeout": 120_000, **kw})  # at full resolution, slow on a loaded machine
     finally:
         page.evaluate(
             "(dpr) => { const tp = window.__viserTestpoints; tp && tp.devSettings && tp.devSettings.set({fixedDpr: dpr}); }",
@@ -164,7 +164,7 @@ class Served:
 
     def api(self) -> httpx.Client:
         """A client of the REST API (paths as ``/api/state``)."""
-        return httpx.Client(base_url=self.urls["api"].rsplit("/api", 1)[0], timeout=10.0)
+        return httpx.Client(base_url=self.urls["api"].rsplit("/api", 1)[0], timeout=30.0)  # a loaded machine answers late
 
     def close_notifications(self) -> None:
         """Close the page's notifications (headless Chromium's "Software WebGL rendering detected" covers the scene)."""

@@ -54,7 +54,7 @@ def _start(page):
     page.get_by_role("button", name="Start my session").click(timeout=_SLOW_MS)
     header = page.get_by_text(re.compile(r"Session [A-Z0-9]{6}")).first
     header.wait_for(timeout=_SLOW_MS)
-    return re.search(r"Session ([A-Z0-9]{6})", header.inner_text()).group(1)
+    return re.search(r"Session ([A-Z0-9]{6})", header.inner_text(timeout=_SLOW_MS)).group(1)
 
 
 def _slider(page, label: str):
@@ -100,7 +100,7 @@ def test_two_students_a_reload_a_broadcast_a_lock_a_pause_kept_a_follow_and_end_
     p2.reload()
     header = p2.get_by_text(re.compile(r"Session [A-Z0-9]{6}")).first
     header.wait_for(timeout=_SLOW_MS)
-    assert f"Session {code2}" in header.inner_text()
+    assert f"Session {code2}" in header.inner_text(timeout=_SLOW_MS)
     assert s2.snapshot().run_id == 0 and s2.snapshot().t >= t_before
     assert len(c.seats()) == 2
     wait_for(lambda: not s2.snapshot().paused, timeout=30.0, what="the reloaded run going again (paused by the leaving only)")

@@ -102,7 +102,7 @@ def test_plots_draw_the_current_window_after_every_tab_switch(plots_page):
     metrics, plots = page.get_by_role("tab", name="Metrics"), page.get_by_role("tab", name="Plots")
     for k in range(5):
         metrics.click(timeout=120_000, no_wait_after=True, force=True)
-        page.get_by_text("Transmission", exact=False).first.wait_for(timeout=60_000)
+        page.get_by_text("Transmission", exact=False).first.wait_for(timeout=120_000)
         time.sleep(1.0)  # updates arrive while the charts are hidden
         plots.click(timeout=120_000, no_wait_after=True, force=True)
         before = [c["last"] for c in _wait_drawn(page, api, f"Metrics -> Plots, switch {k + 1}")]

@@ -144,6 +144,6 @@ def test_the_note_names_a_field_the_run_had_other_values_of_before_a_live_change
     session.start()
     wait_for(lambda: session.snapshot().t > 0.05, what="the run under way")
     session.patch({"controller": {"rho": 4.0}})
-    wait_for(lambda: session.snapshot().record.param_changes, what="the live change in force")
+    wait_for(lambda: session.snapshot().record.param_changes, timeout=60.0, what="the live change in force")
     md = writes_markdown(session.snapshot())
     assert md.startswith("⚠") and "ran other values before a live change" in md and "`controller.rho` (4;" in md

@@ -38,7 +38,8 @@ def _listeners(port: int) -> set[str]:
 @pytest.mark.skipif(not os.path.exists("/proc/net/tcp"), reason="reads /proc/net/tcp")
 def test_every_part_listens_on_loopback_and_stop_frees_every_port(tmp_path, read_rrd):
     base = free_port_block(4)
-    server = DashboardServer(load_preset("iiwa14_hold"), ServeConfig(port=base, presets_dir=tmp_path))
+    # A run longer than the test (iiwa14_hold's 6 s could end before the requests below on a loaded machine).
+    server = DashboardServer(load_preset("iiwa14_hold", ["simulation.duration=60"]), ServeConfig(port=base, presets_dir=tmp_path))
     urls = server.start()
     try:
         health = httpx.get(urls["api"] + "/health", timeout=10).json()
