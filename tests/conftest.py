@@ -9,11 +9,13 @@ pyproject's addopts; ``pytest -n 0`` runs it in one). :func:`pytest_collection_m
 puts every test in an xdist group, and one worker runs a group's tests one after the
 other, in their order:
 
-- each module is a group of its own (its module-scoped fixtures, a served dashboard or
-  a simulated run, are built once, and its tests run in their order); the longest
-  (:data:`_LONGEST`, then the other browser modules) are handed out first: one
-  started last would keep one worker busy alone at the end. (All of them in one group,
-  one Chromium at a time, made that group alone longer than the rest of the suite.)
+- the browser tests (``tests/ui/test_browser*.py``) are the group :data:`BROWSER`, handed
+  out first (the longest group): one Chromium at a time. Two browser modules at once, each
+  page drawing software WebGL, starved each other on a loaded 2-core machine: charts 45 s
+  behind the run, waits of 120 s timed out, in two runs of six;
+- any other module is a group of its own (its module-scoped fixtures, a served dashboard
+  or a simulated run, are built once, and its tests run in their order), the longest
+  (:data:`_LONGEST`) first: one started last would keep one worker busy alone at the end;
 - everything under ``tests/robot/`` is the group :data:`FRANKA_PEER` without saying so:
   those tests all talk to the one ``franka-sim`` on TCP port 1337.
 
@@ -42,18 +44,11 @@ from server.schema import Preset, load_preset
 
 FRANKA_PEER = "franka_peer"
 """The xdist group of the tests that drive the protocol peer on TCP 1337 (all of ``tests/robot/``)."""
-_LONGEST = (
-    "ui/test_browser_tune.py",
-    "ui/test_browser_plots.py",
-    "ui/test_browser_classroom.py",
-    "ui/test_browser_engineer.py",
-    "ui/test_browser_save.py",
-    "ui/test_serve.py",
-    "ui/test_browser_runs.py",
-    "studies/test_reproduce.py",
-)
-"""The longest modules (relative to ``tests/``), longest first (a 2-core run under load): handed out first, then
-the other browser modules, then the rest. Only the order: a module missing here runs all the same, later."""
+BROWSER = "browser"
+"""The xdist group of the browser tests (``tests/ui/test_browser*.py``): one Chromium at a time, handed out first."""
+_LONGEST = ("ui/test_serve.py", "studies/test_reproduce.py", "studies/test_tune.py", "live/test_api_tune.py")
+"""The longest other modules (relative to ``tests/``), longest first (a 2-core run under load): handed out right
+after the browser group. Only the order: a module missing here runs all the same, later."""
 
 _TESTS = Path(__file__).resolve().parent
 
@@ -71,21 +66,26 @@ def pytest_configure(config: pytest.Config) -> None:
 
 def _group_of(module: str) -> str:
     """The xdist group of the tests in ``module`` (relative to ``tests/``) that name none."""
-    return FRANKA_PEER if module.startswith("robot/") else module
+    if module.startswith("robot/"):
+        return FRANKA_PEER
+    return BROWSER if module.startswith("ui/test_browser") else module
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Give every test an xdist group (its own ``xdist_group`` mark, else :func:`_group_of` its module; see the
-    module's docstring), and put the longest modules first (:data:`_LONGEST`, then the browser tests).
+    module's docstring), and put the browser group first, then the longest modules (:data:`_LONGEST`).
 
     The order is stable otherwise: a worker takes the groups in this order (pyproject sets
     ``--no-loadscope-reorder``, which would otherwise hand out the groups with the most tests first)."""
-    module = {id(item): _module_of(item) for item in items}
+    rank = {BROWSER: 0} | {m: k + 1 for k, m in enumerate(_LONGEST)}
+    order: dict[int, int] = {}
     for item in items:
-        if item.get_closest_marker("xdist_group") is None:
-            item.add_marker(pytest.mark.xdist_group(_group_of(module[id(item)])))
-    rank = {m: k for k, m in enumerate(_LONGEST)}
-    items.sort(key=lambda item: rank.get(module[id(item)], len(rank) + (not module[id(item)].startswith("ui/test_browser"))))
+        mark = item.get_closest_marker("xdist_group")
+        group = _group_of(_module_of(item)) if mark is None else str((mark.args or [mark.kwargs.get("name")])[0])
+        if mark is None:
+            item.add_marker(pytest.mark.xdist_group(group))
+        order[id(item)] = rank.get(group, len(rank))
+    items.sort(key=lambda item: order[id(item)])
 
 
 def _wait_for(pred: Callable[[], Any], timeout: float = 20.0, what: str = "condition", poll_s: float = 0.005) -> Any:

@@ -231,7 +231,8 @@ def test_the_page_and_its_websocket_refuse_other_sites_and_foreign_hosts(tmp_pat
 
     base = free_port_block(4)
     config = ServeConfig(port=base, presets_dir=tmp_path, rerun=False, allowed_hosts=("lab-pc.local",))
-    server = DashboardServer(load_preset("iiwa14_hold"), config)
+    # A run longer than the test: iiwa14_hold's 6 s could end (and read as paused) before the pause below.
+    server = DashboardServer(load_preset("iiwa14_hold", ["simulation.duration=60"]), config)
     server.start()
     page, ws = f"http://127.0.0.1:{base}/", f"ws://127.0.0.1:{base}"
     proto = [f"viser-v{viser.__version__}"]
