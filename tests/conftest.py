@@ -3,6 +3,25 @@
 The tests stand in folders that mirror the packages (``controller/``,
 ``schema/``, ``engine/``, ``studies/``, ``live/``, ``ui/``); the CLI's tests
 are at the top.
+
+The suite runs in two processes (pytest-xdist's ``-n 2 --dist loadgroup`` in
+pyproject's addopts; ``pytest -n 0`` runs it in one). :func:`pytest_collection_modifyitems`
+puts every test in an xdist group, and one worker runs a group's tests one after the
+other, in their order:
+
+- the browser tests (``tests/ui/test_browser*.py``) are the group :data:`BROWSER`, handed
+  out first (the longest group): one Chromium at a time. Two browser modules at once, each
+  page drawing software WebGL, starved each other on a loaded 2-core machine: charts 45 s
+  behind the run, waits of 120 s timed out, in two runs of six;
+- any other module is a group of its own (its module-scoped fixtures, a served dashboard
+  or a simulated run, are built once, and its tests run in their order), the longest
+  (:data:`_LONGEST`) first: one started last would keep one worker busy alone at the end;
+- everything under ``tests/robot/`` is the group :data:`FRANKA_PEER` without saying so:
+  those tests all talk to the one ``franka-sim`` on TCP port 1337.
+
+A test that needs a resource of the machine that only one test may hold at a time
+declares it with ``pytestmark = pytest.mark.xdist_group("<resource>")`` (or the mark
+on the test): every test of that name runs in one worker, in turn.
 """
 
 from __future__ import annotations
@@ -22,6 +41,56 @@ from server.engine.plant import MujocoPlant, PlantConfig
 from server.engine.simulation import plant_config
 from server.live.telemetry import TIMELINE
 from server.schema import Preset, load_preset
+
+FRANKA_PEER = "franka_peer"
+"""The xdist group of the tests that drive the protocol peer on TCP 1337 (all of ``tests/robot/``)."""
+BROWSER = "browser"
+"""The xdist group of the browser tests (``tests/ui/test_browser*.py``): one Chromium at a time, handed out first."""
+_LONGEST = ("ui/test_serve.py", "studies/test_reproduce.py", "studies/test_tune.py", "live/test_api_tune.py")
+"""The longest other modules (relative to ``tests/``), longest first (a 2-core run under load): handed out right
+after the browser group. Only the order: a module missing here runs all the same, later."""
+
+_TESTS = Path(__file__).resolve().parent
+
+
+def _module_of(item: pytest.Item) -> str:
+    """``item``'s file relative to ``tests/`` (``ui/test_browser.py``), or its full path outside ``tests/``."""
+    path = item.path.resolve()
+    return path.relative_to(_TESTS).as_posix() if path.is_relative_to(_TESTS) else path.as_posix()
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Register ``xdist_group`` (pytest-xdist does too; without it, as with ``-p no:xdist``, the mark only groups nothing)."""
+    config.addinivalue_line("markers", "xdist_group(name): run every test of this name in one xdist worker, in turn")
+
+
+def _group_of(module: str) -> str:
+    """The xdist group of the tests in ``module`` (relative to ``tests/``) that name none."""
+    if module.startswith("robot/"):
+        return FRANKA_PEER
+    return BROWSER if module.startswith("ui/test_browser") else module
+
+
+@pytest.hookimpl(tryfirst=True)  # before ``-m`` selects: the robot mark must be on the items by then
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Mark every test under ``tests/robot/`` ``robot`` (pyproject's addopts leave them out, ``-m 'not robot'``: they
+    run alone, after the rest, ``pytest -m robot -n 0``: a 1 kHz loop against the peer beside a browser test on
+    two cores loses its cycles). Give every test an xdist group (its own ``xdist_group`` mark, else :func:`_group_of` its module; see the
+    module's docstring), and put the browser group first, then the longest modules (:data:`_LONGEST`).
+
+    The order is stable otherwise: a worker takes the groups in this order (pyproject sets
+    ``--no-loadscope-reorder``, which would otherwise hand out the groups with the most tests first)."""
+    rank = {BROWSER: 0} | {m: k + 1 for k, m in enumerate(_LONGEST)}
+    order: dict[int, int] = {}
+    for item in items:
+        if _module_of(item).startswith("robot/"):
+            item.add_marker(pytest.mark.robot)
+        mark = item.get_closest_marker("xdist_group")
+        group = _group_of(_module_of(item)) if mark is None else str((mark.args or [mark.kwargs.get("name")])[0])
+        if mark is None:
+            item.add_marker(pytest.mark.xdist_group(group))
+        order[id(item)] = rank.get(group, len(rank))
+    items.sort(key=lambda item: order[id(item)])
 
 
 def _wait_for(pred: Callable[[], Any], timeout: float = 20.0, what: str = "condition", poll_s: float = 0.005) -> Any:

@@ -50,9 +50,11 @@ __all__ = ["ServeConfig", "DashboardServer", "PortError", "port_problem", "free_
 
 log = logging.getLogger(__name__)
 
-ARM_SWITCH_INTERVAL_S = 0.0005
+ARM_SWITCH_INTERVAL_S = 0.0001
 """[s] The interpreter's switch interval with a real arm (``--robot``): a thread waiting for the lock gets it
-within this (``sys.setswitchinterval``; CPython's default, 5 ms, is five of the arm's cycles)."""
+within this (``sys.setswitchinterval``; CPython's default, 5 ms, is five of the arm's cycles). Measured against
+the peer with one busy Python thread beside the arm's loop: the command success rate's median 0.41 at 0.5 ms,
+0.79 at 0.1 ms (0.92 at 0.02 ms, where the switching halves the loop's own rate)."""
 
 ROBOT_PAGE_RATES = {"scene_hz": 10.0, "plot_hz": 10.0}
 """The page's refresh rates with a real arm (``--robot``; 30 Hz each otherwise): each refresh costs the interpreter lock
