@@ -31,7 +31,8 @@ from ..ui._page import SLOW_MS, click
 from ..ui.conftest import CHROMIUM, CHROMIUM_ARGS, _screenshot, need_browser, new_page  # noqa: F401 (the page's fixtures)
 
 DOCS_IMG = Path(__file__).resolve().parents[2] / "docs" / "img"
-OVERRIDES = ["simulation.duration=8", "initial.offset=0.05"]  # the law runs ~8000 cycles: time to look and to stop
+OVERRIDES = ["simulation.duration=8", "initial.offset=0.05"]
+SMALL = (960, 640)  # the law runs ~8000 cycles: time to look and to stop
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +76,8 @@ def robot_dashboard(peer, new_page, tmp_path):  # noqa: F811 (the imported fixtu
     urls = server.start()
     errors: list[str] = []
     try:
-        page = new_page(urls["dashboard"], viewport=(1440, 900), errors=errors)
+        # A smaller page while the arm moves: Chromium's software WebGL costs the CPU by the pixel (1440 px for the picture).
+        page = new_page(urls["dashboard"], viewport=SMALL, errors=errors)
         page.set_default_timeout(SLOW_MS)  # a loaded machine: evaluate and inner_text wait too
         api = httpx.Client(base_url=urls["api"].rsplit("/api", 1)[0], timeout=10.0)
         yield page, server, api, errors
@@ -166,7 +168,9 @@ def test_the_page_drives_the_arm_shows_its_twin_and_stops_it_from_the_page_and_t
             start = lambda: api.post("/api/reset")  # noqa: E731
     if _arm(api)["arm"]["state"] == "moving":  # the picture of the page while the arm moves (docs/img/robot.png)
         page.evaluate("() => document.querySelectorAll('.mantine-Notification-closeButton').forEach(b => b.click())")
+        page.set_viewport_size({"width": 1440, "height": 900})
         _screenshot(page, DOCS_IMG / "robot.png")
+        page.set_viewport_size({"width": SMALL[0], "height": SMALL[1]})
     if _arm(api)["arm"]["state"] != "moving":  # the law's end, or a stop the load caused (full-resolution drawing)
         _recover(plant)
         run_id = _until_moving(page, api, plant, wait_for, lambda: api.post("/api/reset"), new_run=True)["run_id"]
