@@ -252,8 +252,6 @@ class Simulation:
             np.zeros(n) if preset.initial.dq is None else np.broadcast_to(np.asarray(preset.initial.dq, dtype=float), (n,)).copy()
         )
         """[rad/s] The initial joint velocities."""
-        if reset_plant:
-            self.begin()
 
         noise = sim.noise
         self.use_noise = noise.q_std > 0 or noise.dq_std > 0
@@ -296,14 +294,26 @@ class Simulation:
                 self.plant.clips = clips  # (a plant another run still drives keeps its count)
             else:
                 self._advance_compiled_io(0, 0)  # runs no sample, applies nothing
+        if reset_plant:  # last: a real arm's motion starts here, and must not wait for the rest of the setup
+            self.begin()
         self.setup_s = time.perf_counter() - t0
         self.wall_s = 0.0
 
     # -- the loop ---------------------------------------------------------
 
     def begin(self) -> None:
-        """Put the plant at the run's initial state (:attr:`q0`, :attr:`dq0`); the constructor does it unless told not to."""
+        """Put the plant at the run's initial state (:attr:`q0`, :attr:`dq0`); the constructor does it unless told not to.
+
+        A plant that takes the preset's limits (a real arm's clip and guard: ``configure(preset)``) is given them
+        here, and again at each :meth:`retune`.
+        """
+        self._configure_plant(self.preset)
         self.plant.reset(self.q0, self.dq0)
+
+    def _configure_plant(self, preset: Preset) -> None:
+        configure = getattr(self.plant, "configure", None)  # not part of Plant: a MuJoCo arm's limits are its own
+        if configure is not None:
+            configure(preset)
 
     @property
     def done(self) -> bool:
@@ -362,6 +372,7 @@ class Simulation:
         self.preset = preset
         resolved = preset.resolved()
         self.plant.set_disturbance(resolved["disturbance"]["d"])
+        self._configure_plant(preset)
         j = int(self._counters[0])
         self.record.param_changes.append({"mon_index": j, "params": resolved})
         self.retunes.append((j, params))

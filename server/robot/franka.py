@@ -111,17 +111,8 @@ class FrankaPlant:
         self._dt = float(preset.simulation.dt)
         if abs(self._dt - 0.001) > 1e-12:
             raise RobotStop("not 1 kHz", f"simulation.dt = {self._dt:g} s; the FR3's torque interface runs at dt = 0.001 s")
-        lim = preset.limits
-        fr3 = np.asarray(FR3_TORQUE_LIMIT)
-        self.torque_lo = np.maximum(np.broadcast_to(np.asarray(lim.u_lo, dtype=float), (7,)), -fr3)
-        self.torque_hi = np.minimum(np.broadcast_to(np.asarray(lim.u_hi, dtype=float), (7,)), fr3)
-        self._shaper = TorqueShaper(self.torque_lo, self.torque_hi, safety.rate_fraction * FR3_TORQUE_RATE * self._dt)
-        try:
-            self.guard = StateGuard(
-                lim.q_lo, lim.q_hi, lim.dq_lo, lim.dq_hi, q_margin=safety.q_margin, dq_margin=safety.dq_margin
-            )
-        except ValueError as e:
-            raise RobotStop("guard", f"the preset's limits: {e}") from None
+        self._shaper = TorqueShaper(-np.ones(7), np.ones(7), safety.rate_fraction * FR3_TORQUE_RATE * self._dt)
+        self.configure(preset)
         # The approach starts wherever the arm is, maybe outside the preset's box: it keeps the FR3's own joint
         # ranges and a speed with room for the PD's lag above the move's own.
         rng = twin.q_range
@@ -148,6 +139,31 @@ class FrankaPlant:
         self._dq = np.array(state.dq, dtype=float)
         self.robot_mode: str = state.robot_mode.name
         """The robot's mode when last read outside a motion (``Idle``, ``Move``, ``Reflex``, ...)."""
+
+    def configure(self, preset: Preset) -> None:
+        """Take ``preset``'s limits: what may be sent (its ``u_lo``/``u_hi`` within the FR3's) and the guard's box.
+
+        A run calls it as it starts and at each retune (``server.engine.simulation``), from the thread that
+        drives the plant, so the clip and the guard always follow the settings in force. The torque last sent
+        is kept: the rate limit goes on from it.
+
+        Raises:
+            RobotStop: "guard" when a margin leaves no room inside the preset's box.
+        """
+        lim = preset.limits
+        fr3 = np.asarray(FR3_TORQUE_LIMIT)
+        lo = np.maximum(np.broadcast_to(np.asarray(lim.u_lo, dtype=float), (7,)), -fr3)
+        hi = np.minimum(np.broadcast_to(np.asarray(lim.u_hi, dtype=float), (7,)), fr3)
+        s = self.safety
+        try:
+            guard = StateGuard(lim.q_lo, lim.q_hi, lim.dq_lo, lim.dq_hi, q_margin=s.q_margin, dq_margin=s.dq_margin)
+        except ValueError as e:
+            raise RobotStop("guard", f"the preset's limits: {e}") from None
+        self.torque_lo, self.torque_hi = lo, hi
+        self._shaper.lo, self._shaper.hi = lo.copy(), hi.copy()
+        if getattr(self, "_active_guard", None) is getattr(self, "guard", None):
+            self._active_guard = guard
+        self.guard = guard
 
     # -- building --------------------------------------------------------------------------------
     @classmethod

@@ -247,3 +247,25 @@ def test_ctrl_c_finishes_the_motion_saves_the_record_and_exits_130(peer, tmp_pat
     assert 100 < len(run.arrays["t"]) < 20000
     check_record(run.arrays, run.params, run.param_changes)
     assert _mode(peer) == "Idle"  # a clean motion_finished: no error on the robot
+
+
+def test_a_retune_of_the_limits_moves_the_clip_and_the_guard_with_it(peer):
+    from server.engine.simulation import Simulation
+    from server.robot import robot_preset
+
+    preset = robot_preset(load_preset("fr3_paper_h1", list(SHORT)))
+    one = "[" + ", ".join(["1"] * 7) + "]"
+    tight = robot_preset(load_preset("fr3_paper_h1", [*SHORT, f"limits.u_lo=[{', '.join(['-1'] * 7)}]", f"limits.u_hi={one}"]))
+    plant = FrankaPlant.connect(peer.host, preset, realtime=False, safety=LOOSE)
+    try:
+        sim = Simulation(preset, engine="compiled", plant=plant)  # the approach
+        sim.advance(200)
+        assert np.array_equal(plant.torque_hi, np.full(7, 6.0))
+        sim.retune(tight)  # between two cycles, as the dashboard's live change (the preset built before the motion)
+        assert np.array_equal(plant.torque_hi, np.ones(7)) and np.array_equal(plant.torque_lo, -np.ones(7))
+        sim.advance(300)
+        sent = plant.u_sent
+        assert np.abs(sent[260:]).max() <= 1.0 + 1e-12  # the clip follows at once; the ramp down takes a few cycles
+        assert plant.guard.dq_hi[0] == pytest.approx(0.6 - LOOSE.dq_margin)
+    finally:
+        plant.close()
