@@ -64,7 +64,7 @@ def import_pylibfranka() -> Any:
         import pylibfranka
     except ImportError as e:
         raise RobotStop(
-            "pylibfranka missing", f"the robot needs pylibfranka >= 0.18: pip install 'petc-dashboard[robot]' ({e})"
+            "pylibfranka missing", f"the robot needs pylibfranka >= 0.18: pip install '.[robot]' in the project's folder ({e})"
         ) from None
     return pylibfranka
 
