@@ -28,7 +28,7 @@ from server.engine.record_check import check_record
 from server.schema import load_preset
 
 from ..ui._page import SLOW_MS, click
-from ..ui.conftest import CHROMIUM, CHROMIUM_ARGS, _screenshot, need_browser, new_page  # noqa: F401 (the page's fixtures)
+from ..ui.conftest import CHROMIUM, _screenshot, launch_chromium, new_page  # noqa: F401 (the page's fixtures)
 
 DOCS_IMG = Path(__file__).resolve().parents[2] / "docs" / "img"
 OVERRIDES = ["simulation.duration=8", "initial.offset=0.05"]
@@ -39,19 +39,10 @@ SMALL = (960, 640)  # the law runs ~8000 cycles: time to look and to stop
 def chromium(tmp_path_factory):
     """Headless Chromium as ``tests/ui``'s, at the lowest CPU priority: on this 2-core machine its software rendering
     starved the peer (states seconds late) and the arm's loop; beside a real arm the browser is elsewhere."""
-    need_browser()
-    from playwright.sync_api import sync_playwright
-
     wrapper = tmp_path_factory.mktemp("chromium") / "chromium"
     wrapper.write_text(f'#!/bin/sh\nexec nice -n 19 {CHROMIUM} "$@"\n')
     wrapper.chmod(0o755)
-    pw = sync_playwright().start()
-    browser = pw.chromium.launch(executable_path=str(wrapper), args=CHROMIUM_ARGS)
-    try:
-        yield browser
-    finally:
-        browser.close()
-        pw.stop()
+    yield from launch_chromium(str(wrapper))
 
 
 @pytest.fixture

@@ -177,20 +177,25 @@ class Served:
         return path
 
 
-@pytest.fixture(scope="session")
-def chromium() -> Iterator[Any]:
-    """Headless Chromium (Playwright's ``Browser``), one for the test session (each page gets its own context);
-    skipped without it (see :func:`need_browser`)."""
+def launch_chromium(executable: str = CHROMIUM) -> Iterator[Any]:
+    """Yield headless Chromium (Playwright's ``Browser``) started from ``executable``, closed after; skipped
+    without a browser (see :func:`need_browser`). The fixtures' body (tests/robot/ starts it niced)."""
     need_browser()
     from playwright.sync_api import sync_playwright
 
     pw = sync_playwright().start()
-    browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+    browser = pw.chromium.launch(executable_path=executable, args=CHROMIUM_ARGS)
     try:
         yield browser
     finally:
         browser.close()
         pw.stop()
+
+
+@pytest.fixture(scope="session")
+def chromium() -> Iterator[Any]:
+    """Headless Chromium, one for the test session (each page gets its own context)."""
+    yield from launch_chromium()
 
 
 @pytest.fixture
