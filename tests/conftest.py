@@ -73,18 +73,20 @@ def _group_of(module: str) -> str:
 
 @pytest.hookimpl(tryfirst=True)  # before ``-m`` selects: the robot mark must be on the items by then
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Mark every test under ``tests/robot/`` ``robot`` (pyproject's addopts leave them out, ``-m 'not robot'``: they
-    run alone, after the rest, ``pytest -m robot -n 0``: a 1 kHz loop against the peer beside a browser test on
-    two cores loses its cycles). Give every test an xdist group (its own ``xdist_group`` mark, else :func:`_group_of` its module; see the
+    """Mark every test under ``tests/robot/`` ``alone`` (pyproject's addopts leave those out, ``-m 'not alone'``: they
+    run by themselves after the rest, ``pytest -m alone -n 0``: a 1 kHz loop against the peer beside a browser test
+    on two cores loses its cycles; a timing test may carry the mark too). Give every test an xdist group (its own ``xdist_group`` mark, else :func:`_group_of` its module; see the
     module's docstring), and put the browser group first, then the longest modules (:data:`_LONGEST`).
 
     The order is stable otherwise: a worker takes the groups in this order (pyproject sets
     ``--no-loadscope-reorder``, which would otherwise hand out the groups with the most tests first)."""
-    rank = {BROWSER: 0} | {m: k + 1 for k, m in enumerate(_LONGEST)}
+    # The peer's group first (it runs only in the "alone" phase): its page test starts a niced Chromium of its own,
+    # which must be closed before the browser group's session Chromium starts (one sync Playwright at a time).
+    rank = {FRANKA_PEER: -1, BROWSER: 0} | {m: k + 1 for k, m in enumerate(_LONGEST)}
     order: dict[int, int] = {}
     for item in items:
         if _module_of(item).startswith("robot/"):
-            item.add_marker(pytest.mark.robot)
+            item.add_marker(pytest.mark.alone)
         mark = item.get_closest_marker("xdist_group")
         group = _group_of(_module_of(item)) if mark is None else str((mark.args or [mark.kwargs.get("name")])[0])
         if mark is None:

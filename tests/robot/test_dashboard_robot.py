@@ -31,7 +31,7 @@ from ..ui._page import SLOW_MS, click
 from ..ui.conftest import CHROMIUM, _screenshot, launch_chromium, new_page  # noqa: F401 (the page's fixtures)
 
 DOCS_IMG = Path(__file__).resolve().parents[2] / "docs" / "img"
-OVERRIDES = ["simulation.duration=8", "initial.offset=0.05"]
+OVERRIDES = ["simulation.duration=30", "initial.offset=0.05"]  # longer than the test looks: Stop always finds it moving
 SMALL = (960, 640)  # the law runs ~8000 cycles: time to look and to stop
 
 
@@ -174,7 +174,7 @@ def test_the_page_drives_the_arm_shows_its_twin_and_stops_it_from_the_page_and_t
     assert _robot_mode(plant) != pf.RobotMode.Move
     kept = wait_for(lambda: {r["run_id"]: r for r in api.get("/api/runs").json()["runs"]}.get(run_id), timeout=30.0)
     assert kept["ended"] == "stopped: stop button" and kept["settings"]["label"].startswith("on the FR3 at 127.0.0.1")
-    assert 0 < kept["sim_s"] < 8.0
+    assert 0 < kept["sim_s"] < 30.0
     run = load_run(io.BytesIO(api.get("/api/run.npz").content))
     report = check_record(run.arrays, run.params, run.param_changes)
     assert report.instants == run.arrays["mon_idx"].size > 10 and run.params["simulation"]["noise"]["q_std"] == 0

@@ -112,6 +112,7 @@ def test_the_papers_default_is_green_before_T_and_amber_at_its_floor_after(dashb
     assert not errors, errors
 
 
+@pytest.mark.alone  # a page the other worker's load delays by tens of seconds reads a later verdict (seen in CI)
 def test_h_1ms_turns_the_verdict_red_within_2_s_of_sim_time(dashboard, wait_for, screenshot):
     page, urls, server, errors = dashboard
     api = _api(urls)
@@ -138,9 +139,6 @@ def test_h_1ms_turns_the_verdict_red_within_2_s_of_sim_time(dashboard, wait_for,
     )
     assert t <= 2.0, f"red only at t = {t:.2f} s"
     print(f"red sent at t = {t:.2f} s of simulated time")
-    # Held there: a page a loaded machine delays by tens of seconds would otherwise read a later verdict, whose
-    # headline may have moved on (dq violations after T, at t = 6.4 s, seen in a CI run).
-    assert api.post("/api/pause").status_code == 200
     line = wait_for(lambda: (v := _verdict(page)).startswith("● red") and v, 30.0, "a red verdict on the page", 0.05)
     assert _dot_colour(page) == _COLOURS["red"]
     assert "barrier breaches" in line and "first at t = 0.021 s" in line, line
