@@ -31,8 +31,8 @@ from ..ui._page import SLOW_MS, click
 from ..ui.conftest import CHROMIUM, _screenshot, launch_chromium, new_page  # noqa: F401 (the page's fixtures)
 
 DOCS_IMG = Path(__file__).resolve().parents[2] / "docs" / "img"
-OVERRIDES = ["simulation.duration=30", "initial.offset=0.05"]  # longer than the test looks: Stop always finds it moving
-SMALL = (960, 640)  # the law runs ~8000 cycles: time to look and to stop
+OVERRIDES = ["simulation.duration=30", "initial.offset=0.05"]  # the law runs 30 s: time to look, and Stop finds it moving
+SMALL = (960, 640)
 
 
 @pytest.fixture(scope="module")
