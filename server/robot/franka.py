@@ -18,10 +18,20 @@ A stop, for whatever reason (a guard, the watchdog, a stall, Ctrl+C, the
 page's Stop button, a libfranka error), answers the robot with
 ``motion_finished`` where the link still stands, and raises :class:`RobotStop`
 naming the reason; there is never an automatic error recovery.
+
+Scheduling: libfranka's ``Robot(...)`` raises the thread that connects to
+SCHED_FIFO at the highest priority where it may (always, with ``kEnforce``),
+and every thread started after it would inherit that: a dashboard's page
+threads, its twin's worker, the prediction. :meth:`FrankaPlant.connect`
+gives the connecting thread its policy back; the thread that drives a motion
+gets the realtime priority for the motion only (:meth:`FrankaPlant.reset` to
+:meth:`FrankaPlant.finish`), where the system allows it.
 """
 
 from __future__ import annotations
 
+import logging
+import os
 import re
 import socket
 import threading
@@ -41,6 +51,34 @@ FCI_PORT = 1337
 """The TCP port of the robot's command server (libfranka always connects there)."""
 
 _ERROR_NAME = re.compile(r'"([a-z_]+)"')
+log = logging.getLogger(__name__)
+
+
+def _policy(tid: int = 0) -> tuple[int, int] | None:
+    """Thread ``tid``'s (0: the calling thread's) scheduling policy and priority; None where there is none (not Linux)."""
+    try:
+        return os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority
+    except (AttributeError, OSError):
+        return None
+
+
+def _set_policy(policy: tuple[int, int] | None, tid: int = 0) -> bool:
+    """Give thread ``tid`` (0: the calling one) ``policy``; returns whether the system allowed it."""
+    if policy is None:
+        return False
+    try:
+        os.sched_setscheduler(tid, policy[0], os.sched_param(policy[1]))
+        return True
+    except (AttributeError, OSError):
+        return False
+
+
+def _realtime() -> tuple[int, int] | None:
+    """SCHED_FIFO at its highest priority: what libfranka gives its control thread (None where there is none)."""
+    try:
+        return os.SCHED_FIFO, os.sched_get_priority_max(os.SCHED_FIFO)
+    except (AttributeError, OSError):
+        return None
 
 
 class RobotStop(SimulationError):
@@ -131,6 +169,10 @@ class FrankaPlant:
         self._compute = np.zeros(1024)  # [s] per apply(): from the state's arrival to the command (the law's time)
         self._n_compute = 0
         self.moving = False
+        self.realtime_loop = False
+        """Whether the last motion's thread ran at a realtime priority (SCHED_FIFO)."""
+        self._priority_of: tuple[int, tuple[int, int] | None] | None = None  # (thread, its policy) while raised
+        self._priority_said = False
         self.stop_reason: str | None = None
         self._counters: dict[str, float] = {}
         self._zero_counters()
@@ -138,7 +180,7 @@ class FrankaPlant:
         self._q = np.array(state.q, dtype=float)
         self._dq = np.array(state.dq, dtype=float)
         self.robot_mode: str = state.robot_mode.name
-        """The robot's mode when last read outside a motion (``Idle``, ``Move``, ``Reflex``, ...)."""
+        """The robot's mode when last read outside a motion (``Idle``, ``Reflex``, ...), ``Move`` during one."""
 
     def configure(self, preset: Preset) -> None:
         """Take ``preset``'s limits: what may be sent (its ``u_lo``/``u_hi`` within the FR3's) and the guard's box.
@@ -184,6 +226,7 @@ class FrankaPlant:
                 "unreachable", f"nothing answers at {host}:{FCI_PORT} within {safety.connect_timeout_s:g} s ({e})"
             ) from None
         mode = pf.RealtimeConfig.kEnforce if realtime else pf.RealtimeConfig.kIgnore
+        before = _policy()
         try:
             robot = pf.Robot(host, mode)
         except Exception as e:  # libfranka's exceptions share no base class in Python but FrankaException
@@ -191,6 +234,8 @@ class FrankaPlant:
             if type(e).__name__ == "RealtimeException":
                 stop = RobotStop("no realtime kernel", f"{e}; on a simulator use --no-realtime")
             raise stop from None
+        finally:  # libfranka raised this thread to SCHED_FIFO; the threads started from it are not the loop
+            _set_policy(before)
         return cls(robot, preset, host=host, safety=safety, pylibfranka=pf)
 
     # -- the Plant interface ---------------------------------------------------------------------
@@ -380,6 +425,7 @@ class FrankaPlant:
         """A libfranka error mid-motion: the motion is over on the robot's side; raise it named."""
         self._ctrl = None
         self.moving = False
+        self._restore_priority()
         stop = _libfranka_reason(e)
         self.stop_reason = stop.reason
         raise stop from None
@@ -409,6 +455,7 @@ class FrankaPlant:
         finally:
             self._ctrl = None
             self.moving = False
+            self._restore_priority()
 
     def close(self) -> None:
         """Finish any motion and let go of the robot."""
@@ -419,6 +466,24 @@ class FrankaPlant:
         self._robot = None
 
     # -- helpers ---------------------------------------------------------------------------------
+    def _raise_priority(self) -> None:
+        """The calling thread (it drives the motion) at SCHED_FIFO's highest priority until the motion ends, where
+        allowed (libfranka's ``kEnforce`` needs it; under ``kIgnore`` a refusal is said once and the loop goes on)."""
+        tid = threading.get_native_id()
+        before = _policy()
+        self.realtime_loop = _set_policy(_realtime())
+        self._priority_of = (tid, before) if self.realtime_loop else None
+        if not self.realtime_loop and not self._priority_said:
+            self._priority_said = True
+            log.info("the robot's loop runs without a realtime priority (SCHED_FIFO refused: no CAP_SYS_NICE)")
+
+    def _restore_priority(self) -> None:
+        """The motion's thread gets its own policy back (from whichever thread ends the motion)."""
+        if self._priority_of is not None:
+            tid, before = self._priority_of
+            self._priority_of = None
+            _set_policy(before, 0 if tid == threading.get_native_id() else tid)
+
     def _zero_counters(self) -> None:
         self._counters = {"success_rate": float("nan"), "worst_gap_s": 0.0}
 
@@ -434,6 +499,8 @@ class FrankaPlant:
         except Exception as e:
             raise _libfranka_reason(e) from None
         self.moving = True
+        self.robot_mode = "Move"
+        self._raise_priority()
         self._shaper.reset()
         self._samples = 0
         self._t_state = 0.0

@@ -234,6 +234,33 @@ def test_after_a_stall_the_robot_is_left_in_its_reflex_and_the_arm_stands_still(
         plant.close()
 
 
+def test_only_the_thread_that_drives_a_motion_runs_at_a_realtime_priority_and_only_during_it(peer):
+    # libfranka's Robot(...) raises the connecting thread to SCHED_FIFO 99 (as root), and every thread started from it
+    # would inherit it: a dashboard's page threads and its twin's worker then starved the loop and the peer.
+    import threading
+
+    before = os.SCHED_OTHER
+    os.sched_setscheduler(0, before, os.sched_param(0))
+    plant = FrankaPlant.connect(peer.host, load_preset("fr3_paper_h1"), realtime=False, safety=LOOSE)
+    try:
+        assert os.sched_getscheduler(0) == before
+        started: list[int] = []
+        t = threading.Thread(target=lambda: started.append(os.sched_getscheduler(0)))
+        t.start()
+        t.join()
+        assert started == [before]
+        plant.reset(plant.q, np.zeros(7))
+        during = os.sched_getscheduler(0)
+        for _ in range(20):
+            plant.apply(np.zeros(7), 1)
+        plant.finish()
+        assert os.sched_getscheduler(0) == before
+        if os.geteuid() == 0:  # allowed here: the motion ran at libfranka's realtime priority
+            assert plant.realtime_loop and during == os.SCHED_FIFO
+    finally:
+        plant.close()
+
+
 def test_ctrl_c_finishes_the_motion_saves_the_record_and_exits_130(peer, tmp_path):
     out = tmp_path / "r.npz"
     proc = _petc(*_robot_cmd(out, "--watchdog-ms", "1000", "--stall-ms", "2000", "--set", "simulation.duration=20"))
