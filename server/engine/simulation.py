@@ -177,6 +177,13 @@ def plant_config(preset: Preset) -> PlantConfig:
     )
 
 
+def steps_itself(plant: Plant) -> bool:
+    """Whether the compiled kernel steps ``plant``'s MuJoCo data itself (``mj_step`` in the kernel's loop): a
+    :class:`MujocoPlant` whose ``apply`` is MujocoPlant's own. Any other plant (a real arm; a MujocoPlant whose
+    ``apply`` is overridden, a stand-in for one) sees every command through its ``apply``."""
+    return isinstance(plant, MujocoPlant) and type(plant).apply is MujocoPlant.apply
+
+
 class Simulation:
     """A run being simulated; the loop is the only writer of its state.
 
@@ -205,7 +212,7 @@ class Simulation:
     ) -> None:
         if engine not in ENGINES:
             raise ValueError(f"engine = {engine!r} is not one of {', '.join(ENGINES)}")
-        if plant is not None and not isinstance(plant, MujocoPlant) and engine == "auto":
+        if plant is not None and not steps_itself(plant) and engine == "auto":
             # The compiled kernel steps a MuJoCo plant itself; on another plant (a real arm) it computes the law
             # one sample at a time and the plant does the rest (_advance_compiled_io): asked for, never by default.
             engine = "python"
@@ -402,7 +409,7 @@ class Simulation:
 
     def _advance_compiled(self, k0: int, k1: int) -> None:
         plant = self.plant
-        if not isinstance(plant, MujocoPlant):
+        if not steps_itself(plant):
             self._advance_compiled_io(k0, k1)
             return
         m, d = plant.model, plant.data

@@ -125,6 +125,11 @@ def test_nothing_moves_until_start_and_a_run_ends_kept_beside_its_twin_pinned_as
     wait_for(lambda: _state(s) == "ended" and not arm.moving, what="the motion finished")
     assert arm.resets == 1 and arm.finishes == 1 and arm.locked_applies == 0
     assert sum(arm.applied) == 600  # every cycle of the run, one held command per monitoring period
+    from server.engine.kernel import HAVE_NUMBA
+
+    # The law of a run on the arm is the kernel's, a sample at a time (ArmMode.engine_for): tens of microseconds of
+    # the arm's 1 ms cycle, against a few hundred in the reference loop; the arm still sees every command.
+    assert s.simulation.engine == ("compiled" if HAVE_NUMBA else "python")
     wait_for(lambda: s.pinned() is not None, timeout=120.0, what="the twin pinned as A")
     runs = {r.run_id: r for r in s.runs.list()}
     twin, robot = runs[0], wait_for(lambda: {r.run_id: r for r in s.runs.list()}.get(1))

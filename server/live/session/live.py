@@ -85,7 +85,7 @@ class LiveSession:
         if arm is not None:
             if plant is not None:
                 raise ValueError("a session drives either a real arm (arm) or the plants of a factory (plant), not both")
-            plant, engine = _arm_factory(arm), "python"
+            plant, engine = _arm_factory(arm), arm.engine_for(engine)
         if not 0.001 <= tick_s <= MAX_CHUNK_S:
             raise ValueError(f"tick_s must be in [0.001, {MAX_CHUNK_S}] s, not {tick_s}")
         check_live_run(preset)
