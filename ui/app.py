@@ -306,6 +306,7 @@ class DashboardServer:
         from server.live.session import ArmMode
         from server.robot import FrankaPlant, SafetyConfig, robot_preset
         from server.robot.run import attach_sent
+        from server.studies.bounds import prepare_theory
 
         c = self.config
         if c.classroom or not c.fci:
@@ -320,6 +321,7 @@ class DashboardServer:
             name=f"{c.robot.upper()} at {c.fci}",
             run_preset=robot_preset,
             attach=lambda rec: attach_sent(rec, plant),
+            prepare=prepare_theory,  # the Concepts tab's model constants, before the arm moves
         )
         try:
             return LiveSession(self.preset, arm=mode, paused=True, loop_runs=False)

@@ -175,6 +175,12 @@ def _constants(preset: Any, samples: int, seed: int) -> Any:
     return hit
 
 
+def prepare_theory(preset: Any, *, samples: int = 10_000, seed: int = 0) -> None:
+    """Sample the model constants :func:`theory_for_run` of ``preset``'s runs will use (cached), now: a real arm's
+    session does it before the arm moves (``ArmMode.prepare``)."""
+    _constants(preset, samples, seed)
+
+
 def theory_for_run(preset: Any, arrays: Mapping[str, np.ndarray], *, samples: int = 10_000, seed: int = 0) -> dict[str, Any]:
     """The bounds for ``preset`` with r and a_0 from the run ``arrays``, beside what it measured.
 

@@ -209,8 +209,24 @@ def test_banner_says_what_the_arm_does():
     assert "1200 cycles · command success rate 99.5 %" in moving
     stopped = banner_html(ArmStatus("FR3 <x>", "stopped", reason="guard: q[3] <lo>"))
     assert "reason: guard: q[3] &lt;lo&gt;" in stopped and "FR3 &lt;x&gt;" in stopped and "Reset" in stopped
+    assert "reflex" not in stopped
+    reflex = ArmStatus("FR3", "stopped", reason="communication_constraints_violation", robot_mode="Reflex")
+    assert "The robot is in its reflex: clear it at the robot" in banner_html(reflex)
+    assert reflex.to_json()["robot_mode"] == "Reflex"
     assert "not moving" in banner_html(ArmStatus("FR3", "connected"))
     assert "moving to the start posture" in banner_html(ArmStatus("FR3", "moving to the start posture"))
     nan_rate = counts_text({"cycles": 5, "worst_gap_s": 0.003, "success_rate": float("nan")})
     assert counts_text({"cycles": 0}) == "" and "worst gap between states 3.0 ms" in nan_rate
     assert "success rate" not in nan_rate  # not read yet: left out, never "nan %"
+
+
+def test_the_pages_work_for_a_run_is_prepared_before_the_arm_moves(arm_session, wait_for):
+    # ArmMode.prepare (the app's: the Concepts tab's model constants) runs when a run starts, the arm still: in the
+    # page's thread during the motion it held the interpreter lock past the FCI's 20 lost cycles.
+    seen: list[tuple[str, bool, int]] = []
+    holder: list = []
+    s, arm = arm_session(twin=False, prepare=lambda p: seen.append((p.name, holder[0].moving, holder[0].resets)))
+    holder.append(arm)
+    assert s.resume()
+    wait_for(lambda: s.snapshot().done, timeout=60.0, what="the run's end")
+    assert seen == [("fr3_paper_h1", False, 0)]  # once, before the approach (reset) moved anything

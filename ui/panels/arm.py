@@ -59,6 +59,8 @@ def banner_html(arm: ArmStatus, t: float = 0.0) -> str:
         why = html.escape(arm.reason or "stopped")
         colour, head = _AMBER, f"A real arm is connected ({name}): stopped"
         line = f"<b>reason: {why}</b>. Nothing moves until you press Reset (the arm then moves to the start posture)."
+        if arm.robot_mode == "Reflex":
+            line += " The robot is in its reflex: clear it at the robot (on an FR3, in Desk) first."
     elif arm.state == PREPARING:
         colour, head = _AMBER, f"A real arm is connected ({name}): about to move"
         line = "simulating its twin (the same settings on the model) first; then the arm moves to the start posture"

@@ -127,6 +127,10 @@ class ArmMode:
         nice: The loop thread's nice value while it drives the arm (where allowed; a real arm with libfranka's
             ``kEnforce`` gets a realtime priority from libfranka itself); None: unchanged. The page, the API and
             a browser on the same machine then wait for the arm's cycles, not the other way round.
+        prepare: Work the page will do for a run the first time it shows it (the Concepts tab's model constants:
+            pinocchio sampled over the box, tenths of a second), done for each run before the arm moves: in
+            another thread during the motion it held the interpreter lock for longer than the FCI's 20 lost
+            cycles. None: nothing.
     """
 
     plant: RealArm
@@ -137,6 +141,7 @@ class ArmMode:
     twin: bool = True
     twin_wait_s: float = 30.0
     nice: int | None = -10
+    prepare: Callable[[Preset], None] | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.segment_s, (int, float)) and 0.001 <= self.segment_s <= 0.05):
@@ -161,6 +166,9 @@ class ArmStatus:
         reason: Why it stopped (``RobotStop.reason`` or the request's), "" otherwise.
         counters: The arm's counts for the run (cycles, clipped, rate_limited, success_rate, worst_gap_s).
         twin: The run id of the running run's twin (None: none asked for).
+        robot_mode: What the robot last said its mode was (libfranka's ``RobotMode``: ``Idle``, ``Move``,
+            ``Reflex``, ...; "" where the arm does not say). A ``Reflex`` must be cleared at the robot (on an FR3,
+            in Desk) before Reset can move it again.
     """
 
     name: str
@@ -168,6 +176,7 @@ class ArmStatus:
     reason: str = ""
     counters: Mapping[str, float] = field(default_factory=dict)
     twin: int | None = None
+    robot_mode: str = ""
 
     @property
     def moving(self) -> bool:
@@ -183,6 +192,7 @@ class ArmStatus:
             "reason": self.reason,
             "counters": c,
             "twin": self.twin,
+            "robot_mode": self.robot_mode,
         }
 
 
@@ -287,7 +297,8 @@ class ArmDriver:
             counters = dict(self.plant.counters)
         except Exception:  # a count the arm cannot give now: the banner goes on without it
             counters = {}
-        return ArmStatus(self.mode.name, self.state, self.reason, counters, self.twin_id)
+        mode = str(getattr(self.plant, "robot_mode", "") or "")
+        return ArmStatus(self.mode.name, self.state, self.reason, counters, self.twin_id, mode)
 
     def request_stop(self, why: str) -> bool:
         """End the motion (at the arm's next cycle); returns whether one was under way."""
@@ -320,6 +331,11 @@ class ArmDriver:
             r.message = ""
             r.publish()
         twin = self._twin(sim, r.settings.running, r.run_id)
+        if self.mode.prepare is not None:  # while the twin is simulated and the arm is still
+            try:
+                self.mode.prepare(sim.preset)
+            except Exception:  # the page computes it later, as in simulation
+                log.exception("preparing the page's work for run %d", r.run_id)
         deadline = time.monotonic() + self.mode.twin_wait_s
         while twin is not None and not twin.wait(0.05) and not self._asked and time.monotonic() < deadline:
             pass  # simulated while the arm is still: on a loaded machine its CPU would delay the arm's answers
@@ -426,6 +442,12 @@ class ArmDriver:
         except SimulationError as e:  # the robot had ended it already (a reflex): said, not raised
             self.reason = getattr(e, "reason", "") or str(e)
             log.warning("finishing the motion: %s", e)
+        read = getattr(self.plant, "read", None)
+        if read is not None:  # the robot's mode after the motion (Idle, or a Reflex to clear), for the banner
+            try:
+                read()
+            except Exception as e:  # a lost connection: the stop's reason says it already
+                log.info("reading the arm after the motion: %s", e)
 
     def _attach(self, sim: Simulation) -> None:
         if self.mode.attach is not None and sim.record.n_samples:
