@@ -21,6 +21,7 @@ import glob
 import math
 import os
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 
@@ -83,6 +84,16 @@ if HAVE_NUMBA:
     @lru_cache(maxsize=1)
     def _mj_step_type():
         return _nbt.FunctionType(_nbt.void(_nbt.intp, _nbt.intp))
+
+
+def bound(dispatcher: Any, args: list) -> Any:
+    """``dispatcher``'s compiled entry point for the types of ``args``, once it is compiled for them: a call that
+    skips numba's type dispatch (about 10 us of a one-sample call, which a 1 kHz robot loop pays every cycle). The
+    dispatcher itself where no such entry point is found."""
+    try:
+        return dispatcher.overloads[tuple(dispatcher.typeof_pyval(a) for a in args)].entry_point
+    except (AttributeError, KeyError, TypeError, ValueError):
+        return dispatcher
 
 
 @lru_cache(maxsize=1)

@@ -436,7 +436,7 @@ class Simulation:
             args[7] = args[8] = k0
             _kernel.run_segment(*args)
             return
-        run, apply = _kernel.run_segment, plant.apply
+        run, apply = _kernel.bound(_kernel.run_segment, args), plant.apply  # compiled: the constructor's warm-up
         k = k0
         try:
             for k in range(k0, k1):

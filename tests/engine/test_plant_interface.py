@@ -113,3 +113,19 @@ def test_a_compiled_run_on_another_plant_retunes_at_an_instant(logged_plants):
     for k in a:
         np.testing.assert_allclose(a[k], b[k], rtol=1e-9, atol=1e-9, err_msg=k)
     assert fast.record.param_changes == ref.record.param_changes
+
+
+def test_the_one_sample_calls_skip_numbas_type_dispatch(logged_plants):
+    # kernel.bound: the compiled entry point for the arguments' types (the records above are made through it).
+    from server.engine import kernel
+
+    if not kernel.HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    preset = _short("fr3_paper_h1", 0.05)
+    plant = logged_plants(preset)
+    sim = Simulation(preset, engine="compiled", plant=plant)  # its warm-up compiles the kernel for these types
+    ctrl, zero = np.zeros(7), np.zeros(7)
+    args = sim._kernel_args(kernel.no_step_function(), 0, 0, plant.q, plant.dq, ctrl, zero, gcomp=False)
+    entry = kernel.bound(kernel.run_segment, args)
+    assert entry is not kernel.run_segment and callable(entry)
+    assert kernel.bound(kernel.run_segment, [*args[:-1], "not a kernel argument"]) is kernel.run_segment
