@@ -149,7 +149,8 @@ def test_stop_ends_the_motion_keeps_the_run_and_it_does_not_resume(arm_session, 
     wait_for(lambda: _state(s) == "stopped", what="the stop")
     snap = s.snapshot()
     assert snap.arm.reason == "stop button" and snap.paused and not snap.done and not arm.moving
-    assert snap.message == "the motion stopped: stop button: stopped on request"
+    # Whichever sees it first says it: the arm's next cycle ("stop button: stopped on request") or the loop between two.
+    assert snap.message in ("the motion stopped: stop button: stopped on request", "the motion stopped: stop button")
     (run,) = wait_for(lambda: s.runs.list())
     assert run.ended == "stopped: stop button" and 0.1 < run.sim_s < 5.0
     assert any("cut short by a stopped: stop button" in n for n in run.notes)
