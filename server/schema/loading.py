@@ -1,5 +1,10 @@
 """Loading presets: shipped ones by name, files, YAML text, uploads and plain data.
 
+Besides a preset's YAML, a file may be what ``petc export`` writes: a ROS 2
+parameter file (YAML whose one top-level key maps to ``{ros__parameters:
+{...}}``, read by :func:`server.schema.export.ros2_data`) or a Python dict
+literal in a ``.py`` file (:func:`server.schema.export.python_data`).
+
 Every function here returns a validated :class:`~server.schema.preset.Preset`
 or raises :class:`~server.schema.errors.PresetError`, one problem per line.
 """
@@ -23,6 +28,7 @@ except ImportError:  # pragma: no cover - Python 3.10
     from importlib.abc import Traversable
 
 from server.schema.errors import PresetError, problem_lines
+from server.schema.export import is_ros2, python_data, ros2_data
 from server.schema.fields import show_value
 from server.schema.overrides import apply_for
 from server.schema.preset import Preset
@@ -102,7 +108,7 @@ def preset_from_dict(data: Mapping[str, Any], *, source: str = "<dict>") -> Pres
 
 
 def preset_from_yaml(text: str, *, source: str = "<yaml>", overrides: Sequence[str] = ()) -> Preset:
-    """Parse YAML text, apply ``overrides`` (see :func:`apply_overrides`), validate.
+    """Parse YAML text (a preset, or a ROS 2 parameter file of one), apply ``overrides`` (see :func:`apply_overrides`), validate.
 
     ``text`` must be a ``str`` of at most :data:`MAX_YAML_BYTES` (UTF-8); bytes
     are refused (use :func:`preset_from_upload`, which decodes them strictly).
@@ -119,6 +125,8 @@ def preset_from_yaml(text: str, *, source: str = "<yaml>", overrides: Sequence[s
     if data is None:
         msg = f"{source}: is empty; a preset is a mapping of sections (name, description, plant, controller, ...)"
         raise PresetError.one(msg, source=source)
+    if is_ros2(data):
+        data = ros2_data(data, source)
     if not isinstance(data, Mapping):
         return preset_from_dict(data, source=source)  # raises with the type
     return preset_from_dict(apply_for(data, overrides, source), source=source)
@@ -195,7 +203,10 @@ def _read_bounded(path: Path, source: str) -> bytes:
 
 
 def preset_from_file(path: str | os.PathLike[str], *, overrides: Sequence[str] = ()) -> Preset:
-    """Load a preset YAML file: at most :data:`MAX_YAML_BYTES` are read, decoded as strict UTF-8.
+    """Load a preset file: at most :data:`MAX_YAML_BYTES` are read, decoded as strict UTF-8.
+
+    A ``.py`` file is a Python dict literal (``petc export --format python``), read with
+    ``ast.literal_eval``; any other is YAML (a preset, or a ROS 2 parameter file of one).
 
     Args:
         path: The file. Only regular files are read (not FIFOs or devices).
@@ -207,16 +218,22 @@ def preset_from_file(path: str | os.PathLike[str], *, overrides: Sequence[str] =
     """
     source = os.fspath(path)
     data = _read_bounded(Path(source), source)
-    return preset_from_yaml(_decode(data, source), source=source, overrides=overrides)
+    text = _decode(data, source)
+    if source.endswith(".py"):
+        plain = python_data(text, source)
+        if not isinstance(plain, Mapping):
+            return preset_from_dict(plain, source=source)  # raises with the type
+        return preset_from_dict(apply_for(plain, overrides, source), source=source)
+    return preset_from_yaml(text, source=source, overrides=overrides)
 
 
 def looks_like_path(s: str) -> bool:
-    """Whether a preset argument names a file (a .yaml suffix or a folder) rather than a shipped preset."""
-    return s.endswith((".yaml", ".yml")) or "/" in s or os.sep in s
+    """Whether a preset argument names a file (a .yaml, .yml or .py suffix, or a folder) rather than a shipped preset."""
+    return s.endswith((".yaml", ".yml", ".py")) or "/" in s or os.sep in s
 
 
 def load_preset(name_or_path: str | os.PathLike[str], overrides: Sequence[str] = ()) -> Preset:
-    """Load a shipped preset by name, or a ``.yaml`` file by path, then apply overrides and validate.
+    """Load a shipped preset by name, or a file by path (:func:`preset_from_file`), then apply overrides and validate.
 
     Args:
         name_or_path: A shipped preset's name (see :func:`list_presets`) or a path.
