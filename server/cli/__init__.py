@@ -13,6 +13,7 @@
                  [--set key.path=value ...] [--h-star S]
     petc reproduce [--out DIR] [--quick] [--jobs N]
     petc compare a.npz b.npz [--out DIR]
+    petc export --preset NAME_OR_PATH [--set key.path=value ...] --format ros2|python|yaml [--node NODE] [--out FILE]
     petc tune --preset NAME [--trials N] [--space FILE] [--objectives transmission,rmse]
               [--scenario FILE ...] [--max-rmse DEG|Nx] [--jobs J] [--ray ADDRESS] [--storage PATH] [--seed S] [--out DIR]
 
@@ -30,6 +31,7 @@ module                holds
                       names, tokens, sample counts, each with its range
 ``run_commands``      ``presets``, ``simulate`` (and its table), ``serve``
 ``study_commands``    ``sweep-h``, ``bounds``, ``reproduce``, ``compare``, ``tune``
+``export_command``    ``export``: the settings as ROS 2 parameters, Python or YAML
 ====================  ==========================================================
 """
 
@@ -41,6 +43,7 @@ from pathlib import Path
 
 from server.cli.arg_types import _fci_host, _host_name, _minutes, _port, _positive_duration, _samples, _sessions, _speed, _token
 from server.cli.common import EXIT_BAD_INPUT, EXIT_FAILED
+from server.cli.export_command import add_export_parser
 from server.cli.robot_command import add_robot_parser, add_safety_flags
 from server.cli.run_commands import _cmd_presets, _cmd_serve, _cmd_simulate, format_table
 from server.cli.study_commands import _cmd_bounds, _cmd_compare, _cmd_reproduce, _cmd_sweep_h, _cmd_tune
@@ -247,6 +250,7 @@ def build_parser() -> argparse.ArgumentParser:
         "the starting point's, e.g. 10x) is infeasible, off the front (default none)",
     )
     st.set_defaults(func=_cmd_tune)
+    add_export_parser(sub)
     return ap
 
 
