@@ -7,7 +7,7 @@ import typing
 import pytest
 import yaml
 
-from server.schema import PresetError, Preset, iter_fields, list_presets, load_preset
+from server.schema import Preset, PresetError, iter_fields, list_presets, load_preset
 from server.schema.export import (
     from_python,
     from_ros2,
