@@ -25,6 +25,12 @@ ROS 2 parameters cannot be null and cannot be nested lists, so two rules apply:
   doubles, row after row; on reading it is cut into rows of n, the joint
   count, which is the length of ``limits.q_lo``.
 
+The file is plain YAML, a number as PyYAML writes it (``1.0e-05``), which
+rcl's parser (``--params-file``, rclcpp, newer ``ros2 param load``) reads as a
+double. A ``ros2 param load`` that re-reads ``str(value)`` with PyYAML (older
+ros2param) takes a number Python prints with an exponent (below 1e-4, e.g.
+wang2022's ``baseline.a``) for a string: no text of the file can avoid it.
+
 Reading back (:func:`ros2_data`, :func:`python_data`) gives plain preset data,
 validated by the normal :class:`Preset` validation (:func:`from_ros2`,
 :func:`from_python`); :func:`server.schema.loading.load_preset` recognises a

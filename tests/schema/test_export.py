@@ -71,6 +71,16 @@ def test_ros2_file_is_what_ros2_param_load_reads(name):
             assert v and all(type(x) is float for x in v), (key, v)  # never ints: ROS 2 parameters are typed
         else:
             assert isinstance(v, (str, bool, int, float)), (key, v)
+    for key, v in params.items():  # older ros2param types a value by yaml.safe_load(str(value)): the same type back,
+        if "e" in str(v) and not isinstance(v, str):  # except for a number Python prints with an exponent
+            continue  # (1e-05: PyYAML reads a string; the module docstring says it, rcl's parser reads a double)
+        again = yaml.safe_load(str(v))
+        if isinstance(v, str):
+            assert not isinstance(again, (bool, int, float, list)), (key, v)  # else it falls back to a string
+        elif isinstance(v, list):
+            assert again == v and all(type(x) is float for x in again), (key, v)
+        else:
+            assert again == v and type(again) is type(v), (key, v)
     for m in iter_fields():  # every gain of the law, the trigger and the limits is there
         if m.path.split(".")[0] in ("controller", "trigger", "limits"):
             assert m.path in params, m.path
@@ -95,6 +105,13 @@ def test_parameters_nested_under_ros_parameters_read_alike():
             node = node.setdefault(k, {})
         node[last] = v
     assert from_ros2({"n": {"ros__parameters": nested}}).resolved() == preset.resolved()
+
+
+@pytest.mark.parametrize("node", ["/**", "/arm/petc_controller"])
+def test_a_wildcard_or_namespaced_node_reads_alike(node):
+    preset = load_preset("iiwa14_hold")
+    params = to_ros2(preset)["petc_controller"]["ros__parameters"]
+    assert from_ros2({node: {"ros__parameters": params}}).resolved() == preset.resolved()
 
 
 def test_every_nullable_field_defaults_to_null():
