@@ -192,11 +192,12 @@ def ros2_text(preset: Preset, node: str = DEFAULT_NODE) -> str:
 
 
 def is_ros2(data: Any) -> bool:
-    """Whether parsed YAML is laid out as a ROS 2 parameter file (one node -> ``ros__parameters``)."""
-    if not isinstance(data, Mapping) or len(data) != 1:
-        return False
-    (inner,) = data.values()
-    return isinstance(inner, Mapping) and ROS2_KEY in inner
+    """Whether parsed YAML is laid out as a ROS 2 parameter file (node -> ``ros__parameters``).
+
+    A preset's sections never hold ``ros__parameters``; a file of several nodes is
+    one too (:func:`ros2_data` then says a preset is one node's).
+    """
+    return isinstance(data, Mapping) and any(isinstance(v, Mapping) and ROS2_KEY in v for v in data.values())
 
 
 def _params_of(data: Mapping[str, Any], source: str) -> tuple[str, dict[str, Any]]:

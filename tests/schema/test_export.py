@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import typing
 
 import pytest
@@ -179,6 +180,16 @@ def test_a_table_that_does_not_cut_into_rows():
 def test_not_one_nodes_parameters(doc, fragment):
     with pytest.raises(PresetError, match=fragment):
         ros2_data(doc, "x.yaml")
+
+
+def test_a_file_of_two_nodes_is_refused_by_the_loader(tmp_path):
+    params = to_ros2(load_preset("iiwa14_hold"))["petc_controller"]["ros__parameters"]
+    path = tmp_path / "two.yaml"
+    path.write_text(
+        yaml.safe_dump({"a": {"ros__parameters": params}, "b": {"ros__parameters": copy.deepcopy(params)}}), encoding="utf-8"
+    )
+    with pytest.raises(PresetError, match=r"two\.yaml: a ROS 2 parameter file of a preset holds one node's parameters"):
+        load_preset(str(path))
 
 
 def test_a_ros2_file_with_overrides(tmp_path):
