@@ -294,6 +294,7 @@ class Simulation:
         self._bstate: Any = None
         self.k = 0
         self.k_phase = 0  # the sample where the current monitoring period began
+        self._io_entry: tuple[Any, Any] | None = None  # (params, kernel entry point) of _advance_compiled_io
         if engine == "compiled":  # compile or load the cached kernel now, not in the timed loop
             if isinstance(self.plant, MujocoPlant):
                 clips = self.plant.clips
@@ -435,8 +436,13 @@ class Simulation:
         if k1 <= k0:  # load the compiled kernel (the constructor's warm-up), run no sample
             args[7] = args[8] = k0
             _kernel.run_segment(*args)
+        # The entry point for these arguments' types (a quarter of a millisecond to find: once, at the warm-up,
+        # and again after a retune, never at each segment's first sample).
+        if self._io_entry is None or self._io_entry[0] is not self.params:
+            self._io_entry = (self.params, _kernel.bound(_kernel.run_segment, args))
+        if k1 <= k0:
             return
-        run, apply = _kernel.bound(_kernel.run_segment, args), plant.apply  # compiled: the constructor's warm-up
+        run, apply = self._io_entry[1], plant.apply
         k = k0
         try:
             for k in range(k0, k1):

@@ -28,6 +28,9 @@ from server.schema import Preset, preset_from_dict
 
 __all__ = ["RobotResult", "robot_preset", "run_on_robot", "predict"]
 
+SEGMENT_CYCLES = 250
+"""Cycles of the arm per ``Simulation.advance`` call in :func:`run_on_robot` (``petc robot``)."""
+
 
 @dataclass
 class RobotResult:
@@ -113,9 +116,11 @@ def run_on_robot(
     if on_start is not None:
         on_start()
     try:
-        # Segments of 50 cycles: a stop within one keeps the samples before it (the compiled path cuts the
-        # record there); the python path (no numba) loses at most the one monitoring period under way.
-        step = sim.steps_to_instant(50) if sim.engine == "compiled" else sim.steps_per_monitor
+        # Segments of 250 cycles: a stop within one keeps the samples before it (the compiled path cuts the
+        # record there), so their length only sets how often the loop's bookkeeping between two segments runs
+        # (about 70 us of one cycle on the test machine; at 50 cycles it was the p99 of the compute time). The
+        # python path (no numba) goes a monitoring period at a time and loses at most the one under way.
+        step = sim.steps_to_instant(SEGMENT_CYCLES) if sim.engine == "compiled" else sim.steps_per_monitor
         while not sim.done:
             sim.advance(step)
             if progress is not None:

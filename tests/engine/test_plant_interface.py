@@ -129,3 +129,13 @@ def test_the_one_sample_calls_skip_numbas_type_dispatch(logged_plants):
     entry = kernel.bound(kernel.run_segment, args)
     assert entry is not kernel.run_segment and callable(entry)
     assert kernel.bound(kernel.run_segment, [*args[:-1], "not a kernel argument"]) is kernel.run_segment
+    # Found once, at the constructor's warm-up (a quarter of a millisecond: never at a segment's first sample),
+    # and again after a retune only.
+    first = sim._io_entry
+    assert first is not None and first[0] is sim.params and first[1] is not kernel.run_segment
+    sim.advance(10)
+    sim.advance(10)
+    assert sim._io_entry is first
+    sim.retune(load_preset("fr3_paper_h1", ["simulation.duration=0.05", "trigger.alpha=0.2"]))
+    sim.advance(10)
+    assert sim._io_entry is not first and sim._io_entry[0] is sim.params
