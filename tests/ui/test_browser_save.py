@@ -110,3 +110,44 @@ def test_the_runs_tab_exports_the_runs_yaml_and_uses_its_settings(served, wait_f
     page.get_by_text("those of run 1 on screen", exact=False).first.wait_for(timeout=_SLOW_MS)
     served.screenshot("runs_settings")
     assert not served.errors, served.errors
+
+
+def _node_box(page):
+    lab = page.locator("label").filter(has_text=re.compile(r"^ROS 2 node$"))
+    lab.first.wait_for(timeout=_SLOW_MS)
+    return lab.first.locator("xpath=ancestor::div[contains(@class, 'mantine-Flex-root')][1]").locator("input").first
+
+
+def test_export_ros2_and_python_download_what_petc_simulate_reads_back_and_a_bad_node_is_refused(served, tmp_path):
+    page, api = served.page, served.api()
+    served.close_notifications()
+    configured = api.get("/api/params").json()
+    # A bad node name: refused by name, nothing downloaded.
+    box = _node_box(page)
+    box.scroll_into_view_if_needed()
+    box.fill("9lives")
+    box.press("Enter")
+    _click(page.get_by_role("button", name="Export ROS 2"))
+    page.get_by_text("ROS 2 node: '9lives' is not a ROS 2 node name: it starts with a digit", exact=False).first.wait_for(
+        timeout=_SLOW_MS
+    )
+    box.fill("arm_gains")
+    box.press("Enter")
+    with page.expect_download(timeout=_SLOW_MS) as dl:
+        _click(page.get_by_role("button", name="Export ROS 2"))
+    ros2 = tmp_path / dl.value.suggested_filename
+    dl.value.save_as(ros2)
+    with page.expect_download(timeout=_SLOW_MS) as dl:
+        _click(page.get_by_role("button", name="Export Python"))
+    py = tmp_path / dl.value.suggested_filename
+    dl.value.save_as(py)
+    assert ros2.name.endswith(".ros2.yaml") and py.suffix == ".py"
+    import yaml
+
+    doc = yaml.safe_load(ros2.read_text())
+    assert list(doc) == ["arm_gains"] and doc["arm_gains"]["ros__parameters"]["trigger.alpha"] == configured["trigger"]["alpha"]
+    for path in (ros2, py):  # both read back to the configured settings (petc simulate --preset FILE)
+        back = load_preset(str(path)).resolved()
+        for section in ("controller", "trigger", "limits", "plant", "reference", "simulation"):
+            assert back[section] == configured[section], (path.name, section)
+    assert not served.errors, served.errors

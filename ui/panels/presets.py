@@ -1,4 +1,4 @@
-"""The Presets folder: load a shipped or user preset, import / export YAML, save as, the downloads and the links.
+"""The Presets folder: load a shipped or user preset, import / export YAML (and ROS 2 / Python), save as, the downloads and the links.
 
 Save preset and Export YAML write the *configured* settings (what the next
 reset runs). A note under them says so, and warns, naming the fields, when
@@ -22,6 +22,7 @@ import viser
 from server.live.session import Snapshot
 from server.live.session.snapshot import unrun_changes
 from server.schema import Preset, PresetError, list_presets, load_preset, preset_from_dict, preset_from_upload
+from server.schema.export import DEFAULT_NODE, node_name_problem, ros2_text, to_python
 from server.schema.lineage import TUNED_SUFFIX, changed_against, derived_description, is_shipped, shipped_preset, with_lineage
 from server.schema.store import PresetExistsError, UserPresets
 
@@ -184,6 +185,7 @@ class PresetsPanel(Panel):
         self._writes_key: tuple[Any, ...] = ()
         self._loads_seen = -1  # the session's count of loads the dropdown last followed
         self.overwrite: viser.GuiCheckboxHandle | None = None
+        self.node: viser.GuiTextHandle | None = None
 
     def setup(self, gui: viser.GuiApi, snap: Snapshot) -> None:
         session = self.ctx.session
@@ -195,6 +197,15 @@ class PresetsPanel(Panel):
             self._base = conf
             load_btn = gui.add_button("Load preset", hint="Replace all settings and reset")
             export_btn = gui.add_button("Export YAML", hint="Download the configured settings")
+            self.node = gui.add_text(
+                "ROS 2 node", DEFAULT_NODE, hint="The node whose ros__parameters Export ROS 2 fills (letters, digits, _)"
+            )
+            ros2_btn = gui.add_button(
+                "Export ROS 2", hint="Download the configured settings as a ROS 2 parameter file (petc export --format ros2)"
+            )
+            python_btn = gui.add_button(
+                "Export Python", hint="Download the configured settings as a Python dict literal (petc export --format python)"
+            )
             import_btn = gui.add_upload_button(
                 "Import YAML",
                 mime_type=".yaml,.yml,application/x-yaml,text/yaml",
@@ -221,6 +232,8 @@ class PresetsPanel(Panel):
 
         load_btn.on_click(lambda ev: self.load_preset(self.dropdown.value, client=ev.client))
         export_btn.on_click(lambda ev: self.export_preset(client=ev.client))
+        ros2_btn.on_click(lambda ev: self.export_as("ros2", client=ev.client))
+        python_btn.on_click(lambda ev: self.export_as("python", client=ev.client))
         save_btn.on_click(lambda ev: self.save_preset(save_name.value, client=ev.client))
         npz_btn.on_click(lambda ev: self.download(self.run_filename("npz"), session.export_npz, ev.client))
         if self._rrd_bytes is not None:
@@ -398,6 +411,30 @@ class PresetsPanel(Panel):
         warning = writes_warning(snap)
         if warning is not None:
             self.ctx.notify("Exported the configured settings", f"{preset.name}.yaml: {warning}.", client, color="yellow")
+        return text
+
+    def export_as(self, fmt: str, *, node: str | None = None, client: viser.ClientHandle | None = None) -> str | None:
+        """Send the configured settings as a ROS 2 parameter file (``fmt`` "ros2", node ``node`` or the page's box:
+        ``<name>.ros2.yaml``) or a Python dict literal ("python": ``<name>.py``), as ``petc export`` writes them;
+        returns the text (None: a node name refused, nothing sent). ``petc simulate --preset FILE`` reads both back."""
+        snap = self.ctx.session.snapshot()
+        preset = self.exported(snap.configured)
+        if fmt == "ros2":
+            node = (self.node.value if node is None and self.node is not None else node or DEFAULT_NODE).strip()
+            bad = node_name_problem(node)
+            if bad is not None:
+                self.ctx.refuse(PresetError.one(f"ROS 2 node: {bad}", source="export"), client)
+                return None
+            text, filename = ros2_text(preset, node), f"{preset.name}.ros2.yaml"
+        elif fmt == "python":
+            text, filename = to_python(preset), f"{preset.name}.py"
+        else:
+            raise ValueError(f"format {fmt!r} is not ros2 or python")
+        self.ctx.clear_error()
+        self.ctx.send(filename, text.encode("utf-8"), client)
+        warning = writes_warning(snap)
+        if warning is not None:
+            self.ctx.notify("Exported the configured settings", f"{filename}: {warning}.", client, color="yellow")
         return text
 
     def save_preset(self, name: str, *, overwrite: bool | None = None, client: viser.ClientHandle | None = None) -> bool:
