@@ -43,8 +43,9 @@ def served(serve_page):
     return serve_page(_point(), rerun=False, speed=math.inf, viewport=(1440, 1000))
 
 
-def _save_as_box(page):
-    lab = page.locator("label").filter(has_text=re.compile(r"^save as$"))
+def _text_box(page, label: str):
+    """The input of the page's text field labelled ``label``."""
+    lab = page.locator("label").filter(has_text=re.compile(f"^{re.escape(label)}$"))
     lab.first.wait_for(timeout=_SLOW_MS)
     return lab.first.locator("xpath=ancestor::div[contains(@class, 'mantine-Flex-root')][1]").locator("input").first
 
@@ -60,7 +61,7 @@ def test_the_save_warning_names_the_fields_the_run_on_screen_did_not_run(served,
     warning.first.wait_for(timeout=_SLOW_MS)
     text = warning.first.inner_text()
     assert "trigger.alpha (0.05; the run: 0.277)" in text and "Reset" in text
-    box = _save_as_box(page)
+    box = _text_box(page, "save as")
     box.scroll_into_view_if_needed()
     box.fill("fast")
     _click(page.get_by_role("button", name="Save preset"))
@@ -112,18 +113,12 @@ def test_the_runs_tab_exports_the_runs_yaml_and_uses_its_settings(served, wait_f
     assert not served.errors, served.errors
 
 
-def _node_box(page):
-    lab = page.locator("label").filter(has_text=re.compile(r"^ROS 2 node$"))
-    lab.first.wait_for(timeout=_SLOW_MS)
-    return lab.first.locator("xpath=ancestor::div[contains(@class, 'mantine-Flex-root')][1]").locator("input").first
-
-
 def test_export_ros2_and_python_download_what_petc_simulate_reads_back_and_a_bad_node_is_refused(served, tmp_path):
     page, api = served.page, served.api()
     served.close_notifications()
     configured = api.get("/api/params").json()
     # A bad node name: refused by name, nothing downloaded.
-    box = _node_box(page)
+    box = _text_box(page, "ROS 2 node")
     box.scroll_into_view_if_needed()
     box.fill("9lives")
     box.press("Enter")
