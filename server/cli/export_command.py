@@ -17,9 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from server.cli.common import EXIT_BAD_INPUT
-
-FORMATS = ("ros2", "python", "yaml")
-"""The values of ``petc export --format``."""
+from server.schema.export import FORMATS
 
 
 def _node(text: str) -> str:
@@ -48,17 +46,6 @@ def add_export_parser(sub: Any) -> None:
     se.set_defaults(func=_cmd_export)
 
 
-def export_text(preset: Any, fmt: str, node: str | None) -> str:
-    """The text of ``preset`` in format ``fmt`` (one of :data:`FORMATS`)."""
-    from server.schema.export import DEFAULT_NODE, ros2_text, to_python
-
-    if fmt == "ros2":
-        return ros2_text(preset, node or DEFAULT_NODE)
-    if fmt == "python":
-        return to_python(preset)
-    return preset.to_yaml()
-
-
 def _cmd_export(args: argparse.Namespace) -> int:
     from server.schema import PresetError, load_preset
 
@@ -70,7 +57,9 @@ def _cmd_export(args: argparse.Namespace) -> int:
     except PresetError as e:
         print(f"petc export: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    text = export_text(preset, args.format, args.node)
+    from server.schema.export import export_text
+
+    text, _ = export_text(preset, args.format, args.node)
     if not args.out:
         sys.stdout.write(text)
         return 0

@@ -73,6 +73,8 @@ __all__ = [
     "to_python",
     "python_data",
     "from_python",
+    "FORMATS",
+    "export_text",
 ]
 
 DEFAULT_NODE = "petc_controller"
@@ -321,3 +323,19 @@ def from_python(text: str, source: str = "<python>") -> Preset:
     from server.schema.loading import preset_from_dict
 
     return preset_from_dict(python_data(text, source), source=source)
+
+
+FORMATS = ("ros2", "python", "yaml")
+"""The formats of ``petc export --format`` and of the page's Export buttons."""
+
+
+def export_text(preset: Preset, fmt: str, node: str | None = None) -> tuple[str, str]:
+    """(text, file name) of ``preset`` in format ``fmt`` (one of :data:`FORMATS`; ``node``: the ROS 2 node, default
+    :data:`DEFAULT_NODE`): ``<name>.ros2.yaml``, ``<name>.py`` or ``<name>.yaml``."""
+    if fmt == "ros2":
+        return ros2_text(preset, node or DEFAULT_NODE), f"{preset.name}.ros2.yaml"
+    if fmt == "python":
+        return to_python(preset), f"{preset.name}.py"
+    if fmt == "yaml":
+        return preset.to_yaml(), f"{preset.name}.yaml"
+    raise ValueError(f"format {fmt!r} is not one of {', '.join(FORMATS)}")

@@ -127,6 +127,11 @@ def preset_from_yaml(text: str, *, source: str = "<yaml>", overrides: Sequence[s
         raise PresetError.one(msg, source=source)
     if is_ros2(data):
         data = ros2_data(data, source)
+    return _preset_from_data(data, source, overrides)
+
+
+def _preset_from_data(data: Any, source: str, overrides: Sequence[str]) -> Preset:
+    """Parsed file data (a preset's YAML, a ROS 2 file's or a ``.py`` literal's), ``overrides`` applied, validated."""
     if not isinstance(data, Mapping):
         return preset_from_dict(data, source=source)  # raises with the type
     return preset_from_dict(apply_for(data, overrides, source), source=source)
@@ -220,10 +225,7 @@ def preset_from_file(path: str | os.PathLike[str], *, overrides: Sequence[str] =
     data = _read_bounded(Path(source), source)
     text = _decode(data, source)
     if source.endswith(".py"):
-        plain = python_data(text, source)
-        if not isinstance(plain, Mapping):
-            return preset_from_dict(plain, source=source)  # raises with the type
-        return preset_from_dict(apply_for(plain, overrides, source), source=source)
+        return _preset_from_data(python_data(text, source), source, overrides)
     return preset_from_yaml(text, source=source, overrides=overrides)
 
 

@@ -22,7 +22,7 @@ import viser
 from server.live.session import Snapshot
 from server.live.session.snapshot import unrun_changes
 from server.schema import Preset, PresetError, list_presets, load_preset, preset_from_dict, preset_from_upload
-from server.schema.export import DEFAULT_NODE, node_name_problem, ros2_text, to_python
+from server.schema.export import DEFAULT_NODE, export_text, node_name_problem
 from server.schema.lineage import TUNED_SUFFIX, changed_against, derived_description, is_shipped, shipped_preset, with_lineage
 from server.schema.store import PresetExistsError, UserPresets
 
@@ -404,33 +404,26 @@ class PresetsPanel(Panel):
         Settings that differ from the loaded preset are named as derived from
         it (``iiwa14_paper-tuned.yaml``, its description naming the changed fields).
         """
-        snap = self.ctx.session.snapshot()
-        preset = self.exported(snap.configured)
-        text = preset.to_yaml()
-        self.ctx.send(f"{preset.name}.yaml", text.encode("utf-8"), client)
-        warning = writes_warning(snap)
-        if warning is not None:
-            self.ctx.notify("Exported the configured settings", f"{preset.name}.yaml: {warning}.", client, color="yellow")
-        return text
+        return self._send_export("yaml", None, client)
 
     def export_as(self, fmt: str, *, node: str | None = None, client: viser.ClientHandle | None = None) -> str | None:
         """Send the configured settings as a ROS 2 parameter file (``fmt`` "ros2", node ``node`` or the page's box:
         ``<name>.ros2.yaml``) or a Python dict literal ("python": ``<name>.py``), as ``petc export`` writes them;
         returns the text (None: a node name refused, nothing sent). ``petc simulate --preset FILE`` reads both back."""
-        snap = self.ctx.session.snapshot()
-        preset = self.exported(snap.configured)
         if fmt == "ros2":
             node = (self.node.value if node is None and self.node is not None else node or DEFAULT_NODE).strip()
             bad = node_name_problem(node)
             if bad is not None:
                 self.ctx.refuse(PresetError.one(f"ROS 2 node: {bad}", source="export"), client)
                 return None
-            text, filename = ros2_text(preset, node), f"{preset.name}.ros2.yaml"
-        elif fmt == "python":
-            text, filename = to_python(preset), f"{preset.name}.py"
-        else:
-            raise ValueError(f"format {fmt!r} is not ros2 or python")
-        self.ctx.clear_error()
+            self.ctx.clear_error()
+        return self._send_export(fmt, node, client)
+
+    def _send_export(self, fmt: str, node: str | None, client: viser.ClientHandle | None) -> str:
+        """The configured settings (:meth:`exported`) in ``fmt`` (``server.schema.export.export_text``) to the
+        browser, with the warning when they are not the run's on screen; returns the text."""
+        snap = self.ctx.session.snapshot()
+        text, filename = export_text(self.exported(snap.configured), fmt, node)
         self.ctx.send(filename, text.encode("utf-8"), client)
         warning = writes_warning(snap)
         if warning is not None:
